@@ -1,0 +1,28 @@
+# Default configuration of `stereo`. Every key is listed with its default; a
+# config file given with --config may set any subset, and a pair's pair.yaml
+# may override keys too. Unknown keys and out-of-range values are rejected.
+
+matching:            # hierarchical area correlation (002 sections 2, 2.1, 3)
+  window: 11         # correlation window side in pixels; odd, >= 3
+  min_score: 0.6     # least normalised cross-correlation to accept a match; in (-1, 1)
+  lr_tolerance: 1.0  # left-right check: max round-trip distance in pixels; > 0
+  grid_step: 2       # dense matching grid spacing in pixels of the first image; >= 1
+  pyramid_min_size: 64   # the coarsest pyramid level's short side in pixels; >= 16
+  interest_cell: 32  # interest points are spread over square cells of this side (px); >= 4
+  interest_per_cell: 4   # at most this many interest points per cell; >= 1
+  search_radius: 4   # search range in pixels around the prediction, at each level; >= 1
+
+geometry:            # robust estimation of M_I and Q (002 sections 2.1-2.3)
+  ransac_threshold_px: 1.0   # inlier threshold, symmetric epipolar distance in px; > 0
+  ransac_confidence: 0.999   # RANSAC stops when this sure of an all-inlier sample; in (0, 1)
+  ransac_max_iters: 10000    # RANSAC iteration cap; >= 1
+  seed: 0                    # random seed: runs are deterministic for a given seed; >= 0
+
+gcp:                 # absolute orientation from ground control (002 section 2.5)
+  reject_blunders: false     # drop GCPs flagged as blunders and solve H again
+  blunder_factor: 5.0        # a GCP is a blunder when its residual exceeds this many robust sigmas; > 1
+
+dem:                 # the elevation grid
+  resolution: null   # cell size in metres; null: pair.yaml's dem_resolution, else the median ground sample distance
+  fill_max_px: 5     # holes up to this many cells across are filled by interpolation; >= 0
+  smooth_sigma: 0.0  # Gaussian smoothing of the grid in cells; 0 turns it off

@@ -1,0 +1,55 @@
+"""Entry point of the ``stereo`` console script.
+
+Owns the top-level parser, the registry of subcommands (each a module of this
+package exposing ``register(subparsers)`` which sets ``func`` on its parser),
+and the rule that a :class:`~stereo.errors.StereoError` becomes one line on
+stderr and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from stereo import __version__
+from stereo.cli import config_cmd
+from stereo.errors import StereoError
+
+SUBCOMMANDS = (config_cmd,)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="stereo",
+        description=(
+            "Stereo without camera models: match two or three uncalibrated, oblique "
+            "images by hierarchical area correlation, reconstruct the scene projectively "
+            "and place it on the ground with 8 or more ground control points."
+        ),
+    )
+    parser.add_argument("--version", action="version", version=f"stereo {__version__}")
+    subparsers = parser.add_subparsers(title="subcommands", metavar="<command>")
+    for module in SUBCOMMANDS:
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not hasattr(args, "func"):
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except StereoError as exc:
+        print(f"stereo: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("stereo: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,209 @@
+"""The typed configuration: frozen dataclasses, validated once at load.
+
+Owns the schema of every tunable (one dataclass per section, each field with
+its range), loading from YAML with a one-line error naming the file and the
+dotted key, and merging overrides (a config file, then a pair's ``pair.yaml``).
+``configs/default.yaml`` mirrors the defaults here, key for key, with comments;
+a test keeps the two equal.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from stereo.errors import ConfigError
+
+Check = Callable[[Any], str | None]
+
+
+def _odd_at_least(lo: int) -> Check:
+    return lambda v: None if v >= lo and v % 2 == 1 else f"must be an odd integer >= {lo}"
+
+
+def _at_least(lo: float) -> Check:
+    return lambda v: None if v >= lo else f"must be >= {lo}"
+
+
+def _greater(lo: float) -> Check:
+    return lambda v: None if v > lo else f"must be > {lo}"
+
+
+def _between(lo: float, hi: float) -> Check:
+    return lambda v: None if lo <= v <= hi else f"must be between {lo} and {hi}"
+
+
+def _open_between(lo: float, hi: float) -> Check:
+    return lambda v: None if lo < v < hi else f"must be strictly between {lo} and {hi}"
+
+
+def _param(default: Any, check: Check | None = None) -> Any:
+    return field(default=default, metadata={"check": check})
+
+
+@dataclass(frozen=True)
+class MatchingConfig:
+    """Hierarchical correlation matching (002 sections 2, 2.1 and 3)."""
+
+    window: int = _param(11, _odd_at_least(3))
+    min_score: float = _param(0.6, _open_between(-1.0, 1.0))
+    lr_tolerance: float = _param(1.0, _greater(0.0))
+    grid_step: int = _param(2, _at_least(1))
+    pyramid_min_size: int = _param(64, _at_least(16))
+    interest_cell: int = _param(32, _at_least(4))
+    interest_per_cell: int = _param(4, _at_least(1))
+    search_radius: int = _param(4, _at_least(1))
+
+
+@dataclass(frozen=True)
+class GeometryConfig:
+    """Robust estimation of M_I and Q (002 sections 2.1 to 2.3)."""
+
+    ransac_threshold_px: float = _param(1.0, _greater(0.0))
+    ransac_confidence: float = _param(0.999, _open_between(0.0, 1.0))
+    ransac_max_iters: int = _param(10000, _at_least(1))
+    seed: int = _param(0, _at_least(0))
+
+
+@dataclass(frozen=True)
+class GcpConfig:
+    """Absolute orientation from ground control points (002 section 2.5)."""
+
+    reject_blunders: bool = _param(False)
+    blunder_factor: float = _param(5.0, _greater(1.0))
+
+
+@dataclass(frozen=True)
+class DemConfig:
+    """The elevation grid."""
+
+    resolution: float | None = _param(None, _greater(0.0))
+    fill_max_px: int = _param(5, _at_least(0))
+    smooth_sigma: float = _param(0.0, _at_least(0.0))
+
+
+@dataclass(frozen=True)
+class Config:
+    """Every tunable of a run, one section per pipeline stage."""
+
+    matching: MatchingConfig = field(default_factory=MatchingConfig)
+    geometry: GeometryConfig = field(default_factory=GeometryConfig)
+    gcp: GcpConfig = field(default_factory=GcpConfig)
+    dem: DemConfig = field(default_factory=DemConfig)
+
+    def replace(self, overrides: Mapping[str, Any], source: str = "<overrides>") -> Config:
+        """A copy with ``overrides`` (nested mapping or dotted keys) applied."""
+        return _build(Config, _merge(asdict(self), _nest(overrides, source), source), source, "")
+
+
+def asdict(config: Config) -> dict[str, Any]:
+    """The config as a nested plain dict (YAML-ready)."""
+    return dataclasses.asdict(config)
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load a YAML config file over the defaults; ``None`` gives the defaults.
+
+    Raises :class:`ConfigError` naming the file and dotted key of the first
+    unknown key, wrong type or out-of-range value.
+    """
+    if path is None:
+        return Config()
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{source}: cannot read config file ({exc.strerror or exc})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"{source}:{where} not valid YAML") from None
+    if data is None:
+        data = {}
+    return Config().replace(data, source)
+
+
+def _nest(overrides: Mapping[str, Any], source: str) -> dict[str, Any]:
+    """Turn ``{"matching.window": 9}`` into ``{"matching": {"window": 9}}``."""
+    if not isinstance(overrides, Mapping):
+        raise ConfigError(f"{source}: expected a mapping of config keys, got {type(overrides).__name__}")
+    nested: dict[str, Any] = {}
+    for key, value in overrides.items():
+        if not isinstance(key, str):
+            raise ConfigError(f"{source}: config keys must be strings, got {key!r}")
+        head, _, rest = key.partition(".")
+        if rest:
+            value = _nest({rest: value}, source)
+        if isinstance(value, Mapping) and isinstance(nested.get(head), Mapping):
+            value = _merge(nested[head], value, source)
+        nested[head] = value
+    return nested
+
+
+def _merge(base: Mapping[str, Any], over: Mapping[str, Any], source: str) -> dict[str, Any]:
+    merged = dict(base)
+    for key, value in over.items():
+        if isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
+            merged[key] = _merge(merged[key], value, source)
+        else:
+            merged[key] = value
+    return merged
+
+
+def _build(cls: type, data: Mapping[str, Any], source: str, prefix: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in fields:
+            known = ", ".join(sorted(fields))
+            raise ConfigError(f"{source}: {prefix}{key}: unknown key (known here: {known})")
+    values = {}
+    for name, f in fields.items():
+        key = f"{prefix}{name}"
+        hint = hints[name]
+        if dataclasses.is_dataclass(hint):
+            sub = data.get(name, {})
+            if not isinstance(sub, Mapping):
+                raise ConfigError(f"{source}: {key}: must be a mapping of keys, got {sub!r}")
+            values[name] = _build(hint, sub, source, key + ".")
+        elif name in data:
+            values[name] = _coerce(data[name], hint, f.metadata.get("check"), source, key)
+    return cls(**values)
+
+
+def _coerce(value: Any, hint: Any, check: Check | None, source: str, key: str) -> Any:
+    optional = isinstance(hint, types.UnionType) and type(None) in typing.get_args(hint)
+    if value is None:
+        if optional:
+            return None
+        raise ConfigError(f"{source}: {key}: must not be empty")
+    base = next(t for t in typing.get_args(hint) if t is not type(None)) if optional else hint
+    if base is bool:
+        ok = isinstance(value, bool)
+        kind = "true or false"
+    elif base is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+        kind = "an integer"
+    elif base is float:
+        ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+        kind = "a finite number"
+        value = float(value) if ok else value
+    else:
+        ok = isinstance(value, base)
+        kind = f"a {base.__name__}"
+    if not ok:
+        raise ConfigError(f"{source}: {key}: must be {kind}, got {value!r}")
+    reason = check(value) if check is not None else None
+    if reason is not None:
+        raise ConfigError(f"{source}: {key}: {reason}, got {value!r}")
+    return value

@@ -1,0 +1,32 @@
+"""The exception family: one root, subclasses that are also built-ins.
+
+Callers may catch :class:`StereoError` for anything the program reports to a
+user, or the built-in (``ValueError``, ``OSError``, ``RuntimeError``) they
+already handle. The command line turns any of them into one line on stderr and
+exit status 2.
+"""
+
+
+class StereoError(Exception):
+    """Root of every error the program reports to its user."""
+
+
+class ConfigError(StereoError, ValueError):
+    """A configuration file or value is wrong (unknown key, type, range)."""
+
+
+class InputError(StereoError, ValueError):
+    """Input data is malformed: array shapes, NaNs, files, CSV columns."""
+
+
+class InputFileError(InputError, OSError):
+    """An input file is missing, unreadable or truncated."""
+
+
+class DegenerateError(StereoError, ValueError):
+    """The geometry of the input cannot determine the answer (collinear,
+    coplanar or coincident points, a rank-deficient system)."""
+
+
+class NotEnoughMatchesError(StereoError, RuntimeError):
+    """Too few correspondences (or too few survive) for the next stage."""

@@ -56,7 +56,7 @@ def null_vector(A: np.ndarray, what: str, rank_needed: int, tol: float = 1e-10) 
     otherwise the solution is not unique and :class:`DegenerateError` names
     ``what``.
     """
-    _, s, vt = np.linalg.svd(A, full_matrices=True)
+    _, s, vt = np.linalg.svd(A, full_matrices=A.shape[0] < A.shape[1])
     if len(s) < rank_needed or s[rank_needed - 1] <= tol * s[0]:
         raise DegenerateError(
             f"{what}: the configuration is degenerate (the linear system has rank below {rank_needed}; "

@@ -1,0 +1,417 @@
+"""North-up GeoTIFF grids: the cell geometry, the CRS string and the tags.
+
+Owns :class:`GeoGrid` (a north-up grid of square cells in a metric CRS),
+:func:`parse_crs` (the ``crs`` key of ``pair.yaml``), and reading and writing
+single-band GeoTIFFs with the baseline GeoTIFF 1.0 tags, through tifffile
+alone (the project does not depend on GDAL):
+
+* ModelPixelScaleTag (33550) ``(res, res, 0)``;
+* ModelTiepointTag (33922) ``(0, 0, 0, x_min, y_max, 0)``: the outer corner of
+  cell ``(0, 0)`` is ``(x_min, y_max)`` (PixelIsArea), row 0 the northern edge;
+* GeoKeyDirectoryTag (34735): header ``1, 1, 0, N`` then ``N`` entries
+  ``(key, location, count, value)`` sorted by key;
+* GDAL_NODATA (42113) as ASCII (``"nan"``).
+
+A cell centre ``(col, row)`` lies at ``x = x_min + (col + 0.5) res``,
+``y = y_max - (row + 0.5) res``; fractional ``(col, row)`` follow the image
+convention of the package, ``(0, 0)`` the centre of the top-left cell.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import tifffile
+
+from stereo.errors import InputError, InputFileError
+
+# TIFF tags of GeoTIFF 1.0 and GDAL.
+MODEL_PIXEL_SCALE = 33550
+MODEL_TIEPOINT = 33922
+MODEL_TRANSFORMATION = 34264
+GEO_KEY_DIRECTORY = 34735
+GEO_DOUBLE_PARAMS = 34736
+GEO_ASCII_PARAMS = 34737
+GDAL_NODATA = 42113
+
+# GeoKeys and their values (GeoTIFF 1.0 sections 6.2 and 6.3).
+GT_MODEL_TYPE = 1024
+GT_RASTER_TYPE = 1025
+GT_CITATION = 1026
+PROJECTED_CS_TYPE = 3072
+PROJ_LINEAR_UNITS = 3076
+MODEL_TYPE_PROJECTED = 1
+MODEL_TYPE_GEOGRAPHIC = 2
+RASTER_PIXEL_IS_AREA = 1
+RASTER_PIXEL_IS_POINT = 2
+USER_DEFINED = 32767
+LINEAR_METER = 9001
+
+LOCAL_CITATION = "local metric frame"
+
+_WRITE_DTYPES = (np.uint8, np.uint16, np.int32, np.float32)
+_TILE = 256
+_CRS_PATTERN = re.compile(r"^\s*epsg\s*:\s*(\d+)\s*$", re.IGNORECASE)
+
+
+def parse_crs(text, source: str = "crs") -> int | None:
+    """The EPSG code of a metric CRS written ``"EPSG:<code>"``, or ``None``.
+
+    ``None`` and ``"local"`` (a local metric frame) give ``None``. Codes
+    4000-4999 are geographic (degrees) or geocentric and are refused, since
+    every world coordinate of the program is in metres; 2000-3999 and
+    5000-32766 (which hold the UTM zones 326xx and 327xx) are accepted as
+    projected.
+
+    Raises :class:`InputError` prefixed with ``source`` for anything else.
+    """
+    if text is None:
+        return None
+    expected = "expected 'EPSG:<code>' (a projected metric CRS, e.g. 'EPSG:32740') or 'local'"
+    if not isinstance(text, str):
+        raise InputError(f"{source}: {expected}, got {text!r}")
+    if text.strip().lower() == "local":
+        return None
+    match = _CRS_PATTERN.match(text)
+    if match is None:
+        raise InputError(f"{source}: {expected}, got {text!r}")
+    code = int(match.group(1))
+    if 4000 <= code <= 4999:
+        raise InputError(
+            f"{source}: EPSG:{code} is a geographic or geocentric CRS; world coordinates must be metric "
+            "(a projected CRS such as UTM 'EPSG:326xx'/'EPSG:327xx', or 'local')"
+        )
+    if not (2000 <= code <= 3999 or 5000 <= code < USER_DEFINED):
+        raise InputError(f"{source}: EPSG:{code} is not a projected CRS code (2000-3999 or 5000-32766); {expected}")
+    return code
+
+
+@dataclass(frozen=True)
+class GeoGrid:
+    """A north-up grid of square cells.
+
+    Parameters
+    ----------
+    x_min, y_max : float
+        World coordinates (metres) of the outer corner of the top-left cell.
+    resolution : float
+        Cell side in metres.
+    width, height : int
+        Number of columns and rows; row 0 is the northern edge.
+    epsg : int or None
+        EPSG code of the CRS, ``None`` for a local metric frame.
+    """
+
+    x_min: float
+    y_max: float
+    resolution: float
+    width: int
+    height: int
+    epsg: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("x_min", "y_max", "resolution"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not math.isfinite(value):
+                raise InputError(f"GeoGrid: {name} must be a finite number, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if self.resolution <= 0:
+            raise InputError(f"GeoGrid: resolution must be > 0 metres, got {self.resolution}")
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise InputError(f"GeoGrid: {name} must be a positive integer, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        if self.epsg is not None:
+            if isinstance(self.epsg, bool) or not isinstance(self.epsg, (int, np.integer)):
+                raise InputError(f"GeoGrid: epsg must be an integer EPSG code or None, got {self.epsg!r}")
+            object.__setattr__(self, "epsg", parse_crs(f"EPSG:{int(self.epsg)}", "GeoGrid: epsg"))
+
+    @classmethod
+    def from_bounds(cls, x_min: float, y_min: float, x_max: float, y_max: float,
+                    resolution: float, epsg: int | None = None) -> GeoGrid:
+        """The smallest grid with corner ``(x_min, y_max)`` covering the box.
+
+        The east and south edges are rounded outwards to whole cells (a
+        relative slack of 1e-9 keeps exact multiples from gaining a cell).
+        """
+        if not (x_max > x_min and y_max > y_min):
+            raise InputError(
+                f"GeoGrid.from_bounds: expected x_max > x_min and y_max > y_min, got "
+                f"x {x_min}..{x_max}, y {y_min}..{y_max}"
+            )
+        if not resolution > 0:
+            raise InputError(f"GeoGrid.from_bounds: resolution must be > 0 metres, got {resolution}")
+        width = max(1, math.ceil((x_max - x_min) / resolution - 1e-9))
+        height = max(1, math.ceil((y_max - y_min) / resolution - 1e-9))
+        return cls(x_min, y_max, resolution, width, height, epsg)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(height, width)``, the shape of an array on this grid."""
+        return (self.height, self.width)
+
+    @property
+    def x_max(self) -> float:
+        return self.x_min + self.width * self.resolution
+
+    @property
+    def y_min(self) -> float:
+        return self.y_max - self.height * self.resolution
+
+    @property
+    def transform(self) -> tuple[float, float, float, float, float, float]:
+        """The GDAL geotransform ``(x_min, res, 0, y_max, 0, -res)``: a cell
+        corner ``(col, row)`` (integer edges) maps to ``x = t0 + col t1``,
+        ``y = t3 + row t5``."""
+        return (self.x_min, self.resolution, 0.0, self.y_max, 0.0, -self.resolution)
+
+    def colrow_to_xy(self, col, row) -> tuple[np.ndarray, np.ndarray]:
+        """World ``(x, y)`` of fractional cell coordinates, ``(0, 0)`` the
+        centre of the top-left cell. Arrays of any (equal) shape."""
+        col = np.asarray(col, dtype=float)
+        row = np.asarray(row, dtype=float)
+        return self.x_min + (col + 0.5) * self.resolution, self.y_max - (row + 0.5) * self.resolution
+
+    def xy_to_colrow(self, x, y) -> tuple[np.ndarray, np.ndarray]:
+        """Fractional ``(col, row)`` of world ``(x, y)``; the inverse of
+        :meth:`colrow_to_xy`."""
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        return (x - self.x_min) / self.resolution - 0.5, (self.y_max - y) / self.resolution - 0.5
+
+    def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(X, Y)``, two ``(height, width)`` arrays of cell-centre coordinates."""
+        cols, rows = np.meshgrid(np.arange(self.width), np.arange(self.height))
+        return self.colrow_to_xy(cols, rows)
+
+
+def geo_keys(epsg: int | None) -> tuple[tuple[int, ...], str]:
+    """The GeoKeyDirectoryTag values and the GeoAsciiParamsTag text.
+
+    With an EPSG code: model type projected, PixelIsArea, ProjectedCSType =
+    the code, linear units metre (the keys GDAL itself writes for an EPSG
+    projected CRS, less the citations).
+
+    For a local metric frame, GDAL's reader (``gt_wkt_srs.cpp``, "Handle
+    non-standard coordinate systems as LOCAL_CS") turns a user-defined model
+    type (32767) with no ProjectedCSType into ``LOCAL_CS[<GTCitation>]`` with
+    the linear unit of ProjLinearUnits, a clean engineering CRS in metres. The
+    alternative of model type projected with ProjectedCSType 32767 and no
+    projection keys makes GDAL build an "unnamed" PROJCS with an unknown
+    datum and no projection method, so it is not used.
+    """
+    ascii_params = ""
+    if epsg is None:
+        ascii_params = LOCAL_CITATION + "|"
+        entries = [
+            (GT_MODEL_TYPE, 0, 1, USER_DEFINED),
+            (GT_RASTER_TYPE, 0, 1, RASTER_PIXEL_IS_AREA),
+            (GT_CITATION, GEO_ASCII_PARAMS, len(ascii_params), 0),
+            (PROJ_LINEAR_UNITS, 0, 1, LINEAR_METER),
+        ]
+    else:
+        entries = [
+            (GT_MODEL_TYPE, 0, 1, MODEL_TYPE_PROJECTED),
+            (GT_RASTER_TYPE, 0, 1, RASTER_PIXEL_IS_AREA),
+            (PROJECTED_CS_TYPE, 0, 1, int(epsg)),
+            (PROJ_LINEAR_UNITS, 0, 1, LINEAR_METER),
+        ]
+    entries.sort()
+    values = (1, 1, 0, len(entries)) + tuple(v for entry in entries for v in entry)
+    return values, ascii_params
+
+
+def _storage_array(array) -> np.ndarray:
+    """``array`` in a dtype GDAL reads as a raster band (see write_geotiff)."""
+    arr = np.asarray(array)
+    if arr.dtype == np.bool_:
+        return arr.astype(np.uint8)
+    if arr.dtype == np.float64:
+        return arr.astype(np.float32)
+    if np.issubdtype(arr.dtype, np.integer) and arr.dtype not in _WRITE_DTYPES:
+        info = np.iinfo(np.int32)
+        if arr.size and (arr.min() < info.min or arr.max() > info.max):
+            raise InputError(f"write_geotiff: {arr.dtype} values outside the int32 range cannot be stored")
+        return arr.astype(np.int32)
+    if arr.dtype not in _WRITE_DTYPES:
+        raise InputError(
+            f"write_geotiff: expected a float32, float64, uint8, uint16, int32 or bool array, got {arr.dtype}"
+        )
+    return arr
+
+
+def _nodata_text(nodata, dtype: np.dtype) -> str | None:
+    if nodata is None:
+        return None
+    value = float(nodata)
+    if np.issubdtype(dtype, np.floating):
+        return "nan" if math.isnan(value) else repr(value)
+    if math.isnan(value):
+        return None  # NaN cannot mark a cell of an integer layer
+    if not value.is_integer() or not np.iinfo(dtype).min <= value <= np.iinfo(dtype).max:
+        raise InputError(f"write_geotiff: nodata {nodata!r} is not a {dtype} value")
+    return str(int(value))
+
+
+def write_geotiff(path, array, grid: GeoGrid, nodata=math.nan, *, compression: str | None = "deflate") -> Path:
+    """Write a single-band north-up GeoTIFF.
+
+    Parameters
+    ----------
+    path : path-like
+        Output file; its folder must exist.
+    array : (height, width) array
+        float64 is stored as float32 (a DEM); count and mask layers keep
+        uint8, uint16, int32 (bool becomes uint8, other integers int32).
+    grid : GeoGrid
+        Georeferencing; ``grid.shape`` must equal ``array.shape``.
+    nodata : float or None
+        Written as GDAL_NODATA (``"nan"`` by default). For integer layers a
+        NaN nodata is omitted (no integer can hold it); ``None`` omits it.
+    compression : "deflate", "lzw" or None
+        Tiles of 256x256 cells, with the horizontal (integer) or floating
+        point predictor when compressed; GDAL reads all of these.
+    """
+    path = Path(path)
+    arr = _storage_array(array)
+    if arr.ndim != 2:
+        raise InputError(f"write_geotiff: expected a 2-D array, got shape {arr.shape}")
+    if arr.shape != grid.shape:
+        raise InputError(f"write_geotiff: array shape {arr.shape} does not match the grid (height, width) {grid.shape}")
+    if compression not in ("deflate", "lzw", None):
+        raise InputError(f"write_geotiff: compression must be 'deflate', 'lzw' or None, got {compression!r}")
+    keys, ascii_params = geo_keys(grid.epsg)
+    extratags = [
+        (MODEL_PIXEL_SCALE, "d", 3, (grid.resolution, grid.resolution, 0.0), True),
+        (MODEL_TIEPOINT, "d", 6, (0.0, 0.0, 0.0, grid.x_min, grid.y_max, 0.0), True),
+        (GEO_KEY_DIRECTORY, "H", len(keys), keys, True),
+    ]
+    if ascii_params:
+        extratags.append((GEO_ASCII_PARAMS, "s", 0, ascii_params, True))
+    nodata_text = _nodata_text(nodata, arr.dtype)
+    if nodata_text is not None:
+        extratags.append((GDAL_NODATA, "s", 0, nodata_text, True))
+    codec = {"deflate": "zlib", "lzw": "lzw", None: None}[compression]
+    try:
+        tifffile.imwrite(
+            path, np.ascontiguousarray(arr), photometric="minisblack", compression=codec,
+            predictor=codec is not None, tile=(_TILE, _TILE), metadata=None, software="stereo",
+            extratags=extratags,
+        )
+    except OSError as exc:
+        raise InputFileError(f"{path}: cannot write GeoTIFF ({exc.strerror or exc})") from None
+    return path
+
+
+def read_geo_keys(values, ascii_params: str = "", doubles=()) -> dict[int, object]:
+    """Decode GeoKeyDirectoryTag ``values`` into ``{key: value}``.
+
+    Values held in GeoAsciiParamsTag become strings (without the ``|``
+    terminator), in GeoDoubleParamsTag floats (or tuples), else integers.
+    """
+    values = [int(v) for v in values]
+    if len(values) < 4 or len(values) < 4 + 4 * values[3]:
+        raise ValueError(f"GeoKeyDirectoryTag has {len(values)} values, too few for its header {values[:4]}")
+    keys: dict[int, object] = {}
+    for i in range(values[3]):
+        key, location, count, offset = values[4 + 4 * i: 8 + 4 * i]
+        if location == 0:
+            keys[key] = offset
+        elif location == GEO_ASCII_PARAMS:
+            keys[key] = ascii_params[offset: offset + count].rstrip("|\0")
+        elif location == GEO_DOUBLE_PARAMS:
+            part = tuple(float(d) for d in doubles[offset: offset + count])
+            keys[key] = part[0] if count == 1 else part
+        elif location == GEO_KEY_DIRECTORY:
+            part = tuple(values[offset: offset + count])
+            keys[key] = part[0] if count == 1 else part
+    return keys
+
+
+def _georeference(tags, path: Path) -> tuple[float, float, float]:
+    """``(x_min, y_max, resolution)`` from the scale/tiepoint or the
+    transformation tag (cell-corner referenced, i.e. PixelIsArea)."""
+    if MODEL_TRANSFORMATION in tags:
+        a, b, _, d, e, f, _, h = (float(v) for v in tags[MODEL_TRANSFORMATION][:8])
+        if b != 0 or e != 0 or a <= 0 or not math.isclose(a, -f, rel_tol=1e-9):
+            raise InputFileError(
+                f"{path}: ModelTransformationTag is rotated, sheared or not north-up with square cells; "
+                "expected a north-up grid"
+            )
+        return d, h, a
+    if MODEL_PIXEL_SCALE not in tags or MODEL_TIEPOINT not in tags:
+        raise InputFileError(
+            f"{path}: not a georeferenced GeoTIFF (expected ModelPixelScaleTag and ModelTiepointTag, "
+            "or ModelTransformationTag)"
+        )
+    sx, sy = (float(v) for v in tags[MODEL_PIXEL_SCALE][:2])
+    tie = [float(v) for v in tags[MODEL_TIEPOINT]]
+    if len(tie) < 6:
+        raise InputFileError(f"{path}: ModelTiepointTag has {len(tie)} values; expected 6")
+    if not (sx > 0 and sy > 0 and math.isclose(sx, sy, rel_tol=1e-9)):
+        raise InputFileError(f"{path}: cells are not square and north-up (ModelPixelScaleTag {sx}, {sy})")
+    i, j, _, x, y = tie[:5]
+    return x - i * sx, y + j * sy, sx
+
+
+def read_geotiff(path, *, nodata_to_nan: bool = True) -> tuple[np.ndarray, GeoGrid]:
+    """Read a single-band north-up GeoTIFF as ``(array, GeoGrid)``.
+
+    A PixelIsPoint file (GTRasterTypeGeoKey = 2: the tiepoint names a cell
+    centre) is shifted half a cell to the corner convention, as GDAL does.
+    A float array has its GDAL_NODATA value replaced by NaN when
+    ``nodata_to_nan``. The EPSG code is ProjectedCSTypeGeoKey when set
+    (files that omit GTModelTypeGeoKey are read as projected, as by GDAL).
+
+    Raises :class:`InputFileError` for a missing or unreadable file, missing
+    georeferencing, a rotated or non-square grid, a geographic CRS, or more
+    than one band.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputFileError(f"{path}: GeoTIFF not found")
+    try:
+        with tifffile.TiffFile(path) as tif:
+            page = tif.pages[0]
+            tags = {tag.code: tag.value for tag in page.tags.values()}
+            shape = (page.imagelength, page.imagewidth)
+            array = page.asarray()
+    except Exception as exc:  # tifffile and its codecs raise many types for a bad file
+        reason = " ".join(str(exc).split())
+        raise InputFileError(f"{path}: not a readable TIFF ({reason})") from None
+    if array.size != shape[0] * shape[1]:
+        raise InputFileError(f"{path}: expected a single-band raster, got array shape {array.shape}")
+    array = array.reshape(shape)
+    x_min, y_max, res = _georeference(tags, path)
+    keys: dict[int, object] = {}
+    if GEO_KEY_DIRECTORY in tags:
+        ascii_params = tags[GEO_ASCII_PARAMS] if GEO_ASCII_PARAMS in tags else ""
+        doubles = tags[GEO_DOUBLE_PARAMS] if GEO_DOUBLE_PARAMS in tags else ()
+        try:
+            keys = read_geo_keys(tags[GEO_KEY_DIRECTORY], ascii_params, doubles)
+        except ValueError as exc:
+            raise InputFileError(f"{path}: {exc}") from None
+    if keys.get(GT_MODEL_TYPE) == MODEL_TYPE_GEOGRAPHIC:
+        raise InputFileError(f"{path}: the grid is in a geographic CRS (degrees); expected a metric projected CRS")
+    if keys.get(GT_RASTER_TYPE, RASTER_PIXEL_IS_AREA) == RASTER_PIXEL_IS_POINT:
+        x_min -= res / 2
+        y_max += res / 2
+    code = keys.get(PROJECTED_CS_TYPE)
+    epsg = code if isinstance(code, int) and 0 < code < USER_DEFINED else None
+    try:
+        grid = GeoGrid(x_min, y_max, res, array.shape[1], array.shape[0], epsg)
+    except InputError as exc:
+        raise InputFileError(f"{path}: {exc}") from None
+    if nodata_to_nan and np.issubdtype(array.dtype, np.floating) and GDAL_NODATA in tags:
+        try:
+            nodata = float(str(tags[GDAL_NODATA]).strip("\0 "))
+        except ValueError:
+            raise InputFileError(f"{path}: GDAL_NODATA {tags[GDAL_NODATA]!r} is not a number") from None
+        if not math.isnan(nodata):
+            array = np.where(array == nodata, np.nan, array).astype(array.dtype, copy=False)
+    return array, grid

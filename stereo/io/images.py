@@ -1,0 +1,211 @@
+"""Reading and writing the input images (TIFF, PNG, JPEG) as grey values.
+
+Owns :class:`Image` and the conversion of whatever a pair folder holds
+(8- or 16-bit, grey or RGB(A), plain, tiled or LZW/Deflate-compressed TIFF,
+PNG, JPEG) into one 2-D float32 array of grey values in storage units
+(0-255 or 0-65535; 12-bit data in uint16 keeps its 0-4095 range). RGB becomes
+grey by the ITU-R BT.601 luminance ``0.299 R + 0.587 G + 0.114 B`` (the
+weights of OpenCV's ``cvtColor``); an alpha channel is ignored.
+
+TIFFs are read with tifffile (codecs from imagecodecs), PNG and JPEG with
+OpenCV's decoder; JPEG EXIF orientation is not applied, so pixel coordinates
+are those of the stored raster.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import tifffile
+
+from stereo.errors import InputError, InputFileError
+
+TIFF_SUFFIXES = (".tif", ".tiff")
+CV_SUFFIXES = (".png", ".jpg", ".jpeg")
+IMAGE_SUFFIXES = TIFF_SUFFIXES + CV_SUFFIXES
+
+LUMINANCE = np.array([0.299, 0.587, 0.114], dtype=np.float32)  # ITU-R BT.601, for R, G, B
+_BITS = {np.dtype(np.uint8): 8, np.dtype(np.uint16): 16}
+_EXPECTED = "expected an 8- or 16-bit grey or RGB(A) TIFF, PNG or JPEG image"
+
+
+@dataclass(frozen=True, eq=False)
+class Image:
+    """A grey image.
+
+    Attributes
+    ----------
+    data : (H, W) float32 array
+        Grey values in storage units.
+    bits : int
+        Storage depth, 8 or 16.
+    path : Path or None
+        The file it was read from.
+    """
+
+    data: np.ndarray
+    bits: int
+    path: Path | None = None
+
+    @property
+    def height(self) -> int:
+        return int(self.data.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.data.shape[1])
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(height, width)``."""
+        return (self.height, self.width)
+
+    def contains(self, uv) -> np.ndarray:
+        """``(N,)`` bool: which of the ``(N, 2)`` points ``uv`` lie on the
+        image, ``-0.5 <= u <= W - 0.5`` and ``-0.5 <= v <= H - 0.5`` (the
+        outer edges of the border pixels, pixel centres being integers)."""
+        uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+        return (
+            (uv[:, 0] >= -0.5) & (uv[:, 0] <= self.width - 0.5)
+            & (uv[:, 1] >= -0.5) & (uv[:, 1] <= self.height - 0.5)
+        )
+
+
+def _grey(samples: np.ndarray) -> np.ndarray:
+    """``(H, W)`` float32 from ``(H, W)`` grey or ``(H, W, 3)`` RGB samples."""
+    if samples.ndim == 2:
+        return samples.astype(np.float32)
+    return samples.astype(np.float32) @ LUMINANCE
+
+
+def _read_tiff(path: Path) -> np.ndarray:
+    """Grey ``(H, W)`` or RGB ``(H, W, 3)`` samples of the first TIFF page."""
+    try:
+        with tifffile.TiffFile(path) as tif:
+            page = tif.pages[0]
+            samples = page.asarray()
+            photometric = page.photometric
+            planar_separate = page.planarconfig == tifffile.PLANARCONFIG.SEPARATE
+            extras = tuple(page.extrasamples)
+            per_pixel = page.samplesperpixel
+    except Exception as exc:  # tifffile and its codecs raise many types for a bad file
+        reason = " ".join(str(exc).split())
+        raise InputFileError(f"{path}: not a readable TIFF, truncated or corrupt ({reason}); {_EXPECTED}") from None
+    if samples.ndim == 3 and planar_separate:
+        samples = np.moveaxis(samples, 0, -1)
+    colour = per_pixel - len(extras)
+    # A grey image may carry one alpha sample; extra samples of another kind are the bands of a
+    # multispectral image, which have no single grey value.
+    grey_alpha = len(extras) == 0 or (
+        len(extras) == 1 and extras[0] in (tifffile.EXTRASAMPLE.ASSOCALPHA, tifffile.EXTRASAMPLE.UNASSALPHA)
+    )
+    if photometric in (tifffile.PHOTOMETRIC.MINISBLACK, tifffile.PHOTOMETRIC.MINISWHITE) and colour == 1 \
+            and grey_alpha:
+        samples = samples[..., 0] if samples.ndim == 3 else samples
+        if photometric == tifffile.PHOTOMETRIC.MINISWHITE and samples.dtype in _BITS:
+            samples = np.iinfo(samples.dtype).max - samples
+    elif photometric in (tifffile.PHOTOMETRIC.RGB, tifffile.PHOTOMETRIC.YCBCR) and colour == 3:
+        samples = samples[..., :3]
+    else:
+        name = getattr(photometric, "name", photometric)
+        raise InputFileError(
+            f"{path}: unsupported TIFF layout (photometric {name}, {per_pixel} samples per pixel); {_EXPECTED}"
+        )
+    return samples
+
+
+def _read_cv(path: Path) -> np.ndarray:
+    """Grey ``(H, W)`` or RGB ``(H, W, 3)`` samples of a PNG or JPEG."""
+    try:
+        raw = np.frombuffer(path.read_bytes(), dtype=np.uint8)
+    except OSError as exc:
+        raise InputFileError(f"{path}: cannot read ({exc.strerror or exc}); {_EXPECTED}") from None
+    try:
+        samples = cv2.imdecode(raw, cv2.IMREAD_UNCHANGED) if raw.size else None
+    except cv2.error:
+        samples = None
+    if samples is None:
+        kind = path.suffix[1:].upper()
+        raise InputFileError(f"{path}: not a readable {kind} image (truncated or corrupt); {_EXPECTED}")
+    if samples.ndim == 3:
+        channels = samples.shape[2]
+        if channels not in (3, 4):
+            raise InputFileError(f"{path}: {channels} channels; {_EXPECTED}")
+        samples = samples[..., 2::-1]  # OpenCV's BGR(A) to RGB
+    return samples
+
+
+def read_image(path) -> Image:
+    """Read an image file as an :class:`Image` of grey values.
+
+    Raises :class:`InputFileError` naming the file for a missing, unreadable,
+    truncated or corrupt file, an unknown extension, a layout other than
+    grey or RGB(A), samples other than uint8/uint16, or an empty image.
+    A constant image is accepted (texture is the matcher's to judge).
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in IMAGE_SUFFIXES:
+        raise InputFileError(f"{path}: unknown image type {path.suffix!r}; expected one of {', '.join(IMAGE_SUFFIXES)}")
+    if not path.is_file():
+        raise InputFileError(f"{path}: image file not found; {_EXPECTED}")
+    samples = _read_tiff(path) if suffix in TIFF_SUFFIXES else _read_cv(path)
+    if samples.dtype not in _BITS:
+        raise InputFileError(f"{path}: {samples.dtype} samples; {_EXPECTED}")
+    if samples.ndim not in (2, 3) or samples.shape[0] == 0 or samples.shape[1] == 0:
+        raise InputFileError(f"{path}: empty or not 2-D (shape {samples.shape}); {_EXPECTED}")
+    return Image(data=_grey(samples), bits=_BITS[samples.dtype], path=path)
+
+
+def _quantise(array, bits: int) -> np.ndarray:
+    if bits not in (8, 16):
+        raise InputError(f"write_image: bits must be 8 or 16, got {bits!r}")
+    arr = np.asarray(array, dtype=float)
+    if not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[2] == 3)) or 0 in arr.shape:
+        raise InputError(f"write_image: expected an (H, W) grey or (H, W, 3) RGB array, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InputError("write_image: the array has NaN or infinite values")
+    dtype = np.uint8 if bits == 8 else np.uint16
+    return np.rint(np.clip(arr, 0, np.iinfo(dtype).max)).astype(dtype)
+
+
+def write_image(path, array, bits: int = 8, *, compression: str | None = "deflate", jpeg_quality: int = 95) -> Path:
+    """Write ``array`` (grey ``(H, W)`` or RGB ``(H, W, 3)``, in storage units)
+    as an image whose type follows the extension.
+
+    Values are clipped to ``[0, 2**bits - 1]`` and rounded. TIFF is written
+    with tifffile (``compression`` "deflate", "lzw" or None), PNG and JPEG
+    (8-bit only, ``jpeg_quality``) with OpenCV.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in IMAGE_SUFFIXES:
+        raise InputError(f"{path}: unknown image type {path.suffix!r}; expected one of {', '.join(IMAGE_SUFFIXES)}")
+    if compression not in ("deflate", "lzw", None):
+        raise InputError(f"write_image: compression must be 'deflate', 'lzw' or None, got {compression!r}")
+    samples = _quantise(array, bits)
+    if suffix in TIFF_SUFFIXES:
+        encoded = None
+    elif suffix != ".png" and bits != 8:
+        raise InputError(f"{path}: JPEG holds 8-bit samples only; write a .tif or .png for {bits} bits")
+    else:
+        bgr = samples if samples.ndim == 2 else samples[..., ::-1]
+        params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if suffix != ".png" else []
+        ok, encoded = cv2.imencode(suffix, np.ascontiguousarray(bgr), params)
+        if not ok:
+            raise InputError(f"{path}: OpenCV could not encode the image")
+    try:
+        if encoded is None:
+            tifffile.imwrite(
+                path, samples, photometric="minisblack" if samples.ndim == 2 else "rgb",
+                compression={"deflate": "zlib", "lzw": "lzw", None: None}[compression],
+                metadata=None, software="stereo",
+            )
+        else:
+            path.write_bytes(encoded.tobytes())
+    except OSError as exc:
+        raise InputFileError(f"{path}: cannot write image ({exc.strerror or exc})") from None
+    return path

@@ -1,0 +1,580 @@
+"""The pair folder of ``CONTRACT.md``: reading it with every check, writing it.
+
+Owns the folder layout (``left.*``, ``right.*``, optional ``third.*``,
+``tiepoints.csv``, ``tiepoints_third.csv``, ``gcps.csv``, ``pair.yaml``,
+``truth/``), the exact CSV headers and the validation of their contents.
+Every problem raises :class:`InputError` or :class:`InputFileError` with a
+one-line message naming the file, the 1-based line (or the key) and what is
+expected. Config overrides in ``pair.yaml`` are passed through unchecked:
+the config loader validates them.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import io
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from stereo.errors import InputError, InputFileError
+from stereo.io.geotiff import GeoGrid, parse_crs, write_geotiff
+from stereo.io.images import IMAGE_SUFFIXES, Image, read_image, write_image
+
+VIEWS = ("left", "right", "third")
+TIEPOINT_COLUMNS = ("u_left", "v_left", "u_right", "v_right")
+TIEPOINT_THIRD_COLUMNS = ("u_left", "v_left", "u_third", "v_third")
+GCP_COLUMNS = ("id", "x", "y", "z", "image", "u", "v")
+MIN_TIEPOINTS = 4
+MIN_GCP_IDS = 8
+# Rows of one GCP id must agree on x, y, z; gcps.csv holds metres to 4 decimals.
+WORLD_TOLERANCE_M = 1e-4
+_IMAGE_NAMES = ", ".join(IMAGE_SUFFIXES)
+
+
+@dataclass(frozen=True, eq=False)
+class GroundControl:
+    """Ground control observations, one row per (point, image).
+
+    Attributes
+    ----------
+    ids : (M,) str array
+        Point id of each observation.
+    world_xyz : (M, 3) float array
+        World x, y, z of the point (repeated on each of its rows).
+    image : (M,) str array
+        ``'left'``, ``'right'`` or ``'third'``.
+    uv : (M, 2) float array
+        Pixel position in that image.
+    """
+
+    ids: np.ndarray
+    world_xyz: np.ndarray
+    image: np.ndarray
+    uv: np.ndarray
+
+    def __post_init__(self) -> None:
+        ids = np.asarray(self.ids).astype(str).reshape(-1)
+        image = np.asarray(self.image).astype(str).reshape(-1)
+        xyz = np.asarray(self.world_xyz, dtype=float)
+        uv = np.asarray(self.uv, dtype=float)
+        m = len(ids)
+        if xyz.shape != (m, 3) or uv.shape != (m, 2) or image.shape != (m,):
+            raise InputError(
+                f"GroundControl: expected ids (M,), world_xyz (M, 3), image (M,), uv (M, 2); got {ids.shape}, "
+                f"{xyz.shape}, {image.shape}, {uv.shape}"
+            )
+        for name, value in (("ids", ids), ("world_xyz", xyz), ("image", image), ("uv", uv)):
+            object.__setattr__(self, name, value)
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def select(self, image: str) -> GroundControl:
+        """The observations in one image."""
+        keep = self.image == image
+        return GroundControl(self.ids[keep], self.world_xyz[keep], self.image[keep], self.uv[keep])
+
+    def by_point(self, views: Sequence[str] = ("left", "right")) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The observations grouped by point and indexed by view.
+
+        Returns
+        -------
+        ids : (K,) str array
+            Distinct point ids, in order of first appearance.
+        world_xyz : (K, 3) array
+        uv : (K, V, 2) array
+            ``uv[k, i]`` is point ``k`` in image ``views[i]``, NaN where the
+            point is not observed in that image.
+        """
+        _, first, inverse = np.unique(self.ids, return_index=True, return_inverse=True)
+        order = np.argsort(first)
+        rank = np.empty_like(order)
+        rank[order] = np.arange(len(order))
+        point = rank[inverse]  # row -> index of its point in first-appearance order
+        uv = np.full((len(first), len(views), 2), np.nan)
+        for i, view in enumerate(views):
+            rows = self.image == view
+            uv[point[rows], i] = self.uv[rows]
+        return self.ids[first[order]], self.world_xyz[first[order]], uv
+
+
+@dataclass(frozen=True, eq=False)
+class Pair:
+    """A pair (or triplet) folder, read and checked.
+
+    ``tiepoints`` is ``(uv_left, uv_right)``, two ``(N, 2)`` arrays;
+    ``tiepoints_third`` is ``(uv_left, uv_third)`` or None. ``truth_cameras``
+    maps view names to ``3x4`` arrays (from ``truth/cameras.json``, else the
+    near-truth ``truth/cameras_fit.json`` of real data; ``truth_cameras_path``
+    says which). ``config_overrides`` holds the keys of ``pair.yaml`` other
+    than ``crs`` and ``dem_resolution``.
+    """
+
+    folder: Path
+    left: Image
+    right: Image
+    third: Image | None
+    tiepoints: tuple[np.ndarray, np.ndarray]
+    tiepoints_third: tuple[np.ndarray, np.ndarray] | None
+    gcps: GroundControl
+    crs_epsg: int | None
+    dem_resolution: float | None
+    config_overrides: dict = field(default_factory=dict)
+    truth_dem: Path | None = None
+    truth_cameras: dict[str, np.ndarray] | None = None
+    ref_dsm: Path | None = None
+    truth_cameras_path: Path | None = None
+
+    @property
+    def views(self) -> tuple[str, ...]:
+        """``('left', 'right')`` or ``('left', 'right', 'third')``."""
+        return VIEWS if self.third is not None else VIEWS[:2]
+
+    @property
+    def images(self) -> tuple[Image, ...]:
+        """The images in the order of :attr:`views`."""
+        return tuple(getattr(self, name) for name in self.views)
+
+
+# ----------------------------------------------------------------- reading
+
+
+def _find_images(folder: Path) -> dict[str, Path | None]:
+    """``{view: path or None}``; exactly one ``<view>.<ext>`` may exist."""
+    files = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.stem in VIEWS]
+    found: dict[str, Path | None] = {}
+    for name in VIEWS:
+        candidates = sorted(p for p in files if p.stem == name)
+        if len(candidates) > 1:
+            listed = ", ".join(p.name for p in candidates)
+            raise InputFileError(f"{folder}: the {name} image is ambiguous ({listed}); keep exactly one {name}.*")
+        found[name] = candidates[0] if candidates else None
+        if found[name] is None and name != "third":
+            raise InputFileError(f"{folder}: no {name} image; expected {name}.<ext> with ext one of {_IMAGE_NAMES}")
+    return found
+
+
+def _resolve_views(folder: Path, views, third: Path | None) -> tuple[str, ...]:
+    if views is None:
+        return VIEWS if third is not None else VIEWS[:2]
+    chosen = tuple(views) if not isinstance(views, str) else (views,)
+    if chosen not in (VIEWS, VIEWS[:2]):
+        raise InputError(f"views: expected ('left', 'right') or ('left', 'right', 'third'), got {chosen!r}")
+    if "third" in chosen and third is None:
+        raise InputFileError(f"{folder}: views include 'third' but there is no third.<ext> ({_IMAGE_NAMES})")
+    return chosen
+
+
+def _read_table(path: Path, columns: tuple[str, ...], what: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(lines (R,), cells (R, C) str)`` of a CSV with exactly ``columns``.
+
+    Blank lines are skipped; fields are stripped of surrounding whitespace;
+    ``lines`` are the 1-based line numbers of the rows.
+    """
+    header = ",".join(columns)
+    if not path.is_file():
+        raise InputFileError(f"{path}: file not found; expected {what} as a CSV with header {header}")
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError:
+        raise InputFileError(f"{path}: not a UTF-8 text file; expected a CSV with header {header}") from None
+    except OSError as exc:
+        raise InputFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    reader = csv.reader(io.StringIO(text))
+    lines, cells, seen_header = [], [], False
+    try:
+        for fields in reader:
+            fields = [f.strip() for f in fields]
+            if not any(fields):
+                continue
+            if not seen_header:
+                _check_header(path, reader.line_num, tuple(fields), columns)
+                seen_header = True
+                continue
+            if len(fields) != len(columns):
+                raise InputError(
+                    f"{path}: line {reader.line_num}: expected {len(columns)} comma-separated values ({header}), "
+                    f"got {len(fields)}"
+                )
+            lines.append(reader.line_num)
+            cells.append(fields)
+    except csv.Error as exc:
+        raise InputError(f"{path}: line {reader.line_num}: malformed CSV ({exc})") from None
+    if not seen_header:
+        raise InputError(f"{path}: empty file; expected {what} as a CSV with header {header}")
+    return np.array(lines, dtype=int), np.array(cells, dtype=str).reshape(-1, len(columns))
+
+
+def _check_header(path: Path, line: int, got: tuple[str, ...], columns: tuple[str, ...]) -> None:
+    if got == columns:
+        return
+    missing = [c for c in columns if c not in got]
+    extra = [c for c in got if c not in columns]
+    problems = []
+    if missing:
+        problems.append("missing " + ", ".join(missing))
+    if extra:
+        problems.append("unexpected " + ", ".join(repr(c) for c in extra))
+    if not problems:
+        problems.append("columns out of order or repeated")
+    raise InputError(
+        f"{path}: line {line}: expected the header {','.join(columns)}, got {','.join(got)} ({'; '.join(problems)})"
+    )
+
+
+def _numbers(path: Path, lines: np.ndarray, cells: np.ndarray, columns: tuple[str, ...],
+             names: tuple[str, ...]) -> np.ndarray:
+    """The ``names`` columns of ``cells`` as a finite ``(R, len(names))`` array."""
+    out = np.empty((len(cells), len(names)))
+    for k, name in enumerate(names):
+        column = cells[:, columns.index(name)]
+        try:
+            out[:, k] = column.astype(float)
+        except ValueError:
+            row = next(i for i, text in enumerate(column) if not _is_number(text))
+            raise InputError(
+                f"{path}: line {lines[row]}, column {name}: expected a number, got {str(column[row])!r}"
+            ) from None
+        bad = ~np.isfinite(out[:, k])
+        if bad.any():
+            row = int(np.argmax(bad))
+            raise InputError(
+                f"{path}: line {lines[row]}, column {name}: expected a finite number, got {str(column[row])!r}"
+            )
+    return out
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _check_inside(path: Path, lines: np.ndarray, uv: np.ndarray, image: Image, name: str, what: str) -> None:
+    outside = ~image.contains(uv)
+    if outside.any():
+        i = int(np.argmax(outside))
+        raise InputError(
+            f"{path}: line {lines[i]}: {what} ({uv[i, 0]:g}, {uv[i, 1]:g}) is outside the {name} image "
+            f"({image.width}x{image.height} pixels: u in [-0.5, {image.width - 0.5:g}], "
+            f"v in [-0.5, {image.height - 0.5:g}])"
+        )
+
+
+def _read_tiepoints(path: Path, columns: tuple[str, ...], images: tuple[Image, Image],
+                    names: tuple[str, str]) -> tuple[np.ndarray, np.ndarray]:
+    lines, cells = _read_table(path, columns, "tie points")
+    values = _numbers(path, lines, cells, columns, columns)
+    if len(values) < MIN_TIEPOINTS:
+        raise InputError(f"{path}: at least {MIN_TIEPOINTS} tie points are needed, got {len(values)}")
+    pairs = (values[:, :2], values[:, 2:])
+    for uv, image, name in zip(pairs, images, names):
+        _check_inside(path, lines, uv, image, name, "tie point")
+    return pairs
+
+
+def _read_gcps(path: Path, images: dict[str, Image], ignored: tuple[str, ...]) -> GroundControl:
+    """Ground control from ``gcps.csv``; rows naming an ``ignored`` view (a
+    third image present in the folder but not used) are dropped."""
+    lines, cells = _read_table(path, GCP_COLUMNS, "ground control points")
+    ids, image = cells[:, 0], cells[:, 4]
+    if (ids == "").any():
+        raise InputError(f"{path}: line {lines[int(np.argmax(ids == ''))]}, column id: expected a point id, got ''")
+    known = np.isin(image, list(images) + list(ignored))
+    if not known.all():
+        i = int(np.argmax(~known))
+        if image[i] == "third":
+            raise InputError(
+                f"{path}: line {lines[i]}, column image: 'third' but the folder has no third image "
+                f"(third.<ext>, ext one of {_IMAGE_NAMES})"
+            )
+        names = " or ".join(repr(n) for n in images)
+        raise InputError(f"{path}: line {lines[i]}, column image: expected {names}, got {str(image[i])!r}")
+    values = _numbers(path, lines, cells, GCP_COLUMNS, ("x", "y", "z", "u", "v"))
+    keep = ~np.isin(image, list(ignored))
+    lines, ids, image, values = lines[keep], ids[keep], image[keep], values[keep]
+    xyz, uv = values[:, :3], values[:, 3:]
+
+    _, first, inverse = np.unique(np.char.add(np.char.add(ids, "\n"), image), return_index=True, return_inverse=True)
+    repeated = first[inverse] != np.arange(len(ids))
+    if repeated.any():
+        i = int(np.argmax(repeated))
+        raise InputError(
+            f"{path}: line {lines[i]}: GCP {str(ids[i])!r} is observed in the {image[i]} image twice "
+            f"(lines {lines[first[inverse[i]]]} and {lines[i]}); expected one row per point and image"
+        )
+    _, first, inverse = np.unique(ids, return_index=True, return_inverse=True)
+    reference = first[inverse]
+    differs = np.abs(xyz - xyz[reference]).max(axis=1) > WORLD_TOLERANCE_M
+    if differs.any():
+        i = int(np.argmax(differs))
+        j = reference[i]
+        raise InputError(
+            f"{path}: line {lines[i]}: GCP {str(ids[i])!r} has x, y, z = {_xyz(xyz[i])} but line {lines[j]} gives "
+            f"{_xyz(xyz[j])}; expected the same world coordinates on every row of one id"
+        )
+    for name, img in images.items():
+        rows = image == name
+        _check_inside(path, lines[rows], uv[rows], img, name, "GCP observation")
+    if len(first) < MIN_GCP_IDS:
+        raise InputError(f"{path}: at least {MIN_GCP_IDS} distinct GCP ids are needed, got {len(first)}")
+    return GroundControl(ids, xyz, image, uv)
+
+
+def _xyz(p: np.ndarray) -> str:
+    return f"({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f})"
+
+
+def _read_pair_yaml(path: Path) -> tuple[int | None, float | None, dict]:
+    """``(crs_epsg, dem_resolution, other keys)`` of ``pair.yaml`` (optional)."""
+    if not path.exists():
+        return None, None, {}
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}:" if mark is not None else ""
+        raise InputFileError(f"{path}:{where} not valid YAML; expected keys such as crs: \"EPSG:32740\"") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputFileError(f"{path}: cannot read ({getattr(exc, 'strerror', None) or exc})") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise InputError(
+            f"{path}: expected a mapping of keys (crs, dem_resolution, config overrides), got a {type(data).__name__}"
+        )
+    bad_key = next((k for k in data if not isinstance(k, str)), None)
+    if bad_key is not None:
+        raise InputError(f"{path}: keys must be strings, got {bad_key!r}")
+    data = dict(data)
+    epsg = parse_crs(data.pop("crs", None), f"{path}: crs")
+    resolution = data.pop("dem_resolution", None)
+    if resolution is not None:
+        if not _is_positive_number(resolution):
+            raise InputError(f"{path}: dem_resolution: expected a positive number of metres, got {resolution!r}")
+        resolution = float(resolution)
+    return epsg, resolution, data
+
+
+def _is_positive_number(value) -> bool:
+    return (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value) and value > 0)
+
+
+def _read_cameras(path: Path) -> dict[str, np.ndarray]:
+    """``{view: 3x4 array}`` from a truth cameras JSON file."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise InputFileError(f"{path}: line {exc.lineno}: not valid JSON ({exc.msg})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputFileError(f"{path}: cannot read ({getattr(exc, 'strerror', None) or exc})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a JSON object {{\"left\": 3x4, \"right\": 3x4}}")
+    cameras = {}
+    for name in VIEWS:
+        if name not in data:
+            continue
+        try:
+            P = np.asarray(data[name], dtype=float)
+        except (TypeError, ValueError):
+            P = np.empty(0)
+        if P.shape != (3, 4) or not np.all(np.isfinite(P)):
+            raise InputError(f"{path}: {name}: expected a 3x4 matrix (three rows of four finite numbers)")
+        cameras[name] = P
+    if "left" not in cameras or "right" not in cameras:
+        raise InputError(f"{path}: expected cameras 'left' and 'right' (3x4 matrices)")
+    return cameras
+
+
+def read_pair(folder, views=None) -> Pair:
+    """Read and check a pair folder.
+
+    Parameters
+    ----------
+    folder : path-like
+    views : None, ``('left', 'right')`` or ``('left', 'right', 'third')``
+        None uses the third image when ``third.*`` exists. With two views
+        in a triplet folder, the third image, its tie points and its GCP
+        rows are not read.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputFileError(f"{folder}: pair folder not found; expected a folder with left.*, right.*, "
+                             "tiepoints.csv and gcps.csv")
+    paths = _find_images(folder)
+    chosen = _resolve_views(folder, views, paths["third"])
+    images = {name: read_image(paths[name]) for name in chosen}
+    tiepoints = _read_tiepoints(folder / "tiepoints.csv", TIEPOINT_COLUMNS,
+                                (images["left"], images["right"]), ("left", "right"))
+    tiepoints_third = None
+    if "third" in chosen:
+        tiepoints_third = _read_tiepoints(folder / "tiepoints_third.csv", TIEPOINT_THIRD_COLUMNS,
+                                          (images["left"], images["third"]), ("left", "third"))
+    ignored = ("third",) if paths["third"] is not None and "third" not in chosen else ()
+    gcps = _read_gcps(folder / "gcps.csv", images, ignored)
+    epsg, resolution, overrides = _read_pair_yaml(folder / "pair.yaml")
+    truth = folder / "truth"
+    cameras_path = next((p for p in (truth / "cameras.json", truth / "cameras_fit.json") if p.is_file()), None)
+    return Pair(
+        folder=folder,
+        left=images["left"],
+        right=images["right"],
+        third=images.get("third"),
+        tiepoints=tiepoints,
+        tiepoints_third=tiepoints_third,
+        gcps=gcps,
+        crs_epsg=epsg,
+        dem_resolution=resolution,
+        config_overrides=overrides,
+        truth_dem=truth / "dem.tif" if (truth / "dem.tif").is_file() else None,
+        truth_cameras=_read_cameras(cameras_path) if cameras_path is not None else None,
+        ref_dsm=truth / "ref_dsm.tif" if (truth / "ref_dsm.tif").is_file() else None,
+        truth_cameras_path=cameras_path,
+    )
+
+
+# ----------------------------------------------------------------- writing
+
+
+def _as_pairs(tiepoints, name: str) -> np.ndarray:
+    """Tie points given as ``(uv_a, uv_b)`` or one ``(N, 4)`` array, as ``(N, 4)``."""
+    if isinstance(tiepoints, (tuple, list)) and len(tiepoints) == 2:
+        a, b = (np.asarray(t, dtype=float) for t in tiepoints)
+        if a.ndim != 2 or a.shape[1] != 2 or a.shape != b.shape:
+            raise InputError(f"{name}: expected two (N, 2) arrays, got shapes {a.shape} and {b.shape}")
+        values = np.hstack([a, b])
+    else:
+        values = np.asarray(tiepoints, dtype=float)
+        if values.ndim != 2 or values.shape[1] != 4:
+            raise InputError(f"{name}: expected (uv_a, uv_b) or an (N, 4) array, got shape {values.shape}")
+    if not np.all(np.isfinite(values)):
+        raise InputError(f"{name}: has NaN or infinite coordinates")
+    return values
+
+
+def _join_columns(columns: list[np.ndarray]) -> np.ndarray:
+    return functools.reduce(lambda a, b: np.char.add(np.char.add(a, ","), b), columns)
+
+
+def _write_csv(path: Path, header: tuple[str, ...], columns: list[np.ndarray]) -> None:
+    rows = _join_columns(columns).tolist()
+    path.write_text("\n".join([",".join(header), *rows]) + "\n", encoding="utf-8")
+
+
+def _write_image_of(path: Path, image, bits: int) -> None:
+    if isinstance(image, Image):
+        write_image(path, image.data, image.bits)
+    else:
+        write_image(path, image, bits)
+
+
+def write_pair(folder, left, right, tiepoints, gcps: GroundControl, crs=None, dem_resolution=None, third=None,
+               tiepoints_third=None, extra_yaml: Mapping | None = None, *, bits: int = 8,
+               truth_dem: tuple[np.ndarray, GeoGrid] | None = None,
+               truth_cameras: Mapping[str, np.ndarray] | None = None) -> Path:
+    """Write a contract-exact pair folder (created if needed) and return it.
+
+    Parameters
+    ----------
+    left, right, third : Image or (H, W) / (H, W, 3) array in storage units
+        Written as Deflate TIFFs ``<view>.tif`` (an :class:`Image` keeps its
+        bits, an array uses ``bits``).
+    tiepoints, tiepoints_third : (uv_left, uv_other) or (N, 4) array
+        Pixel coordinates, written with ``%.6f``.
+    gcps : GroundControl
+        World metres written with ``%.4f``, pixels with ``%.6f``, ids as given
+        (no commas, quotes or surrounding spaces).
+    crs : "EPSG:<code>", an int code, "local" or None
+    dem_resolution : float or None
+    extra_yaml : mapping of plain values, merged into ``pair.yaml``
+    truth_dem : (array, GeoGrid), written as ``truth/dem.tif``
+    truth_cameras : {view: 3x4}, written as ``truth/cameras.json``
+    """
+    folder = Path(folder)
+    if (third is None) != (tiepoints_third is None):
+        raise InputError("write_pair: third and tiepoints_third must be given together")
+    views = VIEWS if third is not None else VIEWS[:2]
+    pairs = _as_pairs(tiepoints, "tiepoints")
+    pairs_third = _as_pairs(tiepoints_third, "tiepoints_third") if third is not None else None
+    if not isinstance(gcps, GroundControl):
+        raise InputError(f"write_pair: gcps: expected a GroundControl, got {type(gcps).__name__}")
+    unknown = ~np.isin(gcps.image, views)
+    if unknown.any():
+        raise InputError(f"write_pair: gcps: image {str(gcps.image[np.argmax(unknown)])!r} is not one of {views}")
+    if not (np.all(np.isfinite(gcps.world_xyz)) and np.all(np.isfinite(gcps.uv))):
+        raise InputError("write_pair: gcps: has NaN or infinite coordinates")
+    bad_id = next((i for i in gcps.ids if not i or i != i.strip() or any(c in i for c in ',"\n\r')), None)
+    if bad_id is not None:
+        raise InputError(f"write_pair: gcps: id {str(bad_id)!r} must be non-empty, without commas, quotes or "
+                         "surrounding spaces")
+    epsg = parse_crs(f"EPSG:{crs}" if isinstance(crs, (int, np.integer)) else crs, "write_pair: crs")
+    settings: dict = {}
+    if epsg is not None:
+        settings["crs"] = f"EPSG:{epsg}"
+    if dem_resolution is not None:
+        if not _is_positive_number(dem_resolution):
+            raise InputError(
+                f"write_pair: dem_resolution: expected a positive number of metres, got {dem_resolution!r}"
+            )
+        settings["dem_resolution"] = float(dem_resolution)
+    for key, value in (extra_yaml or {}).items():
+        if key in settings or key in ("crs", "dem_resolution"):
+            raise InputError(f"write_pair: extra_yaml: {key!r} is set by its own argument")
+        settings[key] = value
+    try:
+        yaml_text = yaml.safe_dump(settings, sort_keys=False) if settings else None
+    except yaml.YAMLError as exc:
+        raise InputError(f"write_pair: extra_yaml: values must be plain YAML values (str, int, float, bool, "
+                         f"list, dict) ({' '.join(str(exc).split())})") from None
+
+    cameras = None
+    if truth_cameras is not None:
+        cameras = {}
+        for name, P in truth_cameras.items():
+            P = np.asarray(P, dtype=float)
+            if name not in views or P.shape != (3, 4) or not np.all(np.isfinite(P)):
+                raise InputError(
+                    f"write_pair: truth_cameras: {name!r}: expected a finite 3x4 matrix for one of {views}"
+                )
+            cameras[name] = P.tolist()
+    try:
+        _write_folder(folder, views, (left, right, third), bits, pairs, pairs_third, gcps, yaml_text, truth_dem,
+                      cameras)
+    except InputError:
+        raise
+    except OSError as exc:
+        raise InputFileError(f"{folder}: cannot write the pair folder ({exc.strerror or exc})") from None
+    return folder
+
+
+def _write_folder(folder: Path, views, images, bits, pairs, pairs_third, gcps, yaml_text, truth_dem, cameras) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, image in zip(views, images):
+        _write_image_of(folder / f"{name}.tif", image, bits)
+    px = functools.partial(np.char.mod, "%.6f")
+    metres = functools.partial(np.char.mod, "%.4f")
+    _write_csv(folder / "tiepoints.csv", TIEPOINT_COLUMNS, [px(c) for c in pairs.T])
+    if pairs_third is not None:
+        _write_csv(folder / "tiepoints_third.csv", TIEPOINT_THIRD_COLUMNS, [px(c) for c in pairs_third.T])
+    xyz, uv = gcps.world_xyz, gcps.uv
+    _write_csv(folder / "gcps.csv", GCP_COLUMNS,
+               [gcps.ids, metres(xyz[:, 0]), metres(xyz[:, 1]), metres(xyz[:, 2]), gcps.image,
+                px(uv[:, 0]), px(uv[:, 1])])
+    if yaml_text is not None:
+        (folder / "pair.yaml").write_text(yaml_text, encoding="utf-8")
+    if truth_dem is not None or cameras is not None:
+        (folder / "truth").mkdir(exist_ok=True)
+    if truth_dem is not None:
+        write_geotiff(folder / "truth" / "dem.tif", truth_dem[0], truth_dem[1])
+    if cameras is not None:
+        (folder / "truth" / "cameras.json").write_text(json.dumps(cameras, indent=1), encoding="utf-8")

@@ -1,0 +1,97 @@
+"""Window sampling through a homography, and normalised cross-correlation.
+
+A window around ``u`` in the first image is compared with the area of the
+second image that ``M_I`` maps it to (002 section 1.2: "areas in one image are
+transformed via M_I before comparing them"), so that rotation, scale and
+obliqueness between the views are undone before area correlation. Every
+function works on whole batches: ``N`` points, ``K`` candidate positions per
+point, ``P`` window pixels.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+_REMAP_COLS = 4096  # cv2.remap takes maps up to 32767 per side: lay samples out in rows of this width
+
+
+def window_offsets(half: int) -> np.ndarray:
+    """``(P, 2)`` offsets ``(du, dv)`` of a ``(2 half + 1)``-square window."""
+    r = np.arange(-half, half + 1, dtype=float)
+    du, dv = np.meshgrid(r, r)
+    return np.column_stack([du.ravel(), dv.ravel()])
+
+
+def apply_homography(H: np.ndarray | None, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``H`` applied to coordinate arrays of any shape (``None`` is the identity)."""
+    if H is None:
+        return u, v
+    w = H[2, 0] * u + H[2, 1] * v + H[2, 2]
+    return (H[0, 0] * u + H[0, 1] * v + H[0, 2]) / w, (H[1, 0] * u + H[1, 1] * v + H[1, 2]) / w
+
+
+def sample(image: np.ndarray, u: np.ndarray, v: np.ndarray, cubic: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Values of ``image`` at positions ``(u, v)`` of any shape, and whether
+    each lies inside the image (outside values are 0)."""
+    shape = u.shape
+    n = u.size
+    rows = -(-n // _REMAP_COLS)
+    mu = np.full(rows * _REMAP_COLS, -10.0, np.float32)
+    mv = np.full(rows * _REMAP_COLS, -10.0, np.float32)
+    mu[:n] = u.ravel()
+    mv[:n] = v.ravel()
+    values = cv2.remap(
+        image, mu.reshape(rows, -1), mv.reshape(rows, -1),
+        cv2.INTER_CUBIC if cubic else cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0,
+    )
+    h, w = image.shape
+    inside = (u >= 0) & (v >= 0) & (u <= w - 1) & (v <= h - 1)
+    return values.ravel()[:n].reshape(shape), inside
+
+
+def windows_at(
+    image: np.ndarray, centres: np.ndarray, half: int, H: np.ndarray | None = None, cubic: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Windows of ``image`` seen through ``H``: for centres ``c`` of shape
+    ``(..., 2)`` in the first image's frame, the values at ``H (c + offset)``,
+    shape ``(..., P)``, and whether every sample of a window is inside."""
+    off = window_offsets(half).astype(np.float32)
+    H = np.eye(3) if H is None else np.asarray(H, float)
+    cu = centres[..., 0, None].astype(np.float32)
+    cv = centres[..., 1, None].astype(np.float32)
+    # H (c + o) row by row: the centre's part once per centre, the offset's
+    # part once per window pixel, broadcast together in float32.
+    rows = [
+        (H[i, 0] * cu + H[i, 1] * cv + np.float32(H[i, 2])) + (H[i, 0] * off[:, 0] + H[i, 1] * off[:, 1])
+        for i in range(3)
+    ]
+    u = rows[0] / rows[2]
+    v = rows[1] / rows[2]
+    values, inside = sample(image, u, v, cubic)
+    return values, inside.all(axis=-1)
+
+
+def zero_mean_unit(windows: np.ndarray, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """Windows ``(..., P)`` with mean 0 and norm 1, and their standard deviation."""
+    centred = windows - windows.mean(axis=-1, keepdims=True)
+    norm = np.sqrt((centred**2).sum(axis=-1, keepdims=True))
+    std = norm[..., 0] / np.sqrt(windows.shape[-1])
+    return centred / np.maximum(norm, eps), std
+
+
+def ncc(reference: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    """Normalised cross-correlation of ``reference`` windows ``(N, P)`` with
+    ``candidates`` ``(N, K, P)``: ``(N, K)`` scores in [-1, 1]."""
+    a, _ = zero_mean_unit(reference)
+    b, _ = zero_mean_unit(candidates)
+    return np.einsum("np,nkp->nk", a, b)
+
+
+def parabola_offset(left: np.ndarray, centre: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """Sub-pixel offset in (-0.5, 0.5) of the vertex of the parabola through
+    three equally spaced scores, the middle one the largest."""
+    denom = left - 2.0 * centre + right
+    with np.errstate(divide="ignore", invalid="ignore"):
+        offset = np.where(denom < 0, 0.5 * (left - right) / denom, 0.0)
+    return np.clip(offset, -0.5, 0.5)

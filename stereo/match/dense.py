@@ -1,0 +1,119 @@
+"""Dense matching on a regular grid over the overlap (002 section 3: "exhaustive
+searching is done to compute match points on a closely spaced grid").
+
+Owns running the coarse-to-fine epipolar search of :mod:`stereo.match.epipolar`
+on one window (tile) of the first image at a time, with the matching window of
+the second image, so that large images can be tiled and the tiles spread over
+processes; the whole image is one tile by default.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from stereo.match.correlate import apply_homography
+from stereo.match.epipolar import fields_to_matches, match_fields
+from stereo.match.pyramid import build_pyramid, mask_pyramid, pyramid_depth
+
+
+@dataclass(frozen=True)
+class DenseMatches:
+    """Grid points of the first image ``uv1`` with matches ``uv2`` (N, 2),
+    scores (N,) and reject codes (N,) (0 = accepted)."""
+
+    uv1: np.ndarray
+    uv2: np.ndarray
+    score: np.ndarray
+    reason: np.ndarray
+
+
+def _translation(du: float, dv: float) -> np.ndarray:
+    return np.array([[1.0, 0.0, du], [0.0, 1.0, dv], [0.0, 0.0, 1.0]])
+
+
+def predicted_parallax(uv1: np.ndarray, uv2: np.ndarray, M_I: np.ndarray, epipole1: np.ndarray) -> np.ndarray:
+    """Parallax ``t`` (N,) of matches along the epipolar direction, in the
+    frame of the second image warped back by ``M_I``: ``M_I^-1 u' = u + t d(u)``."""
+    back = np.column_stack(apply_homography(np.linalg.inv(M_I), uv2[:, 0], uv2[:, 1]))
+    ex, ey, ew = epipole1
+    d = np.column_stack([ex - ew * uv1[:, 0], ey - ew * uv1[:, 1]])
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return np.einsum("ij,ij->i", back - uv1, d)
+
+
+def _coarse_prediction(seed_uv: np.ndarray, seed_t: np.ndarray, shape: tuple[int, int], level: int) -> np.ndarray:
+    """Seed parallaxes spread over the coarsest grid (median of the nearest
+    seeds), in that level's pixels."""
+    h, w = shape
+    if len(seed_t) == 0:
+        return np.zeros(shape, np.float32)
+    v, u = np.mgrid[0:h, 0:w]
+    grid = np.column_stack([u.ravel(), v.ravel()]) * 2.0**level
+    k = min(7, len(seed_t))
+    _, idx = cKDTree(seed_uv).query(grid, k=k)
+    t = np.median(seed_t[idx.reshape(len(grid), k)], axis=1) / 2.0**level
+    return t.reshape(shape).astype(np.float32)
+
+
+def match_region(
+    image1: np.ndarray,
+    mask1: np.ndarray,
+    image2: np.ndarray,
+    mask2: np.ndarray,
+    M_I: np.ndarray,
+    epipole1: np.ndarray,
+    seed_uv: np.ndarray,
+    seed_t: np.ndarray,
+    *,
+    window: int,
+    radius: int,
+    min_score: float,
+    lr_tolerance: float,
+    grid_step: int,
+    min_size: int,
+    region: tuple[int, int, int, int] | None = None,
+) -> DenseMatches:
+    """Dense epipolar matches of the grid points of ``region`` = (col0, row0,
+    col1, row1) of the first image (default: all of it).
+
+    ``seed_uv`` (S, 2) with parallaxes ``seed_t`` (S,) (from the interest-point
+    matches, :func:`predicted_parallax`) predict the parallax at the coarsest
+    level. The tile is matched with a margin around it so that windows and
+    coarse levels see the same context as for the whole image.
+    """
+    h1, w1 = image1.shape
+    c0, r0, c1, r1 = region if region is not None else (0, 0, w1, h1)
+    margin = window + 2 * 2 ** pyramid_depth((r1 - r0, c1 - c0), min_size)
+    a0, b0 = max(0, c0 - margin), max(0, r0 - margin)
+    a1, b1 = min(w1, c1 + margin), min(h1, r1 + margin)
+    crop1, cmask1 = image1[b0:b1, a0:a1], mask1[b0:b1, a0:a1]
+    # The second image's window: where M_I takes the tile, widened by the margin.
+    corners = np.array([[a0, b0], [a1, b0], [a0, b1], [a1, b1]], float)
+    cu, cv = apply_homography(M_I, corners[:, 0], corners[:, 1])
+    h2, w2 = image2.shape
+    scale = max(1.0, np.sqrt(abs(np.linalg.det(M_I[:2, :2] / M_I[2, 2]))))
+    m2 = int(np.ceil(margin * scale))
+    p0 = int(np.clip(np.floor(cu.min()) - m2, 0, w2))
+    q0 = int(np.clip(np.floor(cv.min()) - m2, 0, h2))
+    p1 = int(np.clip(np.ceil(cu.max()) + m2, 0, w2))
+    q1 = int(np.clip(np.ceil(cv.max()) + m2, 0, h2))
+    empty = DenseMatches(np.empty((0, 2)), np.empty((0, 2)), np.empty(0), np.empty(0, np.uint8))
+    if p1 - p0 < window or q1 - q0 < window:
+        return empty
+    crop2, cmask2 = image2[q0:q1, p0:p1], mask2[q0:q1, p0:p1]
+    M_tile = _translation(-p0, -q0) @ M_I @ _translation(a0, b0)
+    e_tile = _translation(-a0, -b0) @ epipole1
+    levels = pyramid_depth(crop1.shape, min_size)
+    pyr1, pyr2 = build_pyramid(crop1, levels), build_pyramid(crop2, levels)
+    masks1, masks2 = mask_pyramid(cmask1, levels), mask_pyramid(cmask2, levels)
+    t0 = _coarse_prediction(seed_uv - [a0, b0], seed_t, pyr1[-1].shape, levels - 1)
+    fields = match_fields(
+        pyr1, masks1, pyr2, masks2, M_tile, e_tile, t0,
+        window=window, radius=radius, coarse_radius=radius, min_score=min_score, lr_tolerance=lr_tolerance,
+    )
+    uv1, uv2, score, reason = fields_to_matches(fields, M_I, grid_step, origin=(a0, b0))
+    inside = (uv1[:, 0] >= c0) & (uv1[:, 0] < c1) & (uv1[:, 1] >= r0) & (uv1[:, 1] < r1)
+    return DenseMatches(uv1[inside], uv2[inside], score[inside], reason[inside])

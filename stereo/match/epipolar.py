@@ -1,0 +1,261 @@
+"""Epipolar correlation search with the left-right check (002 sections 2.3 and 3).
+
+Once ``M_I`` is compatible with ``Q`` (``M_I^T Q`` skew-symmetric), ``M_I`` is
+the homography of a plane and maps the first image's epipole ``e`` to the
+second's. In the frame of the second image warped back by ``M_I^-1`` every
+epipolar line is then the line through ``u`` and ``e``: the match of ``u`` is
+``u + t d(u)``, ``d`` the unit direction towards ``e`` and ``t`` the residual
+parallax of ``u`` off the plane; 002 section 3's search "along ``Q u``
+starting at ``M_I u``" is a 1-D search over ``t`` starting at 0.
+
+This module owns that 1-D search for whole images at once: for every
+candidate ``t`` the second image is resampled through ``M_I`` with
+``cv2.remap`` and the normalised cross-correlation of every pixel's window is
+formed from box-filtered products, coarse to fine over the pyramid; then the
+same search from the second image back to the first, and the round-trip test.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from stereo.match.correlate import apply_homography, parabola_offset
+
+# Windows whose grey-value standard deviation (normalised [0, 1] range) is
+# below this carry no texture to correlate.
+MIN_TEXTURE_STD = 0.01
+
+REJECT_OUTSIDE, REJECT_TEXTURE, REJECT_SCORE, REJECT_LR = 1, 2, 3, 4
+REJECT_REASONS = {
+    REJECT_OUTSIDE: "outside_second_image",
+    REJECT_TEXTURE: "no_texture",
+    REJECT_SCORE: "low_score",
+    REJECT_LR: "left_right_failure",
+}
+
+
+def direction_field(shape: tuple[int, int], epipole: np.ndarray) -> np.ndarray:
+    """``(h, w, 2)`` unit directions from each pixel towards the homogeneous
+    ``epipole`` (an epipole at infinity gives parallel directions)."""
+    h, w = shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    ex, ey, ew = epipole
+    du = ex - ew * u
+    dv = ey - ew * v
+    norm = np.hypot(du, dv)
+    return np.dstack([du / norm, dv / norm]).astype(np.float32)
+
+
+def _box(a: np.ndarray, size: int) -> np.ndarray:
+    return cv2.boxFilter(a, cv2.CV_32F, (size, size), borderType=cv2.BORDER_REFLECT)
+
+
+@dataclass
+class _Reference:
+    """Box-filtered statistics of the reference image for one window size."""
+
+    image: np.ndarray
+    mean: np.ndarray
+    std: np.ndarray
+    size: int
+
+    @classmethod
+    def of(cls, image: np.ndarray, size: int) -> _Reference:
+        mean = _box(image, size)
+        var = np.maximum(_box(image * image, size) - mean * mean, 0.0)
+        return cls(image, mean, np.sqrt(var), size)
+
+
+def _scores_for(ref: _Reference, target: np.ndarray, target_mask: np.ndarray, H, u, v, d, t) -> tuple[np.ndarray, np.ndarray]:
+    """NCC of every window of ``ref`` with ``target`` sampled at ``H(u + t d)``,
+    and whether the whole window was valid in the target."""
+    pu, pv = apply_homography(H, u + t * d[..., 0], v + t * d[..., 1])
+    pu = pu.astype(np.float32)
+    pv = pv.astype(np.float32)
+    b = cv2.remap(target, pu, pv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    m = cv2.remap(target_mask, pu, pv, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    size = ref.size
+    mean_b = _box(b, size)
+    var_b = np.maximum(_box(b * b, size) - mean_b * mean_b, 0.0)
+    cov = _box(ref.image * b, size) - ref.mean * mean_b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        score = cov / (ref.std * np.sqrt(var_b))
+    valid = _box(m, size) > 0.999
+    return np.where(valid & np.isfinite(score), score, -1.0).astype(np.float32), valid
+
+
+def search_level(
+    reference: np.ndarray,
+    target: np.ndarray,
+    target_mask: np.ndarray,
+    H: np.ndarray | None,
+    d: np.ndarray,
+    t0: np.ndarray,
+    radius: int,
+    window: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """1-D search of every pixel of ``reference`` along ``d`` in ``target``
+    (seen through ``H``), over ``t0 + k`` for integer ``|k| <= radius``.
+
+    Returns ``t`` with a sub-pixel parabola fit (h, w), the best score, whether
+    the peak is interior to the search range, whether the best window was
+    fully inside the target, and whether the reference window is textured.
+    """
+    h, w = reference.shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    ref = _Reference.of(reference, window)
+    scores, valids = [], []
+    for k in range(-radius, radius + 1):
+        s, ok = _scores_for(ref, target, target_mask, H, u, v, d, t0 + k)
+        scores.append(s)
+        valids.append(ok)
+    scores = np.stack(scores)
+    valids = np.stack(valids)
+    best = scores.argmax(axis=0)
+    rows, cols = np.indices((h, w))
+    peak = scores[best, rows, cols]
+    interior = (best > 0) & (best < 2 * radius)
+    bl = np.clip(best - 1, 0, 2 * radius)
+    br = np.clip(best + 1, 0, 2 * radius)
+    offset = np.where(interior, parabola_offset(scores[bl, rows, cols], peak, scores[br, rows, cols]), 0.0)
+    t = t0 + (best - radius) + offset
+    return t.astype(np.float32), peak, interior, valids[best, rows, cols], ref.std > MIN_TEXTURE_STD
+
+
+def smooth_fill(t: np.ndarray, good: np.ndarray, size: int = 5) -> np.ndarray:
+    """Median-filter the good values of a parallax field and fill the rest
+    from the nearest good pixel, so that the next finer level starts from a
+    dense, blunder-free prediction."""
+    if not good.any():
+        return np.zeros_like(t)
+    _, (ri, ci) = ndimage.distance_transform_edt(~good, return_indices=True)
+    filled = t[ri, ci]
+    return cv2.medianBlur(filled.astype(np.float32), size if size <= 5 else 5)
+
+
+def upsample_field(t: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """A parallax field of level ``l + 1`` on the grid of level ``l``, in
+    level-``l`` pixels: pixel ``i`` of level ``l`` is at ``i / 2`` one level up."""
+    h, w = shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    up = cv2.remap(t, u / 2, v / 2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return 2.0 * up
+
+
+def round_trip(t: np.ndarray, s: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Distance between ``u`` and its round trip ``w + s(w) d(w)`` with
+    ``w = u + t(u) d(u)`` (the left-right check of 002 section 3)."""
+    h, w = t.shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    wu = u + t * d[..., 0]
+    wv = v + t * d[..., 1]
+    s_w = cv2.remap(s, wu, wv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
+    du = cv2.remap(d[..., 0], wu, wv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    dv = cv2.remap(d[..., 1], wu, wv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    err = np.hypot(wu + s_w * du - u, wv + s_w * dv - v)
+    return np.where(np.isfinite(err), err, np.inf)
+
+
+def warp_to_first(image2: np.ndarray, mask2: np.ndarray, M: np.ndarray, shape: tuple[int, int]):
+    """The second image and its mask resampled on the first image's grid
+    through ``M`` (first to second): ``W(u) = I2(M u)``."""
+    h, w = shape
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    warped = cv2.warpPerspective(image2, M, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    wmask = cv2.warpPerspective(mask2.astype(np.float32), M, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return warped, wmask
+
+
+@dataclass(frozen=True)
+class ParallaxFields:
+    """Result of the dense epipolar search on the level-0 grid of the first image.
+
+    ``t``: parallax along ``d`` (px); ``score``: NCC; ``reason``: 0 where the
+    match is accepted, else one of the ``REJECT_*`` codes; ``d``: the
+    direction field.
+    """
+
+    t: np.ndarray
+    score: np.ndarray
+    reason: np.ndarray
+    d: np.ndarray
+
+
+def match_fields(
+    pyr1: list[np.ndarray],
+    masks1: list[np.ndarray],
+    pyr2: list[np.ndarray],
+    masks2: list[np.ndarray],
+    M_I: np.ndarray,
+    epipole1: np.ndarray,
+    t_coarse: np.ndarray,
+    window: int,
+    radius: int,
+    coarse_radius: int,
+    min_score: float,
+    lr_tolerance: float,
+) -> ParallaxFields:
+    """Coarse-to-fine dense epipolar matching with the left-right check.
+
+    ``t_coarse`` is the predicted parallax on the coarsest level's grid (in
+    its pixels), searched over ``+-coarse_radius``; each finer level searches
+    ``+-radius`` around twice the smoothed field of the level above. The
+    window is ``window`` px at level 0 and at least 5 px at coarse levels.
+    """
+    levels = len(pyr1)
+    t = t_coarse.astype(np.float32)
+    s = -t
+    for level in range(levels - 1, -1, -1):
+        S = np.diag([0.5**level, 0.5**level, 1.0])
+        M = S @ M_I @ np.linalg.inv(S)
+        e = S @ epipole1
+        shape = pyr1[level].shape
+        d = direction_field(shape, e)
+        if level < levels - 1:
+            t = upsample_field(t, shape)
+            s = upsample_field(s, shape)
+        r = coarse_radius if level == levels - 1 else radius
+        win = window if level == 0 else max(5, window - 2 * level)
+        mask2 = masks2[level].astype(np.float32)
+        t, score, interior, valid, textured = search_level(pyr1[level], pyr2[level], mask2, M, d, t, r, win)
+        warped, wmask = warp_to_first(pyr2[level], masks2[level], M, shape)
+        s, score_b, interior_b, valid_b, textured_b = search_level(
+            warped, pyr1[level], masks1[level].astype(np.float32), None, d, s, r, win
+        )
+        if level > 0:
+            lr = round_trip(t, s, d)
+            good = valid & textured & interior & (score >= min_score) & (lr <= max(lr_tolerance, 1.0))
+            good_b = valid_b & textured_b & interior_b & (score_b >= min_score) & (wmask > 0)
+            t = smooth_fill(t, good)
+            s = smooth_fill(s, good_b)
+    lr = round_trip(t, s, d)
+    reason = np.zeros(t.shape, np.uint8)
+    reason[lr > lr_tolerance] = REJECT_LR
+    reason[(score < min_score) | ~interior] = REJECT_SCORE
+    reason[~textured] = REJECT_TEXTURE
+    reason[~valid | ~masks1[0]] = REJECT_OUTSIDE
+    return ParallaxFields(t, score, reason, d)
+
+
+def fields_to_matches(fields: ParallaxFields, M_I: np.ndarray, step: int, origin=(0.0, 0.0)):
+    """Grid points (level-0 pixels ``step // 2 + k step``) of the first image
+    with their matches in the second: ``uv1``, ``uv2`` (N, 2), ``score`` (N,),
+    ``reason`` (N,). ``origin`` (integers) is the level-0 position of the
+    fields' pixel (0, 0), so tiles share one grid."""
+    h, w = fields.t.shape
+    first_col = (step // 2 - int(origin[0])) % step
+    first_row = (step // 2 - int(origin[1])) % step
+    rows, cols = np.mgrid[first_row:h:step, first_col:w:step]
+    rows, cols = rows.ravel(), cols.ravel()
+    t = fields.t[rows, cols].astype(float)
+    d = fields.d[rows, cols].astype(float)
+    u = cols + t * d[:, 0]
+    v = rows + t * d[:, 1]
+    u2, v2 = apply_homography(M_I, u + origin[0], v + origin[1])
+    uv1 = np.column_stack([cols + origin[0], rows + origin[1]]).astype(float)
+    return uv1, np.column_stack([u2, v2]), fields.score[rows, cols].astype(float), fields.reason[rows, cols]

@@ -1,0 +1,222 @@
+"""The matcher's stages in order (002 sections 2 to 2.3 and 3).
+
+Pyramids and interest points, ``M_I`` bootstrapped from tie points and refined
+by unconstrained hierarchical matching, ``Q`` by robust estimation, ``M_I``
+recomputed so that ``M_I^T Q`` is skew-symmetric (002 eq. (11)), epipolar
+matching of the interest points and of a dense grid with the left-right check,
+and ``Q`` and ``M_I`` re-estimated from the dense matches.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from stereo.config import Config
+from stereo.errors import InputError, NotEnoughMatchesError
+from stereo.geometry.fundamental import epipoles, fundamental_linear, fundamental_robust
+from stereo.geometry.homography import homography_compatible
+from stereo.geometry.residuals import epipolar_distance
+from stereo.match.bootstrap import (
+    TiePointWarning,
+    bootstrap_homography,
+    check_tiepoints,
+    hierarchical_match,
+    level_half,
+)
+from stereo.match.dense import DenseMatches, match_region, predicted_parallax
+from stereo.match.epipolar import REJECT_OUTSIDE, REJECT_REASONS
+from stereo.match.interest import interest_points
+from stereo.match.pyramid import build_pyramid, mask_pyramid, normalize_radiometry, pyramid_depth, valid_mask
+
+# Dense matches used for the robust re-estimation of Q: a deterministic
+# subsample keeps RANSAC fast; the final linear fit uses every inlier.
+MAX_RANSAC_MATCHES = 20000
+
+# Fewer accepted grid points than this share of those in the overlap means
+# the images were not matched at all (different scenes, no overlap).
+MIN_MATCHED_FRACTION = 0.05
+
+# A tie point farther than this (px) from its epipolar line under the final Q
+# is reported as wrong.
+TIEPOINT_WARN_PX = 20.0
+
+
+@dataclass(frozen=True)
+class MatchResult:
+    """Everything the matcher found.
+
+    ``M_I`` (compatible with ``Q``) and ``Q`` (``u2^T Q u1 = 0``); accepted
+    dense matches ``uv1``, ``uv2``, ``score``; rejected grid points
+    ``rejected_uv1`` with ``rejected_reason`` (names from
+    :data:`stereo.match.epipolar.REJECT_REASONS`); ``interest`` the level-0
+    interest points and ``interest_accepted`` whether each matched;
+    ``counts`` and ``timings`` (s) per stage; ``warnings`` as text.
+    """
+
+    M_I: np.ndarray
+    Q: np.ndarray
+    uv1: np.ndarray
+    uv2: np.ndarray
+    score: np.ndarray
+    rejected_uv1: np.ndarray
+    rejected_reason: np.ndarray
+    interest: np.ndarray
+    interest_accepted: np.ndarray
+    tiepoints_used: np.ndarray
+    counts: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.timings: dict[str, float] = {}
+        self._t = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.timings[name] = round(now - self._t, 4)
+        self._t = now
+
+
+def prepare(image: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """Radiometrically normalised image and its valid mask; a blank image is an error."""
+    mask = valid_mask(image)
+    if mask.sum() < 64 or float(np.ptp(np.asarray(image)[mask])) == 0.0:
+        raise InputError(f"{name}: the image is blank (no texture to match)")
+    return normalize_radiometry(image, mask), mask
+
+
+def _refit_q(uv1: np.ndarray, uv2: np.ndarray, config: Config) -> tuple[np.ndarray, np.ndarray]:
+    """Robust ``Q`` from many matches: RANSAC on a deterministic subsample,
+    then the linear fit (002 eq. (9)) on every match within the threshold."""
+    g = config.geometry
+    rng = np.random.default_rng(g.seed)
+    sub = rng.choice(len(uv1), MAX_RANSAC_MATCHES, replace=False) if len(uv1) > MAX_RANSAC_MATCHES else slice(None)
+    Q, _ = fundamental_robust(uv1[sub], uv2[sub], g.ransac_threshold_px, g.ransac_confidence, g.ransac_max_iters, g.seed)
+    inliers = epipolar_distance(Q, uv1, uv2) <= g.ransac_threshold_px
+    if inliers.sum() < 8:
+        raise NotEnoughMatchesError(f"matching: only {int(inliers.sum())} matches agree on Q, need 8")
+    return fundamental_linear(uv1[inliers], uv2[inliers]), inliers
+
+
+def match_pair(
+    image1: np.ndarray,
+    image2: np.ndarray,
+    tie1: np.ndarray,
+    tie2: np.ndarray,
+    config: Config | None = None,
+    tile: int | None = None,
+) -> MatchResult:
+    """Match two images from four or more rough tie points.
+
+    ``image1``, ``image2``: 2-D grey arrays (any depth; 0 = no data);
+    ``tie1``, ``tie2``: (N, 2) tie points. ``tile`` (px) runs the dense stage
+    on square tiles of the first image of that side instead of all at once.
+    """
+    config = config or Config()
+    m = config.matching
+    clock = _Clock()
+    notes: list[str] = []
+    tie1 = np.asarray(tie1, float)
+    tie2 = np.asarray(tie2, float)
+    check_tiepoints(tie1, tie2, image1.shape, image2.shape)
+    img1, mask1 = prepare(image1, "first image")
+    img2, mask2 = prepare(image2, "second image")
+    levels = pyramid_depth(img1.shape, m.pyramid_min_size)
+    pyr1, pyr2 = build_pyramid(img1, levels), build_pyramid(img2, levels)
+    masks1, masks2 = mask_pyramid(mask1, levels), mask_pyramid(mask2, levels)
+    clock.lap("pyramids")
+
+    half = m.window // 2
+    points = [
+        interest_points(pyr1[lv], max(8, m.interest_cell >> lv), m.interest_per_cell, masks1[lv], border=half + 1)
+        for lv in range(levels)
+    ]
+    clock.lap("interest_points")
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", TiePointWarning)
+        M_I, used = bootstrap_homography(
+            tie1, tie2, pyr1, pyr2, masks2, points[-1], level_half(half, levels - 1), m.search_radius, m.min_score
+        )
+    notes += [str(w.message) for w in caught]
+    sparse, M_I = hierarchical_match(pyr1, pyr2, masks2, points, M_I, half, m.search_radius, m.min_score)
+    clock.lap("unconstrained_matching")
+
+    g = config.geometry
+    Q, inliers = fundamental_robust(
+        sparse.uv1, sparse.uv2, g.ransac_threshold_px, g.ransac_confidence, g.ransac_max_iters, g.seed
+    )
+    M_I = homography_compatible(sparse.uv1[inliers], sparse.uv2[inliers], Q)
+    e1, _ = epipoles(Q)
+    clock.lap("fundamental")
+
+    seed_t = predicted_parallax(sparse.uv1[inliers], sparse.uv2[inliers], M_I, e1)
+    kwargs = dict(
+        window=m.window, radius=m.search_radius, min_score=m.min_score, lr_tolerance=m.lr_tolerance,
+        grid_step=m.grid_step, min_size=m.pyramid_min_size,
+    )
+    regions = _tiles(img1.shape, tile)
+    parts = [
+        match_region(img1, mask1, img2, mask2, M_I, e1, sparse.uv1[inliers], seed_t, region=r, **kwargs)
+        for r in regions
+    ]
+    dense = DenseMatches(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("uv1", "uv2", "score", "reason")))
+    clock.lap("dense_matching")
+
+    ok = dense.reason == 0
+    overlap = int(np.count_nonzero(dense.reason != REJECT_OUTSIDE))
+    if ok.sum() < max(8, MIN_MATCHED_FRACTION * overlap):
+        raise NotEnoughMatchesError(
+            f"matching: only {int(ok.sum())} of the {overlap} grid points in the overlap matched; the images "
+            "may not overlap under the tie points' M_I, show different scenes, or be too weakly textured"
+        )
+    Q, q_inliers = _refit_q(dense.uv1[ok], dense.uv2[ok], config)
+    M_I = homography_compatible(dense.uv1[ok][q_inliers], dense.uv2[ok][q_inliers], Q)
+    clock.lap("refit")
+
+    # Interest points of level 0 share the dense stage's fields: an interest
+    # point is accepted when the grid point nearest it is.
+    interest = points[0]
+    step = m.grid_step
+    accepted_grid = np.zeros((img1.shape[0] // step + 1, img1.shape[1] // step + 1), bool)
+    cells = np.floor(dense.uv1[ok] / step).astype(int)
+    accepted_grid[cells[:, 1], cells[:, 0]] = True
+    near = np.floor(interest / step).astype(int)
+    interest_ok = accepted_grid[near[:, 1], near[:, 0]]
+
+    tie_err = epipolar_distance(Q, tie1, tie2)
+    for i in np.flatnonzero((tie_err > TIEPOINT_WARN_PX) & used):
+        notes.append(f"tie point {i + 1} is {tie_err[i]:.0f} px from its epipolar line: it is probably wrong")
+
+    rejected = ~ok
+    reasons = np.array([REJECT_REASONS[int(r)] for r in dense.reason[rejected]], dtype=object)
+    counts = {
+        "pyramid_levels": levels,
+        "interest_points": int(sum(len(p) for p in points)),
+        "interest_points_level0": int(len(interest)),
+        "unconstrained_matches": int(len(sparse.uv1)),
+        "q_inliers_sparse": int(inliers.sum()),
+        "grid_points": int(len(dense.uv1)),
+        "accepted": int(ok.sum()),
+        "rejected": {name: int(np.count_nonzero(reasons == name)) for name in REJECT_REASONS.values()},
+        "tiles": len(regions),
+    }
+    return MatchResult(
+        M_I=M_I, Q=Q, uv1=dense.uv1[ok], uv2=dense.uv2[ok], score=dense.score[ok],
+        rejected_uv1=dense.uv1[rejected], rejected_reason=reasons,
+        interest=interest, interest_accepted=interest_ok, tiepoints_used=used,
+        counts=counts, timings=clock.timings, warnings=notes,
+    )
+
+
+def _tiles(shape: tuple[int, int], tile: int | None) -> list[tuple[int, int, int, int]]:
+    h, w = shape
+    if tile is None or tile >= max(h, w):
+        return [(0, 0, w, h)]
+    return [(c, r, min(w, c + tile), min(h, r + tile)) for r in range(0, h, tile) for c in range(0, w, tile)]

@@ -1,0 +1,73 @@
+"""Gaussian image pyramids and radiometric normalisation (002 section 2).
+
+Level 0 is the full image; each level halves the previous by Gaussian
+smoothing and subsampling (``cv2.pyrDown``), so that the centre of pixel ``i``
+of level ``l + 1`` is the centre of pixel ``2 i`` of level ``l``: a point
+``(u, v)`` of level 0 is ``(u, v) / 2**l`` at level ``l``.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from stereo.errors import InputError
+
+
+def normalize_radiometry(image: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """Grey values mapped to about [0, 1] by the 0.5 and 99.5 percentiles of
+    the valid pixels, as float32.
+
+    Correlation is invariant to gain and offset, but 16-bit (or 12-bit) data
+    must be brought to one range so that thresholds on texture mean the same
+    for every input.
+    """
+    image = np.asarray(image, dtype=np.float32)
+    if image.ndim != 2:
+        raise InputError(f"image: expected a 2-D grey image, got shape {image.shape}")
+    values = image[valid] if valid is not None else image.ravel()
+    if values.size == 0:
+        raise InputError("image: has no valid (non-zero) pixels")
+    lo, hi = np.percentile(values, [0.5, 99.5])
+    if not hi > lo:
+        hi = lo + 1.0
+    return (image - np.float32(lo)) / np.float32(hi - lo)
+
+
+def valid_mask(image: np.ndarray) -> np.ndarray:
+    """Pixels that see something: the contract's renderers write 0 where no
+    terrain is seen, and satellite crops pad with 0."""
+    return np.asarray(image) != 0
+
+
+def pyramid_depth(shape: tuple[int, int], min_size: int) -> int:
+    """Number of levels: the coarsest is the last whose short side is >= ``min_size``."""
+    levels = 1
+    while min(shape) / 2**levels >= min_size:
+        levels += 1
+    return levels
+
+
+def build_pyramid(image: np.ndarray, levels: int) -> list[np.ndarray]:
+    """``levels`` images, level 0 first, each half the size of the one before."""
+    pyramid = [np.asarray(image, dtype=np.float32)]
+    for _ in range(levels - 1):
+        pyramid.append(cv2.pyrDown(pyramid[-1]))
+    return pyramid
+
+
+def mask_pyramid(mask: np.ndarray, levels: int) -> list[np.ndarray]:
+    """Validity masks per level: a coarse pixel is valid when all the fine
+    pixels under its smoothing kernel are (no zero padding leaks into it)."""
+    masks = [np.asarray(mask, dtype=bool)]
+    for _ in range(levels - 1):
+        shrunk = cv2.erode(masks[-1].astype(np.uint8), np.ones((5, 5), np.uint8))
+        masks.append(cv2.resize(shrunk, ((masks[-1].shape[1] + 1) // 2, (masks[-1].shape[0] + 1) // 2),
+                                interpolation=cv2.INTER_NEAREST).astype(bool))
+    return masks
+
+
+def level_scale(level: int) -> np.ndarray:
+    """The 3x3 matrix taking level-0 pixel coordinates to level ``level``."""
+    s = 0.5**level
+    return np.diag([s, s, 1.0])

@@ -1,0 +1,154 @@
+"""The matcher against exact truth: synthetic warped pairs and Middlebury's motorcycle."""
+
+from __future__ import annotations
+
+import warnings
+
+import cv2
+import numpy as np
+import pytest
+from skimage import data
+
+from stereo import InputError, NotEnoughMatchesError, StereoError
+from stereo.geometry.residuals import epipolar_distance
+from stereo.match.bootstrap import TiePointWarning
+from stereo.match.interest import interest_points
+from stereo.match.pipeline import match_pair
+from stereo.match.pyramid import build_pyramid, mask_pyramid, normalize_radiometry, pyramid_depth
+
+from .synthetic import make_pair
+
+
+def test_pyramid_halves_and_keeps_pixel_centres():
+    assert pyramid_depth((1024, 1024), 64) == 5
+    assert pyramid_depth((256, 300), 64) == 3
+    image = np.zeros((128, 128), np.float32)
+    image[64, 40] = 1.0
+    pyr = build_pyramid(image, 3)
+    assert [p.shape for p in pyr] == [(128, 128), (64, 64), (32, 32)]
+    # level-0 pixel (u, v) is at (u, v) / 2**l: the blob's centre of mass moves accordingly
+    for level, img in enumerate(pyr):
+        v, u = np.mgrid[0 : img.shape[0], 0 : img.shape[1]]
+        centre = np.array([(u * img).sum(), (v * img).sum()]) / img.sum()
+        np.testing.assert_allclose(centre, np.array([40, 64]) / 2**level, atol=1e-6)
+    masks = mask_pyramid(np.pad(np.ones((100, 100), bool), 14), 3)
+    assert not masks[2][:3].any() and masks[2][16, 16]
+
+
+def test_radiometric_normalisation_makes_16_bit_like_8_bit():
+    rng = np.random.default_rng(0)
+    img8 = rng.uniform(0, 255, (64, 64))
+    img16 = img8 * 257 * 0.25 + 1000
+    np.testing.assert_allclose(normalize_radiometry(img8), normalize_radiometry(img16), atol=1e-5)
+
+
+def test_interest_points_are_spread_and_capped_per_cell():
+    image = normalize_radiometry(data.camera().astype(np.float32))
+    pts = interest_points(image, cell=64, per_cell=3, border=8)
+    cells = (pts[:, 1] // 64).astype(int) * 100 + (pts[:, 0] // 64).astype(int)
+    _, counts = np.unique(cells, return_counts=True)
+    assert counts.max() <= 3
+    assert len(counts) >= 40  # most of the 64 cells have points
+    assert pts.min() >= 8 and pts.max() <= 512 - 9
+    assert len(interest_points(np.zeros((64, 64), np.float32), 16, 4)) == 0
+
+
+@pytest.mark.parametrize(
+    ("rotation", "scale", "bits"),
+    [(0.0, 1.0, 8), (90.0, 1.5, 8), (40.0, 1.2, 16), (-65.0, 0.7, 8)],
+)
+def test_matches_are_dense_and_accurate(rotation, scale, bits):
+    pair = make_pair(256, rotation, scale, perspective=0.3, bits=bits, seed=1)
+    result = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2)
+    err = pair.true_match_error(result.uv1, result.uv2)
+    assert result.counts["accepted"] >= 0.85 * result.counts["grid_points"]
+    assert np.median(err) < 0.15
+    assert np.mean(err > 2.0) < 0.005
+    # Q against the true correspondences, and M_I compatible with it
+    x = np.column_stack([np.arange(20, 230, 10.0), np.linspace(30, 220, 21)])
+    d = cv2.remap(pair.disparity, x[:, 0].astype(np.float32)[None], x[:, 1].astype(np.float32)[None], cv2.INTER_LINEAR)[0]
+    uv1 = np.column_stack([x[:, 0] + d, x[:, 1]])
+    uv2 = cv2.perspectiveTransform(x[None], pair.H)[0]
+    assert np.sqrt(np.mean(epipolar_distance(result.Q, uv1, uv2) ** 2)) < 0.2
+    skew = result.M_I.T @ result.Q
+    assert np.abs(skew + skew.T).max() < 1e-9 * np.abs(skew).max()
+
+
+def test_rejected_points_say_why():
+    pair = make_pair(256, 30.0, 1.0, seed=2)
+    result = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2)
+    assert len(result.rejected_uv1) == len(result.rejected_reason)
+    assert sum(result.counts["rejected"].values()) == len(result.rejected_uv1)
+    assert result.counts["accepted"] + len(result.rejected_uv1) == result.counts["grid_points"]
+    assert set(result.rejected_reason) <= {"outside_second_image", "no_texture", "low_score", "left_right_failure"}
+    assert result.interest_accepted.mean() > 0.8
+
+
+def test_survives_a_tie_point_200_px_wrong():
+    pair = make_pair(256, 20.0, 1.1, seed=3)
+    tie2 = pair.tie2.copy()
+    tie2[1] -= [200.0, 0.0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        result = match_pair(pair.image1, pair.image2, pair.tie1, tie2)
+    err = pair.true_match_error(result.uv1, result.uv2)
+    assert np.median(err) < 0.15
+    assert result.counts["accepted"] >= 0.85 * result.counts["grid_points"]
+    assert any("tie point 2" in w for w in result.warnings)
+
+
+def test_motorcycle_density_and_errors():
+    """Middlebury's motorcycle (rectified): disparity errors against its ground truth, at half size."""
+    left, right, disp = data.stereo_motorcycle()
+    g1 = cv2.resize(cv2.cvtColor(left, cv2.COLOR_RGB2GRAY), None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+    g2 = cv2.resize(cv2.cvtColor(right, cv2.COLOR_RGB2GRAY), None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+    d = cv2.resize(np.where(np.isfinite(disp), disp, 0).astype(np.float32), None, fx=0.5, fy=0.5,
+                   interpolation=cv2.INTER_NEAREST) / 2
+    rng = np.random.default_rng(0)
+    tie1 = np.array([[75, 50], [300, 60], [100, 200], [310, 210], [190, 125]], float)
+    tie2 = tie1 - np.column_stack([d[tie1[:, 1].astype(int), tie1[:, 0].astype(int)], np.zeros(5)])
+    tie2 += rng.normal(0, 1.5, tie2.shape)
+    result = match_pair(g1.astype(np.float32), g2.astype(np.float32), tie1, tie2)
+    rows, cols = result.uv1[:, 1].astype(int), result.uv1[:, 0].astype(int)
+    truth = d[rows, cols]
+    known = truth > 0
+    err = np.abs(result.uv1[:, 0] - result.uv2[:, 0] - truth)[known]
+    density = result.counts["accepted"] / result.counts["grid_points"]
+    assert density > 0.6
+    assert np.mean(err > 2) < 0.10
+    assert np.median(np.abs(result.uv1[:, 1] - result.uv2[:, 1])) < 0.2
+
+
+@pytest.mark.parametrize(
+    ("change", "error", "message"),
+    [
+        ("three_ties", NotEnoughMatchesError, "at least 4 are needed"),
+        ("tie_outside", InputError, "tie point 3: (900.0, 80.0) is outside the first image"),
+        ("collinear", StereoError, "collinear"),
+        ("blank", InputError, "second image: the image is blank"),
+        ("no_overlap", NotEnoughMatchesError, "may not overlap"),
+    ],
+)
+def test_bad_input_gets_a_clear_error(change, error, message):
+    pair = make_pair(128, 0.0, 1.0, seed=4)
+    img1, img2, tie1, tie2 = pair.image1, pair.image2, pair.tie1.copy(), pair.tie2.copy()
+    if change == "three_ties":
+        tie1, tie2 = tie1[:3], tie2[:3]
+    elif change == "tie_outside":
+        tie1[2] = [900.0, 80.0]
+    elif change == "collinear":
+        tie1 = np.column_stack([np.linspace(10, 100, 5), np.linspace(10, 100, 5)])
+        tie2 = tie1 * 1.1
+    elif change == "blank":
+        img2 = np.full_like(img2, 100.0)
+    elif change == "no_overlap":
+        # another scene altogether: nothing correlates under the tie points' M_I
+        img2 = cv2.resize(data.moon(), img2.shape[::-1]).astype(np.float32) + 1.0
+    with pytest.raises(error, match=_escape(message)):
+        match_pair(img1, img2, tie1, tie2)
+
+
+def _escape(text: str) -> str:
+    import re
+
+    return re.escape(text)

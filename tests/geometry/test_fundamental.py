@@ -25,12 +25,8 @@ from stereo.geometry.fundamental import (
 from stereo.geometry.normalize import apply_transform, skew
 from stereo.geometry.residuals import epipolar_distance
 
+from tests.truth import true_fundamental
 
-def true_fundamental(P1, P2):
-    """``[e2]_x P2 P1^+`` with ``e2 = P2 C1``, unit Frobenius norm."""
-    C1 = np.linalg.svd(P1)[2][-1]
-    Q = skew(P2 @ C1) @ P2 @ np.linalg.pinv(P1)
-    return Q / np.linalg.norm(Q)
 
 
 def same_up_to_scale(A, B):

@@ -10,16 +10,12 @@ import pytest
 from stereo.errors import DegenerateError, InputError, NotEnoughMatchesError
 from stereo.geometry.fundamental import fundamental_linear
 from stereo.geometry.homography import constraint_matrix, dlt_matrix, homography_compatible, homography_dlt
-from stereo.geometry.normalize import apply_transform, normalize_points, skew
+from stereo.geometry.normalize import apply_transform, normalize_points
+
+from tests.truth import true_fundamental
 
 PLANE_Z = 7.0
 
-
-def true_fundamental(P1, P2):
-    """``[e2]_x P2 P1^+`` with ``e2 = P2 C1``, unit Frobenius norm."""
-    C1 = np.linalg.svd(P1)[2][-1]
-    Q = skew(P2 @ C1) @ P2 @ np.linalg.pinv(P1)
-    return Q / np.linalg.norm(Q)
 
 
 def plane_homography(P1, P2, z0):

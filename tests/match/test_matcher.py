@@ -11,7 +11,6 @@ from skimage import data
 
 from stereo import InputError, NotEnoughMatchesError, StereoError
 from stereo.geometry.residuals import epipolar_distance
-from stereo.match.bootstrap import TiePointWarning
 from stereo.match.interest import interest_points
 from stereo.match.pipeline import match_pair
 from stereo.match.pyramid import build_pyramid, mask_pyramid, normalize_radiometry, pyramid_depth

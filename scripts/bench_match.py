@@ -1,0 +1,123 @@
+#!/usr/bin/env python
+"""Figures of the matcher (issue 4), printed; not a test.
+
+* Middlebury's motorcycle (``skimage.data.stereo_motorcycle``, rectified, with
+  ground-truth disparity): density and the share of accepted pixels with
+  disparity error > 1 px and > 2 px.
+* The Pleiades pair of ``../shared/data`` (when present): Q's symmetric
+  epipolar RMS over the ground-control observations, and the matched share of
+  the image.
+* Speed and peak memory: wall time of ``match_pair`` at 512, 1024 and 2048 px
+  (crops and a 2x enlargement of the Pleiades left/right images, or of the
+  motorcycle when the shared data is absent), and the peak resident memory.
+
+Run: ``python scripts/bench_match.py``.
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+from skimage import data
+
+from stereo.geometry.residuals import epipolar_distance
+from stereo.io.pairfolder import read_pair
+from stereo.match.pipeline import match_pair
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def motorcycle() -> None:
+    left, right, disp = data.stereo_motorcycle()
+    g1 = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    g2 = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    rng = np.random.default_rng(0)
+    tie1 = np.array([[150, 100], [600, 120], [200, 400], [620, 420], [380, 250]], float)
+    known = np.isfinite(disp)
+    for row in tie1:  # move each tie point right until it has a true disparity
+        while not known[int(row[1]), int(row[0])]:
+            row[0] += 7
+    d_tie = disp[tie1[:, 1].astype(int), tie1[:, 0].astype(int)]
+    tie2 = tie1 - np.column_stack([d_tie, np.zeros(5)]) + rng.normal(0, 2.0, (5, 2))
+    t = time.perf_counter()
+    result = match_pair(g1, g2, tie1, tie2)
+    wall = time.perf_counter() - t
+    rows, cols = result.uv1[:, 1].astype(int), result.uv1[:, 0].astype(int)
+    truth = disp[rows, cols]
+    scored = np.isfinite(truth)
+    err = np.abs(result.uv1[:, 0] - result.uv2[:, 0] - truth)[scored]
+    h, w = g1.shape
+    step = 2
+    density = len(result.uv1) / result.counts["grid_points"]
+    print("motorcycle (741x500, Middlebury truth)")
+    print(f"  density            {100 * density:6.1f} %   (accepted grid points / all grid points, step {step})")
+    print(f"  error > 1 px       {100 * np.mean(err > 1):6.2f} %")
+    print(f"  error > 2 px       {100 * np.mean(err > 2):6.2f} %   (target < 4 % at >= 75 % density)")
+    print(f"  median |error|     {np.median(err):6.3f} px")
+    print(f"  wall               {wall:6.2f} s")
+
+
+def pleiades() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    folder = SHARED / "pleiades_pair"
+    if not folder.is_dir():
+        print("pleiades_pair: ../shared/data absent, skipped")
+        return None
+    pair = read_pair(folder)
+    t = time.perf_counter()
+    result = match_pair(pair.left.data, pair.right.data, *pair.tiepoints)
+    wall = time.perf_counter() - t
+    g = pair.gcps
+    left = {i: k for k, i in zip(np.flatnonzero(g.image == "left"), g.ids[g.image == "left"])}
+    both = [(left[i], k) for k, i in zip(np.flatnonzero(g.image == "right"), g.ids[g.image == "right"]) if i in left]
+    a = np.array(both)
+    rms = np.sqrt(np.mean(epipolar_distance(result.Q, g.uv[a[:, 0]], g.uv[a[:, 1]]) ** 2))
+    print("pleiades_pair (real, 1024x1024, 12-bit)")
+    print(f"  Q epipolar RMS     {rms:6.3f} px  over {len(a)} GCPs (target < 0.5)")
+    print(f"  matched            {100 * result.counts['accepted'] / result.counts['grid_points']:6.1f} % of the image (target >= 85 %)")
+    print(f"  wall               {wall:6.2f} s   stages {result.timings}")
+    return pair.left.data, pair.right.data, *pair.tiepoints
+
+
+def scaling(images) -> None:
+    left, right, tie1, tie2 = images
+    print("speed (all stages, grid step 2)")
+    for size in (512, 1024, 2048):
+        if size <= left.shape[0]:
+            a, b = left[:size, :size], right[:size + 78, :size + 7]
+            keep = (tie1 < size - 20).all(axis=1)
+            t1, t2 = tie1[keep], tie2[keep]
+            if len(t1) < 4:  # crops keep at least the tie points inside them
+                t1, t2 = tie1, tie2
+                a, b = left, right
+        else:
+            f = size / left.shape[0]
+            a = cv2.resize(left, None, fx=f, fy=f, interpolation=cv2.INTER_CUBIC)
+            b = cv2.resize(right, None, fx=f, fy=f, interpolation=cv2.INTER_CUBIC)
+            t1, t2 = tie1 * f, tie2 * f
+        t = time.perf_counter()
+        result = match_pair(a, b, t1, t2)
+        wall = time.perf_counter() - t
+        mpx = a.size / 1e6
+        print(f"  {a.shape[1]:5d}x{a.shape[0]:<5d} {wall:6.2f} s  {wall / mpx:5.2f} s/Mpx  accepted {result.counts['accepted']}")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"  peak resident memory {peak:.0f} MB (whole script)")
+
+
+def main() -> None:
+    motorcycle()
+    images = pleiades()
+    if images is None:
+        left, right, disp = data.stereo_motorcycle()
+        g1 = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY).astype(np.float32)
+        g2 = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY).astype(np.float32)
+        tie1 = np.array([[150, 100], [600, 120], [200, 400], [620, 420], [380, 250]], float)
+        images = (g1, g2, tie1, tie1 - [40.0, 0.0])
+    scaling(images)
+
+
+if __name__ == "__main__":
+    main()

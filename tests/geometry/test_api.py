@@ -1,0 +1,32 @@
+"""The public names of ``stereo.geometry`` that users and the benchmark call."""
+
+import inspect
+
+import stereo.geometry as g
+
+SIGNATURES = {
+    "homography_dlt": ["uv1", "uv2"],
+    "fundamental_linear": ["uv1", "uv2", "equal_singular_values"],
+    "fundamental_7pt": ["uv1", "uv2"],
+    "fundamental_robust": ["uv1", "uv2", "threshold_px", "confidence", "max_iters", "seed"],
+    "homography_compatible": ["uv1", "uv2", "Q"],
+    "cameras_from_fundamental": ["Q"],
+    "triangulate": ["P1", "P2", "uv1", "uv2", "method"],
+    "absolute_transform": ["cameras", "world_xyz", "image_index", "uv"],
+    "transfer_epipolar": ["Q13", "Q23", "uv1", "uv2"],
+    "epipolar_distance": ["Q", "uv1", "uv2"],
+    "reprojection_error": ["P", "X", "uv"],
+}
+
+
+def test_public_functions_have_the_documented_arguments_and_cite_the_paper():
+    for name, args in SIGNATURES.items():
+        fn = getattr(g, name)
+        params = list(inspect.signature(fn).parameters)
+        assert params[: len(args)] == args, name
+        doc = inspect.getdoc(fn) or ""
+        assert len(doc) > 80, f"{name} has no real docstring"
+    for name in ("homography_dlt", "fundamental_linear", "fundamental_7pt", "homography_compatible",
+                 "cameras_from_fundamental", "absolute_transform", "transfer_epipolar"):
+        doc = inspect.getdoc(getattr(g, name))
+        assert "000" in doc or "002" in doc, f"{name} does not cite the paper"

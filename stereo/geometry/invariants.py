@@ -45,7 +45,6 @@ from stereo.geometry.lines3d import (
     RANK_TOL,
     as_lines,
     line_determinant,
-    meet_line_plane,
     orthonormal_lines,
     plane_through,
     transversals,
@@ -147,7 +146,9 @@ def _isotropic_points(X: np.ndarray, name: str) -> np.ndarray:
     Xu = X / np.linalg.norm(X, axis=1, keepdims=True)
     s = np.linalg.svd(Xu, compute_uv=False)
     if not s[3] > RANK_TOL * s[0]:
-        raise DegenerateError(f"{name}: all {len(X)} points lie in one plane, so no six of them form a projective frame")
+        raise DegenerateError(
+            f"{name}: all {len(X)} points lie in one plane, so no six of them form a projective frame"
+        )
 
     def unit(T):
         Y = Xu @ T
@@ -170,7 +171,9 @@ def _as_subsets(subsets, size: int, n: int, name: str, what: str) -> np.ndarray:
     srt = np.sort(idx, axis=1)
     rep = np.flatnonzero(np.any(srt[:, 1:] == srt[:, :-1], axis=1))
     if rep.size:
-        raise InputError(f"subsets: row {int(rep[0])} {idx[rep[0]].tolist()} repeats a row; {size} distinct {what} are needed")
+        raise InputError(
+            f"subsets: row {int(rep[0])} {idx[rep[0]].tolist()} repeats a row; {size} distinct {what} are needed"
+        )
     return idx
 
 
@@ -422,7 +425,9 @@ def six_point_cross_ratio(X, base: tuple[int, int] = (0, 1), line=None) -> float
     norms = np.linalg.norm(planes, axis=1)
     if np.any(norms <= RANK_TOL):
         m = order[int(np.argmin(norms))]
-        raise DegenerateError(f"X: point {m} is collinear with base points {i} and {j}, so it defines no plane through them")
+        raise DegenerateError(
+            f"X: point {m} is collinear with base points {i} and {j}, so it defines no plane through them"
+        )
     planes = planes / norms[:, None]
     # Point of lam = (a, b) on each plane, in lam's coordinates: (pi . b, -pi . a).
     coords = np.stack([planes @ lam[1], -(planes @ lam[0])], axis=1)  # (4, 2)
@@ -649,7 +654,10 @@ def four_line_invariant_from_cross_ratios(alpha, beta) -> np.ndarray:
     (``a1 = (0, 0, alpha, 1)``, ..., ``b4 = (1, 0, 0, 0)``) gives instead
     ``(alpha beta, 1 + alpha beta - alpha - beta, 1)`` in the order of eq. (13)
     (``|l1 l2||l3 l4|, |l1 l3||l2 l4|, |l1 l4||l2 l3|``): eq. (19) swaps its
-    last two components. This function follows eq. (13);
+    last two components. (The printed order would hold for the cross ratios
+    ``alpha / (alpha - 1)``, another of the six values of a cross ratio, but
+    the paper puts ``alpha`` itself in the coordinates, which is the
+    convention of :func:`cross_ratio`.) This function follows eq. (13);
     ``tests/geometry/test_invariants.py`` checks it on random lines, with real
     and with complex transversals.
 

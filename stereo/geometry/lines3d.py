@@ -30,7 +30,9 @@ def as_lines(L, name: str, count: int | None = None) -> np.ndarray:
     """
     arr = np.asarray(L, dtype=float)
     if arr.ndim != 3 or arr.shape[1:] != (2, 4):
-        raise InputError(f"{name}: expected an (n, 2, 4) array of lines (two homogeneous points each), got shape {arr.shape}")
+        raise InputError(
+            f"{name}: expected an (n, 2, 4) array of lines (two homogeneous points each), got shape {arr.shape}"
+        )
     if count is not None and len(arr) != count:
         raise InputError(f"{name}: expected {count} lines, got {len(arr)}")
     if not np.all(np.isfinite(arr)):

@@ -10,15 +10,50 @@ names the issues and the benchmark use.
 ``absolute``      H from ground control (002 sec. 2.5)
 ``transfer``      epipolar transfer to a third view (000 sec. 3)
 ``residuals``     epipolar distances and reprojection errors in pixels
+``trifocal*``     the trifocal tensor from points and lines, its cameras,
+                  transfers and reconstruction (001)
+``lines``         image lines and the appendix's reduction of many points
+``invariants``    six-point and four-line invariants, eq. (34) (000 secs. 5, 6)
+``lines3d``       lines in space from two views, transversals (000 sec. 6)
+``locus``         the locus of a match from seven points (000 sec. 3)
+``lines_fundamental``  Q from 13 lines in three views (000 sec. 8)
+``six_points``    six points in three views (000 sec. 7)
 """
 
 from stereo.geometry.absolute import absolute_residuals, absolute_transform
-from stereo.geometry.cameras import cameras_from_fundamental
-from stereo.geometry.fundamental import epipoles, fundamental_7pt, fundamental_linear, fundamental_robust
+from stereo.geometry.cameras import cameras_from_fundamental, fundamental_from_cameras
+from stereo.geometry.fundamental import (
+    epipoles,
+    fundamental_7pt,
+    fundamental_linear,
+    fundamental_robust,
+)
 from stereo.geometry.homography import homography_compatible, homography_dlt
+from stereo.geometry.invariants import (
+    four_line_invariant,
+    invariant_distance,
+    points_from_two_views,
+    six_point_invariant,
+    six_point_invariants,
+)
+from stereo.geometry.lines import line_from_points
+from stereo.geometry.lines3d import lines_from_two_views
+from stereo.geometry.lines_fundamental import fundamental_from_lines
+from stereo.geometry.locus import match_locus
 from stereo.geometry.residuals import epipolar_distance, reprojection_error
 from stereo.geometry.transfer import transfer_epipolar
+from stereo.geometry.six_points import six_points_three_views
 from stereo.geometry.triangulation import ray_distance, triangulate, triangulate_many
+from stereo.geometry.trifocal import (
+    estimate_trifocal,
+    transfer_line,
+    transfer_point,
+    trifocal_epipoles,
+    trifocal_from_cameras,
+    trifocal_from_matches,
+)
+from stereo.geometry.trifocal_cameras import fundamental_from_trifocal, refine_cameras, trifocal_cameras
+from stereo.geometry.trifocal_reconstruction import reconstruct_lines, reconstruct_points
 
 __all__ = [
     "absolute_residuals",
@@ -26,14 +61,36 @@ __all__ = [
     "cameras_from_fundamental",
     "epipolar_distance",
     "epipoles",
+    "estimate_trifocal",
+    "four_line_invariant",
     "fundamental_7pt",
+    "fundamental_from_cameras",
+    "fundamental_from_lines",
+    "fundamental_from_trifocal",
     "fundamental_linear",
     "fundamental_robust",
     "homography_compatible",
     "homography_dlt",
+    "invariant_distance",
+    "line_from_points",
+    "lines_from_two_views",
+    "match_locus",
+    "points_from_two_views",
     "ray_distance",
+    "reconstruct_lines",
+    "reconstruct_points",
+    "refine_cameras",
     "reprojection_error",
+    "six_point_invariant",
+    "six_point_invariants",
+    "six_points_three_views",
     "transfer_epipolar",
+    "transfer_line",
+    "transfer_point",
     "triangulate",
     "triangulate_many",
+    "trifocal_cameras",
+    "trifocal_epipoles",
+    "trifocal_from_cameras",
+    "trifocal_from_matches",
 ]

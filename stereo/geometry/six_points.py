@@ -34,7 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from stereo.errors import DegenerateError, InputError
-from stereo.geometry.checks import as_matrix, as_points, null_vector
+from stereo.geometry.cameras import fundamental_from_cameras
+from stereo.geometry.checks import as_points, null_vector
 from stereo.geometry.locus import rank_deficient_members
 from stereo.geometry.normalize import normalize_points, to_homogeneous
 
@@ -69,37 +70,6 @@ class SixPointSolution:
     X: np.ndarray
     cameras: np.ndarray
     fundamentals: dict[tuple[int, int], np.ndarray]
-
-
-def fundamental_from_cameras(P1, P2) -> np.ndarray:
-    """``Q`` with ``u2^T Q u1 = 0`` for cameras ``P1``, ``P2`` (000 Proposition 4.4).
-
-    For finite cameras ``(M | -M t)``, ``(M' | -M' t')`` this is
-    ``M'* M^T [M (t' - t)]_x``; computed in the form valid for any cameras of
-    rank 3, ``Q[j, i] = (-1)^(i + j) det(P1 without row i; P2 without row j)``
-    (the bilinear constraint of the 6x4 system ``P1 X = w u``, ``P2 X = w' u'``).
-
-    Returns
-    -------
-    Q : (3, 3) array, unit Frobenius norm.
-
-    Raises
-    ------
-    DegenerateError
-        The cameras share a centre (``Q`` would be zero).
-    """
-    P1 = as_matrix(P1, (3, 4), "P1")
-    P2 = as_matrix(P2, (3, 4), "P2")
-    Q = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            a = np.delete(P1, i, axis=0)
-            b = np.delete(P2, j, axis=0)
-            Q[j, i] = (-1) ** (i + j) * np.linalg.det(np.vstack([a, b]))
-    norm = np.linalg.norm(Q)
-    if not norm > 1e-12 * np.linalg.norm(P1) ** 2 * np.linalg.norm(P2) ** 2:
-        raise DegenerateError("P1, P2: the cameras share a centre, so they have no fundamental matrix")
-    return Q / norm
 
 
 def _view_points(uv, k: int) -> tuple[np.ndarray, np.ndarray]:

@@ -13,7 +13,8 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from stereo.errors import DegenerateError, InputError
-from stereo.geometry.checks import as_matrix, null_vector
+from stereo.geometry.cameras import fundamental_from_cameras
+from stereo.geometry.checks import as_matrix
 from stereo.geometry.lines import lines_through, point_line_distance
 from stereo.geometry.normalize import normalizing_transform, skew, to_homogeneous
 from stereo.geometry.trifocal import (
@@ -111,17 +112,6 @@ def trifocal_cameras(T, method: str = "linear") -> tuple[np.ndarray, np.ndarray,
     _check_rank(P2, "P2")
     _check_rank(P3, "P3")
     return np.eye(3, 4), P2 / np.linalg.norm(P2), P3 / np.linalg.norm(P3)
-
-
-def fundamental_from_cameras(Pi: np.ndarray, Pj: np.ndarray) -> np.ndarray:
-    """``Q_ij = [P_j C_i]_x P_j P_i^+`` (``C_i`` the centre of ``P_i``), unit
-    norm: ``u_j^T Q_ij u_i = 0``, and ``Q_ij u_i`` is the epipolar line in image j."""
-    centre = null_vector(Pi, "camera matrix", 3)
-    Q = skew(Pj @ centre) @ Pj @ np.linalg.pinv(Pi)
-    norm = np.linalg.norm(Q)
-    if not norm > 1e-12 * np.linalg.norm(Pj):
-        raise DegenerateError("cameras: two camera centres coincide, the fundamental matrix is undefined")
-    return Q / norm
 
 
 def fundamental_from_trifocal(T) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -15,7 +15,6 @@ from stereo.geometry.normalize import (
     to_homogeneous,
 )
 from stereo.geometry.triangulation import triangulate
-
 from tests.truth import true_fundamental
 
 UTM = (4e5, 7e6, 300.0)

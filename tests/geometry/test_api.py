@@ -30,3 +30,24 @@ def test_public_functions_have_the_documented_arguments_and_cite_the_paper():
                  "cameras_from_fundamental", "absolute_transform", "transfer_epipolar"):
         doc = inspect.getdoc(getattr(g, name))
         assert "000" in doc or "002" in doc, f"{name} does not cite the paper"
+
+
+THREE_VIEW = {
+    "trifocal_from_matches": ["points", "lines"],
+    "trifocal_cameras": ["T"],
+    "transfer_point": ["T", "uv1", "uv2"],
+    "transfer_line": ["T", "l2", "l3"],
+    "reconstruct_lines": ["P1", "P2", "P3", "l1", "l2", "l3"],
+    "six_point_invariant": ["X"],
+    "four_line_invariant": ["L"],
+    "lines_from_two_views": ["P1", "P2", "l1", "l2"],
+    "invariant_distance": ["v1", "v2"],
+    "points_from_two_views": ["Q", "uv1", "uv2"],
+}
+
+
+def test_three_view_and_invariant_names():
+    for name, args in THREE_VIEW.items():
+        params = list(inspect.signature(getattr(g, name)).parameters)
+        assert params[: len(args)] == args, name
+    assert set(g.__all__) <= set(dir(g))

@@ -14,7 +14,6 @@ from stereo.geometry.cameras import (
 )
 from stereo.geometry.normalize import skew
 from stereo.geometry.residuals import epipolar_distance
-
 from tests.truth import true_fundamental
 
 UTM = (4e5, 7e6, 300.0)

@@ -24,9 +24,7 @@ from stereo.geometry.fundamental import (
 )
 from stereo.geometry.normalize import apply_transform, skew
 from stereo.geometry.residuals import epipolar_distance
-
 from tests.truth import true_fundamental
-
 
 
 def same_up_to_scale(A, B):

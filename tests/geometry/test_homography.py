@@ -9,9 +9,13 @@ import pytest
 
 from stereo.errors import DegenerateError, InputError, NotEnoughMatchesError
 from stereo.geometry.fundamental import fundamental_linear
-from stereo.geometry.homography import constraint_matrix, dlt_matrix, homography_compatible, homography_dlt
+from stereo.geometry.homography import (
+    constraint_matrix,
+    dlt_matrix,
+    homography_compatible,
+    homography_dlt,
+)
 from stereo.geometry.normalize import apply_transform, normalize_points
-
 from tests.truth import true_fundamental
 
 PLANE_Z = 7.0

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from stereo.errors import DegenerateError, InputError, NotEnoughMatchesError
+from stereo.geometry.cameras import fundamental_from_cameras
 from stereo.geometry.invariants import invariant_distance
 from stereo.geometry.lines_fundamental import fundamental_from_lines, line_tensor
 from stereo.geometry.residuals import epipolar_distance
-from stereo.geometry.six_points import fundamental_from_cameras
 from stereo.geometry.trifocal import fundamental_12, trifocal_from_cameras
 
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from stereo.errors import DegenerateError, InputError
+from stereo.geometry.cameras import fundamental_from_cameras
 from stereo.geometry.invariants import invariant_distance, six_point_invariant
 from stereo.geometry.normalize import skew
 from stereo.geometry.six_points import (
-    fundamental_from_cameras,
     six_points_three_views,
     view_quadric,
 )

@@ -8,7 +8,6 @@ import pytest
 from stereo.errors import DegenerateError, InputError
 from stereo.geometry.residuals import epipolar_distance
 from stereo.geometry.transfer import transfer_epipolar
-
 from tests.truth import true_fundamental
 
 UTM = (4e5, 7e6, 300.0)

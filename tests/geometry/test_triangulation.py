@@ -10,7 +10,6 @@ from stereo.geometry.cameras import cameras_from_fundamental
 from stereo.geometry.normalize import from_homogeneous
 from stereo.geometry.residuals import reprojection_error
 from stereo.geometry.triangulation import ray_distance, triangulate, triangulate_many
-
 from tests.truth import true_fundamental
 
 UTM = (4e5, 7e6, 300.0)

@@ -1,0 +1,94 @@
+"""``stereo synth <out_dir>``: render a synthetic oblique stereo pair with exact truth.
+
+Values are parsed here rather than by argparse so that a bad one is reported
+in one line (exit status 2) like every other input error.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from stereo.errors import ConfigError
+from stereo.synth.scene import SynthSpec, synthesize
+from stereo.synth.terrain import KINDS
+
+_DEFAULTS = SynthSpec()
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "synth",
+        help="render a synthetic oblique stereo pair with exact truth",
+        description=(
+            "Render a pair (or triplet) of oblique, rotated, scaled, partly overlapping images of a synthetic "
+            "terrain by ray casting, and write it as a pair folder: images, tiepoints.csv (5 rough clicks, "
+            "2-4 px off), gcps.csv (12 ground control points, 0.3 px noise), pair.yaml and truth/ (dem.tif, "
+            "cameras.json, scene.json). The pair is a deterministic function of the options."
+        ),
+    )
+    parser.add_argument("out_dir", help="pair folder to write (must not exist, unless --force)")
+    parser.add_argument("--terrain", default=_DEFAULTS.terrain, metavar="{" + ",".join(KINDS) + "}",
+                        help="hills: smooth relief; mountain: steep ridges and a cliff; urban: buildings "
+                             f"(default {_DEFAULTS.terrain})")
+    parser.add_argument("--seed", default=str(_DEFAULTS.seed), metavar="N", help="random seed (default 0)")
+    parser.add_argument("--size", default=str(_DEFAULTS.size), metavar="PX",
+                        help=f"image side in pixels, 64-2048 (default {_DEFAULTS.size})")
+    parser.add_argument("--views", default=str(_DEFAULTS.views), metavar="{2,3}",
+                        help="3 adds a third camera from another direction (default 2)")
+    parser.add_argument("--off-nadir", default=str(_DEFAULTS.off_nadir), metavar="DEG",
+                        help=f"off-nadir angle of every view, typically 20-45 (default {_DEFAULTS.off_nadir:g})")
+    parser.add_argument("--roll-diff", default=str(_DEFAULTS.roll_diff), metavar="DEG",
+                        help="roll of the right view about its optical axis relative to the left, up to 90 "
+                             f"(default {_DEFAULTS.roll_diff:g})")
+    parser.add_argument("--scale", default=str(_DEFAULTS.scale), metavar="R",
+                        help="right GSD over left GSD (focal length ratio), 1/1.5-1.5 "
+                             f"(default {_DEFAULTS.scale:g})")
+    parser.add_argument("--bits", default=str(_DEFAULTS.bits), metavar="{8,16}", help="sample depth (default 8)")
+    parser.add_argument("--gsd", default=str(_DEFAULTS.gsd), metavar="M",
+                        help=f"ground sample distance at the left image centre, metres (default {_DEFAULTS.gsd:g})")
+    parser.add_argument("--base-height", default=str(_DEFAULTS.base_height), metavar="R",
+                        help=f"base-to-height ratio of the left-right pair (default {_DEFAULTS.base_height:g})")
+    parser.add_argument("--overlap", default=str(_DEFAULTS.overlap), metavar="F",
+                        help="fraction of the finer image (the left one unless --scale < 1) that the other "
+                             f"covers, on the mean ground plane (default {_DEFAULTS.overlap:g})")
+    parser.add_argument("--force", action="store_true", help="replace an existing out_dir")
+    parser.set_defaults(func=run)
+
+
+def _number(text: str, option: str, kind: type):
+    try:
+        return kind(text)
+    except ValueError:
+        what = "an integer" if kind is int else "a number"
+        raise ConfigError(f"synth: {option}: expected {what}, got {text!r}") from None
+
+
+def spec_from_args(args: argparse.Namespace) -> SynthSpec:
+    """The :class:`SynthSpec` of parsed command-line arguments."""
+    return SynthSpec(
+        terrain=args.terrain,
+        seed=_number(args.seed, "--seed", int),
+        size=_number(args.size, "--size", int),
+        views=_number(args.views, "--views", int),
+        off_nadir=_number(args.off_nadir, "--off-nadir", float),
+        roll_diff=_number(args.roll_diff, "--roll-diff", float),
+        scale=_number(args.scale, "--scale", float),
+        bits=_number(args.bits, "--bits", int),
+        gsd=_number(args.gsd, "--gsd", float),
+        base_height=_number(args.base_height, "--base-height", float),
+        overlap=_number(args.overlap, "--overlap", float),
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    spec = spec_from_args(args)
+    pair = synthesize(args.out_dir, spec, force=args.force, command=spec.command(args.out_dir))
+    measured = pair.scene["measured"]
+    print(f"wrote {args.out_dir}: {spec.terrain}, {spec.size} px, {spec.views} views, seed {spec.seed}, "
+          f"{spec.bits}-bit")
+    for name, value in measured["overlap"].items():
+        print(f"  overlap, left ground seen in {name}: {100 * value:.1f} %")
+    print("  GSD at image centre: " + ", ".join(f"{k} {v:.3f} m" for k, v in measured["gsd_m"].items()))
+    print("  base-to-height: " + ", ".join(f"left-{k} {v:.3f}" for k, v in measured["base_to_height"].items()))
+    print(f"  relief {pair.scene['relief_m']:.1f} m; rendered in {pair.timings['total_s']:.1f} s")
+    return 0

@@ -1,0 +1,348 @@
+"""A whole synthetic pair: from a :class:`SynthSpec` to a pair folder with truth.
+
+Owns :class:`SynthSpec` (the options of ``stereo synth``, validated),
+:func:`render_pair` (frame, cameras, terrain, texture, rendering, control
+points, measurements) and :func:`write_synthetic_pair` (the contract's pair
+folder plus ``truth/dem.tif``, ``truth/cameras.json`` and
+``truth/scene.json``, the renderer's parameters and measured figures).
+
+Random streams are independent per component (frame, cameras, terrain,
+texture, radiometry, sensor noise, control points), each spawned from the
+seed, so a pair is a deterministic function of its spec.
+
+Grids. The truth DEM has cells of the GSD; the heightfield that is rendered
+has cells half as large, placed so that every other node of it is a truth
+cell centre (the truth is exact there); the texture's cells are half as
+large again.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from stereo.errors import ConfigError
+from stereo.io.atomic import atomic_output_dir, check_output_dir
+from stereo.io.geotiff import GeoGrid
+from stereo.io.pairfolder import GroundControl, write_pair
+from stereo.synth.cameras import Rig, base_to_height, design_rig, footprint, ground_sample_distance
+from stereo.synth.control import ground_control, seen_by_all, spread, tie_points
+from stereo.synth.radiometry import expose, random_radiometry
+from stereo.synth.raycast import RayCaster
+from stereo.synth.terrain import KINDS, Terrain, elevation_span, make_terrain
+from stereo.synth.texture import Texture, make_texture
+from stereo.synth.visibility import overlap_fraction, pixel_lattice
+
+# The frame: UTM zone 33 north (EPSG:32633) around easting 500 km, northing 4200 km.
+EPSG = 32633
+FRAME_ORIGIN = (500_000.0, 4_200_000.0)
+FRAME_SPREAD = (40_000.0, 60_000.0)
+BASE_ELEVATION_M = (150.0, 450.0)
+GCP_COUNT = 12
+GCP_NOISE_PX = 0.3
+TIEPOINT_COUNT = 5
+TIEPOINT_ERROR_PX = (2.0, 4.0)
+VIEW_NAMES = ("left", "right", "third")
+# Largest image side: the texture grid, four cells per pixel of ground sample
+# distance across the footprints, must stay within OpenCV's 32767-pixel limit.
+MAX_SIZE = 2048
+
+
+@dataclass(frozen=True)
+class SynthSpec:
+    """Options of ``stereo synth`` (see its help for each)."""
+
+    terrain: str = "hills"
+    seed: int = 0
+    size: int = 1024
+    views: int = 2
+    off_nadir: float = 30.0
+    roll_diff: float = 40.0
+    scale: float = 1.2
+    bits: int = 8
+    gsd: float = 1.0
+    base_height: float = 0.5
+    overlap: float = 0.7
+
+    def __post_init__(self) -> None:
+        def integer(v) -> bool:
+            return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+        def number(v) -> bool:
+            return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) \
+                and math.isfinite(v)
+
+        checks = (
+            ("terrain", lambda v: v in KINDS, f"one of {', '.join(KINDS)}"),
+            ("seed", lambda v: integer(v) and v >= 0, "an integer >= 0"),
+            ("size", lambda v: integer(v) and 64 <= v <= MAX_SIZE, f"an integer from 64 to {MAX_SIZE}"),
+            ("views", lambda v: integer(v) and v in (2, 3), "2 or 3"),
+            ("off_nadir", lambda v: number(v) and 10.0 <= v <= 60.0, "10 to 60 degrees"),
+            ("roll_diff", lambda v: number(v) and -90.0 <= v <= 90.0, "-90 to 90 degrees"),
+            ("scale", lambda v: number(v) and 1 / 1.5 <= v <= 1.5, "a ratio from 1/1.5 to 1.5"),
+            ("bits", lambda v: integer(v) and v in (8, 16), "8 or 16"),
+            ("gsd", lambda v: number(v) and 0.05 <= v <= 50.0, "0.05 to 50 metres"),
+            ("base_height", lambda v: number(v) and 0.1 <= v <= 1.5, "0.1 to 1.5"),
+            ("overlap", lambda v: number(v) and 0.3 <= v <= 0.95, "a fraction from 0.3 to 0.95"),
+        )
+        for name, ok, expected in checks:
+            if not ok(getattr(self, name)):
+                raise ConfigError(f"synth: {name}: expected {expected}, got {getattr(self, name)!r}")
+
+    @property
+    def view_names(self) -> tuple[str, ...]:
+        return VIEW_NAMES[: self.views]
+
+    def command(self, out: str) -> str:
+        """The ``stereo synth`` command line that makes this pair in ``out``."""
+        return (f"stereo synth {out} --terrain {self.terrain} --seed {self.seed} --size {self.size} "
+                f"--views {self.views} --off-nadir {self.off_nadir:g} --roll-diff {self.roll_diff:g} "
+                f"--scale {self.scale:g} --bits {self.bits} --gsd {self.gsd:g} "
+                f"--base-height {self.base_height:g} --overlap {self.overlap:g}")
+
+
+@dataclass(frozen=True, eq=False)
+class SyntheticPair:
+    """A rendered pair and its truth.
+
+    Attributes
+    ----------
+    spec : SynthSpec
+    images : {view: (size, size) uint8 or uint16 array}
+        0 where a pixel sees no terrain.
+    cameras : {view: (3, 4) array}
+        True cameras, world (x, y, z, 1) to pixel (u, v, 1).
+    terrain : Terrain
+        The rendered heightfield (cells of half the GSD) and its cover.
+    caster : RayCaster
+        On the rendered heightfield.
+    truth_dem : (H, W) float32 array
+        The heightfield at the truth grid's cell centres, NaN outside every view.
+    truth_grid : GeoGrid
+    gcps : GroundControl
+    tiepoints : (uv_left, uv_right)
+    tiepoints_third : (uv_left, uv_third) or None
+    scene : dict
+        Parameters and measured figures (``truth/scene.json``).
+    timings : dict
+        Seconds spent making the scene, rendering, and in all.
+    """
+
+    spec: SynthSpec
+    images: dict
+    cameras: dict
+    terrain: Terrain
+    caster: RayCaster
+    truth_dem: np.ndarray
+    truth_grid: GeoGrid
+    gcps: GroundControl
+    tiepoints: tuple
+    tiepoints_third: tuple | None
+    scene: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+
+
+def _footprint_bounds(cameras: dict, size: int, z_lo: float, z_hi: float) -> tuple[float, float, float, float]:
+    """Bounding box of where the image borders meet the planes ``z_lo`` and
+    ``z_hi``: every ray that meets the terrain between them lands inside."""
+    edge = np.linspace(-0.5, size - 0.5, 33)
+    border = np.concatenate([
+        np.column_stack([edge, np.full_like(edge, -0.5)]),
+        np.column_stack([edge, np.full_like(edge, size - 0.5)]),
+        np.column_stack([np.full_like(edge, -0.5), edge]),
+        np.column_stack([np.full_like(edge, size - 0.5), edge]),
+    ])
+    points = []
+    for P in cameras.values():
+        for z in (z_lo, z_hi):  # the plane's homography: P's columns x, y and z z + 1
+            Hp = np.column_stack([P[:, 0], P[:, 1], P[:, 2] * z + P[:, 3]])
+            xy1 = np.column_stack([border, np.ones(len(border))]) @ np.linalg.inv(Hp).T
+            points.append(xy1[:, :2] / xy1[:, 2:])
+    points = np.concatenate(points)
+    return (*points.min(axis=0), *points.max(axis=0))
+
+
+def _grids(bounds, gsd: float) -> tuple[GeoGrid, GeoGrid]:
+    """Truth grid (cells of ``gsd``, corners on multiples of it) and the
+    heightfield grid (half cells, every other node on a truth cell centre)."""
+    x_lo, y_lo, x_hi, y_hi = bounds
+    margin = 0.03 * max(x_hi - x_lo, y_hi - y_lo) + 10 * gsd
+    x_min = math.floor((x_lo - margin) / gsd) * gsd
+    y_max = math.ceil((y_hi + margin) / gsd) * gsd
+    truth = GeoGrid.from_bounds(x_min, y_lo - margin, x_hi + margin, y_max, gsd, EPSG)
+    fine = GeoGrid(truth.x_min + gsd / 4, truth.y_max - gsd / 4, gsd / 2, 2 * truth.width - 1,
+                   2 * truth.height - 1, EPSG)
+    return truth, fine
+
+
+def render_radiance(caster: RayCaster, texture: Texture, P, size: int) -> np.ndarray:
+    """Radiance ``(size, size)`` seen by camera ``P``, NaN where no terrain is
+    seen; each pixel samples the texture at its ray's first hit, with the
+    pyramid level of its ground footprint."""
+    hits = caster.cast_pixels(P, pixel_lattice((size, size), 1))
+    radiance = np.full(len(hits), np.nan)
+    seen = np.all(np.isfinite(hits), axis=1)
+    X = hits[seen]
+    radiance[seen] = texture.sample(X[:, 0], X[:, 1], footprint(P, X))
+    return radiance.reshape(size, size)
+
+
+def _truth_dem(terrain: Terrain, truth: GeoGrid, cameras: dict, size: int) -> np.ndarray:
+    """The heightfield at the truth cell centres, NaN outside the stereo
+    coverage: cells whose centre projects inside the left image and at least
+    one other (the ground a DEM can be made of, and all that is scored)."""
+    dem = terrain.heightfield.z[::2, ::2].astype(np.float32)
+    x, _ = truth.colrow_to_xy(np.arange(truth.width), 0.0)
+    _, y = truth.colrow_to_xy(0.0, np.arange(truth.height))
+    # Relative to the grid centre: UTM-sized products would lose digits.
+    x0, y0 = float(x.mean()), float(y.mean())
+    x, y = (x - x0)[None, :], (y - y0)[:, None]
+    inside = {}
+    for name, P in cameras.items():
+        p = P[:, 3] + P[:, 0] * x0 + P[:, 1] * y0
+        w = P[2, 0] * x + P[2, 1] * y + P[2, 2] * dem + p[2]
+        u = (P[0, 0] * x + P[0, 1] * y + P[0, 2] * dem + p[0]) / w
+        v = (P[1, 0] * x + P[1, 1] * y + P[1, 2] * dem + p[1]) / w
+        inside[name] = (u >= -0.5) & (u <= size - 0.5) & (v >= -0.5) & (v <= size - 0.5)
+    other = np.logical_or.reduce([m for name, m in inside.items() if name != "left"])
+    return np.where(inside["left"] & other, dem, np.float32(np.nan))
+
+
+def _measure(caster: RayCaster, cameras: dict, size: int, tolerance: float) -> dict:
+    """Overlap of each other view with the left (``overlap``: the fraction of
+    the left image's terrain pixels that the view truly sees;
+    ``overlap_of_other``: the reverse), GSD at each image centre,
+    base-to-height ratios over the mean elevation of the left image's ground."""
+    centre = np.array([[(size - 1) / 2, (size - 1) / 2]])
+    lattice_hits = caster.cast_pixels(cameras["left"], pixel_lattice((size, size), 8))
+    z_mean = float(np.nanmean(lattice_hits[:, 2]))
+    measured = {"mean_elevation_m": z_mean, "gsd_m": {}, "overlap": {}, "overlap_of_other": {}, "base_to_height": {}}
+    for name, P in cameras.items():
+        hit = caster.cast_pixels(P, centre)
+        measured["gsd_m"][name] = float(ground_sample_distance(P, hit)[0])
+        if name != "left":
+            measured["overlap"][name] = overlap_fraction(caster, cameras["left"], P, (size, size), tolerance)
+            measured["overlap_of_other"][name] = overlap_fraction(caster, P, cameras["left"], (size, size),
+                                                                  tolerance)
+            measured["base_to_height"][name] = base_to_height(cameras["left"], P, z_mean)
+    return measured
+
+
+def _streams(spec: SynthSpec) -> list[np.random.Generator]:
+    """Independent generators for frame, cameras, terrain, texture,
+    radiometry, sensor noise and control points."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(spec.seed).spawn(7)]
+
+
+def frame_and_rig(spec: SynthSpec) -> tuple[tuple[float, float], float, float, Rig]:
+    """The frame (origin easting and northing, base elevation), the
+    reference elevation the cameras aim at, and the rig of ``spec``: the
+    part of a pair that needs no rendering."""
+    rng_frame, rng_cameras = _streams(spec)[:2]
+    origin = (round(FRAME_ORIGIN[0] + rng_frame.uniform(-1, 1) * FRAME_SPREAD[0]),
+              round(FRAME_ORIGIN[1] + rng_frame.uniform(-1, 1) * FRAME_SPREAD[1]))
+    base = round(float(rng_frame.uniform(*BASE_ELEVATION_M)), 1)
+    z_ref = base + elevation_span(spec.terrain, spec.size * spec.gsd)[0]
+    rig = design_rig(rng_cameras, origin=origin, z_ref=z_ref, size=spec.size, views=spec.views,
+                     off_nadir_deg=spec.off_nadir, roll_diff_deg=spec.roll_diff, scale=spec.scale, gsd=spec.gsd,
+                     base_height=spec.base_height, overlap=spec.overlap)
+    return origin, base, z_ref, rig
+
+
+def render_pair(spec: SynthSpec) -> SyntheticPair:
+    """Render the pair that ``spec`` describes (see the module docstring)."""
+    started = time.perf_counter()
+    _, _, rng_terrain, rng_texture, rng_radiometry, rng_noise, rng_control = _streams(spec)
+    origin, base, z_ref, rig = frame_and_rig(spec)
+    scale_m = spec.size * spec.gsd
+    greatest = elevation_span(spec.terrain, scale_m)[1]
+    cameras = rig.cameras
+    truth_grid, fine_grid = _grids(_footprint_bounds(cameras, spec.size, base, base + greatest), spec.gsd)
+    terrain = make_terrain(spec.terrain, rng_terrain, fine_grid, scale_m, base)
+    caster = RayCaster(terrain.heightfield)
+    texture = make_texture(rng_texture, terrain)
+    timings = {"scene_s": time.perf_counter() - started}
+
+    radiometry = {name: random_radiometry(rng_radiometry) for name in VIEW_NAMES}
+    images = {}
+    for name in spec.view_names:
+        radiance = render_radiance(caster, texture, cameras[name], spec.size)
+        images[name] = expose(radiance, radiometry[name], rng_noise, spec.bits)
+    timings["render_s"] = time.perf_counter() - started - timings["scene_s"]
+
+    tolerance = 0.05 * fine_grid.resolution
+    size2 = (spec.size, spec.size)
+    step = max(2, spec.size // 64)
+    margin = 0.02 * spec.size
+    uv_all, X_all = seen_by_all(caster, cameras, size2, spec.view_names, step, tolerance, margin, spec.gsd,
+                                GCP_COUNT + TIEPOINT_COUNT)
+    chosen = spread(uv_all, GCP_COUNT + TIEPOINT_COUNT, rng_control)
+    gcps = ground_control(X_all[chosen[:GCP_COUNT]], cameras, spec.view_names, GCP_NOISE_PX, rng_control)
+    tie = chosen[GCP_COUNT:]
+    tiepoints = tie_points(uv_all[tie], X_all[tie], cameras["right"], TIEPOINT_ERROR_PX, rng_control)
+    tiepoints_third = None
+    if spec.views == 3:
+        uv3, X3 = seen_by_all(caster, cameras, size2, ("left", "third"), step, tolerance, margin, spec.gsd,
+                              TIEPOINT_COUNT)
+        pick = spread(uv3, TIEPOINT_COUNT, rng_control)
+        tiepoints_third = tie_points(uv3[pick], X3[pick], cameras["third"], TIEPOINT_ERROR_PX, rng_control)
+
+    truth_dem = _truth_dem(terrain, truth_grid, cameras, spec.size)
+    measured = _measure(caster, cameras, spec.size, tolerance)
+    timings["total_s"] = time.perf_counter() - started
+    scene = {
+        "spec": asdict(spec),
+        "terrain": spec.terrain,
+        "seed": spec.seed,
+        "off_nadir_deg": spec.off_nadir,
+        "roll_diff_deg": spec.roll_diff,
+        "scale_ratio": spec.scale,
+        "gsd_m": spec.gsd,
+        "base_to_height": spec.base_height,
+        "epsg": EPSG,
+        "origin_xy": list(origin),
+        "base_elevation_m": base,
+        "reference_elevation_m": z_ref,
+        "relief_m": terrain.relief,
+        "flying_height_m": rig.height,
+        "base_m": rig.base,
+        "target_shift_m": rig.shift,
+        "heightfield_cell_m": fine_grid.resolution,
+        "texture_cell_m": texture.grid.resolution,
+        "radiometry": {name: radiometry[name].as_dict() for name in spec.view_names},
+        "gcp_noise_px": GCP_NOISE_PX,
+        "tiepoint_error_px": list(TIEPOINT_ERROR_PX),
+        "measured": measured,
+    }
+    return SyntheticPair(spec, images, cameras, terrain, caster, truth_dem, truth_grid, gcps, tiepoints,
+                         tiepoints_third, scene, timings)
+
+
+def write_synthetic_pair(pair: SyntheticPair, folder, force: bool = False, command: str | None = None) -> Path:
+    """Write ``pair`` as a pair folder (all or nothing; an existing folder
+    only with ``force``). ``command`` (the command line that made it) is
+    recorded in ``truth/scene.json``."""
+    spec = pair.spec
+    scene = dict(pair.scene, command=command or spec.command(str(folder)))
+    with atomic_output_dir(folder, force) as tmp:
+        third = pair.images.get("third")
+        write_pair(tmp, pair.images["left"], pair.images["right"], pair.tiepoints, pair.gcps,
+                   crs=f"EPSG:{EPSG}", dem_resolution=float(spec.gsd), third=third,
+                   tiepoints_third=pair.tiepoints_third, bits=spec.bits, truth_dem=(pair.truth_dem, pair.truth_grid),
+                   truth_cameras=pair.cameras)
+        (tmp / "truth" / "scene.json").write_text(json.dumps(scene, indent=1), encoding="utf-8")
+    return Path(folder)
+
+
+def synthesize(folder, spec: SynthSpec, force: bool = False, command: str | None = None) -> SyntheticPair:
+    """Render ``spec`` and write it to ``folder``; returns the pair. An
+    existing ``folder`` without ``force`` is refused before any rendering."""
+    check_output_dir(folder, force)
+    pair = render_pair(spec)
+    write_synthetic_pair(pair, folder, force, command)
+    return pair

@@ -1,6 +1,12 @@
 #!/usr/bin/env python
 """Figures of the matcher (issue 4), printed; not a test.
 
+* ``sample_pairs/hills`` (1024x1024 synthetic oblique pair with exact truth):
+  the share of the overlap matched at grid step 2, the error of accepted
+  matches against the truth cameras and DEM (a first-image pixel's ray is cast
+  into the truth DEM and the hit projected into the second image), and Q's
+  symmetric epipolar RMS over true correspondences.
+
 * Middlebury's motorcycle (``skimage.data.stereo_motorcycle``, rectified, with
   ground-truth disparity): density and the share of accepted pixels with
   disparity error > 1 px and > 2 px.
@@ -25,10 +31,49 @@ import numpy as np
 from skimage import data
 
 from stereo.geometry.residuals import epipolar_distance
+from stereo.io.geotiff import read_geotiff
 from stereo.io.pairfolder import read_pair
 from stereo.match.pipeline import match_pair
+from stereo.synth.raycast import RayCaster
+from stereo.synth.terrain import Heightfield
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data"
+
+
+def project(P: np.ndarray, X: np.ndarray) -> np.ndarray:
+    x = X @ P[:, :3].T + P[:, 3]
+    return x[:, :2] / x[:, 2:]
+
+
+def hills() -> None:
+    folder = ROOT / "sample_pairs" / "hills"
+    pair = read_pair(folder)
+    P1, P2 = pair.truth_cameras["left"], pair.truth_cameras["right"]
+    caster = RayCaster(Heightfield(*read_geotiff(folder / "truth" / "dem.tif")))
+    t = time.perf_counter()
+    result = match_pair(pair.left.data, pair.right.data, *pair.tiepoints)
+    wall = time.perf_counter() - t
+    # The overlap: grid points whose ground point the second camera sees.
+    grid_uv = np.concatenate([result.uv1, result.rejected_uv1])
+    X = caster.cast_pixels(P1, grid_uv)
+    seen = np.isfinite(X[:, 0])
+    uv2 = project(P2, np.where(seen[:, None], X, 0.0))
+    h2, w2 = pair.right.data.shape
+    inside = seen & (uv2[:, 0] >= 0) & (uv2[:, 1] >= 0) & (uv2[:, 0] <= w2 - 1) & (uv2[:, 1] <= h2 - 1)
+    back = caster.cast_pixels(P2, np.where(inside[:, None], uv2, 0.0))
+    overlap = inside & (np.linalg.norm(np.nan_to_num(back, nan=1e9) - np.where(inside[:, None], X, 0), axis=1) < 0.5)
+    n_acc = len(result.uv1)
+    accepted_in_overlap = overlap[:n_acc]
+    err = np.linalg.norm(result.uv2 - uv2[:n_acc], axis=1)[accepted_in_overlap]
+    sel = np.flatnonzero(overlap)[:: max(1, overlap.sum() // 20000)]
+    q_rms = np.sqrt(np.mean(epipolar_distance(result.Q, grid_uv[sel], uv2[sel]) ** 2))
+    print("hills (sample pair, 1024x1024, exact truth)")
+    print(f"  overlap matched    {100 * accepted_in_overlap.sum() / overlap.sum():6.1f} %   (target >= 90 %)")
+    print(f"  median error       {np.median(err):6.3f} px  (target < 0.15)")
+    print(f"  errors > 2 px      {100 * np.mean(err > 2):6.2f} %   (target < 0.5 %)")
+    print(f"  Q epipolar RMS     {q_rms:6.3f} px  over true correspondences (target < 0.2)")
+    print(f"  wall               {wall:6.2f} s   stages {result.timings}")
 
 
 def motorcycle() -> None:
@@ -108,6 +153,7 @@ def scaling(images) -> None:
 
 
 def main() -> None:
+    hills()
     motorcycle()
     images = pleiades()
     if images is None:

@@ -37,6 +37,10 @@ COARSE_RADIUS_FACTOR = 2
 # Rounds of match-and-refit for each M_I hypothesis at the coarsest level.
 BOOTSTRAP_ROUNDS = 3
 
+# M_I from all tie points is kept without trying the others when it matches
+# this share of the coarsest level's interest points.
+GOOD_BOOTSTRAP_SHARE = 0.6
+
 
 class TiePointWarning(UserWarning):
     """A tie point disagrees with the images and was left out of M_I."""
@@ -265,6 +269,8 @@ def bootstrap_homography(
             M0, _ = robust_homography(coarse_points[ok] * scale, uv2[ok] * scale, scale_px=2.0 * scale)
         if count > best_count + max(2, 0.05 * best_count):
             best, best_count, best_M = keep, count, M0
+        if keep.all() and best_count >= GOOD_BOOTSTRAP_SHARE * len(coarse_points):
+            break  # every tie point agrees with the images: no need to leave any out
     if best is None:
         raise DegenerateError("tie points: they do not determine M_I (three or more are collinear)")
     M_I = best_M

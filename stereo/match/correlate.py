@@ -13,7 +13,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-_REMAP_COLS = 4096  # cv2.remap takes maps up to 32767 per side: lay samples out in rows of this width
+_REMAP_ROWS = 32000  # cv2.remap takes maps of fewer than 32767 rows: sample in blocks of rows
 
 
 def window_offsets(half: int) -> np.ndarray:
@@ -31,23 +31,21 @@ def apply_homography(H: np.ndarray | None, u: np.ndarray, v: np.ndarray) -> tupl
     return (H[0, 0] * u + H[0, 1] * v + H[0, 2]) / w, (H[1, 0] * u + H[1, 1] * v + H[1, 2]) / w
 
 
-def sample(image: np.ndarray, u: np.ndarray, v: np.ndarray, cubic: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """Values of ``image`` at positions ``(u, v)`` of any shape, and whether
-    each lies inside the image (outside values are 0)."""
+def sample(image: np.ndarray, u: np.ndarray, v: np.ndarray, cubic: bool = False) -> np.ndarray:
+    """Values of ``image`` at positions ``(u, v)`` of shape ``(..., P)``;
+    NaN where a sample is outside the image (or within a pixel of its edge,
+    where the interpolation reaches outside)."""
     shape = u.shape
-    n = u.size
-    rows = -(-n // _REMAP_COLS)
-    mu = np.full(rows * _REMAP_COLS, -10.0, np.float32)
-    mv = np.full(rows * _REMAP_COLS, -10.0, np.float32)
-    mu[:n] = u.ravel()
-    mv[:n] = v.ravel()
-    values = cv2.remap(
-        image, mu.reshape(rows, -1), mv.reshape(rows, -1),
-        cv2.INTER_CUBIC if cubic else cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0,
-    )
-    h, w = image.shape
-    inside = (u >= 0) & (v >= 0) & (u <= w - 1) & (v <= h - 1)
-    return values.ravel()[:n].reshape(shape), inside
+    u2 = np.ascontiguousarray(u, dtype=np.float32).reshape(-1, shape[-1])
+    v2 = np.ascontiguousarray(v, dtype=np.float32).reshape(-1, shape[-1])
+    out = np.empty(u2.shape, np.float32)
+    flags = cv2.INTER_CUBIC if cubic else cv2.INTER_LINEAR
+    for r in range(0, len(u2), _REMAP_ROWS):
+        out[r : r + _REMAP_ROWS] = cv2.remap(
+            image, u2[r : r + _REMAP_ROWS], v2[r : r + _REMAP_ROWS], flags,
+            borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan,
+        )
+    return out.reshape(shape)
 
 
 def windows_at(
@@ -66,10 +64,9 @@ def windows_at(
         (H[i, 0] * cu + H[i, 1] * cv + np.float32(H[i, 2])) + (H[i, 0] * off[:, 0] + H[i, 1] * off[:, 1])
         for i in range(3)
     ]
-    u = rows[0] / rows[2]
-    v = rows[1] / rows[2]
-    values, inside = sample(image, u, v, cubic)
-    return values, inside.all(axis=-1)
+    values = sample(image, rows[0] / rows[2], rows[1] / rows[2], cubic)
+    inside = ~np.isnan(values).any(axis=-1)
+    return np.nan_to_num(values, copy=False), inside
 
 
 def zero_mean_unit(windows: np.ndarray, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:

@@ -145,7 +145,9 @@ def match_pair(
             tie1, tie2, pyr1, pyr2, masks2, points[-1], level_half(half, levels - 1), m.search_radius, m.min_score
         )
     notes += [str(w.message) for w in caught]
-    sparse, M_I = hierarchical_match(pyr1, pyr2, masks2, points, M_I, half, m.search_radius, m.min_score)
+    sparse, M_I = hierarchical_match(
+        pyr1, pyr2, masks2, points, M_I, half, m.search_radius, m.min_score, stop_level=min(1, levels - 1)
+    )
     clock.lap("unconstrained_matching")
 
     g = config.geometry

@@ -1,0 +1,70 @@
+"""``stereo run <pair> --out <dir>``: the main job, from a pair folder to a DEM."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from tqdm import tqdm
+
+from stereo.run import STAGES, run_pair
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "run",
+        help="match a pair, reconstruct it and write an absolute elevation model",
+        description=(
+            "Read a pair folder (left and right images, tie points, ground control), match the images "
+            "hierarchically along epipolar lines, reconstruct the scene, place it on the ground with the GCPs "
+            "and write dem.tif with its quality layers, points.ply, matches.csv, geometry.json, report.json "
+            "and report.html into OUT (atomically: the folder appears complete or not at all)."
+        ),
+    )
+    parser.add_argument("pair", help="pair folder")
+    parser.add_argument("--out", required=True, help="output folder (must not exist, unless --force)")
+    parser.add_argument("--config", help="config YAML over the defaults (see configs/default.yaml)")
+    parser.add_argument("--force", action="store_true", help="replace an existing output folder")
+    parser.add_argument("--no-report", action="store_true", help="skip report.html (faster)")
+    noise = parser.add_mutually_exclusive_group()
+    noise.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    noise.add_argument("--verbose", action="store_true", help="also print counts and residuals")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    stages = [s for s in STAGES if not (args.no_report and s == "report")]
+    bar = None
+    if not args.quiet and sys.stderr.isatty():
+        bar = tqdm(total=len(stages), desc="stereo run", unit="stage", file=sys.stderr, leave=False)
+
+    def log(message: str) -> None:
+        if args.quiet:
+            return
+        if bar is not None:
+            bar.write(f"stereo: {message}", file=sys.stderr)
+        else:
+            print(f"stereo: {message}", file=sys.stderr, flush=True)
+
+    def on_stage(name: str, seconds: float) -> None:
+        if bar is not None:
+            bar.set_postfix_str(name)
+            bar.update(1)
+        elif args.verbose:
+            log(f"{name}: {seconds:.2f} s")
+
+    try:
+        result = run_pair(args.pair, args.out, args.config, force=args.force,
+                          write_report_html=not args.no_report, log=log, on_stage=on_stage)
+    finally:
+        if bar is not None:
+            bar.close()
+    report = result.report
+    if args.verbose:
+        for key, value in report["counts"].items():
+            log(f"  {key}: {value}")
+        for key, value in report["residuals"].items():
+            log(f"  {key}: {value}")
+    log(f"wrote {args.out}/dem.tif ({report['counts']['dem_cells_valid']} cells at "
+        f"{report['dem_resolution_m']:g} m) in {report['timings_s']['total']:.1f} s")
+    return 0

@@ -1,0 +1,297 @@
+"""The DEM stage: grid the points, fill small holes, smooth, write the layers.
+
+Owns :func:`fill_holes` (harmonic interpolation of the narrow gaps),
+:func:`smooth` (NaN-aware Gaussian smoothing), :func:`make_dem` (the whole
+stage, giving a :class:`DemProduct`) and :func:`write_layers` (its four
+GeoTIFFs on one grid). The points-to-cells step is :mod:`stereo.dem.grid`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy import ndimage, sparse
+from scipy.sparse.linalg import cg, spsolve
+
+from stereo.dem.grid import grid_for_points, rasterize
+from stereo.errors import InputError
+from stereo.io.geotiff import GeoGrid, write_geotiff
+
+LAYER_FILES = {
+    "dem": "dem.tif",
+    "count": "dem_count.tif",
+    "error": "dem_error.tif",
+    "filled": "dem_filled.tif",
+}
+
+# Relative residual of the conjugate-gradient fill, on elevations taken
+# relative to their mean (so the tolerance is on relief, not on altitude).
+# On the hills sample's DEM (600 k filled cells) 1e-4 is within 2 mm of the
+# converged fill at the 99th percentile (10 cm at worst, in the widest gaps)
+# in half the time of 1e-6.
+_CG_RTOL = 1e-4
+# Gaps at most a few cells wide converge in tens of iterations (42 for 2.5
+# million unknowns between points three cells apart).
+_CG_MAX_ITERS = 2000
+
+
+@dataclass(frozen=True)
+class DemProduct:
+    """The elevation grid and its companion layers, all on ``grid``.
+
+    Attributes
+    ----------
+    grid : GeoGrid
+    dem : (height, width) float32 array
+        Elevation (metres), NaN where unknown.
+    count : (height, width) int32 array
+        Points per cell (0 for empty and filled cells).
+    error : (height, width) float32 array
+        Median per-point error of the cell (metres), NaN where no point fell.
+    filled : (height, width) uint8 array
+        1 where the elevation was interpolated by :func:`fill_holes`.
+    cells_valid : int
+        Cells with an elevation (measured or filled).
+    cells_filled : int
+        Cells filled by interpolation.
+    """
+
+    grid: GeoGrid
+    dem: np.ndarray
+    count: np.ndarray
+    error: np.ndarray
+    filled: np.ndarray
+    cells_valid: int
+    cells_filled: int
+
+
+def _as_grid_array(dem, name: str) -> np.ndarray:
+    arr = np.asarray(dem)
+    if arr.ndim != 2 or not np.issubdtype(arr.dtype, np.floating):
+        raise InputError(f"{name}: expected a 2-D float array (NaN = no data), got {arr.dtype} of shape {arr.shape}")
+    return arr
+
+
+def _wide_empty(empty: np.ndarray, side: int) -> np.ndarray:
+    """The cells of ``empty`` that lie in some ``side`` x ``side`` square of
+    empty cells, the grid's exterior counting as empty: the morphological
+    opening of ``empty`` by that square (OpenCV erosion then dilation with
+    mirrored anchors, on a copy padded by ``side`` so that squares reaching
+    out of the grid count)."""
+    kernel = np.ones((side, side), np.uint8)
+    anchor = side // 2
+    padded = cv2.copyMakeBorder(empty.astype(np.uint8), side, side, side, side, cv2.BORDER_CONSTANT, value=1)
+    fits = cv2.erode(padded, kernel, anchor=(anchor, anchor), borderType=cv2.BORDER_CONSTANT, borderValue=1)
+    mirrored = side - 1 - anchor
+    opened = cv2.dilate(fits, kernel, anchor=(mirrored, mirrored), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    return opened[side:-side, side:-side].astype(bool)
+
+
+def _neighbours(idx: np.ndarray, shape: tuple[int, int]):
+    """For flat cell indices ``idx``: per 4-neighbour direction, the
+    neighbour's flat index and whether it lies inside the grid."""
+    h, w = shape
+    row, col = np.divmod(idx, w)
+    for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        r, c = row + dr, col + dc
+        inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+        yield np.where(inside, r * w + c, 0), inside
+
+
+def _smooth_guess(values: np.ndarray, known: np.ndarray, sigma: float = 2.0) -> np.ndarray:
+    """Flat start for the solver: the Gaussian-weighted mean of the known
+    cells around each cell (normalised convolution); it cuts the conjugate
+    gradient iterations several times over."""
+    weight = cv2.GaussianBlur(known.astype(np.float32), (0, 0), sigma)
+    total = cv2.GaussianBlur(np.where(known, values, 0.0).astype(np.float32), (0, 0), sigma)
+    mean = float(values[known].mean())
+    with np.errstate(divide="ignore", invalid="ignore"):
+        guess = np.where(weight > 1e-6, total / weight, mean)
+    return guess.astype(np.float64).ravel()
+
+
+def _harmonic_fill(values: np.ndarray, unknown: np.ndarray) -> np.ndarray:
+    """Solve the discrete Laplace equation on the ``unknown`` cells: each
+    becomes the mean of its 4-neighbours, finite neighbours fixed (Dirichlet),
+    NaN neighbours that are not unknown and the grid's exterior left out
+    (a zero normal gradient, Neumann). One sparse symmetric positive definite
+    system for every hole, solved by Jacobi-preconditioned conjugate
+    gradients (each unknown is a few cells from data, so it converges in
+    tens of iterations even for millions of cells), or directly should it
+    not converge. Every 4-connected
+    component of ``unknown`` must touch a finite cell.
+
+    Between data on all sides a harmonic fill reproduces planes exactly and
+    obeys the maximum principle: a noisy rim cannot make it overshoot, where
+    a biharmonic fill extrapolates the noise. On smooth hills (50 m relief,
+    280-cell wavelength) with 5x5-cell holes, scikit-image's
+    ``inpaint_biharmonic`` fits a clean rim better (rms 4 mm against 35 mm)
+    but with 0.3 m of noise on the cells, as in a matched DEM, it is worse
+    (rms 0.23 m against 0.12 m), so the harmonic fill is used.
+    """
+    flat = values.ravel()
+    known = np.isfinite(flat)
+    ref = float(np.mean(flat[known]))
+    idx = np.flatnonzero(unknown)
+    n = idx.size
+    number = np.full(flat.size, -1, dtype=np.int64)
+    number[idx] = np.arange(n)
+    diagonal = np.zeros(n)
+    rhs = np.zeros(n)
+    rows, cols = [np.arange(n)], [np.arange(n)]  # the diagonal first, its values filled below
+    for nb, inside in _neighbours(idx, values.shape):
+        j = np.where(inside, number[nb], -1)
+        fixed = inside & known[nb]
+        diagonal += (j >= 0) | fixed
+        rhs[fixed] += flat[nb[fixed]] - ref
+        rows.append(np.flatnonzero(j >= 0))
+        cols.append(j[j >= 0])
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    data = np.concatenate([diagonal, np.full(rows.size - n, -1.0)])
+    A = sparse.csr_array((data, (rows, cols)), shape=(n, n))
+    x, info = cg(A, rhs, x0=_smooth_guess(values, known.reshape(values.shape))[idx] - ref, rtol=_CG_RTOL,
+                 atol=0.0, M=sparse.diags_array(1.0 / diagonal), maxiter=_CG_MAX_ITERS)
+    if info != 0:  # not converged (never seen): solve directly
+        x = spsolve(A.tocsc(), rhs)
+    out = values.astype(np.float64, copy=True)
+    out.ravel()[idx] = x + ref
+    return out
+
+
+def fill_holes(dem, max_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """Fill the gaps of ``dem`` that are at most ``max_px`` cells wide.
+
+    An empty (NaN) cell stays empty when it lies in a square of
+    ``(max_px + 1) x (max_px + 1)`` empty cells, the grid's exterior counting
+    as empty (the morphological opening of the empty cells by that square):
+    wide holes and the outside of the data's footprint, which always hold
+    such squares, stay NaN; every other empty cell is filled. So a hole is
+    filled exactly when its narrowest extent is at most ``max_px`` cells
+    (strips and rectangles of any length; a round hole up to about 1.4
+    ``max_px`` across), and so are the gaps between points sparser than the
+    cells, which all connect to the outside and would never be filled by a
+    rule on enclosed holes. Indentations of the footprint (and notches at the
+    grid edge) narrower than ``max_px + 1`` cells are filled too, with a zero
+    normal gradient where they open onto the wide region; no value leaves
+    the range of its neighbours (the maximum principle), but there the error
+    grows to about the slope times the indentation's depth. Gaps with no
+    4-connected path to a valid cell stay NaN. ``max_px = 0`` fills nothing.
+
+    Filling only enclosed holes (NaN regions not touching the grid border)
+    fills nothing once points are sparser than the cells: on the quick sample
+    pair at 2 m (one point per seven cells) it left the DEM covering 21 % of
+    the truth's footprint; this rule covers 92 % at the same rms error.
+
+    The values come from :func:`_harmonic_fill`. 002 section 3 fills the
+    missing points of its terrain model by "Rayleigh interpolation" without
+    defining it; the harmonic fill minimises the Dirichlet energy of the
+    surface (Rayleigh's principle), which is our reading of the phrase, not
+    the paper's statement.
+
+    Parameters
+    ----------
+    dem : (height, width) float array
+        NaN = no data.
+    max_px : int
+        Widest gap filled, in cells.
+
+    Returns
+    -------
+    filled_dem : (height, width) array of dem's dtype
+    filled_mask : (height, width) bool array
+        True exactly at the cells that were filled.
+    """
+    dem = _as_grid_array(dem, "fill_holes: dem")
+    if isinstance(max_px, bool) or not isinstance(max_px, (int, np.integer)) or max_px < 0:
+        raise InputError(f"fill_holes: max_px must be an integer >= 0, got {max_px!r}")
+    empty = ~np.isfinite(dem)
+    none = np.zeros(dem.shape, dtype=bool)
+    if max_px == 0 or not empty.any() or empty.all():
+        return dem.copy(), none
+    gap = empty & ~_wide_empty(empty, int(max_px) + 1)
+    # Only gaps that reach a valid cell have a value to take.
+    labels, n = ndimage.label(gap)
+    anchored = np.zeros(n + 1, dtype=bool)
+    anchored[labels[gap & ndimage.binary_dilation(~empty)]] = True
+    mask = anchored[labels]
+    if not mask.any():
+        return dem.copy(), none
+    return _harmonic_fill(dem, mask).astype(dem.dtype), mask
+
+
+def smooth(dem, sigma: float) -> np.ndarray:
+    """NaN-aware Gaussian smoothing by normalised convolution.
+
+    Each valid cell becomes the Gaussian-weighted mean of the valid cells
+    around it (weights renormalised over the valid ones, so holes and the
+    grid edge do not pull it down); NaN cells stay NaN. ``sigma`` is in
+    cells; ``0`` returns a copy.
+    """
+    dem = _as_grid_array(dem, "smooth: dem")
+    if isinstance(sigma, bool) or not isinstance(sigma, (int, float, np.number)) \
+            or not (math.isfinite(sigma) and sigma >= 0):
+        raise InputError(f"smooth: sigma must be a number of cells >= 0, got {sigma!r}")
+    if sigma == 0:
+        return dem.copy()
+    valid = np.isfinite(dem)
+    if not valid.any():
+        return dem.copy()
+    # Elevations relative to their mean keep the weighted sums well scaled.
+    ref = float(np.mean(dem[valid]))
+    num = ndimage.gaussian_filter(np.where(valid, dem - ref, 0.0), sigma, mode="constant")
+    den = ndimage.gaussian_filter(valid.astype(np.float64), sigma, mode="constant")
+    out = np.full(dem.shape, np.nan)
+    out[valid] = num[valid] / den[valid] + ref
+    return out.astype(dem.dtype)
+
+
+def make_dem(xyz, resolution: float, error=None, fill_max_px: int = 5, smooth_sigma: float = 0.0,
+             epsg: int | None = None) -> DemProduct:
+    """The DEM stage: :func:`~stereo.dem.grid.grid_for_points`,
+    :func:`~stereo.dem.grid.rasterize` (per-cell medians), :func:`fill_holes`
+    then :func:`smooth`.
+
+    Parameters
+    ----------
+    xyz : (N, 3) array
+        Finite world points, metres.
+    resolution : float
+        Cell side, metres.
+    error : (N,) array or None
+        Per-point error (metres) whose per-cell median is the error layer.
+    fill_max_px : int
+        Widest hole filled, cells (``DemConfig.fill_max_px``).
+    smooth_sigma : float
+        Gaussian sigma, cells; 0 = off (``DemConfig.smooth_sigma``).
+    epsg : int or None
+        CRS of the grid.
+    """
+    grid = grid_for_points(xyz, resolution, epsg)
+    raster = rasterize(xyz, grid, error)
+    filled_dem, filled = fill_holes(raster.dem, fill_max_px)
+    dem = smooth(filled_dem, smooth_sigma).astype(np.float32)
+    return DemProduct(
+        grid=grid, dem=dem, count=raster.count, error=raster.error, filled=filled.astype(np.uint8),
+        cells_valid=int(np.count_nonzero(np.isfinite(dem))), cells_filled=int(np.count_nonzero(filled)),
+    )
+
+
+def write_layers(out_dir, product: DemProduct) -> dict[str, Path]:
+    """Write the four layers of ``product`` into the folder ``out_dir``.
+
+    ``dem.tif`` (float32, NaN no data), ``dem_count.tif`` (int32),
+    ``dem_error.tif`` (float32, NaN no data) and ``dem_filled.tif`` (uint8,
+    1 = filled), all on ``product.grid``. Returns ``{layer: path}``.
+    """
+    out_dir = Path(out_dir)
+    layers = {
+        "dem": product.dem.astype(np.float32),
+        "count": product.count.astype(np.int32),
+        "error": product.error.astype(np.float32),
+        "filled": product.filled.astype(np.uint8),
+    }
+    return {name: write_geotiff(out_dir / LAYER_FILES[name], array, product.grid) for name, array in layers.items()}

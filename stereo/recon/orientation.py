@@ -1,0 +1,193 @@
+"""Absolute orientation: from Q to cameras in world coordinates (002 sections 2.4, 2.5).
+
+A realisation ``(P1, P2)`` of ``Q`` (000 Proposition 4.9) is tied to the world
+by ``H`` from the ground control observations (002 section 2.5, the
+generalised Sutherland method): the absolute cameras are ``P_i H``. The linear
+``H`` carries the GCPs' image noise straight into the model, so a small bundle
+adjustment then refines both absolute cameras and the space points of a
+subsample of the matches, minimising the image reprojection error of the GCPs
+and the matches together (scipy.optimize.least_squares with a sparse
+Jacobian), all in normalised image and world frames. GCPs whose residual
+stands far above the others are flagged as blunders, and can be dropped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.sparse import lil_matrix
+
+from stereo.errors import NotEnoughMatchesError
+from stereo.geometry.absolute import absolute_transform
+from stereo.geometry.cameras import cameras_from_fundamental
+from stereo.geometry.normalize import apply_transform, normalizing_transform
+from stereo.geometry.triangulation import triangulate
+
+# Matches that enter the bundle adjustment (a deterministic subsample): enough
+# to pin the relative orientation far better than the GCPs can, few enough to
+# keep the adjustment to a fraction of a second.
+BUNDLE_MATCHES = 1500
+
+# Huber scale of the adjustment in pixels: a match off by more than this
+# counts linearly, so a rare wrong match does not bend the cameras.
+HUBER_PX = 1.5
+
+# A GCP is never a blunder below this residual (px), whatever the others are.
+MIN_BLUNDER_PX = 1.0
+
+
+@dataclass(frozen=True)
+class Orientation:
+    """Cameras and the ground control's fit.
+
+    ``P1``, ``P2``: the projective realisation of ``Q``; ``H``: the linear
+    absolute transform (002 section 2.5); ``A1``, ``A2``: the refined absolute
+    cameras mapping world ``(x, y, z, 1)`` to pixels; per GCP observation
+    ``gcp_residual_px`` and ``gcp_residual_m`` (the pixel residual times the
+    local ground sample distance) under the refined cameras, and under the
+    linear ``H`` (``gcp_residual_linear_px``); ``blunder_ids`` flagged,
+    ``dropped_ids`` left out of the solution.
+    """
+
+    P1: np.ndarray
+    P2: np.ndarray
+    H: np.ndarray
+    A1: np.ndarray
+    A2: np.ndarray
+    gcp_residual_px: np.ndarray
+    gcp_residual_m: np.ndarray
+    gcp_residual_linear_px: np.ndarray
+    blunder_ids: list
+    dropped_ids: list
+    bundle_cost_px: float
+
+
+def project(P: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Pixels ``(N, 2)`` of Euclidean points ``X`` (N, 3) through ``P``."""
+    x = X @ P[:, :3].T + P[:, 3]
+    return x[:, :2] / x[:, 2:]
+
+
+def ground_sample_distance(P: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Metres per pixel of camera ``P`` on the ground at ``X`` (N, 3): the
+    inverse of the mean image length of one metre east and one metre north."""
+    u0 = project(P, X)
+    ue = project(P, X + [1.0, 0.0, 0.0])
+    un = project(P, X + [0.0, 1.0, 0.0])
+    return 2.0 / (np.linalg.norm(ue - u0, axis=1) + np.linalg.norm(un - u0, axis=1))
+
+
+def _blunders(ids: np.ndarray, residual: np.ndarray, factor: float) -> list:
+    """Ids whose largest residual exceeds ``factor`` robust sigmas of all GCPs'."""
+    unique = list(dict.fromkeys(ids.tolist()))
+    worst = np.array([residual[ids == i].max() for i in unique])
+    sigma = 1.4826 * np.median(worst)
+    return [i for i, r in zip(unique, worst) if r > max(factor * sigma, MIN_BLUNDER_PX)]
+
+
+def _bundle(A: list[np.ndarray], world: np.ndarray, gcp_view: np.ndarray, gcp_uv: np.ndarray,
+            uv1: np.ndarray, uv2: np.ndarray) -> tuple[list[np.ndarray], float]:
+    """Refine the absolute cameras ``A`` over GCP observations and matches.
+
+    Everything is normalised (world by the GCPs' similarity, each image by
+    its points'), the cameras have unit norm, and a gauge residual holds that
+    norm; the match points are free. Returns the cameras and the final RMS
+    reprojection error in pixels.
+    """
+    Tw = normalizing_transform(world)
+    T = [normalizing_transform(np.vstack([gcp_uv[gcp_view == k], uv])) for k, uv in enumerate((uv1, uv2))]
+    scale = np.array([t[0, 0] for t in T])
+    C = [T[k] @ A[k] @ np.linalg.inv(Tw) for k in range(2)]
+    C = [c / np.linalg.norm(c) for c in C]
+    wn = apply_transform(Tw, world)
+    gn = np.empty_like(gcp_uv)
+    for k in range(2):
+        gn[gcp_view == k] = apply_transform(T[k], gcp_uv[gcp_view == k])
+    m1, m2 = apply_transform(T[0], uv1), apply_transform(T[1], uv2)
+    X0 = apply_transform(Tw, _triangulate_world(A[0], A[1], uv1, uv2))
+    n_g, n_m = len(wn), len(m1)
+
+    def residuals(p: np.ndarray) -> np.ndarray:
+        c1, c2 = p[:12].reshape(3, 4), p[12:24].reshape(3, 4)
+        X = p[24:].reshape(-1, 3)
+        cams = (c1, c2)
+        rg = np.empty((n_g, 2))
+        for k in range(2):
+            sel = gcp_view == k
+            rg[sel] = project(cams[k], wn[sel]) - gn[sel]
+        r1 = project(c1, X) - m1
+        r2 = project(c2, X) - m2
+        gauge = [np.linalg.norm(c1) - 1.0, np.linalg.norm(c2) - 1.0]
+        return np.concatenate([rg.ravel(), r1.ravel(), r2.ravel(), gauge])
+
+    sparsity = lil_matrix((2 * n_g + 4 * n_m + 2, 24 + 3 * n_m), dtype=np.uint8)
+    for i, k in enumerate(gcp_view):
+        sparsity[2 * i:2 * i + 2, 12 * k:12 * k + 12] = 1
+    rows = 2 * n_g + np.arange(n_m) * 2
+    for j in range(3):
+        cols = 24 + np.arange(n_m) * 3 + j
+        for off in (0, 1):
+            sparsity[rows + off, cols] = 1
+            sparsity[rows + off + 2 * n_m, cols] = 1
+    sparsity[2 * n_g:2 * n_g + 2 * n_m, 0:12] = 1
+    sparsity[2 * n_g + 2 * n_m:2 * n_g + 4 * n_m, 12:24] = 1
+    sparsity[-2, 0:12] = 1
+    sparsity[-1, 12:24] = 1
+    p0 = np.concatenate([C[0].ravel(), C[1].ravel(), X0.ravel()])
+    f_scale = HUBER_PX * float(scale.mean())
+    fit = least_squares(residuals, p0, jac_sparsity=sparsity, loss="huber", f_scale=f_scale, x_scale="jac",
+                        method="trf", tr_solver="lsmr", max_nfev=60)
+    c1, c2 = fit.x[:12].reshape(3, 4), fit.x[12:24].reshape(3, 4)
+    refined = [np.linalg.inv(T[k]) @ c @ Tw for k, c in enumerate((c1, c2))]
+    r = fit.fun[:-2]
+    px = np.concatenate([r[: 2 * n_g].reshape(-1, 2)[gcp_view == 0] / scale[0],
+                         r[: 2 * n_g].reshape(-1, 2)[gcp_view == 1] / scale[1],
+                         r[2 * n_g:2 * n_g + 2 * n_m].reshape(-1, 2) / scale[0],
+                         r[2 * n_g + 2 * n_m:].reshape(-1, 2) / scale[1]])
+    return refined, float(np.sqrt(np.mean(np.sum(px**2, axis=1))))
+
+
+def _triangulate_world(A1: np.ndarray, A2: np.ndarray, uv1: np.ndarray, uv2: np.ndarray) -> np.ndarray:
+    X = triangulate(A1, A2, uv1, uv2, method="midpoint")
+    return X[:, :3] / X[:, 3:]
+
+
+def orient(Q: np.ndarray, uv1: np.ndarray, uv2: np.ndarray, gcp_ids: np.ndarray, gcp_xyz: np.ndarray,
+           gcp_view: np.ndarray, gcp_uv: np.ndarray, blunder_factor: float, reject_blunders: bool,
+           seed: int = 0) -> Orientation:
+    """Absolute cameras from ``Q``, the matches and the GCP observations.
+
+    ``gcp_view`` is 0 for an observation in the first image, 1 in the second.
+    With ``reject_blunders`` the flagged GCPs are dropped and everything is
+    solved again once.
+    """
+    P1, P2 = cameras_from_fundamental(Q)
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(uv1), BUNDLE_MATCHES, replace=False) if len(uv1) > BUNDLE_MATCHES else np.arange(len(uv1))
+    keep = np.ones(len(gcp_ids), bool)
+    dropped: list = []
+    while True:
+        if len(set(gcp_ids[keep].tolist())) < 8:
+            raise NotEnoughMatchesError(
+                f"gcps.csv: {len(set(gcp_ids[keep].tolist()))} ground control points are left after dropping "
+                f"blunders {dropped}; at least 8 are needed"
+            )
+        H = absolute_transform([P1, P2], gcp_xyz[keep], gcp_view[keep], gcp_uv[keep])
+        A = [P1 @ H, P2 @ H]
+        linear_px = _gcp_residuals(A, gcp_xyz, gcp_view, gcp_uv)
+        A, cost = _bundle(A, gcp_xyz[keep], gcp_view[keep], gcp_uv[keep], uv1[pick], uv2[pick])
+        res_px = _gcp_residuals(A, gcp_xyz, gcp_view, gcp_uv)
+        blunders = _blunders(gcp_ids[keep], res_px[keep], blunder_factor)
+        if not (reject_blunders and blunders) or dropped:
+            break
+        dropped = blunders
+        keep = ~np.isin(gcp_ids, blunders)
+    gsd = np.where(gcp_view == 0, ground_sample_distance(A[0], gcp_xyz), ground_sample_distance(A[1], gcp_xyz))
+    return Orientation(P1, P2, H, A[0], A[1], res_px, res_px * gsd, linear_px, blunders, dropped, cost)
+
+
+def _gcp_residuals(A: list[np.ndarray], xyz: np.ndarray, view: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    proj = np.where((view == 0)[:, None], project(A[0], xyz), project(A[1], xyz))
+    return np.linalg.norm(proj - uv, axis=1)

@@ -1,0 +1,210 @@
+"""The self-contained HTML report of a run.
+
+Owns :func:`write_report`: one ``report.html`` with the figures of
+:mod:`stereo.report.figures` embedded as base64 PNG data URIs (no other
+file), the ground control residuals, the counts and the timings.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import math
+import numbers
+
+import numpy as np
+
+from stereo import __version__
+from stereo.errors import InputError
+from stereo.geometry.checks import as_matrix, as_points
+from stereo.io.atomic import atomic_write_text
+from stereo.io.geotiff import GeoGrid
+from stereo.report import figures
+
+_STYLE = """
+body { font-family: system-ui, sans-serif; margin: 1.5em auto; max-width: 1250px; color: #222; }
+h1 { font-size: 1.5em; } h2 { font-size: 1.15em; margin-top: 1.6em; border-bottom: 1px solid #ccc; }
+table { border-collapse: collapse; font-size: 0.85em; margin: 0.5em 0; }
+th, td { border: 1px solid #ccc; padding: 2px 8px; text-align: right; }
+th { background: #f0f0f0; } td.key { text-align: left; }
+tr.blunder td { color: #b00000; background: #fde8e8; font-weight: bold; }
+img { max-width: 100%; } p.note { color: #555; font-size: 0.9em; } ul.warnings { color: #b05000; }
+"""
+
+
+def _img(png: bytes, alt: str) -> str:
+    return f'<img src="data:image/png;base64,{base64.b64encode(png).decode("ascii")}" alt="{html.escape(alt)}">'
+
+
+def _format(value, grouping: bool = True) -> str:
+    """A table cell: integers with thousands separators when ``grouping``
+    (counts, not identifiers), floats to three decimals (coordinates of
+    10 km and more to the centimetre), booleans as yes/no."""
+    if isinstance(value, (bool, np.bool_)):
+        return "yes" if value else "no"
+    if isinstance(value, numbers.Integral):
+        return f"{int(value):,}" if grouping else str(int(value))
+    if isinstance(value, numbers.Real):
+        v = float(value)
+        if not math.isfinite(v):
+            return "" if math.isnan(v) else str(v)
+        if abs(v) >= 1e4:
+            return f"{v:.2f}"  # world coordinates to the centimetre
+        return f"{v:.3f}" if v == 0 or abs(v) >= 1e-3 else f"{v:.3g}"
+    if isinstance(value, (list, tuple)):
+        return ", ".join(_format(v, grouping) for v in value)
+    return str(value)
+
+
+def _flatten(mapping, prefix: str = "") -> list[tuple[str, object]]:
+    """``(dotted key, value)`` rows of a nested mapping."""
+    rows = []
+    for key, value in mapping.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            rows += _flatten(value, name + ".")
+        else:
+            rows.append((name, value))
+    return rows
+
+
+def _key_value_table(rows, header: tuple[str, str]) -> str:
+    body = "".join(f'<tr><td class="key">{html.escape(k)}</td><td>{html.escape(_format(v))}</td></tr>' for k, v in rows)
+    return f"<table><tr><th>{html.escape(header[0])}</th><th>{html.escape(header[1])}</th></tr>{body}</table>"
+
+
+def gcp_table_html(gcp_table) -> str:
+    """The ground control residuals as a table: one column per key (in
+    order of first appearance), rows whose ``blunder`` is true in red."""
+    rows = list(gcp_table)
+    if not rows:
+        return '<p class="note">No ground control points.</p>'
+    keys = list(dict.fromkeys(k for row in rows for k in row))
+    head = "".join(f"<th>{html.escape(str(k))}</th>" for k in keys)
+    body = []
+    for row in rows:
+        cls = ' class="blunder"' if row.get("blunder") else ""
+        cells = "".join(
+            ('<td class="key">' if i == 0 else "<td>") + (html.escape(_format(row[k], False)) if k in row else "")
+            + "</td>"
+            for i, k in enumerate(keys)
+        )
+        body.append(f"<tr{cls}>{cells}</tr>")
+    flagged = sum(bool(row.get("blunder")) for row in rows)
+    note = f'<p class="note">{flagged} of {len(rows)} observations flagged as blunders (red).</p>' if flagged else ""
+    return f"<table><tr>{head}</tr>{''.join(body)}</table>{note}"
+
+
+def _warnings_html(warnings) -> str:
+    items = "".join(f"<li>{html.escape(str(w))}</li>" for w in warnings)
+    return f'<h2>Warnings</h2><ul class="warnings">{items}</ul>' if items else ""
+
+
+def _image(image, name: str) -> np.ndarray:
+    arr = np.asarray(image)
+    if arr.ndim not in (2, 3) or min(arr.shape[:2]) < 1:
+        raise InputError(f"write_report: {name}: expected a 2-D image (or H x W x C), got shape {arr.shape}")
+    return arr
+
+
+def _timing_rows(timings) -> list[tuple[str, object]]:
+    rows = _flatten(timings)
+    if "total" not in timings:
+        stages = [float(v) for k, v in rows if "." not in k and isinstance(v, numbers.Real)]
+        rows.append(("total (sum of stages)", sum(stages)))
+    return rows
+
+
+def _dem_section(dem, grid: GeoGrid) -> str:
+    valid = np.isfinite(dem)
+    info = [
+        ("size (cells)", f"{grid.width} x {grid.height}"),
+        ("resolution (m)", grid.resolution),
+        ("CRS", f"EPSG:{grid.epsg}" if grid.epsg is not None else "local metric frame"),
+        ("extent x (m)", f"{grid.x_min:.2f} .. {grid.x_max:.2f}"),
+        ("extent y (m)", f"{grid.y_min:.2f} .. {grid.y_max:.2f}"),
+        ("cells with elevation", f"{int(valid.sum()):,} ({100.0 * valid.mean():.1f} %)"),
+    ]
+    if not valid.any():
+        return (_key_value_table(info, ("grid", "")) +
+                '<p class="note"><strong>no elevation</strong>: the DEM has no valid cell.</p>')
+    z = dem[valid]
+    info.append(("elevation (m)", f"min {z.min():.2f}, median {np.median(z):.2f}, max {z.max():.2f}"))
+    return (_key_value_table(info, ("grid", "")) +
+            _img(figures.relief_figure(dem, grid), "shaded relief of the DEM") +
+            "<h3>Height histogram</h3>" + _img(figures.histogram_figure(dem), "histogram of the DEM elevations"))
+
+
+def write_report(path, *, image1, image2, accepted_uv1, accepted_uv2, rejected_uv1, rejected_reason, M_I, Q,
+                 dem, grid: GeoGrid, gcp_table, counts, timings, title: str = "stereo run",
+                 warnings=()) -> None:
+    """Write a self-contained HTML report of a run to ``path``.
+
+    Parameters
+    ----------
+    path : path-like
+        The ``report.html`` to write (its folder must exist).
+    image1, image2 : (H, W) arrays
+        The two images, any range (shown between their 1st and 99th
+        percentiles, shrunk to at most 800 px).
+    accepted_uv1, accepted_uv2 : (N, 2) arrays
+        The accepted matches.
+    rejected_uv1 : (K, 2) array
+        Rejected grid points of the first image, with ``rejected_reason``
+        (K,) their reasons (strings).
+    M_I, Q : (3, 3) arrays
+        ``u' ~ M_I u`` and ``u'^T Q u = 0``.
+    dem : (height, width) array
+        Elevations on ``grid`` (NaN no data; all NaN is reported as "no
+        elevation").
+    grid : GeoGrid
+    gcp_table : list of dict
+        One row per ground control observation (``id``, ``image``,
+        ``residual_px``, ``residual_m``, ``blunder`` or whatever keys are
+        present); ``blunder`` rows are flagged in red.
+    counts, timings : dict
+        Nested mappings shown as tables (timings in seconds).
+    title : str
+    warnings : sequence of str
+        Notes of the run (e.g. ``MatchResult.warnings``), listed at the top.
+    """
+    image1 = _image(image1, "image1")
+    image2 = _image(image2, "image2")
+    uv1 = as_points(accepted_uv1, "accepted_uv1")
+    uv2 = as_points(accepted_uv2, "accepted_uv2")
+    if len(uv1) != len(uv2):
+        raise InputError(f"write_report: accepted_uv1 and accepted_uv2 differ in length: {len(uv1)} and {len(uv2)}")
+    rejected = as_points(np.asarray(rejected_uv1, dtype=float).reshape(-1, 2), "rejected_uv1")
+    reasons = np.asarray(rejected_reason, dtype=object).reshape(-1)
+    if len(reasons) != len(rejected):
+        raise InputError(f"write_report: {len(rejected)} rejected points but {len(reasons)} rejected_reason values")
+    M_I = as_matrix(M_I, (3, 3), "M_I")
+    Q = as_matrix(Q, (3, 3), "Q")
+    dem = np.asarray(dem, dtype=np.float64)
+    if dem.shape != grid.shape:
+        raise InputError(f"write_report: dem shape {dem.shape} does not match the grid (height, width) {grid.shape}")
+
+    matches = figures.matches_figure(image1, image2, uv1, uv2, rejected, reasons)
+    epipolar = figures.epipolar_figure(image1, image2, Q, M_I, uv1)
+    parts = [
+        "<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
+        f"<title>{html.escape(title)}</title><style>{_STYLE}</style></head><body>",
+        f"<h1>{html.escape(title)}</h1>",
+        (f'<p class="note">stereo {html.escape(__version__)}: {len(uv1):,} accepted matches, '
+         f"{len(rejected):,} rejected grid points.</p>"),
+        _warnings_html(warnings),
+        "<h2>Matches</h2>",
+        ('<p class="note">Accepted matches in green on both images; grid points of the first image that '
+         "found no match, coloured by the reason (as figure 1 of Hartley, Gupta and Chang).</p>"),
+        _img(matches, "accepted and rejected matches"),
+        "<h2>Epipolar geometry</h2>",
+        ('<p class="note">Points u of the first image (+) and u\' = M_I u in the second; the epipolar line '
+         "Q u in the second image and Q<sup>T</sup> u' in the first, one colour per pair.</p>"),
+        _img(epipolar, "epipolar lines in both images"),
+        "<h2>Elevation model</h2>", _dem_section(dem, grid),
+        "<h2>Ground control residuals</h2>", gcp_table_html(gcp_table),
+        "<h2>Counts</h2>", _key_value_table(_flatten(counts), ("count", "value")),
+        "<h2>Timings</h2>", _key_value_table(_timing_rows(timings), ("stage", "seconds")),
+        "</body></html>",
+    ]
+    atomic_write_text(path, "\n".join(parts))

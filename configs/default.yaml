@@ -21,6 +21,7 @@ geometry:            # robust estimation of M_I and Q (002 sections 2.1-2.3)
 gcp:                 # absolute orientation from ground control (002 section 2.5)
   reject_blunders: false     # drop GCPs flagged as blunders and solve H again
   blunder_factor: 5.0        # a GCP is a blunder when its residual exceeds this many robust sigmas; > 1
+  refine_with_matches: true  # move each GCP's pair of clicks onto the dense match field (parallax from the matcher)
 
 dem:                 # the elevation grid
   resolution: null   # cell size in metres; null: pair.yaml's dem_resolution, else the median ground sample distance

@@ -79,6 +79,7 @@ class GcpConfig:
 
     reject_blunders: bool = _param(False)
     blunder_factor: float = _param(5.0, _greater(1.0))
+    refine_with_matches: bool = _param(True)
 
 
 @dataclass(frozen=True)

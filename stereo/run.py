@@ -25,6 +25,7 @@ from stereo.io.atomic import atomic_output_dir, check_output_dir
 from stereo.io.pairfolder import Pair, read_pair
 from stereo.io.ply import write_ply
 from stereo.match.pipeline import MatchResult, match_pair
+from stereo.recon.gcp_refine import refine_observations
 from stereo.recon.orientation import Orientation, ground_sample_distance, orient
 from stereo.recon.points import WorldPoints, world_points
 
@@ -72,17 +73,19 @@ def realisation(A1: np.ndarray, A2: np.ndarray) -> tuple[np.ndarray, np.ndarray,
     return A1 @ Hinv, A2 @ Hinv, H
 
 
-def _gcp_table(pair: Pair, o: Orientation) -> list[dict]:
-    ids, _, view, _ = _gcp_arrays(pair)
+def _gcp_table(pair: Pair, o: Orientation, used_uv: np.ndarray) -> list[dict]:
+    ids, _, view, clicks = _gcp_arrays(pair)
+    shift = np.linalg.norm(used_uv - clicks, axis=1)
     names = np.array(["left", "right"])[view]
     flagged = set(o.blunder_ids) | set(o.dropped_ids)
     return [
         {
             "id": str(i), "image": str(n), "residual_px": round(float(p), 3), "residual_m": round(float(m), 3),
-            "linear_residual_px": round(float(lp), 3), "blunder": str(i) in {str(b) for b in flagged},
-            "dropped": str(i) in {str(b) for b in o.dropped_ids},
+            "linear_residual_px": round(float(lp), 3), "moved_to_matches_px": round(float(sh), 3),
+            "blunder": str(i) in {str(b) for b in flagged}, "dropped": str(i) in {str(b) for b in o.dropped_ids},
         }
-        for i, n, p, m, lp in zip(ids, names, o.gcp_residual_px, o.gcp_residual_m, o.gcp_residual_linear_px)
+        for i, n, p, m, lp, sh in zip(ids, names, o.gcp_residual_px, o.gcp_residual_m, o.gcp_residual_linear_px,
+                                      shift)
     ]
 
 
@@ -126,7 +129,10 @@ def run_pair(
     timings.update({f"match.{k}": v for k, v in match.timings.items()})
     lap("match")
 
-    ids, xyz, view, uv = _gcp_arrays(pair)
+    ids, xyz, view, clicks = _gcp_arrays(pair)
+    uv = clicks
+    if config.gcp.refine_with_matches:
+        uv, _ = refine_observations(ids, view, clicks, match.uv1, match.uv2)
     o = orient(match.Q, match.uv1, match.uv2, ids, xyz, view, uv, config.gcp.blunder_factor,
                config.gcp.reject_blunders, seed=config.geometry.seed)
     if o.blunder_ids:
@@ -134,7 +140,7 @@ def run_pair(
             + (" and were dropped" if o.dropped_ids else " (gcp.reject_blunders: true drops them)"))
     lap("orientation")
 
-    pts = world_points(o.A1, o.A2, match.uv1, match.uv2, xyz[:, 2])
+    pts = world_points(o.A1, o.A2, match.uv1, match.uv2, xyz)
     kept = pts.keep
     if kept.sum() < 3:
         raise InputError(f"{pair.folder}: no world points survive the filters; check the ground control points")
@@ -156,7 +162,7 @@ def run_pair(
         "dem_cells_valid": int(dem.cells_valid),
         "dem_cells_filled": int(dem.cells_filled),
     }
-    gcp_table = _gcp_table(pair, o)
+    gcp_table = _gcp_table(pair, o, uv)
     residuals = {
         "gcp_rms_px": float(np.sqrt(np.mean(o.gcp_residual_px**2))),
         "gcp_rms_m": float(np.sqrt(np.mean(o.gcp_residual_m**2))),

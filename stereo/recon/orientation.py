@@ -7,8 +7,9 @@ generalised Sutherland method): the absolute cameras are ``P_i H``. The linear
 adjustment then refines both absolute cameras and the space points of a
 subsample of the matches, minimising the image reprojection error of the GCPs
 and the matches together (scipy.optimize.least_squares with a sparse
-Jacobian), all in normalised image and world frames. GCPs whose residual
-stands far above the others are flagged as blunders, and can be dropped.
+Jacobian), all in normalised image and world frames. GCPs whose residual,
+predicted by the ``H`` of the others, stands far above the others' are flagged
+as blunders, and can be dropped.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 
-from stereo.errors import NotEnoughMatchesError
+from stereo.errors import NotEnoughMatchesError, StereoError
 from stereo.geometry.absolute import absolute_transform
 from stereo.geometry.cameras import cameras_from_fundamental
 from stereo.geometry.normalize import apply_transform, normalizing_transform
@@ -79,12 +80,52 @@ def ground_sample_distance(P: np.ndarray, X: np.ndarray) -> np.ndarray:
     return 2.0 / (np.linalg.norm(ue - u0, axis=1) + np.linalg.norm(un - u0, axis=1))
 
 
-def _blunders(ids: np.ndarray, residual: np.ndarray, factor: float) -> list:
-    """Ids whose largest residual exceeds ``factor`` robust sigmas of all GCPs'."""
+def leave_one_out_residuals(cameras: list[np.ndarray], ids: np.ndarray, xyz: np.ndarray, view: np.ndarray,
+                            uv: np.ndarray) -> tuple[list, np.ndarray]:
+    """Per GCP id, the largest residual (px) of its observations under the
+    ``H`` solved without it (002 section 2.5 on the others).
+
+    A least-squares ``H`` spreads one wrong GCP's error over all of them;
+    predicted from the others, the wrong one stands out alone.
+    """
     unique = list(dict.fromkeys(ids.tolist()))
-    worst = np.array([residual[ids == i].max() for i in unique])
-    sigma = 1.4826 * np.median(worst)
-    return [i for i, r in zip(unique, worst) if r > max(factor * sigma, MIN_BLUNDER_PX)]
+    worst = np.full(len(unique), np.nan)
+    for k, gid in enumerate(unique):
+        out = ids == gid
+        try:
+            H = absolute_transform(cameras, xyz[~out], view[~out], uv[~out], refine=False)
+        except StereoError:
+            continue  # the others alone cannot fix H: this GCP is not checkable
+        A = [P @ H for P in cameras]
+        worst[k] = _gcp_residuals(A, xyz[out], view[out], uv[out]).max()
+    return unique, worst
+
+
+def find_blunders(cameras: list[np.ndarray], ids: np.ndarray, xyz: np.ndarray, view: np.ndarray, uv: np.ndarray,
+                  factor: float, max_blunders: int = 3) -> list:
+    """GCP ids whose leave-one-out residual exceeds ``factor`` robust sigmas
+    of the others' (at least :data:`MIN_BLUNDER_PX`).
+
+    One at a time: the worst GCP is judged against the leave-one-out
+    residuals of the rest computed without it, since with it among them the
+    others' residuals are inflated too; then the next worst, while GCPs are
+    found and at least 9 ids remain.
+    """
+    found: list = []
+    keep = np.ones(len(ids), bool)
+    while len(found) < max_blunders and len(set(ids[keep].tolist())) > 9:
+        unique, worst = leave_one_out_residuals(cameras, ids[keep], xyz[keep], view[keep], uv[keep])
+        if not np.isfinite(worst).any():
+            break
+        k = int(np.nanargmax(worst))
+        rest = keep & (ids != unique[k])
+        _, others = leave_one_out_residuals(cameras, ids[rest], xyz[rest], view[rest], uv[rest])
+        sigma = 1.4826 * np.nanmedian(others)
+        if not worst[k] > max(factor * sigma, MIN_BLUNDER_PX):
+            break
+        found.append(unique[k])
+        keep = rest
+    return found
 
 
 def _bundle(A: list[np.ndarray], world: np.ndarray, gcp_view: np.ndarray, gcp_uv: np.ndarray,
@@ -179,7 +220,8 @@ def orient(Q: np.ndarray, uv1: np.ndarray, uv2: np.ndarray, gcp_ids: np.ndarray,
         linear_px = _gcp_residuals(A, gcp_xyz, gcp_view, gcp_uv)
         A, cost = _bundle(A, gcp_xyz[keep], gcp_view[keep], gcp_uv[keep], uv1[pick], uv2[pick])
         res_px = _gcp_residuals(A, gcp_xyz, gcp_view, gcp_uv)
-        blunders = _blunders(gcp_ids[keep], res_px[keep], blunder_factor)
+        blunders = find_blunders([P1, P2], gcp_ids[keep], gcp_xyz[keep], gcp_view[keep], gcp_uv[keep],
+                                 blunder_factor)
         if not (reject_blunders and blunders) or dropped:
             break
         dropped = blunders

@@ -61,16 +61,25 @@ def isolated(xyz: np.ndarray, k: int = OUTLIER_NEIGHBOURS, sigmas: float = OUTLI
     return mean > med + sigmas * max(mad, 1e-9)
 
 
-def world_points(A1: np.ndarray, A2: np.ndarray, uv1: np.ndarray, uv2: np.ndarray, gcp_z: np.ndarray) -> WorldPoints:
-    """Triangulate the matches with the absolute cameras and filter them."""
+def world_points(A1: np.ndarray, A2: np.ndarray, uv1: np.ndarray, uv2: np.ndarray, gcp_xyz: np.ndarray) -> WorldPoints:
+    """Triangulate the matches with the absolute cameras and filter them.
+
+    "Behind a camera" means on the other side of it from the ground control
+    points, which are seen: with cameras nearly affine (satellites) the
+    centre is so far away that the fitted one may lie beyond infinity, on
+    the far side, and the plain sign of the depth says nothing.
+    """
     X = triangulate(A1, A2, uv1, uv2, method="midpoint")
     finite = np.abs(X[:, 3]) > 1e-12
     with np.errstate(divide="ignore", invalid="ignore"):
         xyz = X[:, :3] / X[:, 3:]
     xyz[~finite] = np.nan
     err = ray_distance(A1, A2, uv1, uv2)
-    front = finite & (depth_sign(A1, np.nan_to_num(xyz)) > 0) & (depth_sign(A2, np.nan_to_num(xyz)) > 0)
-    lo, hi = float(np.min(gcp_z)), float(np.max(gcp_z))
+    front = finite.copy()
+    for A in (A1, A2):
+        seen_side = np.sign(np.median(depth_sign(A, gcp_xyz)))
+        front &= depth_sign(A, np.nan_to_num(xyz)) == seen_side
+    lo, hi = float(np.min(gcp_xyz[:, 2])), float(np.max(gcp_xyz[:, 2]))
     margin = max(HEIGHT_MARGIN_FACTOR * (hi - lo), HEIGHT_MARGIN_MIN_M)
     in_range = front & (xyz[:, 2] >= lo - margin) & (xyz[:, 2] <= hi + margin)
     lonely = np.zeros(len(xyz), bool)

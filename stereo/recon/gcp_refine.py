@@ -1,0 +1,69 @@
+"""Ground control observations made consistent with the dense matches.
+
+A GCP seen in both images is clicked twice, each time with a few tenths of a
+pixel of error; their difference, the GCP's parallax, then carries the error
+of both, and through ``H`` it becomes an error of the model's height. The
+dense matches measure the parallax at every point of the surface far better
+(a few hundredths of a pixel). So the pair of observations is replaced by the
+pair ``(u, m(u))`` on the matched surface nearest to both clicks, ``m`` the
+match field fitted locally by an affine map: the clicks' error then moves the
+GCP along the surface, not off it. The position error is also halved, being
+averaged over the two images.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+# Matches around a GCP that fit the local affine match field, and the
+# farthest (px) they may be for the fit to count as local.
+NEIGHBOURS = 24
+MAX_RADIUS_PX = 12.0
+
+
+def refine_pairs(uv_left: np.ndarray, uv_right: np.ndarray, match1: np.ndarray, match2: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Corrected observation pairs ``(G, 2)``, ``(G, 2)`` and whether each was corrected.
+
+    For each GCP clicked at ``uv_left`` and ``uv_right``, fit ``m(x) = m0 +
+    J (x - uv_left)`` to the nearest dense matches ``match1 -> match2`` and
+    take the ``x`` minimising ``|x - uv_left|^2 + |m(x) - uv_right|^2``, i.e.
+    ``(I + J^T J) d = J^T (uv_right - m0)``, ``x = uv_left + d``. A GCP with
+    too few matches close by keeps its clicks.
+    """
+    k = min(NEIGHBOURS, len(match1))
+    if len(uv_left) == 0 or k < 6:
+        return uv_left.copy(), uv_right.copy(), np.zeros(len(uv_left), bool)
+    dist, idx = cKDTree(match1).query(uv_left, k=k)
+    ok = dist[:, -1] <= MAX_RADIUS_PX
+    a = match1[idx] - uv_left[:, None, :]  # (G, k, 2)
+    design = np.concatenate([np.ones(a.shape[:2] + (1,)), a], axis=2)  # (G, k, 3)
+    target = match2[idx]  # (G, k, 2)
+    normal = np.einsum("gki,gkj->gij", design, design) + 1e-9 * np.eye(3)
+    coef = np.linalg.solve(normal, np.einsum("gki,gkj->gij", design, target))  # (G, 3, 2)
+    m0 = coef[:, 0, :]
+    J = np.transpose(coef[:, 1:, :], (0, 2, 1))  # (G, 2, 2): d m / d x
+    lhs = np.eye(2) + np.einsum("gki,gkj->gij", J, J)
+    rhs = np.einsum("gki,gk->gi", J, uv_right - m0)
+    d = np.linalg.solve(lhs, rhs[..., None])[..., 0]
+    left = uv_left + d
+    right = m0 + np.einsum("gij,gj->gi", J, d)
+    return np.where(ok[:, None], left, uv_left), np.where(ok[:, None], right, uv_right), ok
+
+
+def refine_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, match1: np.ndarray,
+                        match2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """GCP observations (``view`` 0 = left, 1 = right) with the pairs of the
+    GCPs seen in both images corrected by :func:`refine_pairs`; returns the
+    new ``uv`` and which observations changed."""
+    left = np.flatnonzero(view == 0)
+    right = np.flatnonzero(view == 1)
+    _, li, ri = np.intersect1d(ids[left], ids[right], assume_unique=True, return_indices=True)
+    li, ri = left[li], right[ri]
+    new_l, new_r, ok = refine_pairs(uv[li], uv[ri], match1, match2)
+    out = uv.copy()
+    out[li], out[ri] = new_l, new_r
+    changed = np.zeros(len(uv), bool)
+    changed[li[ok]] = changed[ri[ok]] = True
+    return out, changed

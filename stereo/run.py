@@ -132,7 +132,7 @@ def run_pair(
     ids, xyz, view, clicks = _gcp_arrays(pair)
     uv = clicks
     if config.gcp.refine_with_matches:
-        uv, _ = refine_observations(ids, view, clicks, match.uv1, match.uv2)
+        uv, _ = refine_observations(ids, view, clicks, match.uv1, match.uv2, match.Q)
     o = orient(match.Q, match.uv1, match.uv2, ids, xyz, view, uv, config.gcp.blunder_factor,
                config.gcp.reject_blunders, seed=config.geometry.seed)
     if o.blunder_ids:

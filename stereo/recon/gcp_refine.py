@@ -9,6 +9,14 @@ pair ``(u, m(u))`` on the matched surface nearest to both clicks, ``m`` the
 match field fitted locally by an affine map: the clicks' error then moves the
 GCP along the surface, not off it. The position error is also halved, being
 averaged over the two images.
+
+How far a pair moves is weighted by how much each source is to be trusted:
+the clicks' noise is estimated from their distances to each other's epipolar
+lines (a click pair off by ``s`` px per coordinate lies ``s sqrt(2)`` px from
+its line on average), the match field's from the residual of the local affine
+fit, which also flags GCPs at a discontinuity (a building's edge) where the
+field cannot be trusted. Accurate clicks (real data measured to a few
+hundredths of a pixel) then barely move.
 """
 
 from __future__ import annotations
@@ -16,15 +24,21 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from stereo.geometry.residuals import epipolar_distance
+
 # Matches around a GCP that fit the local affine match field, and the
 # farthest (px) they may be for the fit to count as local.
 NEIGHBOURS = 24
 MAX_RADIUS_PX = 12.0
 
+# The match field is never trusted to better than this (px).
+FIELD_FLOOR_PX = 0.05
+
 
 def refine_pairs(uv_left: np.ndarray, uv_right: np.ndarray, match1: np.ndarray, match2: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Corrected observation pairs ``(G, 2)``, ``(G, 2)`` and whether each was corrected.
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Observation pairs ``(G, 2)``, ``(G, 2)`` moved onto the match field,
+    whether each could be, and the RMS residual (px) of each local fit.
 
     For each GCP clicked at ``uv_left`` and ``uv_right``, fit ``m(x) = m0 +
     J (x - uv_left)`` to the nearest dense matches ``match1 -> match2`` and
@@ -34,7 +48,7 @@ def refine_pairs(uv_left: np.ndarray, uv_right: np.ndarray, match1: np.ndarray, 
     """
     k = min(NEIGHBOURS, len(match1))
     if len(uv_left) == 0 or k < 6:
-        return uv_left.copy(), uv_right.copy(), np.zeros(len(uv_left), bool)
+        return uv_left.copy(), uv_right.copy(), np.zeros(len(uv_left), bool), np.full(len(uv_left), np.inf)
     dist, idx = cKDTree(match1).query(uv_left, k=k)
     ok = dist[:, -1] <= MAX_RADIUS_PX
     a = match1[idx] - uv_left[:, None, :]  # (G, k, 2)
@@ -42,6 +56,7 @@ def refine_pairs(uv_left: np.ndarray, uv_right: np.ndarray, match1: np.ndarray, 
     target = match2[idx]  # (G, k, 2)
     normal = np.einsum("gki,gkj->gij", design, design) + 1e-9 * np.eye(3)
     coef = np.linalg.solve(normal, np.einsum("gki,gkj->gij", design, target))  # (G, 3, 2)
+    fit_rms = np.sqrt(np.mean(np.sum((np.einsum("gki,gij->gkj", design, coef) - target) ** 2, axis=2), axis=1))
     m0 = coef[:, 0, :]
     J = np.transpose(coef[:, 1:, :], (0, 2, 1))  # (G, 2, 2): d m / d x
     lhs = np.eye(2) + np.einsum("gki,gkj->gij", J, J)
@@ -49,21 +64,29 @@ def refine_pairs(uv_left: np.ndarray, uv_right: np.ndarray, match1: np.ndarray, 
     d = np.linalg.solve(lhs, rhs[..., None])[..., 0]
     left = uv_left + d
     right = m0 + np.einsum("gij,gj->gi", J, d)
-    return np.where(ok[:, None], left, uv_left), np.where(ok[:, None], right, uv_right), ok
+    return np.where(ok[:, None], left, uv_left), np.where(ok[:, None], right, uv_right), ok, fit_rms
 
 
 def refine_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, match1: np.ndarray,
-                        match2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                        match2: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """GCP observations (``view`` 0 = left, 1 = right) with the pairs of the
-    GCPs seen in both images corrected by :func:`refine_pairs`; returns the
-    new ``uv`` and which observations changed."""
+    GCPs seen in both images moved towards the match field by the weight
+    ``s_c^2 / (s_c^2 + s_f^2)``, ``s_c`` the clicks' noise (from their
+    epipolar distances under ``Q``) and ``s_f`` the field's (its local fit
+    residual); returns the new ``uv`` and the weight of each observation."""
     left = np.flatnonzero(view == 0)
     right = np.flatnonzero(view == 1)
     _, li, ri = np.intersect1d(ids[left], ids[right], assume_unique=True, return_indices=True)
     li, ri = left[li], right[ri]
-    new_l, new_r, ok = refine_pairs(uv[li], uv[ri], match1, match2)
+    weight = np.zeros(len(uv))
+    if len(li) == 0:
+        return uv.copy(), weight
+    new_l, new_r, ok, fit_rms = refine_pairs(uv[li], uv[ri], match1, match2)
+    click_sigma = float(np.sqrt(np.mean(epipolar_distance(Q, uv[li], uv[ri]) ** 2) / 2.0))
+    field_sigma = np.maximum(fit_rms, FIELD_FLOOR_PX)
+    w = np.where(ok, click_sigma**2 / (click_sigma**2 + field_sigma**2), 0.0)[:, None]
     out = uv.copy()
-    out[li], out[ri] = new_l, new_r
-    changed = np.zeros(len(uv), bool)
-    changed[li[ok]] = changed[ri[ok]] = True
-    return out, changed
+    out[li] = uv[li] + w * (new_l - uv[li])
+    out[ri] = uv[ri] + w * (new_r - uv[ri])
+    weight[li] = weight[ri] = w[:, 0]
+    return out, weight

@@ -18,7 +18,8 @@ def test_refined_pairs_lie_on_the_field_and_halve_the_error():
     true_right = field(true_left)
     left = true_left + rng.normal(0, 0.3, true_left.shape)
     right = true_right + rng.normal(0, 0.3, true_right.shape)
-    new_left, new_right, ok = refine_pairs(left, right, m1, m2)
+    new_left, new_right, ok, fit_rms = refine_pairs(left, right, m1, m2)
+    assert fit_rms.max() < 0.05
     assert ok.all()
     np.testing.assert_allclose(new_right, field(new_left), atol=0.01)  # on the field
     before = np.sqrt(np.mean(np.sum((left - true_left) ** 2, 1) + np.sum((right - true_right) ** 2, 1)))
@@ -26,14 +27,55 @@ def test_refined_pairs_lie_on_the_field_and_halve_the_error():
     assert after < 0.8 * before
 
 
-def test_only_gcps_seen_twice_and_near_matches_move():
+Q_RECTIFIED = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # v' = v
+
+
+def rectified_field(x):
+    return np.column_stack([0.98 * x[:, 0] - 10 + 3 * np.sin(x[:, 1] / 50), x[:, 1]])
+
+
+def clicks(noise, seed=1, n=12):
+    rng = np.random.default_rng(seed)
+    true_left = rng.uniform(60, 440, (n, 2))
+    ids = np.concatenate([np.arange(n), np.arange(n)]).astype(str)
+    view = np.repeat([0, 1], n)
+    uv = np.concatenate([true_left, rectified_field(true_left)]) + rng.normal(0, noise, (2 * n, 2))
+    return ids, view, uv, np.concatenate([true_left, rectified_field(true_left)])
+
+
+def test_noisy_clicks_move_onto_the_field_accurate_ones_stay():
+    g = np.stack(np.meshgrid(np.arange(0, 500, 2.0), np.arange(0, 500, 2.0)), -1).reshape(-1, 2)
+    m1, m2 = g, rectified_field(g)
+    ids, view, uv, truth = clicks(0.3)
+    out, weight = refine_observations(ids, view, uv, m1, m2, Q_RECTIFIED)
+    assert weight.min() > 0.8
+    assert np.sqrt(np.mean((out - truth) ** 2)) < 0.8 * np.sqrt(np.mean((uv - truth) ** 2))
+    ids, view, uv, truth = clicks(0.005)
+    out, weight = refine_observations(ids, view, uv, m1, m2, Q_RECTIFIED)
+    assert weight.max() < 0.1
+    assert np.abs(out - uv).max() < 0.02
+
+
+def test_gcps_seen_once_or_far_from_matches_keep_their_clicks():
     g = np.stack(np.meshgrid(np.arange(0, 100, 2.0), np.arange(0, 100, 2.0)), -1).reshape(-1, 2)
     ids = np.array(["a", "b", "c", "a", "b"])
     view = np.array([0, 0, 0, 1, 1])
     uv = np.array([[20.0, 30.0], [400.0, 400.0], [50.0, 50.0], [0, 0], [0, 0]])
-    uv[3] = field(uv[:1])[0] + [0.5, 0.0]
-    uv[4] = field(uv[1:2])[0]
-    out, changed = refine_observations(ids, view, uv, g, field(g))
-    assert changed.tolist() == [True, False, False, True, False]  # b is far from any match, c seen once
-    np.testing.assert_array_equal(out[~changed], uv[~changed])
-    assert abs(np.linalg.norm(out[3] - uv[3]) - 0.25) < 0.1
+    uv[3] = rectified_field(uv[:1])[0] + [0.5, 0.3]
+    uv[4] = rectified_field(uv[1:2])[0]
+    out, weight = refine_observations(ids, view, uv, g, rectified_field(g), Q_RECTIFIED)
+    assert weight[0] > 0.5 and weight[3] == weight[0]
+    assert weight[[1, 2, 4]].tolist() == [0.0, 0.0, 0.0]  # b is far from any match, c seen once
+    np.testing.assert_array_equal(out[[1, 2, 4]], uv[[1, 2, 4]])
+
+
+def test_a_discontinuity_keeps_the_clicks():
+    """Beside a step in the match field (a building's edge) the local fit is poor: the clicks stay."""
+    g = np.stack(np.meshgrid(np.arange(0, 200, 2.0), np.arange(0, 200, 2.0)), -1).reshape(-1, 2)
+    step = np.where(g[:, 0] > 100, 15.0, 0.0)
+    m2 = rectified_field(g) - np.column_stack([step, 0 * step])
+    ids, view, uv, _ = clicks(0.3, n=12)
+    uv[:12] = np.column_stack([np.full(12, 100.5), np.linspace(40, 160, 12)])
+    uv[12:] = rectified_field(uv[:12]) + np.random.default_rng(3).normal(0, 0.3, (12, 2))
+    _, weight = refine_observations(ids, view, uv, g, m2, Q_RECTIFIED)
+    assert weight.max() < 0.05

@@ -87,7 +87,7 @@ class DemConfig:
     """The elevation grid."""
 
     resolution: float | None = _param(None, _greater(0.0))
-    fill_max_px: int = _param(5, _at_least(0))
+    fill_max_px: int = _param(12, _at_least(0))
     smooth_sigma: float = _param(0.0, _at_least(0.0))
 
 

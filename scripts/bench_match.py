@@ -14,7 +14,7 @@
   epipolar RMS over the ground-control observations, and the matched share of
   the image.
 * Speed and peak memory: wall time of ``match_pair`` at 512, 1024 and 2048 px
-  (crops and a 2x enlargement of the Pleiades left/right images, or of the
+  (the Pleiades left/right images resampled to each size, or the
   motorcycle when the shared data is absent), and the peak resident memory.
 
 Run: ``python scripts/bench_match.py``.
@@ -74,6 +74,8 @@ def hills() -> None:
     print(f"  errors > 2 px      {100 * np.mean(err > 2):6.2f} %   (target < 0.5 %)")
     print(f"  Q epipolar RMS     {q_rms:6.3f} px  over true correspondences (target < 0.2)")
     print(f"  wall               {wall:6.2f} s   stages {result.timings}")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"  peak memory        {peak:6.0f} MB  (process so far: reading, rendering truth, this match)")
 
 
 def motorcycle() -> None:
@@ -131,18 +133,10 @@ def scaling(images) -> None:
     left, right, tie1, tie2 = images
     print("speed (all stages, grid step 2)")
     for size in (512, 1024, 2048):
-        if size <= left.shape[0]:
-            a, b = left[:size, :size], right[:size + 78, :size + 7]
-            keep = (tie1 < size - 20).all(axis=1)
-            t1, t2 = tie1[keep], tie2[keep]
-            if len(t1) < 4:  # crops keep at least the tie points inside them
-                t1, t2 = tie1, tie2
-                a, b = left, right
-        else:
-            f = size / left.shape[0]
-            a = cv2.resize(left, None, fx=f, fy=f, interpolation=cv2.INTER_CUBIC)
-            b = cv2.resize(right, None, fx=f, fy=f, interpolation=cv2.INTER_CUBIC)
-            t1, t2 = tie1 * f, tie2 * f
+        f = size / left.shape[0]  # resampled copies: the same scene at each size
+        a = cv2.resize(left, None, fx=f, fy=f, interpolation=cv2.INTER_AREA if f < 1 else cv2.INTER_CUBIC)
+        b = cv2.resize(right, None, fx=f, fy=f, interpolation=cv2.INTER_AREA if f < 1 else cv2.INTER_CUBIC)
+        t1, t2 = tie1 * f, tie2 * f
         t = time.perf_counter()
         result = match_pair(a, b, t1, t2)
         wall = time.perf_counter() - t

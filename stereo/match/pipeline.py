@@ -34,7 +34,7 @@ from stereo.match.pyramid import build_pyramid, mask_pyramid, normalize_radiomet
 
 # Dense matches used for the robust re-estimation of Q: a deterministic
 # subsample keeps RANSAC fast; the final linear fit uses every inlier.
-MAX_RANSAC_MATCHES = 20000
+MAX_RANSAC_MATCHES = 5000
 
 # Fewer accepted grid points than this share of those in the overlap means
 # the images were not matched at all (different scenes, no overlap).

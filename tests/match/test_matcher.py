@@ -151,3 +151,25 @@ def _escape(text: str) -> str:
     import re
 
     return re.escape(text)
+
+
+def test_quick_sample_pair_against_its_truth_cameras_and_dem():
+    from pathlib import Path
+
+    from stereo.io.geotiff import read_geotiff
+    from stereo.io.pairfolder import read_pair
+    from stereo.synth.raycast import RayCaster
+    from stereo.synth.terrain import Heightfield
+
+    folder = Path(__file__).resolve().parents[2] / "sample_pairs" / "quick"
+    pair = read_pair(folder)
+    result = match_pair(pair.left.data, pair.right.data, *pair.tiepoints)
+    P1, P2 = pair.truth_cameras["left"], pair.truth_cameras["right"]
+    X = RayCaster(Heightfield(*read_geotiff(folder / "truth" / "dem.tif"))).cast_pixels(P1, result.uv1)
+    seen = np.isfinite(X[:, 0])
+    x = X[seen] @ P2[:, :3].T + P2[:, 3]
+    err = np.linalg.norm(result.uv2[seen] - x[:, :2] / x[:, 2:], axis=1)
+    assert seen.mean() > 0.95
+    assert np.median(err) < 0.15
+    assert np.mean(err > 2.0) < 0.01
+    assert result.counts["accepted"] > 0.6 * result.counts["grid_points"]  # 72 % of the left image overlaps

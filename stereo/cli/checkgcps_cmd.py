@@ -1,0 +1,90 @@
+"""``stereo check-gcps <pair>``: check the ground control from its observations alone, before a run.
+
+Exit status 0 when no GCP is a blunder, 1 when one is (by the invariants),
+2 on bad input (the CLI's rule for every :class:`~stereo.errors.StereoError`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+from stereo.gcpcheck import INVARIANT_THRESHOLD, GcpCheck, check_gcps, read_run_fundamental
+from stereo.io.atomic import atomic_write_text
+from stereo.io.pairfolder import read_pair
+
+EXIT_CLEAN = 0
+EXIT_BLUNDERS = 1
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "check-gcps",
+        help="find blundered ground control points without matching (exit 1 when one is found)",
+        description=(
+            "For every six GCPs seen in both images, compare the six-point invariant computed from the images "
+            "(via Q from the GCPs, each judged with a Q fitted without it, or the Q of a run) with the one from "
+            "the surveyed coordinates; a GCP whose image position or coordinates are wrong makes every set "
+            "containing it disagree. Reports per GCP its invariant score and verdict, and as a second opinion "
+            "its reprojection residual under the absolute transform. Exit status 0: no blunder; 1: blunders "
+            "found; 2: bad input."
+        ),
+    )
+    parser.add_argument("pair", help="pair folder (its gcps.csv; a third image is ignored)")
+    parser.add_argument("--out", metavar="RUN_OUT", help="output folder of `stereo run`: use Q of its geometry.json")
+    parser.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    parser.add_argument("--threshold", metavar="X", type=float, default=INVARIANT_THRESHOLD,
+                        help=f"invariant score above which a GCP is a blunder (default {INVARIANT_THRESHOLD:g})")
+    parser.set_defaults(func=run)
+
+
+def _number(value: float, fmt: str) -> str:
+    return fmt.format(value) if math.isfinite(value) else "-"
+
+
+def format_report(check: GcpCheck, pair: str) -> str:
+    """The per-GCP table, notes and a summary line."""
+    both = int((check.in_left & check.in_right).sum())
+    source = "the run's Q" if check.q_source == "run" else "Q of the GCPs, each GCP judged with Q fitted without it"
+    lines = [
+        (f"ground control of {pair}: {len(check.ids)} GCPs, {both} in both images; invariants from {source}, "
+         f"{check.n_subsets} six-point sets ({check.n_degenerate} degenerate, skipped)"),
+        f"  {'id':<10} {'seen in':<11} {'inv. score':>10}  {'verdict':<10} {'residual px':>11}  residual",
+    ]
+    for k, gcp in enumerate(check.ids):
+        seen = "both" if check.in_left[k] and check.in_right[k] else ("left" if check.in_left[k] else "right")
+        if not math.isfinite(check.residual_px[k]):
+            opinion = "-"
+        else:
+            opinion = "high" if check.residual_flag[k] else "ok"
+        lines.append(
+            f"  {gcp!s:<10} {seen:<11} {_number(check.invariant_score[k], '{:.2f}'):>10}  "
+            f"{check.verdict[k]!s:<10} {_number(check.residual_px[k], '{:.2f}'):>11}  {opinion}"
+        )
+    if check.invariant_note:
+        lines.append(f"note: invariant check not run: {check.invariant_note}")
+    if check.residual_note:
+        lines.append(f"note: residual check not run: {check.residual_note}")
+    lines.extend(f"note: {note}" for note in check.notes)
+    unchecked = int((check.verdict == "unchecked").sum())
+    flags = ", ".join(check.residual_flags) or "none"
+    if check.blunders:
+        result = f"{len(check.blunders)} blunder(s): {', '.join(check.blunders)}"
+    else:
+        result = "no blunder"
+    lines.append(
+        f"result: {result} (invariant score > {check.threshold:g}); {unchecked} unchecked; "
+        f"residual opinion (> {check.residual_threshold:g} x median) flags: {flags}"
+    )
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    pair = read_pair(args.pair, views=("left", "right"))
+    Q = read_run_fundamental(args.out) if args.out else None
+    check = check_gcps(pair, Q=Q, threshold=args.threshold)
+    print(format_report(check, args.pair))
+    if args.json:
+        atomic_write_text(args.json, json.dumps({"pair": str(args.pair), **check.to_dict()}, indent=1) + "\n")
+    return EXIT_BLUNDERS if check.blunders else EXIT_CLEAN

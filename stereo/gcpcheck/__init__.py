@@ -1,0 +1,24 @@
+"""Checking ground control points without matching (``stereo check-gcps``).
+
+:mod:`stereo.gcpcheck.invariant_opinion` compares six-point invariants of the
+GCPs from the images with those from their surveyed coordinates (000
+sections 4.4, 5, eq. (34)); :mod:`stereo.gcpcheck.residual_opinion` gives
+their reprojection residuals under the absolute transform (002 section 2.5);
+:mod:`stereo.gcpcheck.check` combines the two into per-GCP verdicts.
+"""
+
+from stereo.gcpcheck.check import GcpCheck, check_gcps, read_run_fundamental
+from stereo.gcpcheck.invariant_opinion import INVARIANT_THRESHOLD, InvariantOpinion, invariant_opinion
+from stereo.gcpcheck.residual_opinion import RESIDUAL_THRESHOLD, ResidualOpinion, residual_opinion
+
+__all__ = [
+    "INVARIANT_THRESHOLD",
+    "RESIDUAL_THRESHOLD",
+    "GcpCheck",
+    "InvariantOpinion",
+    "ResidualOpinion",
+    "check_gcps",
+    "invariant_opinion",
+    "read_run_fundamental",
+    "residual_opinion",
+]

@@ -23,7 +23,6 @@ Two modes:
 from __future__ import annotations
 
 import functools
-import json
 import math
 from pathlib import Path
 
@@ -31,10 +30,10 @@ import numpy as np
 
 from stereo.errors import InputError, InputFileError
 from stereo.eval.metrics import dem_error_stats
-from stereo.geometry.checks import as_matrix
 from stereo.geometry.residuals import epipolar_distance
 from stereo.io.geotiff import GeoGrid, read_geotiff
 from stereo.io.pairfolder import read_pair
+from stereo.io.run_geometry import read_run_fundamental
 from stereo.synth.cameras import project
 from stereo.synth.raycast import RayCaster
 from stereo.synth.terrain import Heightfield
@@ -155,26 +154,6 @@ def epipolar_rms(Q, cameras: dict, sizes: dict, X: np.ndarray) -> float:
     return float(np.sqrt(np.mean(d * d)))
 
 
-def _read_q(path: Path):
-    """``Q`` from an output's ``geometry.json``, or None when the file is absent."""
-    if not path.is_file():
-        return None
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise InputFileError(f"{path}: line {exc.lineno}: not valid JSON ({exc.msg})") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputFileError(f"{path}: cannot read ({getattr(exc, 'strerror', None) or exc})") from None
-    if not isinstance(data, dict) or "Q" not in data:
-        raise InputFileError(f"{path}: expected a JSON object with key 'Q' (a 3x3 list)")
-    try:
-        return as_matrix(np.asarray(data["Q"], dtype=float), (3, 3), f"{path}: Q")
-    except (TypeError, ValueError) as exc:
-        if isinstance(exc, InputError):
-            raise
-        raise InputFileError(f"{path}: Q: expected a 3x3 list of numbers") from None
-
-
 def score_dem(pair_folder, out_folder, ref=None) -> dict:
     """Score ``<out_folder>/dem.tif`` against the truth of ``pair_folder``.
 
@@ -238,7 +217,7 @@ def score_dem(pair_folder, out_folder, ref=None) -> dict:
     estimate = resample_to_grid(dem, dem_grid, ref_grid)
     stats = dem_error_stats((estimate - ref_z)[scored])
 
-    Q = _read_q(out / "geometry.json")
+    Q = read_run_fundamental(out, required=False)
     q_rms, q_note = None, None
     if Q is None:
         q_note = f"no {out / 'geometry.json'}"

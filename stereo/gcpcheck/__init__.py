@@ -7,9 +7,18 @@ their reprojection residuals under the absolute transform (002 section 2.5);
 :mod:`stereo.gcpcheck.check` combines the two into per-GCP verdicts.
 """
 
-from stereo.gcpcheck.check import GcpCheck, check_gcps, read_run_fundamental
-from stereo.gcpcheck.invariant_opinion import INVARIANT_THRESHOLD, InvariantOpinion, invariant_opinion
-from stereo.gcpcheck.residual_opinion import RESIDUAL_THRESHOLD, ResidualOpinion, residual_opinion
+from stereo.gcpcheck.check import GcpCheck, check_gcps
+from stereo.gcpcheck.invariant_opinion import (
+    INVARIANT_THRESHOLD,
+    InvariantOpinion,
+    invariant_opinion,
+)
+from stereo.gcpcheck.residual_opinion import (
+    RESIDUAL_THRESHOLD,
+    ResidualOpinion,
+    residual_opinion,
+)
+from stereo.io.run_geometry import read_run_fundamental
 
 __all__ = [
     "INVARIANT_THRESHOLD",

@@ -17,15 +17,17 @@ given either and no GCP has a verdict, nothing was checked and
 
 from __future__ import annotations
 
-import json
 import math
 import numbers
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from stereo.errors import DegenerateError, InputError, InputFileError, NotEnoughMatchesError
+from stereo.errors import (
+    DegenerateError,
+    InputError,
+    NotEnoughMatchesError,
+)
 from stereo.gcpcheck.invariant_opinion import (
     INVARIANT_THRESHOLD,
     MIN_FOR_Q,
@@ -33,7 +35,11 @@ from stereo.gcpcheck.invariant_opinion import (
     SATURATED_DISTANCE,
     invariant_opinion,
 )
-from stereo.gcpcheck.residual_opinion import RESIDUAL_THRESHOLD, ResidualOpinion, residual_opinion
+from stereo.gcpcheck.residual_opinion import (
+    RESIDUAL_THRESHOLD,
+    ResidualOpinion,
+    residual_opinion,
+)
 from stereo.geometry.checks import as_matrix
 from stereo.geometry.fundamental import fundamental_linear, fundamental_robust
 from stereo.io.pairfolder import GroundControl, Pair
@@ -157,32 +163,6 @@ class GcpCheck:
             "residual_note": self.residual_note,
             "notes": list(self.notes),
         }
-
-
-def read_run_fundamental(out) -> np.ndarray:
-    """``Q`` (3x3, ``u_right^T Q u_left = 0``) from ``<out>/geometry.json`` of a run.
-
-    Raises
-    ------
-    InputFileError
-        No such file, not JSON, or no key ``"Q"`` with a 3x3 list of numbers.
-    """
-    path = Path(out) / "geometry.json"
-    if not path.is_file():
-        raise InputFileError(f"{path}: file not found; expected the geometry.json of a run (with key 'Q')")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise InputFileError(f"{path}: line {exc.lineno}: not valid JSON ({exc.msg})") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputFileError(f"{path}: cannot read ({getattr(exc, 'strerror', None) or exc})") from None
-    if not isinstance(data, dict) or "Q" not in data:
-        raise InputFileError(f"{path}: expected a JSON object with key 'Q' (a 3x3 list)")
-    try:
-        Q = np.asarray(data["Q"], dtype=float)
-    except (TypeError, ValueError):
-        raise InputFileError(f"{path}: Q: expected a 3x3 list of numbers") from None
-    return as_matrix(Q, (3, 3), f"{path}: Q")
 
 
 def _check_threshold(value: float, name: str) -> float:

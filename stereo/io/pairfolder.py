@@ -26,6 +26,7 @@ import yaml
 from stereo.errors import InputError, InputFileError
 from stereo.io.geotiff import GeoGrid, parse_crs, write_geotiff
 from stereo.io.images import IMAGE_SUFFIXES, Image, read_image, write_image
+from stereo.io.run_geometry import read_json
 
 VIEWS = ("left", "right", "third")
 TIEPOINT_COLUMNS = ("u_left", "v_left", "u_right", "v_right")
@@ -372,12 +373,7 @@ def _is_positive_number(value) -> bool:
 
 def _read_cameras(path: Path) -> dict[str, np.ndarray]:
     """``{view: 3x4 array}`` from a truth cameras JSON file."""
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise InputFileError(f"{path}: line {exc.lineno}: not valid JSON ({exc.msg})") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputFileError(f"{path}: cannot read ({getattr(exc, 'strerror', None) or exc})") from None
+    data = read_json(path)
     if not isinstance(data, dict):
         raise InputError(f"{path}: expected a JSON object {{\"left\": 3x4, \"right\": 3x4}}")
     cameras = {}

@@ -139,14 +139,23 @@ def fundamental_linear(uv1, uv2, equal_singular_values: bool = False) -> np.ndar
     return _canonical(Q)
 
 
-def _cubic_roots(F1: np.ndarray, F2: np.ndarray) -> list[np.ndarray]:
-    """Real rank-deficient members of the pencil ``l F1 + (1 - l) F2`` (000 eq. (5)).
+# A root of the cubic with |imag| at most this fraction of its modulus (or of 1)
+# is real; the imaginary part of a real double root is about sqrt(eps) ~ 1e-8.
+REAL_ROOT_TOL = 1e-7
 
-    ``det(F2 + l D) = c0 + c1 l + c2 l^2 + c3 l^3`` with ``D = F1 - F2``;
-    ``c0 = det F2`` and ``c3 = det D`` are exact, ``c1`` and ``c2`` follow from
-    the values at ``l = 1`` and ``l = -1``. When ``c3`` vanishes the cubic has
-    a root at infinity, the member ``D`` itself, which is added explicitly so
-    that no solution is lost.
+# The cubic's leading coefficient, relative to the largest, below which the
+# pencil member F1 - F2 (the root at infinity) is itself a solution.
+INFINITE_ROOT_TOL = 1e-12
+
+
+def rank_deficient_members(F1: np.ndarray, F2: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The members of ``F2 + l (F1 - F2)`` with zero determinant: ``(real, complex)``.
+
+    ``det(F2 + l D) = c0 + c1 l + c2 l^2 + c3 l^3`` (000 section 3, the cubic in
+    ``mu`` of eq. (5)) with ``c0 = det F2``, ``c3 = det D`` exact and ``c1``,
+    ``c2`` from the values at ``l = +-1``. A vanishing ``c3`` means a root at
+    infinity, the real member ``D``. Complex roots come as a conjugate pair,
+    returned as two complex matrices.
     """
     D = F1 - F2
     c0, c3 = np.linalg.det(F2), np.linalg.det(D)
@@ -156,16 +165,28 @@ def _cubic_roots(F1: np.ndarray, F2: np.ndarray) -> list[np.ndarray]:
     coeffs = np.array([c3, c2, c1, c0])
     scale = np.abs(coeffs).max()
     if scale == 0.0:
-        return []
+        raise DegenerateError("the pencil of matrices is singular throughout; the matches do not determine Q")
     coeffs = coeffs / scale
-    members = []
-    if abs(coeffs[0]) <= 1e-12:
-        members.append(D)
+    real, cplx = [], []
+    if abs(coeffs[0]) <= INFINITE_ROOT_TOL:
+        real.append(D)
         coeffs = coeffs[1:]
     for r in np.roots(coeffs):
-        if abs(r.imag) <= 1e-8 * max(1.0, abs(r.real)):
-            members.append(F2 + r.real * D)
-    return members
+        if abs(r.imag) <= REAL_ROOT_TOL * max(1.0, abs(r)):
+            real.append(F2 + r.real * D)
+        else:
+            cplx.append(F2 + r * D)
+    return real, cplx
+
+
+def _cubic_roots(F1: np.ndarray, F2: np.ndarray) -> list[np.ndarray]:
+    """Real rank-deficient members of the pencil (000 eq. (5)); none when the
+    pencil is singular throughout (a degenerate sample)."""
+    try:
+        real, _ = rank_deficient_members(F1, F2)
+    except DegenerateError:
+        return []
+    return real
 
 
 def _seven_point_normalized(x1n: np.ndarray, x2n: np.ndarray) -> list[np.ndarray]:

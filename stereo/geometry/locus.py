@@ -26,48 +26,9 @@ import numpy as np
 
 from stereo.errors import DegenerateError, InputError
 from stereo.geometry.checks import as_point_pairs
-from stereo.geometry.fundamental import epipolar_matrix
+from stereo.geometry.fundamental import epipolar_matrix, rank_deficient_members
 from stereo.geometry.homography import RANK_TOL, require_not_collinear
 from stereo.geometry.normalize import normalize_points
-
-# A root of the cubic with |imag| at most this fraction of its modulus (or of 1)
-# is real; the imaginary part of a real double root is about sqrt(eps) ~ 1e-8.
-REAL_ROOT_TOL = 1e-7
-
-# The cubic's leading coefficient, relative to the largest, below which the
-# pencil member F1 - F2 (the root at infinity) is itself a solution.
-INFINITE_ROOT_TOL = 1e-12
-
-
-def rank_deficient_members(F1: np.ndarray, F2: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """The members of ``F2 + l (F1 - F2)`` with zero determinant: ``(real, complex)``.
-
-    ``det(F2 + l D) = c0 + c1 l + c2 l^2 + c3 l^3`` (000 section 3, the cubic in
-    ``mu`` of eq. (5)) with ``c0 = det F2``, ``c3 = det D`` exact and ``c1``,
-    ``c2`` from the values at ``l = +-1``. A vanishing ``c3`` means a root at
-    infinity, the real member ``D``. Complex roots come as a conjugate pair,
-    returned as two complex matrices.
-    """
-    D = F1 - F2
-    c0, c3 = np.linalg.det(F2), np.linalg.det(D)
-    p_plus, p_minus = np.linalg.det(F2 + D), np.linalg.det(F2 - D)
-    c2 = (p_plus + p_minus) / 2.0 - c0
-    c1 = (p_plus - p_minus) / 2.0 - c3
-    coeffs = np.array([c3, c2, c1, c0])
-    scale = np.abs(coeffs).max()
-    if scale == 0.0:
-        raise DegenerateError("the pencil of matrices is singular throughout; the matches do not determine Q")
-    coeffs = coeffs / scale
-    real, cplx = [], []
-    if abs(coeffs[0]) <= INFINITE_ROOT_TOL:
-        real.append(D)
-        coeffs = coeffs[1:]
-    for r in np.roots(coeffs):
-        if abs(r.imag) <= REAL_ROOT_TOL * max(1.0, abs(r)):
-            real.append(F2 + r.real * D)
-        else:
-            cplx.append(F2 + r * D)
-    return real, cplx
 
 
 @dataclass(frozen=True)

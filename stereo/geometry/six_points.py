@@ -36,7 +36,7 @@ import numpy as np
 from stereo.errors import DegenerateError, InputError
 from stereo.geometry.cameras import fundamental_from_cameras
 from stereo.geometry.checks import as_points, null_vector
-from stereo.geometry.locus import rank_deficient_members
+from stereo.geometry.fundamental import rank_deficient_members
 from stereo.geometry.normalize import normalize_points, to_homogeneous
 
 # Three image points (unit homogeneous, normalised image) whose determinant is

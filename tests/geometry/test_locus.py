@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from stereo.errors import DegenerateError, InputError, NotEnoughMatchesError
-from stereo.geometry.fundamental import epipolar_matrix
-from stereo.geometry.locus import match_locus, rank_deficient_members
+from stereo.geometry.fundamental import epipolar_matrix, rank_deficient_members
+from stereo.geometry.locus import match_locus
 from stereo.geometry.normalize import normalize_points
 
 # make_scene(n=8, views=2, seed=s): seeds 0-8 give three real roots, seed 9 one

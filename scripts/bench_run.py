@@ -13,12 +13,28 @@ reference DSM of the real Pleiades pair):
 Also, for the synthetic pairs, the same DEM computed with the true cameras
 in place of the orientation (what the ground control's noise costs).
 
-Run: ``python scripts/bench_run.py [--keep DIR]``.
+Then the triplets (issue 6): each triplet run on its three views, and each of
+its three pairs run alone (two-view pair folders made from the triplet's
+files: left-right, left-third, right-third, their tie points the triplet's,
+for right-third the GCPs that both images see; GCP rows, truth cameras and
+the reference renamed to the pair's views), all scored on the same cells
+(``stereo eval`` of the triplet folder: the reference DSM's valid cells, or
+the ground the left and right cameras see; for a synthetic triplet also
+against its whole truth DEM, the ground any view sees):
+
+* ``../shared/data/pleiades_triplet``: completeness and NMAD both better than
+  the best of its three pairs;
+* a synthetic triplet of ``stereo synth --views 3`` (hills, 1024 px, seed 0):
+  completeness higher than the best pair, NMAD no worse.
+
+Run: ``python scripts/bench_run.py [--keep DIR] [--triplets-only]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -29,8 +45,10 @@ from stereo.dem import make_dem
 from stereo.eval import score_dem
 from stereo.eval.score import resample_to_grid
 from stereo.io.geotiff import read_geotiff
+from stereo.io.pairfolder import GroundControl, read_pair, write_pair
 from stereo.recon.points import world_points
 from stereo.run import run_pair
+from stereo.synth import SynthSpec, synthesize
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
@@ -40,6 +58,15 @@ PAIRS = [
     ("urban", ROOT / "sample_pairs" / "urban"),
     ("pleiades_pair", SHARED / "pleiades_pair"),
 ]
+
+# A folder, or None for the synthetic triplet made into the output folder.
+TRIPLETS = [
+    ("pleiades_triplet", SHARED / "pleiades_triplet"),
+    ("synthetic_triplet", None),
+]
+SYNTHETIC_TRIPLET = SynthSpec(views=3)
+
+TRIPLET_PAIRS = (("left", "right"), ("left", "third"), ("right", "third"))
 
 
 def with_true_cameras(result) -> dict:
@@ -55,12 +82,76 @@ def with_true_cameras(result) -> dict:
     return {"nmad_m": 1.4826 * float(np.median(np.abs(e - np.median(e)))), "bias_m": float(np.mean(e))}
 
 
+def pair_folder_of_triplet(triplet, a: str, b: str, folder: Path) -> Path:
+    """The two-view pair folder of views ``a`` and ``b`` of a triplet (``a``
+    becomes left, ``b`` right), with the truth and the reference renamed."""
+    p = read_pair(triplet)
+    g = p.gcps
+    rows = np.isin(g.image, (a, b))
+    gcps = GroundControl(g.ids[rows], g.world_xyz[rows], np.where(g.image[rows] == a, "left", "right"), g.uv[rows])
+    if (a, b) == ("left", "right"):
+        ties = p.tiepoints
+    elif (a, b) == ("left", "third"):
+        ties = p.tiepoints_third
+    else:  # no clicked right-third tie points: the GCPs both images see
+        ga, gb = g.select(a), g.select(b)
+        _, ia, ib = np.intersect1d(ga.ids, gb.ids, return_indices=True)
+        ties = (ga.uv[ia], gb.uv[ib])
+    if folder.exists():
+        shutil.rmtree(folder)
+    write_pair(folder, getattr(p, a), getattr(p, b), ties, gcps, crs=p.crs_epsg, dem_resolution=p.dem_resolution,
+               extra_yaml=p.config_overrides or None)
+    (folder / "truth").mkdir(exist_ok=True)
+    for path in (p.truth_dem, p.ref_dsm):
+        if path is not None:
+            shutil.copy(path, folder / "truth" / path.name)
+    if p.truth_cameras is not None:
+        cameras = {"left": p.truth_cameras[a].tolist(), "right": p.truth_cameras[b].tolist()}
+        (folder / "truth" / p.truth_cameras_path.name).write_text(json.dumps(cameras))
+    return folder
+
+
+def triplet_figures(name: str, folder: Path, base: Path) -> None:
+    """A triplet's run and its three pairs' runs, scored on common cells."""
+    runs = {"triplet": folder}
+    for a, b in TRIPLET_PAIRS:
+        runs[f"{a}-{b}"] = pair_folder_of_triplet(folder, a, b, base / f"{name}_{a}_{b}")
+    truth = read_pair(folder).truth_dem
+    figures = {}
+    for label, source in runs.items():
+        out = base / f"{name}_{label}_out"
+        t = time.perf_counter()
+        result = run_pair(source, out, force=True, write_report_html=False)
+        wall = time.perf_counter() - t
+        scores = {"common": score_dem(folder, out)}
+        if truth is not None:
+            scores["all ground"] = score_dem(folder, out, ref=truth)
+        figures[label] = scores
+        line = ", ".join(f"{mask}: completeness {s['completeness_pct']:.2f} %, NMAD {s['nmad_m']:.3f} m, "
+                         f"RMSE {s['rmse_m']:.3f} m, bias {s['bias_m']:+.3f} m" for mask, s in scores.items())
+        print(f"  {label:12s} {wall:5.1f} s  {line}")
+        if label == "triplet":
+            checks = result.report["counts"]["triple_checks"]
+            print(f"               triple checks: {json.dumps(checks)}")
+            print(f"               tracks: {json.dumps(result.report['counts']['tracks'])}")
+    for mask in figures["triplet"]:
+        three = figures["triplet"][mask]
+        pairs = [figures[label][mask] for label in runs if label != "triplet"]
+        best_c = max(s["completeness_pct"] for s in pairs)
+        best_n = min(s["nmad_m"] for s in pairs)
+        print(f"  {mask}: triplet completeness {three['completeness_pct']:.2f} % vs best pair {best_c:.2f} % "
+              f"({'better' if three['completeness_pct'] > best_c else 'NOT better'}); NMAD {three['nmad_m']:.3f} m "
+              f"vs best pair {best_n:.3f} m ({'better' if three['nmad_m'] < best_n else 'no worse' if three['nmad_m'] <= best_n else 'WORSE'})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--keep", help="write the outputs here instead of a temporary folder")
+    parser.add_argument("--triplets-only", action="store_true", help="only the triplet figures")
     args = parser.parse_args()
     base = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_run_"))
-    for name, folder in PAIRS:
+    base.mkdir(parents=True, exist_ok=True)
+    for name, folder in [] if args.triplets_only else PAIRS:
         if not folder.is_dir():
             print(f"{name}: {folder} absent, skipped")
             continue
@@ -84,6 +175,16 @@ def main() -> None:
         if result.pair.truth_cameras is not None and result.pair.truth_dem is not None:
             true = with_true_cameras(result)
             print(f"  with the true cameras: NMAD {true['nmad_m']:.3f} m, bias {true['bias_m']:+.3f} m")
+    for name, folder in TRIPLETS:
+        if folder is None:
+            folder = base / name
+            if not folder.is_dir():
+                synthesize(folder, SYNTHETIC_TRIPLET, command=SYNTHETIC_TRIPLET.command(str(folder)))
+        elif not folder.is_dir():
+            print(f"{name}: {folder} absent, skipped")
+            continue
+        print(f"{name}: {folder}")
+        triplet_figures(name, folder, base)
     print(f"outputs in {base}")
 
 

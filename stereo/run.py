@@ -1,10 +1,13 @@
-"""The main job: a pair folder in, an absolute elevation model out (002 sections 2 to 3).
+"""The main job: a pair folder in, an absolute elevation model out (002 sections 2 to 4).
 
 Owns the order of the stages (read, match, orient, triangulate and filter,
 grid, write) and the output folder of ``../shared/CONTRACT.md``, written
 atomically: it appears complete or not at all. Every stage is a library
 function of its own package; this module only threads the typed config
-through them and records timings and counts.
+through them and records timings and counts. A folder with a third image
+runs the three-view form of every stage (002 section 4): match triples
+(:mod:`stereo.match.threeway`), three cameras, points from every view that
+sees them; the outputs gain the third view's matches and camera.
 """
 
 from __future__ import annotations
@@ -22,12 +25,14 @@ from stereo.config import Config, asdict, load_config
 from stereo.dem import make_dem, write_layers
 from stereo.errors import InputError
 from stereo.io.atomic import atomic_output_dir, check_output_dir
-from stereo.io.pairfolder import Pair, read_pair
+from stereo.io.pairfolder import VIEWS, Pair, read_pair
 from stereo.io.ply import write_ply
 from stereo.match.pipeline import MatchResult, match_pair
+from stereo.match.threeway import TripletMatch, match_triplet
 from stereo.recon.gcp_refine import refine_observations
-from stereo.recon.orientation import Orientation, ground_sample_distance, orient
-from stereo.recon.points import WorldPoints, world_points
+from stereo.recon.multiview import dem_two_tiers, refine_gcp_observations
+from stereo.recon.orientation import Orientation, ground_sample_distance, orient, orient_cameras
+from stereo.recon.points import WorldPoints, world_points, world_points_many
 
 Log = Callable[[str], None]
 
@@ -36,7 +41,11 @@ STAGES = ("read", "match", "orientation", "triangulation", "dem", "write", "repo
 
 @dataclass(frozen=True)
 class RunResult:
-    """What a run produced, in memory (the files say the same)."""
+    """What a run produced, in memory (the files say the same).
+
+    ``match`` is the left-right matching; a three-view run also has
+    ``triplet``, the whole three-view matching (its tracks are the points'
+    image points)."""
 
     pair: Pair
     config: Config
@@ -45,6 +54,7 @@ class RunResult:
     points: WorldPoints
     dem: object
     report: dict
+    triplet: TripletMatch | None = None
 
 
 def effective_config(pair: Pair, config_path: str | Path | None) -> Config:
@@ -73,10 +83,17 @@ def realisation(A1: np.ndarray, A2: np.ndarray) -> tuple[np.ndarray, np.ndarray,
     return A1 @ Hinv, A2 @ Hinv, H
 
 
+def _gcp_arrays_all(pair: Pair) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The GCP observations of every view, ``view`` indexing :data:`VIEWS`."""
+    g = pair.gcps
+    view = np.array([VIEWS.index(name) for name in g.image], dtype=int)
+    return g.ids, g.world_xyz, view, g.uv
+
+
 def _gcp_table(pair: Pair, o: Orientation, used_uv: np.ndarray) -> list[dict]:
-    ids, _, view, clicks = _gcp_arrays(pair)
+    ids, _, view, clicks = _gcp_arrays(pair) if pair.third is None else _gcp_arrays_all(pair)
     shift = np.linalg.norm(used_uv - clicks, axis=1)
-    names = np.array(["left", "right"])[view]
+    names = np.array(VIEWS)[view]
     flagged = set(o.blunder_ids) | set(o.dropped_ids)
     return [
         {
@@ -94,6 +111,7 @@ def run_pair(
     out: str | Path,
     config_path: str | Path | None = None,
     *,
+    views: tuple[str, ...] | None = None,
     force: bool = False,
     write_report_html: bool = True,
     log: Log | None = None,
@@ -102,7 +120,10 @@ def run_pair(
     """Run the whole pipeline on ``pair_folder`` and write ``out``.
 
     ``log`` receives warnings as text, ``on_stage`` the name and duration (s)
-    of each stage as it ends (of :data:`STAGES`). Raises a
+    of each stage as it ends (of :data:`STAGES`). ``views``:
+    ``('left', 'right')`` runs a triplet folder as a pair,
+    ``('left', 'right', 'third')`` requires the third image; by default the
+    third image is used when the folder has one. Raises a
     :class:`~stereo.errors.StereoError` for any bad input, before anything is
     written; ``out`` appears complete or not at all.
     """
@@ -119,9 +140,11 @@ def run_pair(
         clock = now
 
     check_output_dir(out, force)
-    pair = read_pair(pair_folder, views=("left", "right"))
+    pair = read_pair(pair_folder, views=views)
     config = effective_config(pair, config_path)
     lap("read")
+    if pair.third is not None:
+        return _run_triplet(pair, config, out, force, write_report_html, say, lap, timings)
 
     match = match_pair(pair.left.data, pair.right.data, *pair.tiepoints, config)
     for note in match.warnings:
@@ -207,7 +230,118 @@ def run_pair(
     return RunResult(pair, config, match, o, pts, dem, report)
 
 
-def _write_matches(path: Path, match: MatchResult) -> None:
+def _write_matches(path: Path, match: MatchResult, header: str = "u_left,v_left,u_right,v_right,score") -> None:
     table = np.column_stack([match.uv1, match.uv2, match.score])
-    np.savetxt(path, table, fmt=["%.3f", "%.3f", "%.3f", "%.3f", "%.4f"], delimiter=",",
-               header="u_left,v_left,u_right,v_right,score", comments="")
+    np.savetxt(path, table, fmt=["%.3f", "%.3f", "%.3f", "%.3f", "%.4f"], delimiter=",", header=header,
+               comments="")
+
+
+def _run_triplet(pair: Pair, config: Config, out: str | Path, force: bool, write_report_html: bool, say: Log,
+                 lap: Callable[[str], None], timings: dict) -> RunResult:
+    """The stages of :func:`run_pair` for three views (002 section 4)."""
+    tm = match_triplet(pair.left.data, pair.right.data, pair.third.data, pair.tiepoints, pair.tiepoints_third,
+                       config)
+    for note in tm.warnings:
+        say(f"warning: {note}")
+    m12 = tm.pairs["left_right"]
+    timings.update({f"match.{k}": v for k, v in tm.timings.items()})
+    lap("match")
+
+    ids, xyz, view, clicks = _gcp_arrays_all(pair)
+    uv = clicks
+    if config.gcp.refine_with_matches:
+        views_of = {"left_right": (0, 1), "left_third": (0, 2), "right_third": (1, 2)}
+        fields = [(views_of[name], m.uv1, m.uv2, m.Q) for name, m in tm.pairs.items()]
+        uv = refine_gcp_observations(ids, view, clicks, fields, config.matching.grid_step)
+    o = orient_cameras(list(tm.cameras), list(tm.uv), ids, xyz, view, uv, config.gcp.blunder_factor,
+                       config.gcp.reject_blunders, seed=config.geometry.seed)
+    if o.blunder_ids:
+        say(f"warning: ground control points {', '.join(map(str, o.blunder_ids))} look like blunders"
+            + (" and were dropped" if o.dropped_ids else " (gcp.reject_blunders: true drops them)"))
+    lap("orientation")
+
+    pts = world_points_many(o.absolute_cameras, tm.uv, xyz)
+    kept = pts.keep
+    if kept.sum() < 3:
+        raise InputError(f"{pair.folder}: no world points survive the filters; check the ground control points")
+    lap("triangulation")
+
+    resolution = config.dem.resolution or pair.dem_resolution
+    if resolution is None:
+        resolution = float(np.median(ground_sample_distance(o.A1, pts.xyz[kept][:: max(1, kept.sum() // 5000)])))
+    dem = dem_two_tiers(pts.xyz[kept], tm.confirmed[kept], resolution, pts.ray_error[kept],
+                        fill_max_px=config.dem.fill_max_px, smooth_sigma=config.dem.smooth_sigma, epsg=pair.crs_epsg)
+    lap("dem")
+
+    A1, A2, A3 = o.absolute_cameras
+    P1, P2, H = realisation(A1, A2)
+    P3 = A3 @ np.linalg.inv(H)
+    seen = tm.seen
+    seen_kept = seen[:, kept]
+    counts = {
+        **m12.counts,
+        **tm.counts,
+        "points_per_view": {name: int(n) for name, n in zip(VIEWS, seen_kept.sum(axis=1))},
+        "points_confirmed_triples": int(np.count_nonzero(tm.confirmed[kept])),
+        "triangulated": int(len(pts.xyz)),
+        "filtered": pts.removed,
+        "points_kept": int(kept.sum()),
+        "dem_cells_valid": int(dem.cells_valid),
+        "dem_cells_filled": int(dem.cells_filled),
+    }
+    gcp_table = _gcp_table(pair, o, uv)
+    residuals = {
+        "gcp_rms_px": float(np.sqrt(np.mean(o.gcp_residual_px**2))),
+        "gcp_rms_m": float(np.sqrt(np.mean(o.gcp_residual_m**2))),
+        "gcp_rms_linear_px": float(np.sqrt(np.mean(o.gcp_residual_linear_px**2))),
+        "bundle_rms_px": o.bundle_cost_px,
+        "ray_error_median_m": float(np.median(pts.ray_error[kept])),
+        "transfer_median_px": tm.counts["triple_checks"]["transfer_median_px"],
+        "blunder_ids": [str(i) for i in o.blunder_ids],
+        "dropped_ids": [str(i) for i in o.dropped_ids],
+    }
+    m13, m23 = tm.pairs["left_third"], tm.pairs["right_third"]
+    geometry = {
+        "M_I": m12.M_I.tolist(), "Q": m12.Q.tolist(), "P1": P1.tolist(), "P2": P2.tolist(), "P3": P3.tolist(),
+        "H": H.tolist(),
+        "absolute_cameras": {name: A.tolist() for name, A in zip(VIEWS, o.absolute_cameras)},
+        "M_I_third": m13.M_I.tolist(), "Q_third": m13.Q.tolist(),
+        "M_I_right_third": m23.M_I.tolist(), "Q_right_third": m23.Q.tolist(),
+        "trifocal_tensor": tm.T.tolist(),
+        "P1_projective": o.P1.tolist(), "P2_projective": o.P2.tolist(),
+        "P3_projective": o.projective_cameras[2].tolist(), "H_linear": o.H.tolist(),
+        "residuals": {"gcps": gcp_table, **residuals},
+        "conventions": ("u_right^T Q u_left = 0, u_third^T Q_third u_left = 0, u_third^T Q_right_third u_right = 0; "
+                        "u ~ P_i H X for world X = (x, y, z, 1); u ~ M_I u_left; trifocal_tensor[i][j][k] = T_ijk "
+                        "of the projective cameras (001)"),
+    }
+    report = {
+        "stereo_version": __version__, "pair": str(pair.folder), "views": list(VIEWS), "config": asdict(config),
+        "dem_resolution_m": resolution, "crs_epsg": pair.crs_epsg, "counts": counts, "residuals": residuals,
+        "gcps": gcp_table, "warnings": list(tm.warnings), "timings_s": timings,
+    }
+    with atomic_output_dir(out, force) as tmp:
+        write_layers(tmp, dem)
+        write_ply(tmp / "points.ply", pts.xyz[kept], score=tm.score[kept].astype(np.float32),
+                  ray_error=pts.ray_error[kept].astype(np.float32), views=seen_kept.sum(axis=0).astype(np.float32))
+        _write_matches(tmp / "matches.csv", m12)
+        _write_matches(tmp / "matches_third.csv", m13, "u_left,v_left,u_third,v_third,score")
+        _write_matches(tmp / "matches_right_third.csv", m23, "u_right,v_right,u_third,v_third,score")
+        (tmp / "geometry.json").write_text(json.dumps(geometry, indent=1))
+        lap("write")
+        if write_report_html:
+            from stereo.report import write_report
+
+            write_report(
+                tmp / "report.html", image1=pair.left.data, image2=pair.right.data,
+                accepted_uv1=m12.uv1, accepted_uv2=m12.uv2, rejected_uv1=m12.rejected_uv1,
+                rejected_reason=m12.rejected_reason, M_I=m12.M_I, Q=m12.Q, dem=dem.dem, grid=dem.grid,
+                gcp_table=gcp_table, counts=counts, timings=timings,
+                title=f"stereo run: {pair.folder.name} (three views; matches shown: left-right)",
+            )
+            lap("report")
+        timings["total"] = round(sum(v for k, v in timings.items() if "." not in k), 4)
+        report["timings_s"] = timings
+        (tmp / "report.json").write_text(json.dumps(report, indent=1))
+    return RunResult(pair, config, m12, o, pts, dem, report, tm)
+

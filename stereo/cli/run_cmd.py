@@ -13,18 +13,24 @@ from stereo.run import STAGES, run_pair
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "run",
-        help="match a pair, reconstruct it and write an absolute elevation model",
+        help="match a pair (or triplet), reconstruct it and write an absolute elevation model",
         description=(
             "Read a pair folder (left and right images, tie points, ground control), match the images "
             "hierarchically along epipolar lines, reconstruct the scene, place it on the ground with the GCPs "
             "and write dem.tif with its quality layers, points.ply, matches.csv, geometry.json, report.json "
-            "and report.html into OUT (atomically: the folder appears complete or not at all)."
+            "and report.html into OUT (atomically: the folder appears complete or not at all). A folder with "
+            "a third image (third.*, tiepoints_third.csv) runs on all three views: match triples checked by "
+            "trifocal transfer and by each image in turn as reference, points from every view that sees them, "
+            "and matches_third.csv and matches_right_third.csv besides."
         ),
     )
     parser.add_argument("pair", help="pair folder")
     parser.add_argument("--out", required=True, help="output folder (must not exist, unless --force)")
     parser.add_argument("--config", help="config YAML over the defaults (see configs/default.yaml)")
     parser.add_argument("--force", action="store_true", help="replace an existing output folder")
+    parser.add_argument("--views", nargs="+", metavar="VIEW",
+                        help="the views to use: 'left right' (a triplet folder run as a pair) or "
+                             "'left right third' (default: the third too when the folder has one)")
     parser.add_argument("--no-report", action="store_true", help="skip report.html (faster)")
     noise = parser.add_mutually_exclusive_group()
     noise.add_argument("--quiet", action="store_true", help="print nothing but errors")
@@ -54,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
             log(f"{name}: {seconds:.2f} s")
 
     try:
-        result = run_pair(args.pair, args.out, args.config, force=args.force,
+        result = run_pair(args.pair, args.out, args.config, views=args.views, force=args.force,
                           write_report_html=not args.no_report, log=log, on_stage=on_stage)
     finally:
         if bar is not None:

@@ -1,15 +1,17 @@
-"""Absolute orientation: from Q to cameras in world coordinates (002 sections 2.4, 2.5).
+"""Absolute orientation: from Q to cameras in world coordinates (002 sections 2.4, 2.5, 4).
 
-A realisation ``(P1, P2)`` of ``Q`` (000 Proposition 4.9) is tied to the world
-by ``H`` from the ground control observations (002 section 2.5, the
-generalised Sutherland method): the absolute cameras are ``P_i H``. The linear
-``H`` carries the GCPs' image noise straight into the model, so a small bundle
-adjustment then refines both absolute cameras and the space points of a
-subsample of the matches, minimising the image reprojection error of the GCPs
-and the matches together (scipy.optimize.least_squares with a sparse
-Jacobian), all in normalised image and world frames. GCPs whose residual,
-predicted by the ``H`` of the others, stands far above the others' are flagged
-as blunders, and can be dropped.
+A realisation ``(P1, P2)`` of ``Q`` (000 Proposition 4.9), and for three
+views a third camera in the same projective frame, is tied to the world by
+``H`` from the ground control observations in any of the images (002 section
+2.5, the generalised Sutherland method): the absolute cameras are ``P_i H``.
+The linear ``H`` carries the GCPs' image noise straight into the model, so a
+small bundle adjustment then refines all the absolute cameras and the space
+points of a subsample of the matches (tracks seen in two or more views),
+minimising the image reprojection error of the GCPs and the matches together
+(scipy.optimize.least_squares with a sparse Jacobian), all in normalised
+image and world frames. GCPs whose residual, predicted by the ``H`` of the
+others, stands far above the others' are flagged as blunders, and can be
+dropped.
 """
 
 from __future__ import annotations
@@ -18,13 +20,13 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
+from scipy.sparse import coo_matrix
 
 from stereo.errors import NotEnoughMatchesError, StereoError
 from stereo.geometry.absolute import absolute_transform
 from stereo.geometry.cameras import cameras_from_fundamental
 from stereo.geometry.normalize import apply_transform, normalizing_transform
-from stereo.geometry.triangulation import triangulate
+from stereo.recon.points import rays_least_squares
 
 # Matches that enter the bundle adjustment (a deterministic subsample): enough
 # to pin the relative orientation far better than the GCPs can, few enough to
@@ -45,7 +47,9 @@ class Orientation:
 
     ``P1``, ``P2``: the projective realisation of ``Q``; ``H``: the linear
     absolute transform (002 section 2.5); ``A1``, ``A2``: the refined absolute
-    cameras mapping world ``(x, y, z, 1)`` to pixels; per GCP observation
+    cameras mapping world ``(x, y, z, 1)`` to pixels; ``projective_cameras``
+    and ``absolute_cameras``: all of them, one per view (``P1``, ``P2``, and
+    for three views ``P3``; ``A1``, ``A2``, ``A3``); per GCP observation
     ``gcp_residual_px`` and ``gcp_residual_m`` (the pixel residual times the
     local ground sample distance) under the refined cameras, and under the
     linear ``H`` (``gcp_residual_linear_px``); ``blunder_ids`` flagged,
@@ -63,6 +67,8 @@ class Orientation:
     blunder_ids: list
     dropped_ids: list
     bundle_cost_px: float
+    projective_cameras: tuple = ()
+    absolute_cameras: tuple = ()
 
 
 def project(P: np.ndarray, X: np.ndarray) -> np.ndarray:
@@ -129,70 +135,82 @@ def find_blunders(cameras: list[np.ndarray], ids: np.ndarray, xyz: np.ndarray, v
 
 
 def _bundle(A: list[np.ndarray], world: np.ndarray, gcp_view: np.ndarray, gcp_uv: np.ndarray,
-            uv1: np.ndarray, uv2: np.ndarray) -> tuple[list[np.ndarray], float]:
-    """Refine the absolute cameras ``A`` over GCP observations and matches.
+            *uvs: np.ndarray) -> tuple[list[np.ndarray], float]:
+    """Refine the absolute cameras ``A`` (V of them) over GCP observations and matches.
 
+    ``uvs``: one (M, 2) array of the matches' image points per camera, NaN
+    rows where a camera does not see a match (each is seen by two or more).
     Everything is normalised (world by the GCPs' similarity, each image by
     its points'), the cameras have unit norm, and a gauge residual holds that
     norm; the match points are free. Returns the cameras and the final RMS
     reprojection error in pixels.
     """
+    V = len(A)
+    seen = [np.all(np.isfinite(uv), axis=1) for uv in uvs]
     Tw = normalizing_transform(world)
-    T = [normalizing_transform(np.vstack([gcp_uv[gcp_view == k], uv])) for k, uv in enumerate((uv1, uv2))]
+    T = [normalizing_transform(np.vstack([gcp_uv[gcp_view == k], uvs[k][seen[k]]])) for k in range(V)]
     scale = np.array([t[0, 0] for t in T])
-    C = [T[k] @ A[k] @ np.linalg.inv(Tw) for k in range(2)]
+    C = [T[k] @ A[k] @ np.linalg.inv(Tw) for k in range(V)]
     C = [c / np.linalg.norm(c) for c in C]
     wn = apply_transform(Tw, world)
     gn = np.empty_like(gcp_uv)
-    for k in range(2):
+    for k in range(V):
         gn[gcp_view == k] = apply_transform(T[k], gcp_uv[gcp_view == k])
-    m1, m2 = apply_transform(T[0], uv1), apply_transform(T[1], uv2)
-    X0 = apply_transform(Tw, _triangulate_world(A[0], A[1], uv1, uv2))
-    n_g, n_m = len(wn), len(m1)
+    m = [apply_transform(T[k], uvs[k][seen[k]]) for k in range(V)]
+    X0 = apply_transform(Tw, rays_least_squares(A, uvs, world.mean(axis=0))[0])
+    n_g, n_m = len(wn), len(uvs[0])
+    n_cam = 12 * V
 
     def residuals(p: np.ndarray) -> np.ndarray:
-        c1, c2 = p[:12].reshape(3, 4), p[12:24].reshape(3, 4)
-        X = p[24:].reshape(-1, 3)
-        cams = (c1, c2)
+        cams = p[:n_cam].reshape(V, 3, 4)
+        X = p[n_cam:].reshape(-1, 3)
         rg = np.empty((n_g, 2))
-        for k in range(2):
+        for k in range(V):
             sel = gcp_view == k
             rg[sel] = project(cams[k], wn[sel]) - gn[sel]
-        r1 = project(c1, X) - m1
-        r2 = project(c2, X) - m2
-        gauge = [np.linalg.norm(c1) - 1.0, np.linalg.norm(c2) - 1.0]
-        return np.concatenate([rg.ravel(), r1.ravel(), r2.ravel(), gauge])
+        rm = [(project(cams[k], X[seen[k]]) - m[k]).ravel() for k in range(V)]
+        gauge = np.linalg.norm(cams.reshape(V, 12), axis=1) - 1.0
+        return np.concatenate([rg.ravel(), *rm, gauge])
 
-    sparsity = lil_matrix((2 * n_g + 4 * n_m + 2, 24 + 3 * n_m), dtype=np.uint8)
-    for i, k in enumerate(gcp_view):
-        sparsity[2 * i:2 * i + 2, 12 * k:12 * k + 12] = 1
-    rows = 2 * n_g + np.arange(n_m) * 2
-    for j in range(3):
-        cols = 24 + np.arange(n_m) * 3 + j
+    # Jacobian pattern: a GCP residual depends on its camera; a match
+    # residual on its camera and its point; a gauge residual on its camera.
+    rows, cols = [], []
+
+    def block(r: np.ndarray, c: np.ndarray) -> None:
+        rr, cc = np.broadcast_arrays(r[:, None], c[None, :] if c.ndim == 1 else c)
+        rows.append(rr.ravel())
+        cols.append(cc.ravel())
+
+    cam_cols = 12 * np.asarray(gcp_view)[:, None] + np.arange(12)  # (n_g, 12)
+    for off in (0, 1):
+        block(2 * np.arange(n_g) + off, cam_cols)
+    r0 = 2 * n_g
+    for k in range(V):
+        idx = np.flatnonzero(seen[k])
         for off in (0, 1):
-            sparsity[rows + off, cols] = 1
-            sparsity[rows + off + 2 * n_m, cols] = 1
-    sparsity[2 * n_g:2 * n_g + 2 * n_m, 0:12] = 1
-    sparsity[2 * n_g + 2 * n_m:2 * n_g + 4 * n_m, 12:24] = 1
-    sparsity[-2, 0:12] = 1
-    sparsity[-1, 12:24] = 1
-    p0 = np.concatenate([C[0].ravel(), C[1].ravel(), X0.ravel()])
+            r = r0 + 2 * np.arange(len(idx)) + off
+            block(r, np.arange(12 * k, 12 * k + 12))
+            block(r, n_cam + 3 * idx[:, None] + np.arange(3))
+        r0 += 2 * len(idx)
+    block(r0 + np.arange(V), 12 * np.arange(V)[:, None] + np.arange(12))
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    sparsity = coo_matrix((np.ones(len(rows), np.uint8), (rows, cols)), shape=(r0 + V, n_cam + 3 * n_m)).tocsr()
+    sparsity.data[:] = 1
+    p0 = np.concatenate([c.ravel() for c in C] + [X0.ravel()])
     f_scale = HUBER_PX * float(scale.mean())
     fit = least_squares(residuals, p0, jac_sparsity=sparsity, loss="huber", f_scale=f_scale, x_scale="jac",
                         method="trf", tr_solver="lsmr", max_nfev=60)
-    c1, c2 = fit.x[:12].reshape(3, 4), fit.x[12:24].reshape(3, 4)
-    refined = [np.linalg.inv(T[k]) @ c @ Tw for k, c in enumerate((c1, c2))]
-    r = fit.fun[:-2]
-    px = np.concatenate([r[: 2 * n_g].reshape(-1, 2)[gcp_view == 0] / scale[0],
-                         r[: 2 * n_g].reshape(-1, 2)[gcp_view == 1] / scale[1],
-                         r[2 * n_g:2 * n_g + 2 * n_m].reshape(-1, 2) / scale[0],
-                         r[2 * n_g + 2 * n_m:].reshape(-1, 2) / scale[1]])
+    cams = fit.x[:n_cam].reshape(V, 3, 4)
+    refined = [np.linalg.inv(T[k]) @ cams[k] @ Tw for k in range(V)]
+    rg = fit.fun[: 2 * n_g].reshape(-1, 2)
+    px = [rg[gcp_view == k] / scale[k] for k in range(V)]
+    r0 = 2 * n_g
+    for k in range(V):
+        n_k = int(seen[k].sum())
+        px.append(fit.fun[r0:r0 + 2 * n_k].reshape(-1, 2) / scale[k])
+        r0 += 2 * n_k
+    px = np.concatenate(px)
     return refined, float(np.sqrt(np.mean(np.sum(px**2, axis=1))))
-
-
-def _triangulate_world(A1: np.ndarray, A2: np.ndarray, uv1: np.ndarray, uv2: np.ndarray) -> np.ndarray:
-    X = triangulate(A1, A2, uv1, uv2, method="midpoint")
-    return X[:, :3] / X[:, 3:]
 
 
 def orient(Q: np.ndarray, uv1: np.ndarray, uv2: np.ndarray, gcp_ids: np.ndarray, gcp_xyz: np.ndarray,
@@ -205,8 +223,28 @@ def orient(Q: np.ndarray, uv1: np.ndarray, uv2: np.ndarray, gcp_ids: np.ndarray,
     solved again once.
     """
     P1, P2 = cameras_from_fundamental(Q)
+    return orient_cameras([P1, P2], [uv1, uv2], gcp_ids, gcp_xyz, gcp_view, gcp_uv, blunder_factor,
+                          reject_blunders, seed)
+
+
+def orient_cameras(cameras: list[np.ndarray], uvs: list[np.ndarray], gcp_ids: np.ndarray, gcp_xyz: np.ndarray,
+                   gcp_view: np.ndarray, gcp_uv: np.ndarray, blunder_factor: float, reject_blunders: bool,
+                   seed: int = 0) -> Orientation:
+    """Absolute cameras from ``V >= 2`` projective cameras in one frame, the
+    matches and the GCP observations (002 sections 2.5 and 4).
+
+    ``cameras``: V (3, 4) arrays (e.g. ``cameras_from_fundamental(Q)`` and a
+    third camera resected in their frame); ``uvs``: V (M, 2) arrays of the
+    matches' image points, NaN rows where a view does not see a match;
+    ``gcp_view`` (index into ``cameras``) says which image each GCP
+    observation is in, any of them. With ``reject_blunders`` the flagged GCPs
+    are dropped and everything is solved again once.
+    """
+    cameras = list(cameras)
     rng = np.random.default_rng(seed)
-    pick = rng.choice(len(uv1), BUNDLE_MATCHES, replace=False) if len(uv1) > BUNDLE_MATCHES else np.arange(len(uv1))
+    n = len(uvs[0])
+    pick = rng.choice(n, BUNDLE_MATCHES, replace=False) if n > BUNDLE_MATCHES else np.arange(n)
+    picked = [uv[pick] for uv in uvs]
     keep = np.ones(len(gcp_ids), bool)
     dropped: list = []
     while True:
@@ -215,21 +253,22 @@ def orient(Q: np.ndarray, uv1: np.ndarray, uv2: np.ndarray, gcp_ids: np.ndarray,
                 f"gcps.csv: {len(set(gcp_ids[keep].tolist()))} ground control points are left after dropping "
                 f"blunders {dropped}; at least 8 are needed"
             )
-        H = absolute_transform([P1, P2], gcp_xyz[keep], gcp_view[keep], gcp_uv[keep])
-        A = [P1 @ H, P2 @ H]
+        H = absolute_transform(cameras, gcp_xyz[keep], gcp_view[keep], gcp_uv[keep])
+        A = [P @ H for P in cameras]
         linear_px = _gcp_residuals(A, gcp_xyz, gcp_view, gcp_uv)
-        A, cost = _bundle(A, gcp_xyz[keep], gcp_view[keep], gcp_uv[keep], uv1[pick], uv2[pick])
+        A, cost = _bundle(A, gcp_xyz[keep], gcp_view[keep], gcp_uv[keep], *picked)
         res_px = _gcp_residuals(A, gcp_xyz, gcp_view, gcp_uv)
-        blunders = find_blunders([P1, P2], gcp_ids[keep], gcp_xyz[keep], gcp_view[keep], gcp_uv[keep],
+        blunders = find_blunders(cameras, gcp_ids[keep], gcp_xyz[keep], gcp_view[keep], gcp_uv[keep],
                                  blunder_factor)
         if not (reject_blunders and blunders) or dropped:
             break
         dropped = blunders
         keep = ~np.isin(gcp_ids, blunders)
-    gsd = np.where(gcp_view == 0, ground_sample_distance(A[0], gcp_xyz), ground_sample_distance(A[1], gcp_xyz))
-    return Orientation(P1, P2, H, A[0], A[1], res_px, res_px * gsd, linear_px, blunders, dropped, cost)
+    gsd = np.stack([ground_sample_distance(a, gcp_xyz) for a in A])[gcp_view, np.arange(len(gcp_view))]
+    return Orientation(cameras[0], cameras[1], H, A[0], A[1], res_px, res_px * gsd, linear_px, blunders, dropped,
+                       cost, tuple(cameras), tuple(A))
 
 
 def _gcp_residuals(A: list[np.ndarray], xyz: np.ndarray, view: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    proj = np.where((view == 0)[:, None], project(A[0], xyz), project(A[1], xyz))
+    proj = np.stack([project(a, xyz) for a in A])[view, np.arange(len(view))]
     return np.linalg.norm(proj - uv, axis=1)

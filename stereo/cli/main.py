@@ -13,10 +13,18 @@ import sys
 from collections.abc import Sequence
 
 from stereo import __version__
-from stereo.cli import checkgcps_cmd, config_cmd, eval_cmd, run_cmd, synth_cmd
+from stereo.cli import (
+    batch_cmd,
+    checkgcps_cmd,
+    config_cmd,
+    eval_cmd,
+    run_cmd,
+    synth_cmd,
+    tune_cmd,
+)
 from stereo.errors import StereoError
 
-SUBCOMMANDS = (run_cmd, config_cmd, synth_cmd, eval_cmd, checkgcps_cmd)
+SUBCOMMANDS = (run_cmd, config_cmd, synth_cmd, eval_cmd, checkgcps_cmd, batch_cmd, tune_cmd)
 
 
 def build_parser() -> argparse.ArgumentParser:

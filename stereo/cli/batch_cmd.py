@@ -1,0 +1,103 @@
+"""``stereo batch <pairs...|folder> --out <dir>``: `stereo run` on many pairs, in parallel, resumable."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from tqdm import tqdm
+
+from stereo.batch.batch import BATCH_CSV, BATCH_JSON, Progress, run_batch, summary_table
+
+# Peak resident memory of one run of sample_pairs/hills (two 1024 x 1024
+# images, with report.html and scoring), measured by scripts/bench_batch.py.
+HILLS_PEAK_RSS_MB = 515
+
+MEMORY_NOTE = (
+    f"Memory: a worker runs one pair at a time; one pair of 1024 x 1024 images (sample_pairs/hills) peaks at "
+    f"about {HILLS_PEAK_RSS_MB} MB, roughly in proportion to the image area, so N workers need about N times "
+    "that. On a Dask cluster a worker runs as many pairs at once as it has threads: start its workers with "
+    "--nthreads 1 (--scheduler local does)."
+)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "batch",
+        help="run `stereo run` on many pairs in parallel, resumably",
+        description=(
+            "Run every pair folder given (or found one level below a folder) into OUT/<pair name>/, in "
+            "parallel: local processes (one per core by default) or a Dask distributed cluster. A failing pair "
+            "does not stop the others. OUT/batch.json and OUT/batch.csv record every pair: status (ok, failed "
+            "with the reason, skipped), timings, counts, self-consistency figures and, when the pair has truth, "
+            "the figures of `stereo eval`. Resumable: run again with the same arguments, it does only the pairs "
+            "not complete (a complete pair has OUT/<name>/report.json made with the same config). "
+            "Exit status 1 when a pair failed. " + MEMORY_NOTE
+        ),
+    )
+    parser.add_argument("pairs", nargs="+", help="pair folders, or folders of pair folders")
+    parser.add_argument("--out", required=True, help="batch folder (created; an earlier batch in it is resumed)")
+    parser.add_argument("--config", help="config YAML over the defaults for every pair (see configs/default.yaml)")
+    parser.add_argument("--workers", type=int, metavar="N",
+                        help="pairs at once: local processes, or LocalCluster workers (default: the cores); "
+                             "a scheduler address brings its own workers")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="run on Dask: a scheduler address (tcp://host:8786), or `local` for a LocalCluster "
+                             "(needs the extra: pip install 'stereo[dist]')")
+    parser.add_argument("--retry-failed", action="store_true", help="run again the pairs that failed before")
+    parser.add_argument("--no-report", action="store_true", help="skip report.html in every output (faster)")
+    parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    parser.set_defaults(func=run)
+
+
+def _postfix(p: Progress) -> str:
+    return f"ok {p.ok}, failed {p.failed}, skipped {p.skipped}, running {p.running}"
+
+
+def run(args: argparse.Namespace) -> int:
+    bar = None
+
+    def say(message: str) -> None:
+        if args.quiet:
+            return
+        if bar is not None:
+            bar.write(f"stereo: {message}", file=sys.stderr)
+        else:
+            print(f"stereo: {message}", file=sys.stderr, flush=True)
+
+    def on_start(executor: str, jobs: int) -> None:
+        say(f"{jobs} pair(s) to do on {executor}" if jobs else
+            "nothing to run: complete pairs are not run again (and failed ones only with --retry-failed)")
+
+    def on_progress(p: Progress) -> None:
+        nonlocal bar
+        if args.quiet:
+            return
+        if bar is None and sys.stderr.isatty():
+            bar = tqdm(total=p.total, desc="stereo batch", unit="pair", file=sys.stderr, leave=False)
+        if bar is not None:
+            bar.n = p.done
+            bar.set_postfix_str(_postfix(p))
+        if p.record is not None:
+            r = p.record
+            if r["status"] == "failed":
+                detail = f": {r['reason']}"
+            elif r.get("ran_now") and r.get("wall_s") is not None:
+                detail = f" ({r['wall_s']:.1f} s)"
+            else:
+                detail = ""
+            say(f"[{p.done}/{p.total}] {r['name']} {r['status']}{detail}")
+
+    try:
+        result = run_batch(args.pairs, args.out, args.config, workers=args.workers, scheduler=args.scheduler,
+                           retry_failed=args.retry_failed, report_html=not args.no_report,
+                           on_start=on_start, on_progress=on_progress)
+    finally:
+        if bar is not None:
+            bar.close()
+    if not args.quiet:
+        print(summary_table(result.records))
+        t = result.tallies
+        print(f"{t['ok']} ok, {t['failed']} failed, {t['skipped']} skipped in {result.wall_s:.1f} s "
+              f"({result.executor}); records in {args.out}/{BATCH_JSON} and {args.out}/{BATCH_CSV}")
+    return 1 if result.tallies["failed"] else 0

@@ -1,0 +1,1 @@
+"""Tests of `stereo batch` and `stereo tune`."""

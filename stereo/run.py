@@ -90,6 +90,29 @@ def _gcp_arrays_all(pair: Pair) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     return g.ids, g.world_xyz, view, g.uv
 
 
+def _point_counts(pts, kept: np.ndarray, dem) -> dict:
+    """Counts of the reconstruction and grid stages for report.json."""
+    return {
+        "triangulated": int(len(pts.xyz)),
+        "filtered": pts.removed,
+        "points_kept": int(kept.sum()),
+        "dem_cells_valid": int(dem.cells_valid),
+        "dem_cells_filled": int(dem.cells_filled),
+    }
+
+
+def _fit_residuals(o: Orientation, pts, kept: np.ndarray) -> dict:
+    """How well the cameras fit: GCP residuals (refined and linear), the
+    bundle's RMS and the median ray-intersection distance."""
+    return {
+        "gcp_rms_px": float(np.sqrt(np.mean(o.gcp_residual_px**2))),
+        "gcp_rms_m": float(np.sqrt(np.mean(o.gcp_residual_m**2))),
+        "gcp_rms_linear_px": float(np.sqrt(np.mean(o.gcp_residual_linear_px**2))),
+        "bundle_rms_px": o.bundle_cost_px,
+        "ray_error_median_m": float(np.median(pts.ray_error[kept])),
+    }
+
+
 def _gcp_table(pair: Pair, o: Orientation, used_uv: np.ndarray) -> list[dict]:
     ids, _, view, clicks = _gcp_arrays(pair) if pair.third is None else _gcp_arrays_all(pair)
     shift = np.linalg.norm(used_uv - clicks, axis=1)
@@ -179,19 +202,11 @@ def run_pair(
     P1, P2, H = realisation(o.A1, o.A2)
     counts = {
         **match.counts,
-        "triangulated": int(len(pts.xyz)),
-        "filtered": pts.removed,
-        "points_kept": int(kept.sum()),
-        "dem_cells_valid": int(dem.cells_valid),
-        "dem_cells_filled": int(dem.cells_filled),
+        **_point_counts(pts, kept, dem),
     }
     gcp_table = _gcp_table(pair, o, uv)
     residuals = {
-        "gcp_rms_px": float(np.sqrt(np.mean(o.gcp_residual_px**2))),
-        "gcp_rms_m": float(np.sqrt(np.mean(o.gcp_residual_m**2))),
-        "gcp_rms_linear_px": float(np.sqrt(np.mean(o.gcp_residual_linear_px**2))),
-        "bundle_rms_px": o.bundle_cost_px,
-        "ray_error_median_m": float(np.median(pts.ray_error[kept])),
+        **_fit_residuals(o, pts, kept),
         "blunder_ids": [str(i) for i in o.blunder_ids],
         "dropped_ids": [str(i) for i in o.dropped_ids],
     }
@@ -283,19 +298,11 @@ def _run_triplet(pair: Pair, config: Config, out: str | Path, force: bool, write
         **tm.counts,
         "points_per_view": {name: int(n) for name, n in zip(VIEWS, seen_kept.sum(axis=1))},
         "points_confirmed_triples": int(np.count_nonzero(tm.confirmed[kept])),
-        "triangulated": int(len(pts.xyz)),
-        "filtered": pts.removed,
-        "points_kept": int(kept.sum()),
-        "dem_cells_valid": int(dem.cells_valid),
-        "dem_cells_filled": int(dem.cells_filled),
+        **_point_counts(pts, kept, dem),
     }
     gcp_table = _gcp_table(pair, o, uv)
     residuals = {
-        "gcp_rms_px": float(np.sqrt(np.mean(o.gcp_residual_px**2))),
-        "gcp_rms_m": float(np.sqrt(np.mean(o.gcp_residual_m**2))),
-        "gcp_rms_linear_px": float(np.sqrt(np.mean(o.gcp_residual_linear_px**2))),
-        "bundle_rms_px": o.bundle_cost_px,
-        "ray_error_median_m": float(np.median(pts.ray_error[kept])),
+        **_fit_residuals(o, pts, kept),
         "transfer_median_px": tm.counts["triple_checks"]["transfer_median_px"],
         "blunder_ids": [str(i) for i in o.blunder_ids],
         "dropped_ids": [str(i) for i in o.dropped_ids],

@@ -13,6 +13,7 @@ each one in turn and keeping the hypothesis the images support best.
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from dataclasses import dataclass
 
@@ -250,10 +251,8 @@ def bootstrap_homography(
         # Four rough tie points with three nearly in line fix a homography
         # badly; the affine fit of the same points is the safer start.
         hypotheses.append((keep, affine_fit(tie1[keep], tie2[keep])))
-        try:
+        with contextlib.suppress(DegenerateError):  # the affine hypothesis of the subset stands alone
             hypotheses.append((keep, homography_dlt(tie1[keep], tie2[keep])))
-        except DegenerateError:
-            pass
     for keep, M0 in hypotheses:
         # A fit to four or five rough tie points can be several pixels off;
         # a few rounds of matching and re-fitting at the coarsest level pull

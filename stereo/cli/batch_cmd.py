@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import sys
-
-from tqdm import tqdm
 
 from stereo.batch.batch import BATCH_CSV, BATCH_JSON, Progress, run_batch, summary_table
+from stereo.cli.progress import Reporter
 
 # Peak resident memory of one run of sample_pairs/hills (two 1024 x 1024
 # images, with report.html and scoring), measured by scripts/bench_batch.py.
@@ -55,26 +53,17 @@ def _postfix(p: Progress) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    bar = None
-
-    def say(message: str) -> None:
-        if args.quiet:
-            return
-        if bar is not None:
-            bar.write(f"stereo: {message}", file=sys.stderr)
-        else:
-            print(f"stereo: {message}", file=sys.stderr, flush=True)
+    reporter = Reporter(args.quiet)
+    say = reporter.say
 
     def on_start(executor: str, jobs: int) -> None:
         say(f"{jobs} pair(s) to do on {executor}" if jobs else
             "nothing to run: complete pairs are not run again (and failed ones only with --retry-failed)")
 
     def on_progress(p: Progress) -> None:
-        nonlocal bar
         if args.quiet:
             return
-        if bar is None and sys.stderr.isatty():
-            bar = tqdm(total=p.total, desc="stereo batch", unit="pair", file=sys.stderr, leave=False)
+        bar = reporter.bar(p.total, "stereo batch", "pair")
         if bar is not None:
             bar.n = p.done
             bar.set_postfix_str(_postfix(p))
@@ -93,8 +82,7 @@ def run(args: argparse.Namespace) -> int:
                            retry_failed=args.retry_failed, report_html=not args.no_report,
                            on_start=on_start, on_progress=on_progress)
     finally:
-        if bar is not None:
-            bar.close()
+        reporter.close()
     if not args.quiet:
         print(summary_table(result.records))
         t = result.tallies

@@ -10,7 +10,12 @@ import argparse
 import json
 import math
 
-from stereo.gcpcheck import INVARIANT_THRESHOLD, GcpCheck, check_gcps, read_run_fundamental
+from stereo.gcpcheck import (
+    INVARIANT_THRESHOLD,
+    GcpCheck,
+    check_gcps,
+    read_run_fundamental,
+)
 from stereo.io.atomic import atomic_write_text
 from stereo.io.pairfolder import read_pair
 

@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
-from tqdm import tqdm
-
+from stereo.cli.progress import Reporter
 from stereo.run import STAGES, run_pair
 
 
@@ -40,17 +38,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     stages = [s for s in STAGES if not (args.no_report and s == "report")]
-    bar = None
-    if not args.quiet and sys.stderr.isatty():
-        bar = tqdm(total=len(stages), desc="stereo run", unit="stage", file=sys.stderr, leave=False)
-
-    def log(message: str) -> None:
-        if args.quiet:
-            return
-        if bar is not None:
-            bar.write(f"stereo: {message}", file=sys.stderr)
-        else:
-            print(f"stereo: {message}", file=sys.stderr, flush=True)
+    reporter = Reporter(args.quiet)
+    bar = reporter.bar(len(stages), "stereo run", "stage")
+    log = reporter.say
 
     def on_stage(name: str, seconds: float) -> None:
         if bar is not None:
@@ -63,8 +53,7 @@ def run(args: argparse.Namespace) -> int:
         result = run_pair(args.pair, args.out, args.config, views=args.views, force=args.force,
                           write_report_html=not args.no_report, log=log, on_stage=on_stage)
     finally:
-        if bar is not None:
-            bar.close()
+        reporter.close()
     report = result.report
     if args.verbose:
         for key, value in report["counts"].items():

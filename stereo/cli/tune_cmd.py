@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import sys
-
-from tqdm import tqdm
 
 from stereo.batch.batch import Progress
 from stereo.batch.tune import OBJECTIVES, SEARCHES, leaderboard_table, run_tune
 from stereo.cli.batch_cmd import MEMORY_NOTE
+from stereo.cli.progress import Reporter
 
 DEFAULT_BUDGET = 100
 
@@ -52,25 +50,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    bar = None
-
-    def say(message: str) -> None:
-        if args.quiet:
-            return
-        if bar is not None:
-            bar.write(f"stereo: {message}", file=sys.stderr)
-        else:
-            print(f"stereo: {message}", file=sys.stderr, flush=True)
+    reporter = Reporter(args.quiet)
+    say = reporter.say
 
     def on_start(executor: str, method: str, runs: int) -> None:
         say(f"{method} search: up to {runs} run(s) on {executor}")
 
     def on_progress(p: Progress) -> None:
-        nonlocal bar
         if args.quiet:
             return
-        if bar is None and sys.stderr.isatty():
-            bar = tqdm(total=p.total, desc="stereo tune", unit="run", file=sys.stderr, leave=False)
+        bar = reporter.bar(p.total, "stereo tune", "run")
         if bar is not None:
             bar.n = p.done
             bar.set_postfix_str(f"ok {p.ok + p.skipped}, failed {p.failed}, running {p.running}")
@@ -83,8 +72,7 @@ def run(args: argparse.Namespace) -> int:
                           search=args.search, objective=args.objective, workers=args.workers,
                           scheduler=args.scheduler, seed=args.seed, on_start=on_start, on_progress=on_progress)
     finally:
-        if bar is not None:
-            bar.close()
+        reporter.close()
     for warning in result.warnings:
         say(f"warning: {warning}")
     if not args.quiet:

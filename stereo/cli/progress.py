@@ -1,0 +1,37 @@
+"""Messages and progress bars on stderr, shared by the long-running commands.
+
+A bar appears only when stderr is a terminal; otherwise (logs, CI, batches)
+messages are plain lines. ``--quiet`` silences both.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from tqdm import tqdm
+
+
+class Reporter:
+    """``say`` prints one ``stereo: ...`` line; ``bar`` opens a progress bar
+    (once, and only on a terminal) through which later lines are written."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self.progress: tqdm | None = None
+
+    def say(self, message: str) -> None:
+        if self.quiet:
+            return
+        if self.progress is not None:
+            self.progress.write(f"stereo: {message}", file=sys.stderr)
+        else:
+            print(f"stereo: {message}", file=sys.stderr, flush=True)
+
+    def bar(self, total: int, desc: str, unit: str) -> tqdm | None:
+        if self.progress is None and not self.quiet and sys.stderr.isatty():
+            self.progress = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False)
+        return self.progress
+
+    def close(self) -> None:
+        if self.progress is not None:
+            self.progress.close()

@@ -229,20 +229,28 @@ def run_pair(
         _write_matches(tmp / "matches.csv", match)
         (tmp / "geometry.json").write_text(json.dumps(geometry, indent=1))
         lap("write")
-        if write_report_html:
-            from stereo.report import write_report
-
-            write_report(
-                tmp / "report.html", image1=pair.left.data, image2=pair.right.data,
-                accepted_uv1=match.uv1, accepted_uv2=match.uv2, rejected_uv1=match.rejected_uv1,
-                rejected_reason=match.rejected_reason, M_I=match.M_I, Q=match.Q, dem=dem.dem, grid=dem.grid,
-                gcp_table=gcp_table, counts=counts, timings=timings, title=f"stereo run: {pair.folder.name}",
-            )
-            lap("report")
-        timings["total"] = round(sum(v for k, v in timings.items() if "." not in k), 4)
-        report["timings_s"] = timings
-        (tmp / "report.json").write_text(json.dumps(report, indent=1))
+        _write_reports(tmp, pair, match, dem, gcp_table, counts, timings, report, write_report_html, lap,
+                       f"stereo run: {pair.folder.name}")
     return RunResult(pair, config, match, o, pts, dem, report)
+
+
+def _write_reports(tmp: Path, pair: Pair, match: MatchResult, dem, gcp_table: list, counts: dict, timings: dict,
+                   report: dict, write_report_html: bool, lap: Callable[[str], None], title: str) -> None:
+    """``report.html`` (optional; the matches drawn are ``match``'s) and
+    ``report.json`` with the total time, the last files of an output."""
+    if write_report_html:
+        from stereo.report import write_report
+
+        write_report(
+            tmp / "report.html", image1=pair.left.data, image2=pair.right.data,
+            accepted_uv1=match.uv1, accepted_uv2=match.uv2, rejected_uv1=match.rejected_uv1,
+            rejected_reason=match.rejected_reason, M_I=match.M_I, Q=match.Q, dem=dem.dem, grid=dem.grid,
+            gcp_table=gcp_table, counts=counts, timings=timings, title=title,
+        )
+        lap("report")
+    timings["total"] = round(sum(v for k, v in timings.items() if "." not in k), 4)
+    report["timings_s"] = timings
+    (tmp / "report.json").write_text(json.dumps(report, indent=1))
 
 
 def _write_matches(path: Path, match: MatchResult, header: str = "u_left,v_left,u_right,v_right,score") -> None:
@@ -336,19 +344,7 @@ def _run_triplet(pair: Pair, config: Config, out: str | Path, force: bool, write
         _write_matches(tmp / "matches_right_third.csv", m23, "u_right,v_right,u_third,v_third,score")
         (tmp / "geometry.json").write_text(json.dumps(geometry, indent=1))
         lap("write")
-        if write_report_html:
-            from stereo.report import write_report
-
-            write_report(
-                tmp / "report.html", image1=pair.left.data, image2=pair.right.data,
-                accepted_uv1=m12.uv1, accepted_uv2=m12.uv2, rejected_uv1=m12.rejected_uv1,
-                rejected_reason=m12.rejected_reason, M_I=m12.M_I, Q=m12.Q, dem=dem.dem, grid=dem.grid,
-                gcp_table=gcp_table, counts=counts, timings=timings,
-                title=f"stereo run: {pair.folder.name} (three views; matches shown: left-right)",
-            )
-            lap("report")
-        timings["total"] = round(sum(v for k, v in timings.items() if "." not in k), 4)
-        report["timings_s"] = timings
-        (tmp / "report.json").write_text(json.dumps(report, indent=1))
+        _write_reports(tmp, pair, m12, dem, gcp_table, counts, timings, report, write_report_html, lap,
+                       f"stereo run: {pair.folder.name} (three views; matches shown: left-right)")
     return RunResult(pair, config, m12, o, pts, dem, report, tm)
 

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from stereo.errors import InputError, InputFileError
-from stereo.eval.metrics import dem_error_stats
+from stereo.eval.metrics import STAT_KEYS, dem_error_stats
 from stereo.geometry.residuals import epipolar_distance
 from stereo.io.geotiff import GeoGrid, read_geotiff
 from stereo.io.pairfolder import read_pair
@@ -46,20 +46,9 @@ VISIBILITY_TOLERANCE_CELLS = 0.25
 # (grids that coincide up to rounding resample exactly).
 _SNAP = 1e-6
 
-RESULT_KEYS = (
-    "completeness_pct",
-    "bias_m",
-    "rmse_m",
-    "median_abs_m",
-    "nmad_m",
-    "p90_abs_m",
-    "p99_abs_m",
-    "within_1m_pct",
-    "within_2m_pct",
-    "q_epipolar_rms_px",
-    "cells_scored",
-    "reference",
-)
+# The error statistics of metrics.STAT_KEYS, with completeness in place of
+# the count, then the epipolar figure and what was scored.
+RESULT_KEYS = ("completeness_pct", *STAT_KEYS[1:], "q_epipolar_rms_px", "cells_scored", "reference")
 
 
 def resample_to_grid(array: np.ndarray, source: GeoGrid, target: GeoGrid) -> np.ndarray:

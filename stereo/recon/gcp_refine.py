@@ -26,13 +26,27 @@ from scipy.spatial import cKDTree
 
 from stereo.geometry.residuals import epipolar_distance
 
-# Matches around a GCP that fit the local affine match field, and the
-# farthest (px) they may be for the fit to count as local.
-NEIGHBOURS = 24
+# The local affine match field is fitted to the matches within about this
+# radius (px) of a GCP, however dense the grid: a fixed number of neighbours
+# would shrink the fit with the grid step until it no longer spans a nearby
+# building edge. At least MIN_NEIGHBOURS matches, none farther than
+# MAX_RADIUS_PX, for the fit to count as local.
+FIT_RADIUS_PX = 5.5
+MIN_NEIGHBOURS = 12
+MAX_NEIGHBOURS = 400
 MAX_RADIUS_PX = 12.0
 
 # The match field is never trusted to better than this (px).
 FIELD_FLOOR_PX = 0.05
+
+
+def neighbour_count(tree: cKDTree, points: np.ndarray) -> int:
+    """Number of matches within about ``FIT_RADIUS_PX`` of a point, from the
+    matches' median spacing (the grid step where the field is dense)."""
+    sample = points[:: max(1, len(points) // 2000)]
+    spacing = float(np.median(tree.query(sample, k=2)[0][:, 1]))
+    k = int(np.ceil(np.pi * FIT_RADIUS_PX**2 / max(spacing, 1e-6) ** 2))
+    return int(np.clip(k, MIN_NEIGHBOURS, MAX_NEIGHBOURS))
 
 
 def refine_pairs(uv_left: np.ndarray, uv_right: np.ndarray, match1: np.ndarray, match2: np.ndarray
@@ -41,15 +55,17 @@ def refine_pairs(uv_left: np.ndarray, uv_right: np.ndarray, match1: np.ndarray, 
     whether each could be, and the RMS residual (px) of each local fit.
 
     For each GCP clicked at ``uv_left`` and ``uv_right``, fit ``m(x) = m0 +
-    J (x - uv_left)`` to the nearest dense matches ``match1 -> match2`` and
+    J (x - uv_left)`` to the dense matches ``match1 -> match2`` within about
+    ``FIT_RADIUS_PX`` and
     take the ``x`` minimising ``|x - uv_left|^2 + |m(x) - uv_right|^2``, i.e.
     ``(I + J^T J) d = J^T (uv_right - m0)``, ``x = uv_left + d``. A GCP with
     too few matches close by keeps its clicks.
     """
-    k = min(NEIGHBOURS, len(match1))
-    if len(uv_left) == 0 or k < 6:
+    if len(uv_left) == 0 or len(match1) < MIN_NEIGHBOURS:
         return uv_left.copy(), uv_right.copy(), np.zeros(len(uv_left), bool), np.full(len(uv_left), np.inf)
-    dist, idx = cKDTree(match1).query(uv_left, k=k)
+    tree = cKDTree(match1)
+    k = min(neighbour_count(tree, match1), len(match1))
+    dist, idx = tree.query(uv_left, k=k)
     ok = dist[:, -1] <= MAX_RADIUS_PX
     a = match1[idx] - uv_left[:, None, :]  # (G, k, 2)
     design = np.concatenate([np.ones(a.shape[:2] + (1,)), a], axis=2)  # (G, k, 3)

@@ -1,6 +1,7 @@
 """GCP clicks moved onto the dense match field: closer to the truth than the clicks."""
 
 import numpy as np
+import pytest
 
 from stereo.recon.gcp_refine import refine_observations, refine_pairs
 
@@ -77,5 +78,18 @@ def test_a_discontinuity_keeps_the_clicks():
     ids, view, uv, _ = clicks(0.3, n=12)
     uv[:12] = np.column_stack([np.full(12, 100.5), np.linspace(40, 160, 12)])
     uv[12:] = rectified_field(uv[:12]) + np.random.default_rng(3).normal(0, 0.3, (12, 2))
+    _, weight = refine_observations(ids, view, uv, g, m2, Q_RECTIFIED)
+    assert weight.max() < 0.05
+
+
+@pytest.mark.parametrize("spacing", [1.0, 2.0, 4.0])
+def test_the_fit_spans_the_same_ground_at_any_grid_step(spacing):
+    """Clicks 3 px beside a step: the fit reaches across it at grid step 1 as at 2 and 4, so the clicks stay."""
+    g = np.stack(np.meshgrid(np.arange(0, 200, spacing), np.arange(0, 200, spacing)), -1).reshape(-1, 2)
+    step = np.where(g[:, 0] > 100, 15.0, 0.0)
+    m2 = rectified_field(g) - np.column_stack([step, 0 * step])
+    ids, view, uv, _ = clicks(0.3, n=12)
+    uv[:12] = np.column_stack([np.full(12, 103.0), np.linspace(40, 160, 12)])
+    uv[12:] = rectified_field(uv[:12]) - [15.0, 0.0] + np.random.default_rng(3).normal(0, 0.3, (12, 2))
     _, weight = refine_observations(ids, view, uv, g, m2, Q_RECTIFIED)
     assert weight.max() < 0.05

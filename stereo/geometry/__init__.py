@@ -40,7 +40,7 @@ from stereo.geometry.lines import line_from_points
 from stereo.geometry.lines3d import lines_from_two_views
 from stereo.geometry.lines_fundamental import fundamental_from_lines
 from stereo.geometry.locus import match_locus
-from stereo.geometry.residuals import epipolar_distance, reprojection_error
+from stereo.geometry.residuals import epipolar_distance, onto_epipolar_lines, reprojection_error
 from stereo.geometry.transfer import transfer_epipolar
 from stereo.geometry.six_points import six_points_three_views
 from stereo.geometry.triangulation import ray_distance, triangulate, triangulate_many
@@ -60,6 +60,7 @@ __all__ = [
     "absolute_transform",
     "cameras_from_fundamental",
     "epipolar_distance",
+    "onto_epipolar_lines",
     "epipoles",
     "estimate_trifocal",
     "four_line_invariant",

@@ -1,4 +1,5 @@
-"""Residuals in pixels: distances to epipolar lines and reprojection errors.
+"""Residuals in pixels: distances to epipolar lines and reprojection errors,
+and the nearest points on the epipolar lines.
 
 These are the figures every estimator is judged by, in tests and in reports.
 """
@@ -30,6 +31,17 @@ def epipolar_distance(Q, uv1, uv2) -> np.ndarray:
         d2 = alg**2 / (l2[:, 0] ** 2 + l2[:, 1] ** 2)
         d1 = alg**2 / (l1[:, 0] ** 2 + l1[:, 1] ** 2)
     return np.sqrt((d1 + d2) / 2.0)
+
+
+def onto_epipolar_lines(Q, uv1, uv2) -> np.ndarray:
+    """The point of each epipolar line ``Q u`` nearest ``u'``, ``(N, 2)``: the
+    foot of the perpendicular, ``u' - (l . u') (a, b) / (a^2 + b^2)`` for
+    ``l = (a, b, c) = Q u`` (002 section 2.2)."""
+    Q = as_matrix(Q, (3, 3), "Q")
+    a, b = as_point_pairs(uv1, uv2, 0)
+    l2 = to_homogeneous(a) @ Q.T
+    alg = np.einsum("ij,ij->i", to_homogeneous(b), l2)
+    return b - (alg / (l2[:, 0] ** 2 + l2[:, 1] ** 2))[:, None] * l2[:, :2]
 
 
 def reprojection_error(P, X, uv) -> np.ndarray:

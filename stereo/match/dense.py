@@ -9,7 +9,7 @@ processes; the whole image is one tile by default.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -21,13 +21,20 @@ from stereo.match.pyramid import build_pyramid, mask_pyramid, pyramid_depth
 
 @dataclass(frozen=True)
 class DenseMatches:
-    """Grid points of the first image ``uv1`` with matches ``uv2`` (N, 2),
-    scores (N,) and reject codes (N,) (0 = accepted)."""
+    """Grid points of the first image ``uv1`` with matches ``uv2`` (N, 2) on
+    the searched epipolar lines, the matches ``across`` (N, 2) moved by their
+    measured offsets across the lines, scores (N,) and reject codes (N,)
+    (0 = accepted)."""
 
     uv1: np.ndarray
     uv2: np.ndarray
+    across: np.ndarray
     score: np.ndarray
     reason: np.ndarray
+
+    @classmethod
+    def concatenate(cls, parts: list[DenseMatches]) -> DenseMatches:
+        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
 
 
 def _translation(du: float, dv: float) -> np.ndarray:
@@ -100,7 +107,7 @@ def match_region(
     q0 = int(np.clip(np.floor(cv.min()) - m2, 0, h2))
     p1 = int(np.clip(np.ceil(cu.max()) + m2, 0, w2))
     q1 = int(np.clip(np.ceil(cv.max()) + m2, 0, h2))
-    empty = DenseMatches(np.empty((0, 2)), np.empty((0, 2)), np.empty(0), np.empty(0, np.uint8))
+    empty = DenseMatches(np.empty((0, 2)), np.empty((0, 2)), np.empty((0, 2)), np.empty(0), np.empty(0, np.uint8))
     if p1 - p0 < window or q1 - q0 < window:
         return empty
     crop2, cmask2 = image2[q0:q1, p0:p1], mask2[q0:q1, p0:p1]
@@ -114,6 +121,6 @@ def match_region(
         pyr1, masks1, pyr2, masks2, M_tile, e_tile, t0,
         window=window, radius=radius, coarse_radius=radius, min_score=min_score, lr_tolerance=lr_tolerance,
     )
-    uv1, uv2, score, reason = fields_to_matches(fields, M_I, grid_step, origin=(a0, b0))
+    uv1, uv2, across, score, reason = fields_to_matches(fields, M_I, grid_step, origin=(a0, b0))
     inside = (uv1[:, 0] >= c0) & (uv1[:, 0] < c1) & (uv1[:, 1] >= r0) & (uv1[:, 1] < r1)
-    return DenseMatches(uv1[inside], uv2[inside], score[inside], reason[inside])
+    return DenseMatches(uv1[inside], uv2[inside], across[inside], score[inside], reason[inside])

@@ -12,7 +12,9 @@ This module owns that 1-D search for whole images at once: for every
 candidate ``t`` the second image is resampled through ``M_I`` with
 ``cv2.remap`` and the normalised cross-correlation of every pixel's window is
 formed from box-filtered products, coarse to fine over the pyramid; then the
-same search from the second image back to the first, and the round-trip test.
+same search from the second image back to the first, and the round-trip test;
+last, each match's sub-pixel offset across its line, so that ``Q`` can be
+estimated again from matches that measure both directions.
 """
 
 from __future__ import annotations
@@ -73,7 +75,12 @@ class _Reference:
 def _scores_for(ref: _Reference, target: np.ndarray, target_mask: np.ndarray, H, u, v, d, t) -> tuple[np.ndarray, np.ndarray]:
     """NCC of every window of ``ref`` with ``target`` sampled at ``H(u + t d)``,
     and whether the whole window was valid in the target."""
-    pu, pv = apply_homography(H, u + t * d[..., 0], v + t * d[..., 1])
+    return _scores_at(ref, target, target_mask, H, u + t * d[..., 0], v + t * d[..., 1])
+
+
+def _scores_at(ref: _Reference, target: np.ndarray, target_mask: np.ndarray, H, qu, qv) -> tuple[np.ndarray, np.ndarray]:
+    """NCC of every window of ``ref`` with ``target`` sampled at ``H(qu, qv)``."""
+    pu, pv = apply_homography(H, qu, qv)
     pu = pu.astype(np.float32)
     pv = pv.astype(np.float32)
     b = cv2.remap(target, pu, pv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
@@ -126,6 +133,35 @@ def search_level(
     return t.astype(np.float32), peak, interior, valids[best, rows, cols], ref.std > MIN_TEXTURE_STD
 
 
+def offset_across(
+    reference: np.ndarray, target: np.ndarray, target_mask: np.ndarray, H: np.ndarray, d: np.ndarray,
+    t: np.ndarray, window: int,
+) -> np.ndarray:
+    """The sub-pixel offset ``p`` of every match ``u + t d`` across its
+    epipolar line, along ``n`` (``d`` turned by +90 degrees): the vertex of
+    the parabola through the scores at ``u + t d + p n`` for ``p`` = -1, 0,
+    +1 px (0 where the middle score is not the largest).
+
+    A search along the epipolar lines of a ``Q`` that is a little wrong finds
+    matches that are as wrong across the lines, and matches that carry no
+    measurement across the lines cannot correct ``Q`` when it is estimated
+    again from them (002 section 3); these offsets can. They are meant for
+    that fit over many matches: one offset scatters by about 0.1 px, and the
+    parabola pulls shifts towards 0 by about 15 % (the test against an exact
+    shift), so ``Q`` is corrected most, not all, of the way.
+    """
+    h, w = reference.shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    ref = _Reference.of(reference, window)
+    qu = u + t * d[..., 0]
+    qv = v + t * d[..., 1]
+    left, centre, right = (
+        _scores_at(ref, target, target_mask, H, qu - k * d[..., 1], qv + k * d[..., 0])[0] for k in (-1.0, 0.0, 1.0)
+    )
+    peak = (centre >= left) & (centre >= right)
+    return np.where(peak, parabola_offset(left, centre, right), 0.0).astype(np.float32)
+
+
 def smooth_fill(t: np.ndarray, good: np.ndarray, size: int = 5) -> np.ndarray:
     """Median-filter the good values of a parallax field and fill the rest
     from the nearest good pixel, so that the next finer level starts from a
@@ -175,12 +211,14 @@ def warp_to_first(image2: np.ndarray, mask2: np.ndarray, M: np.ndarray, shape: t
 class ParallaxFields:
     """Result of the dense epipolar search on the level-0 grid of the first image.
 
-    ``t``: parallax along ``d`` (px); ``score``: NCC; ``reason``: 0 where the
-    match is accepted, else one of the ``REJECT_*`` codes; ``d``: the
-    direction field.
+    ``t``: parallax along ``d`` (px); ``p``: offset across the epipolar line
+    (px, along ``d`` turned by +90 degrees; :func:`offset_across`); ``score``:
+    NCC; ``reason``: 0 where the match is accepted, else one of the
+    ``REJECT_*`` codes; ``d``: the direction field.
     """
 
     t: np.ndarray
+    p: np.ndarray
     score: np.ndarray
     reason: np.ndarray
     d: np.ndarray
@@ -239,23 +277,27 @@ def match_fields(
     reason[(score < min_score) | ~interior] = REJECT_SCORE
     reason[~textured] = REJECT_TEXTURE
     reason[~valid | ~masks1[0]] = REJECT_OUTSIDE
-    return ParallaxFields(t, score, reason, d)
+    p = offset_across(pyr1[0], pyr2[0], masks2[0].astype(np.float32), M, d, t, window)
+    return ParallaxFields(t, p, score, reason, d)
 
 
 def fields_to_matches(fields: ParallaxFields, M_I: np.ndarray, step: int, origin=(0.0, 0.0)):
     """Grid points (level-0 pixels ``step // 2 + k step``) of the first image
-    with their matches in the second: ``uv1``, ``uv2`` (N, 2), ``score`` (N,),
-    ``reason`` (N,). ``origin`` (integers) is the level-0 position of the
-    fields' pixel (0, 0), so tiles share one grid."""
+    with their matches in the second: ``uv1``, ``uv2`` (N, 2) on the searched
+    epipolar lines, ``across`` (N, 2) the matches moved by the offsets across
+    the lines, ``score`` (N,), ``reason`` (N,). ``origin`` (integers) is the
+    level-0 position of the fields' pixel (0, 0), so tiles share one grid."""
     h, w = fields.t.shape
     first_col = (step // 2 - int(origin[0])) % step
     first_row = (step // 2 - int(origin[1])) % step
     rows, cols = np.mgrid[first_row:h:step, first_col:w:step]
     rows, cols = rows.ravel(), cols.ravel()
     t = fields.t[rows, cols].astype(float)
+    p = fields.p[rows, cols].astype(float)
     d = fields.d[rows, cols].astype(float)
-    u = cols + t * d[:, 0]
-    v = rows + t * d[:, 1]
-    u2, v2 = apply_homography(M_I, u + origin[0], v + origin[1])
+    u = cols + t * d[:, 0] + origin[0]
+    v = rows + t * d[:, 1] + origin[1]
+    uv2 = np.column_stack(apply_homography(M_I, u, v))
+    across = np.column_stack(apply_homography(M_I, u - p * d[:, 1], v + p * d[:, 0]))
     uv1 = np.column_stack([cols + origin[0], rows + origin[1]]).astype(float)
-    return uv1, np.column_stack([u2, v2]), fields.score[rows, cols].astype(float), fields.reason[rows, cols]
+    return uv1, uv2, across, fields.score[rows, cols].astype(float), fields.reason[rows, cols]

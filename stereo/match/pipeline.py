@@ -4,7 +4,9 @@ Pyramids and interest points, ``M_I`` bootstrapped from tie points and refined
 by unconstrained hierarchical matching, ``Q`` by robust estimation, ``M_I``
 recomputed so that ``M_I^T Q`` is skew-symmetric (002 eq. (11)), epipolar
 matching of the interest points and of a dense grid with the left-right check,
-and ``Q`` and ``M_I`` re-estimated from the dense matches.
+and ``Q`` and ``M_I`` re-estimated from the dense matches (measured across the
+epipolar lines as well as along them), the matches then moved onto the new
+lines.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from stereo.config import Config
 from stereo.errors import InputError, NotEnoughMatchesError
 from stereo.geometry.fundamental import epipoles, fundamental_linear, fundamental_robust
 from stereo.geometry.homography import homography_compatible
-from stereo.geometry.residuals import epipolar_distance
+from stereo.geometry.residuals import epipolar_distance, onto_epipolar_lines
 from stereo.match.bootstrap import (
     TiePointWarning,
     bootstrap_homography,
@@ -168,7 +170,7 @@ def match_pair(
         match_region(img1, mask1, img2, mask2, M_I, e1, sparse.uv1[inliers], seed_t, region=r, **kwargs)
         for r in regions
     ]
-    dense = DenseMatches(*(np.concatenate([getattr(p, f) for p in parts]) for f in ("uv1", "uv2", "score", "reason")))
+    dense = DenseMatches.concatenate(parts)
     clock.lap("dense_matching")
 
     ok = dense.reason == 0
@@ -178,8 +180,13 @@ def match_pair(
             f"matching: only {int(ok.sum())} of the {overlap} grid points in the overlap matched; the images "
             "may not overlap under the tie points' M_I, show different scenes, or be too weakly textured"
         )
-    Q, q_inliers = _refit_q(dense.uv1[ok], dense.uv2[ok], config)
-    M_I = homography_compatible(dense.uv1[ok][q_inliers], dense.uv2[ok][q_inliers], Q)
+    # Q from the matches measured across the lines as well as along them;
+    # then each match moves onto its new epipolar line, a smooth correction
+    # without the noise of the single offsets (which would cost accuracy
+    # where Q was already right).
+    Q, q_inliers = _refit_q(dense.uv1[ok], dense.across[ok], config)
+    uv2 = onto_epipolar_lines(Q, dense.uv1, dense.uv2)
+    M_I = homography_compatible(dense.uv1[ok][q_inliers], uv2[ok][q_inliers], Q)
     clock.lap("refit")
 
     # Interest points of level 0 share the dense stage's fields: an interest
@@ -210,7 +217,7 @@ def match_pair(
         "tiles": len(regions),
     }
     return MatchResult(
-        M_I=M_I, Q=Q, uv1=dense.uv1[ok], uv2=dense.uv2[ok], score=dense.score[ok],
+        M_I=M_I, Q=Q, uv1=dense.uv1[ok], uv2=uv2[ok], score=dense.score[ok],
         rejected_uv1=dense.uv1[rejected], rejected_reason=reasons,
         interest=interest, interest_accepted=interest_ok, tiepoints_used=used,
         counts=counts, timings=clock.timings, warnings=notes,

@@ -22,7 +22,7 @@ from stereo.geometry.fundamental import (
     fundamental_robust,
 )
 from stereo.geometry.normalize import apply_transform, skew
-from stereo.geometry.residuals import epipolar_distance
+from stereo.geometry.residuals import epipolar_distance, onto_epipolar_lines
 from tests.truth import true_fundamental
 
 
@@ -314,3 +314,17 @@ def test_epipolar_matrix_row_is_000_eq_4():
     assert np.array_equal(epipolar_matrix(x1, x2)[0], [10.0, 15.0, 5.0, 14.0, 21.0, 7.0, 2.0, 3.0, 1.0])
     Q = np.arange(9.0).reshape(3, 3)
     assert epipolar_matrix(x1, x2)[0] @ Q.ravel() == pytest.approx(np.array([5.0, 7.0, 1.0]) @ Q @ [2.0, 3.0, 1.0])
+
+
+def test_onto_epipolar_lines_gives_the_nearest_point_of_each_line(scene_factory):
+    scene = scene_factory(n=50, seed=3)
+    Q = true_fundamental(*scene.P)
+    moved = scene.uv[1] + np.random.default_rng(0).normal(0, 2.0, scene.uv[1].shape)
+    on = onto_epipolar_lines(Q, scene.uv[0], moved)
+    line = np.column_stack([scene.uv[0], np.ones(50)]) @ Q.T
+    line /= np.hypot(line[:, 0], line[:, 1])[:, None]
+    np.testing.assert_allclose(np.einsum("ij,ij->i", np.column_stack([on, np.ones(50)]), line), 0, atol=1e-9)
+    step = on - moved  # along the line's normal, as long as the distance to the line
+    np.testing.assert_allclose(step[:, 0] * line[:, 1] - step[:, 1] * line[:, 0], 0, atol=1e-9)
+    distance = np.abs(np.einsum("ij,ij->i", np.column_stack([moved, np.ones(50)]), line))
+    np.testing.assert_allclose(np.hypot(*step.T), distance, rtol=1e-9)

@@ -11,6 +11,10 @@ matching:            # hierarchical area correlation (002 sections 2, 2.1, 3)
   interest_cell: 32  # interest points are spread over square cells of this side (px); >= 4
   interest_per_cell: 4   # at most this many interest points per cell; >= 1
   search_radius: 4   # search range in pixels around the prediction, at each level; >= 1
+  discontinuity_window: 5  # where the parallax jumps, choose again with windows of this side and semi-global aggregation; 0 (off) or odd >= 3
+  discontinuity_px: 1.0    # a zone: the parallax ranges over more than this (px) within one window; > 0
+  discontinuity_p1: 0.3    # semi-global penalty on a parallax step of one pixel, in units of 1 - NCC; >= 0
+  discontinuity_p2: 2.0    # semi-global penalty on a larger jump, in units of 1 - NCC; >= 0
 
 geometry:            # robust estimation of M_I and Q (002 sections 2.1-2.3)
   ransac_threshold_px: 1.0   # inlier threshold, symmetric epipolar distance in px; > 0

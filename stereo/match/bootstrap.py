@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 
 from stereo.errors import DegenerateError, InputError, NotEnoughMatchesError
 from stereo.geometry.homography import homography_dlt
-from stereo.match.correlate import apply_homography, ncc, parabola_offset, windows_at
+from stereo.match.correlate import apply_homography, ncc_over_shifts, parabola_offset, windows_at
 from stereo.match.pyramid import level_scale
 
 # Windows whose grey-value standard deviation (in the normalised [0, 1] range)
@@ -98,11 +98,9 @@ def match_level(
     r = np.arange(-radius, radius + 1, dtype=float)
     du, dv = np.meshgrid(r, r)
     shifts = np.column_stack([du.ravel(), dv.ravel()])  # (K, 2)
-    centres = predicted[:, None, :] + shifts[None]  # (N, K, 2)
     ref, ref_inside = windows_at(image1, points, half)
-    cand, cand_inside = windows_at(image2, centres, half, M)
     ref_std = ref.std(axis=1)
-    scores = np.where(cand_inside, ncc(ref, cand), -1.0)
+    scores = ncc_over_shifts(ref, image2, predicted, half, radius, M)
     side = 2 * radius + 1
     best = scores.argmax(axis=1)
     by, bx = np.divmod(best, side)

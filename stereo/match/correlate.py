@@ -49,11 +49,13 @@ def sample(image: np.ndarray, u: np.ndarray, v: np.ndarray, cubic: bool = False)
 
 
 def windows_at(
-    image: np.ndarray, centres: np.ndarray, half: int, H: np.ndarray | None = None, cubic: bool = False
+    image: np.ndarray, centres: np.ndarray, half: int, H: np.ndarray | None = None, cubic: bool = False,
+    keep_nan: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Windows of ``image`` seen through ``H``: for centres ``c`` of shape
     ``(..., 2)`` in the first image's frame, the values at ``H (c + offset)``,
-    shape ``(..., P)``, and whether every sample of a window is inside."""
+    shape ``(..., P)`` (0 outside the image, or NaN with ``keep_nan``), and
+    whether every sample of a window is inside."""
     off = window_offsets(half).astype(np.float32)
     H = np.eye(3) if H is None else np.asarray(H, float)
     cu = centres[..., 0, None].astype(np.float32)
@@ -66,7 +68,7 @@ def windows_at(
     ]
     values = sample(image, rows[0] / rows[2], rows[1] / rows[2], cubic)
     inside = ~np.isnan(values).any(axis=-1)
-    return np.nan_to_num(values, copy=False), inside
+    return (values if keep_nan else np.nan_to_num(values, copy=False)), inside
 
 
 def zero_mean_unit(windows: np.ndarray, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
@@ -77,12 +79,36 @@ def zero_mean_unit(windows: np.ndarray, eps: float = 1e-6) -> tuple[np.ndarray, 
     return centred / np.maximum(norm, eps), std
 
 
-def ncc(reference: np.ndarray, candidates: np.ndarray) -> np.ndarray:
-    """Normalised cross-correlation of ``reference`` windows ``(N, P)`` with
-    ``candidates`` ``(N, K, P)``: ``(N, K)`` scores in [-1, 1]."""
+def ncc_over_shifts(
+    reference: np.ndarray, image: np.ndarray, centres: np.ndarray, half: int, radius: int, H: np.ndarray | None = None
+) -> np.ndarray:
+    """Normalised cross-correlation of ``reference`` windows ``(N, P)`` (side
+    ``2 half + 1``) with the windows of ``image`` seen through ``H`` centred
+    at ``centres + (du, dv)`` for every integer shift ``|du|, |dv| <=
+    radius``: ``(N, K)`` scores, row-major over ``(dv, du)``, -1 where a
+    window reaches outside the image.
+
+    One patch of side ``2 (half + radius) + 1`` is sampled per centre and its
+    windows are read off it, the same samples as sampling every shifted
+    window through ``H``, a fraction of the work.
+    """
+    side, size = 2 * radius + 1, 2 * half + 1
+    values, _ = windows_at(image, centres, half + radius, H, keep_nan=True)
+    patch = values.reshape(len(centres), side + size - 1, side + size - 1)
+    inside = ~np.isnan(patch)
+    patch = np.nan_to_num(patch)
+    view = np.lib.stride_tricks.sliding_window_view  # (N, side, side, size, size), no copy
+
+    def window_sums(a: np.ndarray) -> np.ndarray:
+        return view(a, (size, size), axis=(1, 2)).sum(axis=(-1, -2))
+
     a, _ = zero_mean_unit(reference)
-    b, _ = zero_mean_unit(candidates)
-    return np.einsum("np,nkp->nk", a, b)
+    num = np.einsum("nijkl,nkl->nij", view(patch, (size, size), axis=(1, 2)), a.reshape(-1, size, size))
+    n = size * size
+    mean = window_sums(patch) / n
+    norm = np.sqrt(np.maximum(window_sums(patch * patch) - n * mean * mean, 0.0))
+    ok = window_sums(inside.astype(np.float32)) == n
+    return np.where(ok, num / np.maximum(norm, 1e-6), -1.0).reshape(len(centres), side * side)
 
 
 def parabola_offset(left: np.ndarray, centre: np.ndarray, right: np.ndarray) -> np.ndarray:

@@ -17,6 +17,7 @@ from scipy.spatial import cKDTree
 from stereo.match.correlate import apply_homography
 from stereo.match.epipolar import fields_to_matches, match_fields
 from stereo.match.pyramid import build_pyramid, mask_pyramid, pyramid_depth
+from stereo.match.sgm import SemiGlobal
 
 
 @dataclass(frozen=True)
@@ -81,6 +82,7 @@ def match_region(
     lr_tolerance: float,
     grid_step: int,
     min_size: int,
+    semi_global: SemiGlobal | None = None,
     region: tuple[int, int, int, int] | None = None,
 ) -> DenseMatches:
     """Dense epipolar matches of the grid points of ``region`` = (col0, row0,
@@ -120,6 +122,7 @@ def match_region(
     fields = match_fields(
         pyr1, masks1, pyr2, masks2, M_tile, e_tile, t0,
         window=window, radius=radius, coarse_radius=radius, min_score=min_score, lr_tolerance=lr_tolerance,
+        semi_global=semi_global,
     )
     uv1, uv2, across, score, reason = fields_to_matches(fields, M_I, grid_step, origin=(a0, b0))
     inside = (uv1[:, 0] >= c0) & (uv1[:, 0] < c1) & (uv1[:, 1] >= r0) & (uv1[:, 1] < r1)

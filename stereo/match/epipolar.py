@@ -26,6 +26,7 @@ import numpy as np
 from scipy import ndimage
 
 from stereo.match.correlate import apply_homography, parabola_offset
+from stereo.match.sgm import SemiGlobal, aggregate, discontinuity_zone
 
 # Windows whose grey-value standard deviation (normalised [0, 1] range) is
 # below this carry no texture to correlate.
@@ -72,19 +73,25 @@ class _Reference:
         return cls(image, mean, np.sqrt(var), size)
 
 
-def _scores_for(ref: _Reference, target: np.ndarray, target_mask: np.ndarray, H, u, v, d, t) -> tuple[np.ndarray, np.ndarray]:
-    """NCC of every window of ``ref`` with ``target`` sampled at ``H(u + t d)``,
-    and whether the whole window was valid in the target."""
-    return _scores_at(ref, target, target_mask, H, u + t * d[..., 0], v + t * d[..., 1])
-
-
 def _scores_at(ref: _Reference, target: np.ndarray, target_mask: np.ndarray, H, qu, qv) -> tuple[np.ndarray, np.ndarray]:
     """NCC of every window of ``ref`` with ``target`` sampled at ``H(qu, qv)``."""
     pu, pv = apply_homography(H, qu, qv)
-    pu = pu.astype(np.float32)
-    pv = pv.astype(np.float32)
+    return _ncc(ref, *_resampled(target, target_mask, pu, pv))
+
+
+def _resampled(target: np.ndarray, target_mask: np.ndarray, pu: np.ndarray, pv: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """``target`` and its mask sampled at ``(pu, pv)``."""
+    pu = pu.astype(np.float32, copy=False)
+    pv = pv.astype(np.float32, copy=False)
     b = cv2.remap(target, pu, pv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     m = cv2.remap(target_mask, pu, pv, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return b, m
+
+
+def _ncc(ref: _Reference, b: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """NCC of every window of ``ref`` with ``b`` (-1 where a window reaches
+    outside the target's mask ``m``), and whether it stays inside."""
     size = ref.size
     mean_b = _box(b, size)
     var_b = np.maximum(_box(b * b, size) - mean_b * mean_b, 0.0)
@@ -93,6 +100,26 @@ def _scores_at(ref: _Reference, target: np.ndarray, target_mask: np.ndarray, H, 
         score = cov / (ref.std * np.sqrt(var_b))
     valid = _box(m, size) > 0.999
     return np.where(valid & np.isfinite(score), score, -1.0).astype(np.float32), valid
+
+
+def _epipolar_lines(H: np.ndarray | None, u: np.ndarray, v: np.ndarray, d: np.ndarray):
+    """The homogeneous image through ``H`` of ``u + t d`` as ``base + t
+    direction``, so that each candidate ``t`` costs two multiply-adds and a
+    division instead of a homography (``None``: the identity)."""
+    if H is None:
+        return (u, v, None), (d[..., 0], d[..., 1], None)
+    base = tuple(np.float32(H[i, 0]) * u + np.float32(H[i, 1]) * v + np.float32(H[i, 2]) for i in range(3))
+    step = tuple(np.float32(H[i, 0]) * d[..., 0] + np.float32(H[i, 1]) * d[..., 1] for i in range(3))
+    return base, step
+
+
+def _at(base, step, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel positions of ``base + t step`` (:func:`_epipolar_lines`)."""
+    x, y = base[0] + t * step[0], base[1] + t * step[1]
+    if base[2] is None:
+        return x, y
+    w = base[2] + t * step[2]
+    return x / w, y / w
 
 
 def search_level(
@@ -104,33 +131,78 @@ def search_level(
     t0: np.ndarray,
     radius: int,
     window: int,
+    semi_global: SemiGlobal | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """1-D search of every pixel of ``reference`` along ``d`` in ``target``
     (seen through ``H``), over ``t0 + k`` for integer ``|k| <= radius``.
 
-    Returns ``t`` with a sub-pixel parabola fit (h, w), the best score, whether
-    the peak is interior to the search range, whether the best window was
-    fully inside the target, and whether the reference window is textured.
+    With ``semi_global``, where the answer jumps by more than its ``jump_px``
+    within a window (:func:`stereo.match.sgm.discontinuity_zone`), the
+    candidates are chosen again with its smaller windows and semi-global
+    aggregation (:func:`semi_global_choice`).
+
+    Returns ``t`` with a sub-pixel parabola fit (h, w), the score of the
+    ``window``-px window at the chosen candidate, whether the peak is interior
+    to the search range, whether the chosen window was fully inside the
+    target, and whether the reference window is textured.
     """
     h, w = reference.shape
     v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    base, step = _epipolar_lines(H, u, v, d)
     ref = _Reference.of(reference, window)
-    scores, valids = [], []
+    small = None if semi_global is None else _Reference.of(reference, semi_global.window)
+    scores, valids, costs = [], [], []
     for k in range(-radius, radius + 1):
-        s, ok = _scores_for(ref, target, target_mask, H, u, v, d, t0 + k)
+        b, m = _resampled(target, target_mask, *_at(base, step, t0 + np.float32(k)))
+        s, ok = _ncc(ref, b, m)
         scores.append(s)
         valids.append(ok)
+        if small is not None:
+            costs.append(1.0 - _ncc(small, b, m)[0])
     scores = np.stack(scores)
     valids = np.stack(valids)
-    best = scores.argmax(axis=0)
+    best, offset = _peaks(scores)
+    textured = ref.std > MIN_TEXTURE_STD
+    if semi_global is not None:
+        plausible = textured & np.take_along_axis(valids, best[None], 0)[0]
+        zone = discontinuity_zone(t0 + (best - radius) + offset, plausible, window, semi_global.jump_px)
+        if zone.any():
+            zr, zc, best[zr, zc], offset[zr, zc] = semi_global_choice(costs, t0, zone, semi_global)
     rows, cols = np.indices((h, w))
     peak = scores[best, rows, cols]
     interior = (best > 0) & (best < 2 * radius)
-    bl = np.clip(best - 1, 0, 2 * radius)
-    br = np.clip(best + 1, 0, 2 * radius)
-    offset = np.where(interior, parabola_offset(scores[bl, rows, cols], peak, scores[br, rows, cols]), 0.0)
     t = t0 + (best - radius) + offset
-    return t.astype(np.float32), peak, interior, valids[best, rows, cols], ref.std > MIN_TEXTURE_STD
+    return t.astype(np.float32), peak, interior, valids[best, rows, cols], textured
+
+
+def _peaks(scores: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Index of the largest of ``scores`` along ``axis`` and the sub-pixel
+    offset of the parabola's vertex there (0 at the range's ends)."""
+    K = scores.shape[axis]
+    best = np.expand_dims(scores.argmax(axis=axis), axis)
+    left = np.take_along_axis(scores, np.clip(best - 1, 0, K - 1), axis)
+    centre = np.take_along_axis(scores, best, axis)
+    right = np.take_along_axis(scores, np.clip(best + 1, 0, K - 1), axis)
+    interior = (best > 0) & (best < K - 1)
+    offset = np.where(interior, parabola_offset(left, centre, right), 0.0).astype(np.float32)
+    return best.squeeze(axis), offset.squeeze(axis)
+
+
+def semi_global_choice(
+    costs: list[np.ndarray], t0: np.ndarray, zone: np.ndarray, semi_global: SemiGlobal
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The candidates ``t0 + k`` chosen again in ``zone`` by their cost planes
+    ``costs`` (``1 - NCC`` with windows of ``semi_global.window`` px),
+    aggregated semi-globally over the level (:mod:`stereo.match.sgm`).
+
+    Returns the rows, columns, chosen ``k + radius`` and sub-pixel offsets
+    (the vertex of the parabola through the aggregated costs) of the zone's
+    pixels.
+    """
+    rows, cols = np.nonzero(zone)
+    aggregated = aggregate(costs, t0, semi_global.p1, semi_global.p2)[rows, :, cols]  # (N, K)
+    best, offset = _peaks(-aggregated, axis=1)
+    return rows, cols, best, offset
 
 
 def offset_across(
@@ -237,13 +309,16 @@ def match_fields(
     coarse_radius: int,
     min_score: float,
     lr_tolerance: float,
+    semi_global: SemiGlobal | None = None,
 ) -> ParallaxFields:
     """Coarse-to-fine dense epipolar matching with the left-right check.
 
     ``t_coarse`` is the predicted parallax on the coarsest level's grid (in
     its pixels), searched over ``+-coarse_radius``; each finer level searches
     ``+-radius`` around twice the smoothed field of the level above. The
-    window is ``window`` px at level 0 and at least 5 px at coarse levels.
+    window is ``window`` px at level 0 and at least 5 px at coarse levels;
+    at every level, discontinuities get a second choice by ``semi_global``
+    (:func:`search_level`).
     """
     levels = len(pyr1)
     t = t_coarse.astype(np.float32)
@@ -260,10 +335,10 @@ def match_fields(
         r = coarse_radius if level == levels - 1 else radius
         win = window if level == 0 else max(5, window - 2 * level)
         mask2 = masks2[level].astype(np.float32)
-        t, score, interior, valid, textured = search_level(pyr1[level], pyr2[level], mask2, M, d, t, r, win)
+        t, score, interior, valid, textured = search_level(pyr1[level], pyr2[level], mask2, M, d, t, r, win, semi_global)
         warped, wmask = warp_to_first(pyr2[level], masks2[level], M, shape)
         s, score_b, interior_b, valid_b, textured_b = search_level(
-            warped, pyr1[level], masks1[level].astype(np.float32), None, d, s, r, win
+            warped, pyr1[level], masks1[level].astype(np.float32), None, d, s, r, win, semi_global
         )
         if level > 0:
             lr = round_trip(t, s, d)

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stereo.config import Config
+from stereo.config import Config, MatchingConfig
 from stereo.errors import InputError, NotEnoughMatchesError
 from stereo.geometry.fundamental import epipoles, fundamental_linear, fundamental_robust
 from stereo.geometry.homography import homography_compatible
@@ -33,6 +33,7 @@ from stereo.match.dense import DenseMatches, match_region, predicted_parallax
 from stereo.match.epipolar import REJECT_OUTSIDE, REJECT_REASONS
 from stereo.match.interest import interest_points
 from stereo.match.pyramid import build_pyramid, mask_pyramid, normalize_radiometry, pyramid_depth, valid_mask
+from stereo.match.sgm import SemiGlobal
 
 # Dense matches used for the robust re-estimation of Q: a deterministic
 # subsample keeps RANSAC fast; the final linear fit uses every inlier.
@@ -91,6 +92,13 @@ def prepare(image: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
     if mask.sum() < 64 or float(np.ptp(np.asarray(image)[mask])) == 0.0:
         raise InputError(f"{name}: the image is blank (no texture to match)")
     return normalize_radiometry(image, mask), mask
+
+
+def semi_global_settings(m: MatchingConfig) -> SemiGlobal | None:
+    """The second choice at discontinuities as configured (None: off)."""
+    if m.discontinuity_window == 0:
+        return None
+    return SemiGlobal(m.discontinuity_window, m.discontinuity_px, m.discontinuity_p1, m.discontinuity_p2)
 
 
 def _refit_q(uv1: np.ndarray, uv2: np.ndarray, config: Config) -> tuple[np.ndarray, np.ndarray]:
@@ -164,6 +172,7 @@ def match_pair(
     kwargs = dict(
         window=m.window, radius=m.search_radius, min_score=m.min_score, lr_tolerance=m.lr_tolerance,
         grid_step=m.grid_step, min_size=m.pyramid_min_size,
+        semi_global=semi_global_settings(m),
     )
     regions = _tiles(img1.shape, tile)
     parts = [

@@ -55,7 +55,7 @@ def isolated(xyz: np.ndarray, k: int = OUTLIER_NEIGHBOURS, sigmas: float = OUTLI
     if len(xyz) <= k:
         return np.zeros(len(xyz), bool)
     centred = xyz - xyz.mean(axis=0)
-    dist, _ = cKDTree(centred).query(centred, k=k + 1)
+    dist, _ = cKDTree(centred).query(centred, k=k + 1, workers=-1)
     mean = dist[:, 1:].mean(axis=1)
     med = np.median(mean)
     mad = 1.4826 * np.median(np.abs(mean - med))

@@ -15,6 +15,7 @@ matching:            # hierarchical area correlation (002 sections 2, 2.1, 3)
   discontinuity_px: 1.0    # a zone: the parallax ranges over more than this (px) within one window; > 0
   discontinuity_p1: 0.3    # semi-global penalty on a parallax step of one pixel, in units of 1 - NCC; >= 0
   discontinuity_p2: 2.0    # semi-global penalty on a larger jump, in units of 1 - NCC; >= 0
+  discontinuity_bin_px: 500000  # pyramid levels of more pixels than this aggregate on 2x2 bins (a quarter of the time); 0: never; >= 0
 
 geometry:            # robust estimation of M_I and Q (002 sections 2.1-2.3)
   ransac_threshold_px: 1.0   # inlier threshold, symmetric epipolar distance in px; > 0

@@ -66,6 +66,7 @@ class MatchingConfig:
     discontinuity_px: float = _param(1.0, _greater(0.0))
     discontinuity_p1: float = _param(0.3, _at_least(0.0))
     discontinuity_p2: float = _param(2.0, _at_least(0.0))
+    discontinuity_bin_px: int = _param(500_000, _at_least(0))
 
 
 @dataclass(frozen=True)

@@ -166,8 +166,9 @@ def search_level(
     if semi_global is not None:
         plausible = textured & np.take_along_axis(valids, best[None], 0)[0]
         zone = discontinuity_zone(t0 + (best - radius) + offset, plausible, window, semi_global.jump_px)
-        if zone.any():
-            zr, zc, best[zr, zc], offset[zr, zc] = semi_global_choice(costs, t0, zone, semi_global)
+        zr, zc = np.nonzero(zone)
+        if len(zr):
+            best[zr, zc], offset[zr, zc] = semi_global_choice(costs, t0, zr, zc, semi_global)
     rows, cols = np.indices((h, w))
     peak = scores[best, rows, cols]
     interior = (best > 0) & (best < 2 * radius)
@@ -189,20 +190,35 @@ def _peaks(scores: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 
 def semi_global_choice(
-    costs: list[np.ndarray], t0: np.ndarray, zone: np.ndarray, semi_global: SemiGlobal
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The candidates ``t0 + k`` chosen again in ``zone`` by their cost planes
-    ``costs`` (``1 - NCC`` with windows of ``semi_global.window`` px),
-    aggregated semi-globally over the level (:mod:`stereo.match.sgm`).
+    costs: list[np.ndarray], t0: np.ndarray, rows: np.ndarray, cols: np.ndarray, semi_global: SemiGlobal
+) -> tuple[np.ndarray, np.ndarray]:
+    """The candidates ``t0 + k`` chosen again at the zone's pixels ``rows``,
+    ``cols`` by their cost planes ``costs`` (``1 - NCC`` with windows of
+    ``semi_global.window`` px), aggregated semi-globally over the level
+    (:mod:`stereo.match.sgm`).
 
-    Returns the rows, columns, chosen ``k + radius`` and sub-pixel offsets
-    (the vertex of the parabola through the aggregated costs) of the zone's
-    pixels.
+    Levels of more than ``semi_global.bin_above_px`` pixels are aggregated
+    on 2 x 2 bins of the costs.
+
+    Returns the chosen ``k + radius`` and the sub-pixel offsets (the vertex
+    of the parabola through the aggregated costs) there.
     """
-    rows, cols = np.nonzero(zone)
-    aggregated = aggregate(costs, t0, semi_global.p1, semi_global.p2)[rows, :, cols]  # (N, K)
-    best, offset = _peaks(-aggregated, axis=1)
-    return rows, cols, best, offset
+    h, w = t0.shape
+    if 0 < semi_global.bin_above_px < h * w:
+        # Aggregated on 2 x 2 bins, a quarter of the work; the costs summed
+        # are then read back at each pixel by bilinear interpolation.
+        half = (w // 2, h // 2)
+        hh, ww = 2 * half[1], 2 * half[0]
+        binned = [cv2.resize(c[:hh, :ww], half, interpolation=cv2.INTER_AREA) for c in costs]
+        t0_binned = cv2.resize(t0[:hh, :ww], half, interpolation=cv2.INTER_AREA)
+        S = aggregate(binned, t0_binned, semi_global.p1, semi_global.p2)
+        aggregated = np.stack([
+            cv2.resize(np.ascontiguousarray(S[:, k, :]), (w, h), interpolation=cv2.INTER_LINEAR)[rows, cols]
+            for k in range(len(costs))
+        ], axis=1)
+    else:
+        aggregated = aggregate(costs, t0, semi_global.p1, semi_global.p2)[rows, :, cols]  # (N, K)
+    return _peaks(-aggregated, axis=1)
 
 
 def offset_across(
@@ -337,14 +353,8 @@ def match_fields(
         mask2 = masks2[level].astype(np.float32)
         t, score, interior, valid, textured = search_level(pyr1[level], pyr2[level], mask2, M, d, t, r, win, semi_global)
         warped, wmask = warp_to_first(pyr2[level], masks2[level], M, shape)
-        # At level 0 the search back keeps the plain window: a match moved off
-        # a fattened edge whose way back disagrees is rejected rather than
-        # kept. The figures are the same within noise (motorcycle: 5.6 % of
-        # errors over 2 px at 71.9 % density against 5.8 % at 74.0 %), and
-        # the level-0 aggregation is the largest cost of the dense stage.
         s, score_b, interior_b, valid_b, textured_b = search_level(
-            warped, pyr1[level], masks1[level].astype(np.float32), None, d, s, r, win,
-            semi_global if level > 0 else None,
+            warped, pyr1[level], masks1[level].astype(np.float32), None, d, s, r, win, semi_global
         )
         if level > 0:
             lr = round_trip(t, s, d)

@@ -98,7 +98,8 @@ def semi_global_settings(m: MatchingConfig) -> SemiGlobal | None:
     """The second choice at discontinuities as configured (None: off)."""
     if m.discontinuity_window == 0:
         return None
-    return SemiGlobal(m.discontinuity_window, m.discontinuity_px, m.discontinuity_p1, m.discontinuity_p2)
+    return SemiGlobal(m.discontinuity_window, m.discontinuity_px, m.discontinuity_p1, m.discontinuity_p2,
+                      m.discontinuity_bin_px)
 
 
 def _refit_q(uv1: np.ndarray, uv2: np.ndarray, config: Config) -> tuple[np.ndarray, np.ndarray]:

@@ -39,13 +39,15 @@ _UNREACHABLE = np.float32(1e4)
 @dataclass(frozen=True)
 class SemiGlobal:
     """The second choice at discontinuities (config ``matching.discontinuity_*``):
-    correlation ``window`` (px), the ``jump_px`` that makes a zone, and the
-    penalties ``p1``, ``p2`` of eq. 13 in units of ``1 - NCC``."""
+    correlation ``window`` (px), the ``jump_px`` that makes a zone, the
+    penalties ``p1``, ``p2`` of eq. 13 in units of ``1 - NCC``, and the level
+    size (px) above which costs are aggregated on 2 x 2 bins (0: never)."""
 
     window: int
     jump_px: float
     p1: float
     p2: float
+    bin_above_px: int = 0
 
 
 def discontinuity_zone(t: np.ndarray, valid: np.ndarray, window: int, jump_px: float) -> np.ndarray:
@@ -75,25 +77,29 @@ def _accumulate(cost: np.ndarray, shift: np.ndarray, p1: float, p2: float, total
         total[0] = prev
     else:
         total[0] += prev
-    step = np.empty((K - 1, R), np.float32)
     scratch = np.empty((K, R), np.float32)
+    neighbour = np.empty((K, R), np.float32)
     for c in range(1, C):
         floor = prev.min(axis=0)
         moved = np.flatnonzero(shift[c - 1])  # few paths: the prediction is smooth
         if moved.size:
+            if first:
+                prev = prev.copy()  # a view of total, which must keep it
             idx = labels + shift[c - 1, moved]
             inside = (idx >= 0) & (idx < K)
             prev[:, moved] = np.where(inside, prev[np.clip(idx, 0, K - 1), moved], _UNREACHABLE)
+        # min(L(k - 1), L(k + 1)) + P1, one-sided at the ends of the range
+        neighbour[0] = prev[1]
+        neighbour[-1] = prev[-2]
+        np.minimum(prev[:-2], prev[2:], out=neighbour[1:-1])
+        neighbour += p1
         cur = total[c] if first else scratch
-        np.minimum(prev, floor + p2, out=cur)
-        np.add(prev[:-1], p1, out=step)
-        np.minimum(cur[1:], step, out=cur[1:])
-        np.add(prev[1:], p1, out=step)
-        np.minimum(cur[:-1], step, out=cur[:-1])
+        np.minimum(neighbour, prev, out=cur)
+        np.minimum(cur, floor + p2, out=cur)
         cur += cost[c]
         cur -= floor
         if first:
-            prev = cur.copy()
+            prev = cur
         else:
             total[c] += cur
             prev, scratch = cur, prev

@@ -87,10 +87,11 @@ def step_pair(size=200, near=14.0, far=6.0):
     return to8(image1), to8(image2), disp, square, hidden, tie1, tie2
 
 
-def errors_near_the_edges(discontinuity_window, tmp_path):
+def errors_near_the_edges(discontinuity_window, tmp_path, bin_px=500_000):
     image1, image2, disp, square, hidden, tie1, tie2 = step_pair()
-    path = tmp_path / f"c{discontinuity_window}.yaml"
-    path.write_text(yaml.safe_dump({"matching": {"discontinuity_window": discontinuity_window, "grid_step": 1}}))
+    path = tmp_path / f"c{discontinuity_window}_{bin_px}.yaml"
+    matching = {"discontinuity_window": discontinuity_window, "discontinuity_bin_px": bin_px, "grid_step": 1}
+    path.write_text(yaml.safe_dump({"matching": matching}))
     result = match_pair(image1, image2, tie1, tie2, load_config(path))
     cols, rows = result.uv1[:, 0].astype(int), result.uv1[:, 1].astype(int)
     err = np.abs(result.uv1[:, 0] - result.uv2[:, 0] - disp[rows, cols])
@@ -103,8 +104,11 @@ def errors_near_the_edges(discontinuity_window, tmp_path):
 def test_semi_global_choice_fattens_a_step_less(tmp_path):
     """Within 6 px of the square's edges, on the ground both images see, the
     share of matches off by more than 1 px falls by about a third (0.19 to
-    0.13 here), with as many matches accepted."""
+    0.13 here; 0.14 on 2 x 2 bins), with as many matches accepted."""
     bad_window, _, n_window = errors_near_the_edges(0, tmp_path)
     bad_semi, _, n_semi = errors_near_the_edges(5, tmp_path)
     assert bad_semi < 0.8 * bad_window, (bad_semi, bad_window)
     assert n_semi > 0.95 * n_window
+    bad_binned, _, n_binned = errors_near_the_edges(5, tmp_path, bin_px=1000)  # every level on 2 x 2 bins
+    assert bad_binned < 0.9 * bad_window, (bad_binned, bad_window)
+    assert n_binned > 0.95 * n_window

@@ -152,9 +152,9 @@ def self_check(out, report: dict) -> dict:
       least score, the percentage that passed the left-right check;
     * ``roughness_m``: :func:`point_roughness` of ``points.ply``.
 
-    The dense matches are searched along ``Q``'s epipolar lines, so
-    ``epipolar_rms_px`` is near zero by construction: a check, not a
-    figure to rank configs by.
+    The dense matches are placed on ``Q``'s epipolar lines, so
+    ``epipolar_rms_px`` is near zero by construction (the rounding of
+    ``matches.csv``): a check of the files, not a figure to rank configs by.
     """
     out = Path(out)
     counts = report.get("counts", {})

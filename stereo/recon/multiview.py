@@ -17,12 +17,11 @@ local fit).
 
 Second, the DEM from points of two reliabilities (:func:`dem_two_tiers`):
 the confirmed triples make the elevation grid, and the points seen in two
-views only fill the holes it leaves. On the Pleiades triplet the two-view
-points have a NMAD of 0.9 to 1.8 m against the reference DSM (they lie where
-one view is occluded, or where the matchings disagree), the confirmed
-triples 0.62 m; mixed in with the triples they cost the DEM 0.024 m of NMAD
-(0.664 against 0.640 m, worse than the best pair's), left out 1.5 % of
-completeness (97.8 against 99.3 %).
+views only fill the holes it leaves. The two-view points lie where one view
+is occluded, or where the matchings disagree; on the Pleiades triplet,
+mixed in with the triples they cost the DEM 0.013 m of NMAD against the
+reference DSM (0.574 against 0.561 m), left out 1.6 % of completeness
+(97.85 against 99.44 %).
 """
 
 from __future__ import annotations

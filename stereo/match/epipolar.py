@@ -151,16 +151,14 @@ def search_level(
     base, step = _epipolar_lines(H, u, v, d)
     ref = _Reference.of(reference, window)
     small = None if semi_global is None else _Reference.of(reference, semi_global.window)
-    scores, valids, costs = [], [], []
-    for k in range(-radius, radius + 1):
+    scores = np.empty((2 * radius + 1, h, w), np.float32)
+    valids = np.empty((2 * radius + 1, h, w), bool)
+    costs = []
+    for i, k in enumerate(range(-radius, radius + 1)):
         b, m = _resampled(target, target_mask, *_at(base, step, t0 + np.float32(k)))
-        s, ok = _ncc(ref, b, m)
-        scores.append(s)
-        valids.append(ok)
+        scores[i], valids[i] = _ncc(ref, b, m)
         if small is not None:
             costs.append(1.0 - _ncc(small, b, m)[0])
-    scores = np.stack(scores)
-    valids = np.stack(valids)
     best, offset = _peaks(scores)
     textured = ref.std > MIN_TEXTURE_STD
     if semi_global is not None:
@@ -212,13 +210,24 @@ def semi_global_choice(
         binned = [cv2.resize(c[:hh, :ww], half, interpolation=cv2.INTER_AREA) for c in costs]
         t0_binned = cv2.resize(t0[:hh, :ww], half, interpolation=cv2.INTER_AREA)
         S = aggregate(binned, t0_binned, semi_global.p1, semi_global.p2)
-        aggregated = np.stack([
-            cv2.resize(np.ascontiguousarray(S[:, k, :]), (w, h), interpolation=cv2.INTER_LINEAR)[rows, cols]
-            for k in range(len(costs))
-        ], axis=1)
+        aggregated = np.stack([_bilinear_at(np.ascontiguousarray(S[:, k, :]), (cols - 0.5) / 2, (rows - 0.5) / 2)
+                               for k in range(len(costs))], axis=1)
     else:
         aggregated = aggregate(costs, t0, semi_global.p1, semi_global.p2)[rows, :, cols]  # (N, K)
     return _peaks(-aggregated, axis=1)
+
+
+def _bilinear_at(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``image`` at the positions ``(u, v)`` (N,), bilinear, edges replicated."""
+    n = len(u)
+    width = 1024  # cv2.remap takes maps of fewer than 32767 rows
+    rows = -(-n // width)
+    mu = np.zeros(rows * width, np.float32)
+    mv = np.zeros(rows * width, np.float32)
+    mu[:n], mv[:n] = u, v
+    out = cv2.remap(image, mu.reshape(rows, width), mv.reshape(rows, width), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    return out.ravel()[:n]
 
 
 def offset_across(

@@ -175,6 +175,14 @@ def fundamental_from_cameras(P1, P2) -> np.ndarray:
     """
     P1 = as_matrix(P1, (3, 4), "P1")
     P2 = as_matrix(P2, (3, 4), "P2")
+    # Q does not change (but for scale) with the world's frame, so scale the
+    # world's axes to balance the columns: with UTM-sized coordinates the
+    # fourth column is a million times the others, and neither the
+    # determinants nor the degeneracy test below would mean anything.
+    balance = np.maximum(np.abs(P1).max(axis=0), np.abs(P2).max(axis=0))
+    balance[balance == 0] = 1.0
+    P1, P2 = P1 / balance, P2 / balance
+    P1, P2 = P1 / np.linalg.norm(P1), P2 / np.linalg.norm(P2)
     Q = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
@@ -182,6 +190,6 @@ def fundamental_from_cameras(P1, P2) -> np.ndarray:
             b = np.delete(P2, j, axis=0)
             Q[j, i] = (-1) ** (i + j) * np.linalg.det(np.vstack([a, b]))
     norm = np.linalg.norm(Q)
-    if not norm > 1e-12 * np.linalg.norm(P1) ** 2 * np.linalg.norm(P2) ** 2:
+    if not norm > 1e-12:
         raise DegenerateError("P1, P2: the cameras share a centre, so they have no fundamental matrix")
     return Q / norm

@@ -93,6 +93,19 @@ def test_fundamental_from_cameras_is_proposition_4_4(scene_factory):
     assert np.abs(np.einsum("ni,ij,nj->n", x2, Q, x1)).max() < 1e-9 * np.linalg.norm(x1) * np.linalg.norm(x2)
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_fundamental_from_cameras_with_utm_sized_world_coordinates(scene_factory, seed):
+    """Absolute cameras of a UTM frame (a fourth column a million times the
+    others): the same Q as with the world's origin moved to the first centre."""
+    from stereo.geometry.residuals import epipolar_distance
+    from tests.truth import true_fundamental
+
+    sc = scene_factory(n=30, views=2, seed=seed, offset=(4e5, 7e6, 300.0))
+    Q = fundamental_from_cameras(sc.P[0], sc.P[1])
+    assert same_up_to_scale(Q, true_fundamental(sc.P[0], sc.P[1])) < 1e-8
+    assert epipolar_distance(Q, *sc.uv).max() < 1e-6
+
+
 def test_six_points_bad_input(scene_factory):
     sc = scene_factory(n=7, views=3, seed=3)
     with pytest.raises(InputError, match="exactly 6"):

@@ -174,17 +174,17 @@ def search_level(
     return t.astype(np.float32), peak, interior, valids[best, rows, cols], textured
 
 
-def _peaks(scores: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Index of the largest of ``scores`` along ``axis`` and the sub-pixel
-    offset of the parabola's vertex there (0 at the range's ends)."""
-    K = scores.shape[axis]
-    best = np.expand_dims(scores.argmax(axis=axis), axis)
-    left = np.take_along_axis(scores, np.clip(best - 1, 0, K - 1), axis)
-    centre = np.take_along_axis(scores, best, axis)
-    right = np.take_along_axis(scores, np.clip(best + 1, 0, K - 1), axis)
+def _peaks(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index of the largest of ``scores`` along the first axis and the
+    sub-pixel offset of the parabola's vertex there (0 at the range's ends)."""
+    K = scores.shape[0]
+    best = scores.argmax(axis=0)[None]
+    left = np.take_along_axis(scores, np.clip(best - 1, 0, K - 1), 0)
+    centre = np.take_along_axis(scores, best, 0)
+    right = np.take_along_axis(scores, np.clip(best + 1, 0, K - 1), 0)
     interior = (best > 0) & (best < K - 1)
     offset = np.where(interior, parabola_offset(left, centre, right), 0.0).astype(np.float32)
-    return best.squeeze(axis), offset.squeeze(axis)
+    return best[0], offset[0]
 
 
 def semi_global_choice(
@@ -210,11 +210,11 @@ def semi_global_choice(
         binned = [cv2.resize(c[:hh, :ww], half, interpolation=cv2.INTER_AREA) for c in costs]
         t0_binned = cv2.resize(t0[:hh, :ww], half, interpolation=cv2.INTER_AREA)
         S = aggregate(binned, t0_binned, semi_global.p1, semi_global.p2)
-        aggregated = np.stack([_bilinear_at(np.ascontiguousarray(S[:, k, :]), (cols - 0.5) / 2, (rows - 0.5) / 2)
-                               for k in range(len(costs))], axis=1)
+        u, v = (cols - 0.5) / 2, (rows - 0.5) / 2
+        aggregated = np.stack([_bilinear_at(np.ascontiguousarray(S[:, k, :]), u, v) for k in range(len(costs))])
     else:
-        aggregated = aggregate(costs, t0, semi_global.p1, semi_global.p2)[rows, :, cols]  # (N, K)
-    return _peaks(-aggregated, axis=1)
+        aggregated = aggregate(costs, t0, semi_global.p1, semi_global.p2)[rows, :, cols].T  # (K, N)
+    return _peaks(-aggregated)
 
 
 def _bilinear_at(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -87,7 +87,7 @@ def _accumulate(cost: np.ndarray, shift: np.ndarray, p1: float, p2: float, total
                 prev = prev.copy()  # a view of total, which must keep it
             idx = labels + shift[c - 1, moved]
             inside = (idx >= 0) & (idx < K)
-            prev[:, moved] = np.where(inside, prev[np.clip(idx, 0, K - 1), moved], _UNREACHABLE)
+            prev[:, moved] = np.where(inside, prev[np.minimum(np.maximum(idx, 0), K - 1), moved], _UNREACHABLE)
         # min(L(k - 1), L(k + 1)) + P1, one-sided at the ends of the range
         neighbour[0] = prev[1]
         neighbour[-1] = prev[-2]

@@ -45,3 +45,21 @@ def test_bad_config_is_one_line_on_stderr_exit_2(tmp_path):
     assert result.stdout == ""
     assert result.stderr == f"stereo: error: {bad}: matching.window: must be an odd integer >= 3, got 4\n"
     assert "Traceback" not in result.stderr
+
+
+def test_a_closed_pipe_stops_quietly(monkeypatch):
+    """``stereo config | head -1``: the reader has gone; no traceback, exit 141."""
+    import io
+    import os
+
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    saved = os.dup(1)
+    try:
+        os.dup2(write_end, 1)  # main() silences fd 1 itself
+        monkeypatch.setattr(sys, "stdout", io.TextIOWrapper(io.FileIO(1, "w", closefd=False), write_through=True))
+        assert main(["config"]) == 141
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(write_end)

@@ -9,7 +9,7 @@ processes; the whole image is one tile by default.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields as dataclass_fields
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -35,7 +35,7 @@ class DenseMatches:
 
     @classmethod
     def concatenate(cls, parts: list[DenseMatches]) -> DenseMatches:
-        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
+        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclass_fields(cls)))
 
 
 def _translation(du: float, dv: float) -> np.ndarray:

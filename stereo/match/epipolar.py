@@ -104,7 +104,7 @@ def _ncc(ref: _Reference, b: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.
 
 def _epipolar_lines(H: np.ndarray | None, u: np.ndarray, v: np.ndarray, d: np.ndarray):
     """The homogeneous image through ``H`` of ``u + t d`` as ``base + t
-    direction``, so that each candidate ``t`` costs two multiply-adds and a
+    step``, so that each candidate ``t`` costs two multiply-adds and a
     division instead of a homography (``None``: the identity)."""
     if H is None:
         return (u, v, None), (d[..., 0], d[..., 1], None)
@@ -161,17 +161,19 @@ def search_level(
             costs.append(1.0 - _ncc(small, b, m)[0])
     best, offset = _peaks(scores)
     textured = ref.std > MIN_TEXTURE_STD
+
+    def at_best(planes: np.ndarray) -> np.ndarray:
+        return np.take_along_axis(planes, best[None], 0)[0]
+
     if semi_global is not None:
-        plausible = textured & np.take_along_axis(valids, best[None], 0)[0]
+        plausible = textured & at_best(valids)
         zone = discontinuity_zone(t0 + (best - radius) + offset, plausible, window, semi_global.jump_px)
         zr, zc = np.nonzero(zone)
         if len(zr):
             best[zr, zc], offset[zr, zc] = semi_global_choice(costs, t0, zr, zc, semi_global)
-    rows, cols = np.indices((h, w))
-    peak = scores[best, rows, cols]
     interior = (best > 0) & (best < 2 * radius)
     t = t0 + (best - radius) + offset
-    return t.astype(np.float32), peak, interior, valids[best, rows, cols], textured
+    return t.astype(np.float32), at_best(scores), interior, at_best(valids), textured
 
 
 def _peaks(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

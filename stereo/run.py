@@ -187,14 +187,10 @@ def run_pair(
     lap("orientation")
 
     pts = world_points(o.A1, o.A2, match.uv1, match.uv2, xyz)
-    kept = pts.keep
-    if kept.sum() < 3:
-        raise InputError(f"{pair.folder}: no world points survive the filters; check the ground control points")
+    kept = _kept_points(pts, pair)
     lap("triangulation")
 
-    resolution = config.dem.resolution or pair.dem_resolution
-    if resolution is None:
-        resolution = float(np.median(ground_sample_distance(o.A1, pts.xyz[kept][:: max(1, kept.sum() // 5000)])))
+    resolution = _dem_resolution(config, pair, o.A1, pts.xyz[kept])
     dem = make_dem(pts.xyz[kept], resolution, error=pts.ray_error[kept], fill_max_px=config.dem.fill_max_px,
                    smooth_sigma=config.dem.smooth_sigma, epsg=pair.crs_epsg)
     lap("dem")
@@ -253,6 +249,22 @@ def _write_reports(tmp: Path, pair: Pair, match: MatchResult, dem, gcp_table: li
     (tmp / "report.json").write_text(json.dumps(report, indent=1))
 
 
+def _kept_points(pts: WorldPoints, pair: Pair) -> np.ndarray:
+    """The points that survived the filters; too few of them is an input error."""
+    if pts.keep.sum() < 3:
+        raise InputError(f"{pair.folder}: no world points survive the filters; check the ground control points")
+    return pts.keep
+
+
+def _dem_resolution(config: Config, pair: Pair, A1: np.ndarray, xyz: np.ndarray) -> float:
+    """The DEM's cell size: the config's, else pair.yaml's, else the median
+    ground sample distance of the first camera over (a sample of) the points."""
+    resolution = config.dem.resolution or pair.dem_resolution
+    if resolution is None:
+        resolution = float(np.median(ground_sample_distance(A1, xyz[:: max(1, len(xyz) // 5000)])))
+    return resolution
+
+
 def _write_matches(path: Path, match: MatchResult, header: str = "u_left,v_left,u_right,v_right,score") -> None:
     table = np.column_stack([match.uv1, match.uv2, match.score])
     # One format over the whole table: what np.savetxt writes, in half the time.
@@ -285,14 +297,10 @@ def _run_triplet(pair: Pair, config: Config, out: str | Path, force: bool, write
     lap("orientation")
 
     pts = world_points_many(o.absolute_cameras, tm.uv, xyz)
-    kept = pts.keep
-    if kept.sum() < 3:
-        raise InputError(f"{pair.folder}: no world points survive the filters; check the ground control points")
+    kept = _kept_points(pts, pair)
     lap("triangulation")
 
-    resolution = config.dem.resolution or pair.dem_resolution
-    if resolution is None:
-        resolution = float(np.median(ground_sample_distance(o.A1, pts.xyz[kept][:: max(1, kept.sum() // 5000)])))
+    resolution = _dem_resolution(config, pair, o.A1, pts.xyz[kept])
     dem = dem_two_tiers(pts.xyz[kept], tm.confirmed[kept], resolution, pts.ray_error[kept],
                         fill_max_px=config.dem.fill_max_px, smooth_sigma=config.dem.smooth_sigma, epsg=pair.crs_epsg)
     lap("dem")

@@ -9,7 +9,8 @@
 
 * Middlebury's motorcycle (``skimage.data.stereo_motorcycle``, rectified, with
   ground-truth disparity): density and the share of accepted pixels with
-  disparity error > 1 px and > 2 px.
+  disparity error > 1 px and > 2 px, with the default configuration and with
+  ``configs/close_range.yaml`` (made for such scenes).
 * The Pleiades pair of ``../shared/data`` (when present): Q's symmetric
   epipolar RMS over the ground-control observations, and the matched share of
   the image.
@@ -30,6 +31,7 @@ import cv2
 import numpy as np
 from skimage import data
 
+from stereo.config import load_config
 from stereo.geometry.residuals import epipolar_distance
 from stereo.io.geotiff import read_geotiff
 from stereo.io.pairfolder import read_pair
@@ -78,7 +80,7 @@ def hills() -> None:
     print(f"  peak memory        {peak:6.0f} MB  (process so far: reading, rendering truth, this match)")
 
 
-def motorcycle() -> None:
+def motorcycle(config_name: str | None = None) -> None:
     left, right, disp = data.stereo_motorcycle()
     g1 = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY).astype(np.float32)
     g2 = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY).astype(np.float32)
@@ -91,16 +93,15 @@ def motorcycle() -> None:
     d_tie = disp[tie1[:, 1].astype(int), tie1[:, 0].astype(int)]
     tie2 = tie1 - np.column_stack([d_tie, np.zeros(5)]) + rng.normal(0, 2.0, (5, 2))
     t = time.perf_counter()
-    result = match_pair(g1, g2, tie1, tie2)
+    result = match_pair(g1, g2, tie1, tie2, load_config(None if config_name is None else ROOT / "configs" / config_name))
     wall = time.perf_counter() - t
     rows, cols = result.uv1[:, 1].astype(int), result.uv1[:, 0].astype(int)
     truth = disp[rows, cols]
     scored = np.isfinite(truth)
     err = np.abs(result.uv1[:, 0] - result.uv2[:, 0] - truth)[scored]
-    h, w = g1.shape
     step = 2
     density = len(result.uv1) / result.counts["grid_points"]
-    print("motorcycle (741x500, Middlebury truth)")
+    print(f"motorcycle (741x500, Middlebury truth), config {config_name or 'default'}")
     print(f"  density            {100 * density:6.1f} %   (accepted grid points / all grid points, step {step})")
     print(f"  error > 1 px       {100 * np.mean(err > 1):6.2f} %")
     print(f"  error > 2 px       {100 * np.mean(err > 2):6.2f} %   (target < 4 % at >= 75 % density)")
@@ -149,6 +150,7 @@ def scaling(images) -> None:
 def main() -> None:
     hills()
     motorcycle()
+    motorcycle("close_range.yaml")
     images = pleiades()
     if images is None:
         left, right, disp = data.stereo_motorcycle()

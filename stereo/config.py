@@ -45,6 +45,10 @@ def _open_between(lo: float, hi: float) -> Check:
     return lambda v: None if lo < v < hi else f"must be strictly between {lo} and {hi}"
 
 
+def _one_of(*choices: str) -> Check:
+    return lambda v: None if v in choices else "must be one of " + ", ".join(choices)
+
+
 def _param(default: Any, check: Check | None = None) -> Any:
     return field(default=default, metadata={"check": check})
 
@@ -56,6 +60,7 @@ class MatchingConfig:
     window: int = _param(11, _odd_at_least(3))
     min_score: float = _param(0.6, _open_between(-1.0, 1.0))
     lr_tolerance: float = _param(1.0, _greater(0.0))
+    min_texture: float = _param(0.003, _at_least(0.0))
     grid_step: int = _param(2, _at_least(1))
     pyramid_min_size: int = _param(64, _at_least(16))
     interest_cell: int = _param(32, _at_least(4))
@@ -67,6 +72,7 @@ class MatchingConfig:
     discontinuity_p1: float = _param(0.3, _at_least(0.0))
     discontinuity_p2: float = _param(2.0, _at_least(0.0))
     discontinuity_bin_px: int = _param(500_000, _at_least(0))
+    discontinuity_cost: str = _param("ncc", _one_of("ncc", "census"))
 
 
 @dataclass(frozen=True)

@@ -30,10 +30,14 @@ from stereo.match.pyramid import level_scale
 # is below this carry no texture to correlate.
 MIN_TEXTURE_STD = 0.01
 
-# Search radius (px) at the levels that start from a coarser level's matches,
-# and the factor on matching.search_radius at the coarsest level.
+# Search radius (px) at the coarsest level, which starts from the tie points
+# alone (a few px of error each, amplified by a 4-point fit), and at the
+# levels below, which start from a coarser level's matches. Not the dense
+# stage's matching.search_radius: a 2-D search area grows as its square, and
+# one of 33 x 33 px at the coarsest level of a 512 px image finds false peaks
+# for most points (sample_pairs/urban then fails to get Q).
+COARSE_RADIUS = 8
 FINE_RADIUS = 2
-COARSE_RADIUS_FACTOR = 2
 
 # Rounds of match-and-refit for each M_I hypothesis at the coarsest level.
 BOOTSTRAP_ROUNDS = 3
@@ -177,7 +181,6 @@ def hierarchical_match(
     points: list[np.ndarray],
     M_I: np.ndarray,
     half: int,
-    radius: int,
     min_score: float,
     stop_level: int = 0,
 ) -> tuple[SparseMatches, np.ndarray]:
@@ -192,10 +195,7 @@ def hierarchical_match(
         pts0 = points[level] / S[0, 0]
         guess = pts0 + _interpolate_parallax(tree, parallax, pts0)
         M = at_level(M_I, level)
-        # The coarsest level starts from the tie points alone (a few px of
-        # error each, amplified by a 4-point fit); below it the prediction is
-        # good to a pixel or so.
-        r = COARSE_RADIUS_FACTOR * radius if tree is None else min(radius, FINE_RADIUS)
+        r = COARSE_RADIUS if tree is None else FINE_RADIUS
         uv2, score, ok = match_level(
             pyr1[level], pyr2[level], masks2[level], points[level], guess * S[0, 0], M, level_half(half, level), r,
             min_score,
@@ -227,7 +227,6 @@ def bootstrap_homography(
     masks2: list[np.ndarray],
     coarse_points: np.ndarray,
     half: int,
-    radius: int,
     min_score: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``M_I`` from the tie points (002 eq. (8)), robust to one wrong tie point.
@@ -258,7 +257,7 @@ def bootstrap_homography(
         for _ in range(BOOTSTRAP_ROUNDS):
             uv2, _, ok = match_level(
                 pyr1[level], pyr2[level], masks2[level], coarse_points, coarse_points, at_level(M0, level), half,
-                COARSE_RADIUS_FACTOR * radius, min_score,
+                COARSE_RADIUS, min_score,
             )
             count = int(ok.sum())
             if count < 8:

@@ -80,6 +80,7 @@ def match_region(
     radius: int,
     min_score: float,
     lr_tolerance: float,
+    min_texture: float,
     grid_step: int,
     min_size: int,
     semi_global: SemiGlobal | None = None,
@@ -122,7 +123,7 @@ def match_region(
     fields = match_fields(
         pyr1, masks1, pyr2, masks2, M_tile, e_tile, t0,
         window=window, radius=radius, coarse_radius=radius, min_score=min_score, lr_tolerance=lr_tolerance,
-        semi_global=semi_global,
+        min_texture=min_texture, semi_global=semi_global,
     )
     uv1, uv2, across, score, reason = fields_to_matches(fields, M_I, grid_step, origin=(a0, b0))
     inside = (uv1[:, 0] >= c0) & (uv1[:, 0] < c1) & (uv1[:, 1] >= r0) & (uv1[:, 1] < r1)

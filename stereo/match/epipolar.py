@@ -25,12 +25,9 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
+from stereo.match.census import census, hamming_cost
 from stereo.match.correlate import apply_homography, parabola_offset
 from stereo.match.sgm import SemiGlobal, aggregate, discontinuity_zone
-
-# Windows whose grey-value standard deviation (normalised [0, 1] range) is
-# below this carry no texture to correlate.
-MIN_TEXTURE_STD = 0.01
 
 REJECT_OUTSIDE, REJECT_TEXTURE, REJECT_SCORE, REJECT_LR = 1, 2, 3, 4
 REJECT_REASONS = {
@@ -102,6 +99,28 @@ def _ncc(ref: _Reference, b: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.
     return np.where(valid & np.isfinite(score), score, -1.0).astype(np.float32), valid
 
 
+@dataclass
+class _SmallWindowCost:
+    """The cost planes of the second choice at discontinuities: ``1 - NCC``
+    of ``reference``'s small windows, or the census cost of its ``codes``."""
+
+    reference: _Reference | None
+    codes: np.ndarray | None
+    size: int
+
+    @classmethod
+    def of(cls, image: np.ndarray, semi_global: SemiGlobal) -> _SmallWindowCost:
+        size = semi_global.window
+        if semi_global.cost == "census":
+            return cls(None, census(image, size), size)
+        return cls(_Reference.of(image, size), None, size)
+
+    def __call__(self, b: np.ndarray, m: np.ndarray) -> np.ndarray:
+        if self.codes is not None:
+            return hamming_cost(self.codes, b, m, self.size)
+        return 1.0 - _ncc(self.reference, b, m)[0]
+
+
 def _epipolar_lines(H: np.ndarray | None, u: np.ndarray, v: np.ndarray, d: np.ndarray):
     """The homogeneous image through ``H`` of ``u + t d`` as ``base + t
     step``, so that each candidate ``t`` costs two multiply-adds and a
@@ -131,6 +150,7 @@ def search_level(
     t0: np.ndarray,
     radius: int,
     window: int,
+    min_texture: float,
     semi_global: SemiGlobal | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """1-D search of every pixel of ``reference`` along ``d`` in ``target``
@@ -144,13 +164,14 @@ def search_level(
     Returns ``t`` with a sub-pixel parabola fit (h, w), the score of the
     ``window``-px window at the chosen candidate, whether the peak is interior
     to the search range, whether the chosen window was fully inside the
-    target, and whether the reference window is textured.
+    target, and whether the reference window is textured (its grey values,
+    normalised to [0, 1], have a standard deviation above ``min_texture``).
     """
     h, w = reference.shape
     v, u = np.mgrid[0:h, 0:w].astype(np.float32)
     base, step = _epipolar_lines(H, u, v, d)
     ref = _Reference.of(reference, window)
-    small = None if semi_global is None else _Reference.of(reference, semi_global.window)
+    small = None if semi_global is None else _SmallWindowCost.of(reference, semi_global)
     scores = np.empty((2 * radius + 1, h, w), np.float32)
     valids = np.empty((2 * radius + 1, h, w), bool)
     costs = []
@@ -158,9 +179,9 @@ def search_level(
         b, m = _resampled(target, target_mask, *_at(base, step, t0 + np.float32(k)))
         scores[i], valids[i] = _ncc(ref, b, m)
         if small is not None:
-            costs.append(1.0 - _ncc(small, b, m)[0])
+            costs.append(small(b, m))
     best, offset = _peaks(scores)
-    textured = ref.std > MIN_TEXTURE_STD
+    textured = ref.std > min_texture
 
     def at_best(planes: np.ndarray) -> np.ndarray:
         return np.take_along_axis(planes, best[None], 0)[0]
@@ -336,6 +357,7 @@ def match_fields(
     coarse_radius: int,
     min_score: float,
     lr_tolerance: float,
+    min_texture: float,
     semi_global: SemiGlobal | None = None,
 ) -> ParallaxFields:
     """Coarse-to-fine dense epipolar matching with the left-right check.
@@ -362,10 +384,12 @@ def match_fields(
         r = coarse_radius if level == levels - 1 else radius
         win = window if level == 0 else max(5, window - 2 * level)
         mask2 = masks2[level].astype(np.float32)
-        t, score, interior, valid, textured = search_level(pyr1[level], pyr2[level], mask2, M, d, t, r, win, semi_global)
+        t, score, interior, valid, textured = search_level(
+            pyr1[level], pyr2[level], mask2, M, d, t, r, win, min_texture, semi_global
+        )
         warped, wmask = warp_to_first(pyr2[level], masks2[level], M, shape)
         s, score_b, interior_b, valid_b, textured_b = search_level(
-            warped, pyr1[level], masks1[level].astype(np.float32), None, d, s, r, win, semi_global
+            warped, pyr1[level], masks1[level].astype(np.float32), None, d, s, r, win, min_texture, semi_global
         )
         if level > 0:
             lr = round_trip(t, s, d)

@@ -99,7 +99,7 @@ def semi_global_settings(m: MatchingConfig) -> SemiGlobal | None:
     if m.discontinuity_window == 0:
         return None
     return SemiGlobal(m.discontinuity_window, m.discontinuity_px, m.discontinuity_p1, m.discontinuity_p2,
-                      m.discontinuity_bin_px)
+                      m.discontinuity_bin_px, m.discontinuity_cost)
 
 
 def _refit_q(uv1: np.ndarray, uv2: np.ndarray, config: Config) -> tuple[np.ndarray, np.ndarray]:
@@ -153,11 +153,11 @@ def match_pair(
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", TiePointWarning)
         M_I, used = bootstrap_homography(
-            tie1, tie2, pyr1, pyr2, masks2, points[-1], level_half(half, levels - 1), m.search_radius, m.min_score
+            tie1, tie2, pyr1, pyr2, masks2, points[-1], level_half(half, levels - 1), m.min_score
         )
     notes += [str(w.message) for w in caught]
     sparse, M_I = hierarchical_match(
-        pyr1, pyr2, masks2, points, M_I, half, m.search_radius, m.min_score, stop_level=min(1, levels - 1)
+        pyr1, pyr2, masks2, points, M_I, half, m.min_score, stop_level=min(1, levels - 1)
     )
     clock.lap("unconstrained_matching")
 
@@ -172,7 +172,7 @@ def match_pair(
     seed_t = predicted_parallax(sparse.uv1[inliers], sparse.uv2[inliers], M_I, e1)
     kwargs = dict(
         window=m.window, radius=m.search_radius, min_score=m.min_score, lr_tolerance=m.lr_tolerance,
-        grid_step=m.grid_step, min_size=m.pyramid_min_size,
+        min_texture=m.min_texture, grid_step=m.grid_step, min_size=m.pyramid_min_size,
         semi_global=semi_global_settings(m),
     )
     regions = _tiles(img1.shape, tile)

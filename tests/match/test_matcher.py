@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -10,12 +11,20 @@ import pytest
 from skimage import data
 
 from stereo import InputError, NotEnoughMatchesError, StereoError
+from stereo.config import Config, load_config
 from stereo.geometry.residuals import epipolar_distance
 from stereo.match.interest import interest_points
 from stereo.match.pipeline import match_pair
-from stereo.match.pyramid import build_pyramid, mask_pyramid, normalize_radiometry, pyramid_depth
+from stereo.match.pyramid import (
+    build_pyramid,
+    mask_pyramid,
+    normalize_radiometry,
+    pyramid_depth,
+)
 
 from .synthetic import make_pair
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 def test_pyramid_halves_and_keeps_pixel_centres():
@@ -96,7 +105,16 @@ def test_survives_a_tie_point_200_px_wrong():
     assert any("tie point 2" in w for w in result.warnings)
 
 
-def test_motorcycle_density_and_errors():
+@pytest.mark.parametrize(
+    ("config", "least_density", "most_bad"),
+    [
+        # measured 78.8 % dense, 6.2 % of errors > 2 px
+        (None, 0.75, 0.08),
+        # census costs and a wider search: 77.2 %, 4.0 %
+        ("close_range.yaml", 0.74, 0.05),
+    ],
+)
+def test_motorcycle_density_and_errors(config, least_density, most_bad):
     """Middlebury's motorcycle (rectified): disparity errors against its ground truth, at half size."""
     left, right, disp = data.stereo_motorcycle()
     g1 = cv2.resize(cv2.cvtColor(left, cv2.COLOR_RGB2GRAY), None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
@@ -107,15 +125,28 @@ def test_motorcycle_density_and_errors():
     tie1 = np.array([[75, 50], [300, 60], [100, 200], [310, 210], [190, 125]], float)
     tie2 = tie1 - np.column_stack([d[tie1[:, 1].astype(int), tie1[:, 0].astype(int)], np.zeros(5)])
     tie2 += rng.normal(0, 1.5, tie2.shape)
-    result = match_pair(g1.astype(np.float32), g2.astype(np.float32), tie1, tie2)
+    settings = load_config(None if config is None else CONFIGS / config)
+    result = match_pair(g1.astype(np.float32), g2.astype(np.float32), tie1, tie2, settings)
     rows, cols = result.uv1[:, 1].astype(int), result.uv1[:, 0].astype(int)
     truth = d[rows, cols]
     known = truth > 0
     err = np.abs(result.uv1[:, 0] - result.uv2[:, 0] - truth)[known]
     density = result.counts["accepted"] / result.counts["grid_points"]
-    assert density > 0.6
-    assert np.mean(err > 2) < 0.10
+    assert density > least_density
+    assert np.mean(err > 2) < most_bad
     assert np.median(np.abs(result.uv1[:, 1] - result.uv2[:, 1])) < 0.2
+
+
+def test_the_dense_search_radius_leaves_the_sparse_stage_alone():
+    """A wider ``matching.search_radius`` widens the epipolar search only:
+    the unconstrained 2-D search keeps its own radii (a 33 x 33 px search at
+    the coarsest level made Q fail on ``urban``)."""
+    pair = make_pair(256, 30.0, 1.0, seed=2)
+    base = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2)
+    wide = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2, Config().replace({"matching.search_radius": 8}))
+    for key in ("unconstrained_matches", "q_inliers_sparse"):
+        assert wide.counts[key] == base.counts[key]
+    assert wide.counts["accepted"] > 0.97 * base.counts["accepted"]
 
 
 @pytest.mark.parametrize(

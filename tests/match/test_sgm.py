@@ -3,6 +3,8 @@ reading of its equation, the zones, and less fattening at a parallax step."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import yaml
@@ -12,6 +14,8 @@ from stereo.match.pipeline import match_pair
 from stereo.match.sgm import aggregate, discontinuity_zone
 
 from .synthetic import texture
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 def direct_aggregate(cost, t0, p1, p2):
@@ -87,12 +91,13 @@ def step_pair(size=200, near=14.0, far=6.0):
     return to8(image1), to8(image2), disp, square, hidden, tie1, tie2
 
 
-def errors_near_the_edges(discontinuity_window, tmp_path, bin_px=500_000):
+def errors_near_the_edges(discontinuity_window, tmp_path, bin_px=500_000, config=None):
     image1, image2, disp, square, hidden, tie1, tie2 = step_pair()
     path = tmp_path / f"c{discontinuity_window}_{bin_px}.yaml"
     matching = {"discontinuity_window": discontinuity_window, "discontinuity_bin_px": bin_px, "grid_step": 1}
     path.write_text(yaml.safe_dump({"matching": matching}))
-    result = match_pair(image1, image2, tie1, tie2, load_config(path))
+    base = load_config(path) if config is None else load_config(config).replace({"matching.grid_step": 1})
+    result = match_pair(image1, image2, tie1, tie2, base)
     cols, rows = result.uv1[:, 0].astype(int), result.uv1[:, 1].astype(int)
     err = np.abs(result.uv1[:, 0] - result.uv2[:, 0] - disp[rows, cols])
     edge = cv2.dilate(cv2.morphologyEx(square.astype(np.uint8), cv2.MORPH_GRADIENT, np.ones((3, 3))), np.ones((13, 13)))
@@ -112,3 +117,12 @@ def test_semi_global_choice_fattens_a_step_less(tmp_path):
     bad_binned, _, n_binned = errors_near_the_edges(5, tmp_path, bin_px=1000)  # every level on 2 x 2 bins
     assert bad_binned < 0.9 * bad_window, (bad_binned, bad_window)
     assert n_binned > 0.95 * n_window
+
+
+def test_census_costs_of_the_close_range_config_fatten_less(tmp_path):
+    """``configs/close_range.yaml`` (census costs, a wider search) against
+    the default's NCC costs at the square's edges: 0.13 to 0.10 here."""
+    bad_ncc, _, n_ncc = errors_near_the_edges(5, tmp_path)
+    bad_census, _, n_census = errors_near_the_edges(5, tmp_path, config=CONFIGS / "close_range.yaml")
+    assert bad_census < 0.85 * bad_ncc, (bad_census, bad_ncc)
+    assert n_census > 0.95 * n_ncc

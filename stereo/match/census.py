@@ -1,0 +1,70 @@
+"""The census transform and its Hamming cost, for small windows at discontinuities.
+
+The census transform (Zabih and Woodfill 1994, "Non-parametric local
+transforms for computing visual correspondence") codes each pixel by one bit
+per neighbour in its window: whether the neighbour is darker than the centre.
+Two windows are compared by the Hamming distance of their codes. This module
+owns that transform and cost, the alternative to ``1 - NCC`` for the second
+choice at parallax discontinuities (:mod:`stereo.match.sgm`).
+
+Why it is offered there: in NCC each pixel counts by its squared contrast, so
+the one high-contrast edge of a nearer surface can carry a whole window that
+straddles it, and the surface spreads over its background ("fattening"). In
+the census each neighbour counts by one bit, whatever its contrast, so the
+far side of the edge keeps its share of the window. Hirschmueller and
+Scharstein (2009, "Evaluation of stereo matching costs on images with
+radiometric differences") found it the most robust of the costs they
+compared; on Middlebury's motorcycle it is what brings the errors > 2 px
+under 4 % (``scripts/bench_match.py``, ``configs/close_range.yaml``).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+# Neighbours sampled per axis: at most 7 x 7 - 1 = 48 bits, so a code fits a
+# uint64; larger windows are sampled sparsely over their whole extent.
+MAX_SAMPLES = 7
+
+
+def census_offsets(size: int) -> np.ndarray:
+    """Integer offsets (one per axis, symmetric, with 0) of the neighbours
+    of a ``size`` x ``size`` window (``size`` odd): every pixel up to 7 px,
+    7 evenly spread ones beyond."""
+    r = size // 2
+    return np.unique(np.rint(np.linspace(-r, r, min(size, MAX_SAMPLES))).astype(int))
+
+
+def census(image: np.ndarray, size: int) -> np.ndarray:
+    """The census codes (h, w) uint64 of ``image``: bit ``j`` set where
+    neighbour ``j`` of the ``size`` x ``size`` window (:func:`census_offsets`,
+    row-major, the centre left out) is darker than the centre; edges are
+    reflected."""
+    offsets = census_offsets(size)
+    r = int(offsets[-1])
+    h, w = image.shape
+    padded = cv2.copyMakeBorder(image, r, r, r, r, cv2.BORDER_REFLECT)
+    codes = np.zeros((h, w), np.uint64)
+    darker = np.empty((h, w), bool)
+    bit = 0
+    for dv in offsets:
+        for du in offsets:
+            if du == 0 and dv == 0:
+                continue
+            np.less(padded[r + dv : r + dv + h, r + du : r + du + w], image, out=darker)
+            codes |= np.left_shift(darker, np.uint64(bit), dtype=np.uint64)
+            bit += 1
+    return codes
+
+
+def hamming_cost(codes: np.ndarray, target: np.ndarray, target_mask: np.ndarray, size: int) -> np.ndarray:
+    """The census cost of every window of the reference (``codes``, from
+    :func:`census`) against ``target`` sampled on the same grid: the Hamming
+    distance over the number of bits, in [0, 1]; 1 where the window reaches
+    outside ``target_mask``."""
+    bits = len(census_offsets(size)) ** 2 - 1
+    cost = np.bitwise_count(codes ^ census(target, size)).astype(np.float32) / np.float32(bits)
+    kernel = np.ones((size, size), np.uint8)
+    inside = cv2.erode(target_mask.astype(np.float32), kernel, borderType=cv2.BORDER_REFLECT) > 0.5
+    return np.where(inside, cost, np.float32(1.0))

@@ -27,7 +27,8 @@ against its whole truth DEM, the ground any view sees):
 * a synthetic triplet of ``stereo synth --views 3`` (hills, 1024 px, seed 0):
   completeness higher than the best pair, NMAD no worse.
 
-Run: ``python scripts/bench_run.py [--keep DIR] [--triplets-only]``.
+Run: ``python scripts/bench_run.py [--keep DIR] [--triplets-only] [--config FILE]``
+(``--config configs/close_range.yaml``: the figures of that configuration).
 """
 
 from __future__ import annotations
@@ -111,7 +112,7 @@ def pair_folder_of_triplet(triplet, a: str, b: str, folder: Path) -> Path:
     return folder
 
 
-def triplet_figures(name: str, folder: Path, base: Path) -> None:
+def triplet_figures(name: str, folder: Path, base: Path, config: str | None) -> None:
     """A triplet's run and its three pairs' runs, scored on common cells."""
     runs = {"triplet": folder}
     for a, b in TRIPLET_PAIRS:
@@ -121,7 +122,7 @@ def triplet_figures(name: str, folder: Path, base: Path) -> None:
     for label, source in runs.items():
         out = base / f"{name}_{label}_out"
         t = time.perf_counter()
-        result = run_pair(source, out, force=True, write_report_html=False)
+        result = run_pair(source, out, config, force=True, write_report_html=False)
         wall = time.perf_counter() - t
         scores = {"common": score_dem(folder, out)}
         if truth is not None:
@@ -148,6 +149,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--keep", help="write the outputs here instead of a temporary folder")
     parser.add_argument("--triplets-only", action="store_true", help="only the triplet figures")
+    parser.add_argument("--config", help="a config file for every run (default: the built-in defaults)")
     args = parser.parse_args()
     base = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_run_"))
     base.mkdir(parents=True, exist_ok=True)
@@ -157,10 +159,10 @@ def main() -> None:
             continue
         out = base / name
         t = time.perf_counter()
-        run_pair(folder, base / f"{name}_noreport", force=True, write_report_html=False)
+        run_pair(folder, base / f"{name}_noreport", args.config, force=True, write_report_html=False)
         wall_plain = time.perf_counter() - t
         t = time.perf_counter()
-        result = run_pair(folder, out, force=True)
+        result = run_pair(folder, out, args.config, force=True)
         wall_full = time.perf_counter() - t
         scores = score_dem(folder, out)
         print(f"{name}: {scores['reference']}")
@@ -184,7 +186,7 @@ def main() -> None:
             print(f"{name}: {folder} absent, skipped")
             continue
         print(f"{name}: {folder}")
-        triplet_figures(name, folder, base)
+        triplet_figures(name, folder, base, args.config)
     print(f"outputs in {base}")
 
 

@@ -23,9 +23,12 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-# Neighbours sampled per axis: at most 7 x 7 - 1 = 48 bits, so a code fits a
-# uint64; larger windows are sampled sparsely over their whole extent.
+# Neighbours sampled per axis: at most 7 x 7 - 1 = 48 bits per code; larger
+# windows are sampled sparsely over their whole extent.
 MAX_SAMPLES = 7
+
+# Set bits of every byte value.
+_POPCOUNT = np.array([bin(i).count("1") for i in range(256)], np.uint8)
 
 
 def census_offsets(size: int) -> np.ndarray:
@@ -37,23 +40,28 @@ def census_offsets(size: int) -> np.ndarray:
 
 
 def census(image: np.ndarray, size: int) -> np.ndarray:
-    """The census codes (h, w) uint64 of ``image``: bit ``j`` set where
-    neighbour ``j`` of the ``size`` x ``size`` window (:func:`census_offsets`,
-    row-major, the centre left out) is darker than the centre; edges are
-    reflected."""
+    """The census codes of ``image`` as (bytes, h, w) uint8 planes: bit ``j``
+    (bit ``j % 8`` of plane ``j // 8``) is set where neighbour ``j`` of the
+    ``size`` x ``size`` window (:func:`census_offsets`, row-major, the
+    centre left out) is darker than the centre; edges are reflected.
+
+    Byte planes rather than one integer per pixel, because OpenCV's
+    comparisons and bitwise operations on them are several times faster
+    than numpy's on 64-bit codes."""
     offsets = census_offsets(size)
     r = int(offsets[-1])
     h, w = image.shape
     padded = cv2.copyMakeBorder(image, r, r, r, r, cv2.BORDER_REFLECT)
-    codes = np.zeros((h, w), np.uint64)
-    darker = np.empty((h, w), bool)
+    bits = len(offsets) ** 2 - 1
+    codes = np.zeros(((bits + 7) // 8, h, w), np.uint8)
     bit = 0
     for dv in offsets:
         for du in offsets:
             if du == 0 and dv == 0:
                 continue
-            np.less(padded[r + dv : r + dv + h, r + du : r + du + w], image, out=darker)
-            codes |= np.left_shift(darker, np.uint64(bit), dtype=np.uint64)
+            darker = cv2.compare(padded[r + dv : r + dv + h, r + du : r + du + w], image, cv2.CMP_LT)
+            plane = codes[bit // 8]
+            cv2.bitwise_or(plane, cv2.bitwise_and(darker, 1 << (bit % 8)), dst=plane)
             bit += 1
     return codes
 
@@ -64,7 +72,10 @@ def hamming_cost(codes: np.ndarray, target: np.ndarray, target_mask: np.ndarray,
     distance over the number of bits, in [0, 1]; 1 where the window reaches
     outside ``target_mask``."""
     bits = len(census_offsets(size)) ** 2 - 1
-    cost = np.bitwise_count(codes ^ census(target, size)).astype(np.float32) / np.float32(bits)
+    distance = np.zeros(target.shape, np.uint8)
+    for mine, theirs in zip(codes, census(target, size), strict=True):
+        cv2.add(distance, cv2.LUT(cv2.bitwise_xor(mine, theirs), _POPCOUNT), dst=distance)
+    cost = distance.astype(np.float32) / np.float32(bits)
     kernel = np.ones((size, size), np.uint8)
     inside = cv2.erode(target_mask.astype(np.float32), kernel, borderType=cv2.BORDER_REFLECT) > 0.5
     return np.where(inside, cost, np.float32(1.0))

@@ -32,7 +32,12 @@ def direct_census(image, size):
 @pytest.mark.parametrize("size", [3, 5, 7, 9, 15])
 def test_census_codes_match_the_definition(size):
     image = np.random.default_rng(size).random((13, 17)).astype(np.float32)
-    assert np.array_equal(census(image, size), direct_census(image, size))
+    codes = direct_census(image, size)
+    planes = census(image, size)
+    bits = len(census_offsets(size)) ** 2 - 1
+    assert planes.shape == ((bits + 7) // 8, 13, 17)
+    for j, plane in enumerate(planes):  # byte j holds bits 8 j to 8 j + 7
+        assert np.array_equal(plane, (codes >> np.uint64(8 * j)) & np.uint64(255))
 
 
 def test_offsets_are_every_pixel_up_to_7_then_7_spread_ones():

@@ -110,7 +110,7 @@ def test_survives_a_tie_point_200_px_wrong():
     [
         # measured 78.8 % dense, 6.2 % of errors > 2 px
         (None, 0.75, 0.08),
-        # census costs and a wider search: 77.2 %, 4.0 %
+        # census costs, a 9 px window and a wider search: 78.2 %, 3.8 %
         ("close_range.yaml", 0.74, 0.05),
     ],
 )

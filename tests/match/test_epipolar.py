@@ -1,4 +1,4 @@
-"""The dense epipolar search's measurement across the lines, against an exact shift."""
+"""The dense epipolar search: its direction field, and its measurement across the lines against an exact shift."""
 
 from __future__ import annotations
 
@@ -24,3 +24,14 @@ def test_offset_across_measures_a_sub_pixel_shift_across_the_lines(across):
     inner = p[20:-20, 20:-20]
     assert abs(np.median(inner) - 0.85 * across) < 0.02  # the parabola's pull towards 0 (docstring)
     assert np.percentile(np.abs(inner - across), 90) < 0.12
+
+
+@pytest.mark.parametrize("epipole", [(3000.0, -500.0, 1.0), (1.0, 0.2, 0.0), (-40.0, 30.0, 0.5)])
+def test_direction_field_points_at_the_epipole(epipole):
+    e = np.array(epipole)
+    d = direction_field((60, 80), e)
+    v, u = np.mgrid[0:60, 0:80].astype(float)
+    towards = np.dstack([e[0] - e[2] * u, e[1] - e[2] * v])  # e - e_w u, the direction to e from u
+    towards /= np.linalg.norm(towards, axis=2, keepdims=True)
+    assert d.dtype == np.float32 and d.shape == (60, 80, 2)
+    assert np.abs(d - towards).max() < 1e-6

@@ -44,8 +44,7 @@ import numpy as np
 
 from stereo.dem import make_dem
 from stereo.eval import score_dem
-from stereo.eval.score import resample_to_grid
-from stereo.io.geotiff import read_geotiff
+from stereo.io.geotiff import write_geotiff
 from stereo.io.pairfolder import GroundControl, read_pair, write_pair
 from stereo.recon.points import world_points
 from stereo.run import run_pair
@@ -70,17 +69,18 @@ SYNTHETIC_TRIPLET = SynthSpec(views=3)
 TRIPLET_PAIRS = (("left", "right"), ("left", "third"), ("right", "third"))
 
 
-def with_true_cameras(result) -> dict:
-    """NMAD of the DEM triangulated with the truth cameras from the same matches."""
+def with_true_cameras(result, folder: Path, base: Path) -> dict:
+    """The DEM triangulated with the truth cameras from the same matches,
+    scored as ``stereo eval`` scores the run's (on the cells both cameras see)."""
     cams = result.pair.truth_cameras
     m = result.match
     pts = world_points(cams["left"], cams["right"], m.uv1, m.uv2, result.pair.gcps.world_xyz)
     product = make_dem(pts.xyz[pts.keep], result.dem.grid.resolution, fill_max_px=result.config.dem.fill_max_px,
                        epsg=result.pair.crs_epsg)
-    truth, grid = read_geotiff(result.pair.truth_dem)
-    e = resample_to_grid(product.dem, product.grid, grid) - truth
-    e = e[np.isfinite(e)]
-    return {"nmad_m": 1.4826 * float(np.median(np.abs(e - np.median(e)))), "bias_m": float(np.mean(e))}
+    out = base / f"{folder.name}_true_cameras"
+    out.mkdir(exist_ok=True)
+    write_geotiff(out / "dem.tif", product.dem, product.grid)
+    return score_dem(folder, out)
 
 
 def pair_folder_of_triplet(triplet, a: str, b: str, folder: Path) -> Path:
@@ -175,7 +175,7 @@ def main() -> None:
         print(f"  gcp rms: {result.report['residuals']['gcp_rms_px']:.3f} px, "
               f"{result.report['residuals']['gcp_rms_m']:.3f} m; blunders {result.report['residuals']['blunder_ids']}")
         if result.pair.truth_cameras is not None and result.pair.truth_dem is not None:
-            true = with_true_cameras(result)
+            true = with_true_cameras(result, folder, base)
             print(f"  with the true cameras: NMAD {true['nmad_m']:.3f} m, bias {true['bias_m']:+.3f} m")
     for name, folder in TRIPLETS:
         if folder is None:

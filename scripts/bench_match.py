@@ -32,6 +32,7 @@ import numpy as np
 from skimage import data
 
 from stereo.config import load_config
+from stereo.memory import keep_freed_memory
 from stereo.geometry.residuals import epipolar_distance
 from stereo.io.geotiff import read_geotiff
 from stereo.io.pairfolder import read_pair
@@ -148,6 +149,7 @@ def scaling(images) -> None:
 
 
 def main() -> None:
+    keep_freed_memory()  # as the command line does (stereo.memory)
     hills()
     motorcycle()
     motorcycle("close_range.yaml")

@@ -46,6 +46,7 @@ from stereo.dem import make_dem
 from stereo.eval import score_dem
 from stereo.io.geotiff import write_geotiff
 from stereo.io.pairfolder import GroundControl, read_pair, write_pair
+from stereo.memory import keep_freed_memory
 from stereo.recon.points import world_points
 from stereo.run import run_pair
 from stereo.synth import SynthSpec, synthesize
@@ -146,6 +147,7 @@ def triplet_figures(name: str, folder: Path, base: Path, config: str | None) -> 
 
 
 def main() -> None:
+    keep_freed_memory()  # as the command line does (stereo.memory)
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--keep", help="write the outputs here instead of a temporary folder")
     parser.add_argument("--triplets-only", action="store_true", help="only the triplet figures")

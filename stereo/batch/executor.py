@@ -43,6 +43,7 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from stereo.errors import InputError
+from stereo.memory import keep_freed_memory
 
 # How long a scheduler address may take to answer, and to show a worker.
 CONNECT_TIMEOUT_S = 10.0
@@ -62,9 +63,15 @@ def one_line(exc: BaseException) -> str:
     return text[0] if text else type(exc).__name__
 
 
+def _start_worker() -> None:
+    """Worker initialiser: the allocator setting of the command line
+    (:mod:`stereo.memory`), and death with the parent."""
+    keep_freed_memory()
+    _die_with_parent()
+
+
 def _die_with_parent() -> None:
-    """Worker initialiser: have the kernel kill this process when its parent
-    (the batch) dies."""
+    """Have the kernel kill this process when its parent (the batch) dies."""
     if not sys.platform.startswith("linux"):
         return
     parent = os.getppid()
@@ -87,7 +94,7 @@ class LocalExecutor:
         self._context = multiprocessing.get_context("spawn")
 
     def _pool(self, workers: int) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(max_workers=workers, mp_context=self._context, initializer=_die_with_parent)
+        return ProcessPoolExecutor(max_workers=workers, mp_context=self._context, initializer=_start_worker)
 
     def map_unordered(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[Outcome]:
         """Yield ``(index, result, error)`` for every item, in the order they end."""
@@ -159,6 +166,7 @@ class DaskExecutor:
                 raise InputError(f"--scheduler {scheduler}: the scheduler answers but has no worker "
                                  f"({one_line(exc)}); start one with `dask worker {scheduler} --nthreads 1`") from None
             where = f"the Dask scheduler at {scheduler}"
+        self._client.run(keep_freed_memory)  # on every worker; Dask's own setting is the opposite
         self.workers = max(1, sum(self._client.nthreads().values()))
         self.description = f"{where} ({self.workers} thread{'s' if self.workers != 1 else ''})"
 

@@ -24,6 +24,7 @@ from stereo.cli import (
     tune_cmd,
 )
 from stereo.errors import StereoError
+from stereo.memory import keep_freed_memory
 
 SUBCOMMANDS = (run_cmd, config_cmd, synth_cmd, eval_cmd, checkgcps_cmd, batch_cmd, tune_cmd)
 
@@ -45,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    keep_freed_memory()
     parser = build_parser()
     args = parser.parse_args(argv)
     if not hasattr(args, "func"):

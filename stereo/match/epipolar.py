@@ -205,13 +205,18 @@ def _peaks(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Index of the largest of ``scores`` along the first axis and the
     sub-pixel offset of the parabola's vertex there (0 at the range's ends)."""
     K = scores.shape[0]
-    best = scores.argmax(axis=0)[None]
-    left = np.take_along_axis(scores, np.clip(best - 1, 0, K - 1), 0)
-    centre = np.take_along_axis(scores, best, 0)
-    right = np.take_along_axis(scores, np.clip(best + 1, 0, K - 1), 0)
+    # A running maximum over the planes: argmax along the first axis copies
+    # the whole stack to make that axis contiguous, twice the time.
+    best = np.zeros(scores.shape[1:], np.intp)
+    centre = scores[0].copy()
+    for k in range(1, K):
+        np.copyto(best, k, where=scores[k] > centre)
+        np.maximum(centre, scores[k], out=centre)
+    left = np.take_along_axis(scores, np.clip(best - 1, 0, K - 1)[None], 0)[0]
+    right = np.take_along_axis(scores, np.clip(best + 1, 0, K - 1)[None], 0)[0]
     interior = (best > 0) & (best < K - 1)
     offset = np.where(interior, parabola_offset(left, centre, right), 0.0).astype(np.float32)
-    return best[0], offset[0]
+    return best, offset
 
 
 def semi_global_choice(

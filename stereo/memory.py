@@ -1,0 +1,41 @@
+"""The process's memory allocator: freed memory is kept for reuse.
+
+The matcher allocates and frees image-sized temporaries by the hundred (a
+plane per candidate and operation, at every level). glibc's malloc gives
+blocks above its thresholds back to the kernel when they are freed
+(``munmap``, or trimming the top of the heap), so the next temporary of the
+same size is page-faulted in again, page by page. On this project's 2-core
+test machine that made a 2048 px match take 1.4 times as long per pixel as a
+1024 px one; with freed memory kept, 2048 px is as fast per pixel, 1024 px
+is about 10 % faster, and the peak resident memory does not change
+(``scripts/bench_match.py``). This module owns that one setting; the command
+line and the batch workers apply it when they start. Elsewhere than glibc
+(macOS, Windows, musl) it does nothing.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import sys
+
+# mallopt parameters (glibc's malloc.h).
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+# Blocks up to this size come from the heap, not from mmap: glibc's largest
+# allowed value on 64-bit systems (larger ones are mmapped whatever is set).
+MMAP_THRESHOLD = 32 << 20
+# Free memory at the top of the heap is given back only beyond this.
+TRIM_THRESHOLD = 2**31 - 1
+
+
+def keep_freed_memory() -> bool:
+    """Have glibc's malloc keep freed memory for the next allocations
+    instead of returning it to the kernel; returns whether it took effect
+    (False where the C library is not glibc)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        mallopt = ctypes.CDLL("libc.so.6").mallopt
+    except (OSError, AttributeError):
+        return False
+    return bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and bool(mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD))

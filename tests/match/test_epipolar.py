@@ -1,4 +1,4 @@
-"""The dense epipolar search: its direction field, and its measurement across the lines against an exact shift."""
+"""The dense epipolar search against exact shifts: its direction field, the measurement across the lines, faint textures."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from stereo.match.epipolar import direction_field, offset_across
+from stereo.match.epipolar import direction_field, offset_across, search_level
 
 from .synthetic import texture
 
@@ -35,3 +35,24 @@ def test_direction_field_points_at_the_epipole(epipole):
     towards /= np.linalg.norm(towards, axis=2, keepdims=True)
     assert d.dtype == np.float32 and d.shape == (60, 80, 2)
     assert np.abs(d - towards).max() < 1e-6
+
+
+def test_a_faint_texture_matches_and_min_texture_sets_how_faint():
+    """A texture of a few thousandths of grey standard deviation (a dark,
+    flat area) still gives the exact parallax; it is called textureless only
+    when ``min_texture`` is above that."""
+    tex = texture(120, 5)
+    ref = (0.3 + 0.08 * (tex - tex.mean())).astype(np.float32)
+    shift = np.float32([[1, 0, 2.0], [0, 1, 0]])  # the match of u is u + 2 d, d = (1, 0)
+    target = cv2.warpAffine(ref, shift, ref.shape[::-1], flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    d = direction_field(ref.shape, np.array([1.0, 0.0, 0.0]))
+    t0 = np.zeros(ref.shape, np.float32)
+    inner = (slice(15, -15), slice(15, -15))
+    mean = cv2.boxFilter(ref, -1, (11, 11))
+    std = np.sqrt(np.maximum(cv2.boxFilter(ref * ref, -1, (11, 11)) - mean * mean, 0))[inner]
+    assert 0.003 < np.median(std) < 0.01
+    t, score, interior, valid, textured = search_level(ref, target, np.ones_like(ref), None, d, t0, 4, 11, 0.003)
+    assert np.mean(textured[inner]) > 0.9
+    assert np.median(np.abs(t[inner] - 2.0)) < 0.05 and np.median(score[inner]) > 0.95
+    *_, textured = search_level(ref, target, np.ones_like(ref), None, d, t0, 4, 11, 0.01)
+    assert np.mean(textured[inner]) < 0.1

@@ -5,11 +5,13 @@ plane per candidate and operation, at every level). glibc's malloc gives
 blocks above its thresholds back to the kernel when they are freed
 (``munmap``, or trimming the top of the heap), so the next temporary of the
 same size is page-faulted in again, page by page. On this project's 2-core
-test machine that made a 2048 px match take 1.4 times as long per pixel as a
-1024 px one; with freed memory kept, 2048 px is as fast per pixel, 1024 px
-is about 10 % faster, and the peak resident memory does not change
-(``scripts/bench_match.py``). This module owns that one setting; the command
-line and the batch workers apply it when they start. Elsewhere than glibc
+test machine, keeping freed memory makes one 2048 px match 15 % faster (14.9
+to 12.7 s; the kernel's share 5.2 to 3.0 s) and a 1024 px one a few percent;
+repeated 2048 px matches in one process (a batch worker's) take 2.1 to 2.4 s
+per Mpx, as 1024 px ones do, against 2.8 to 3.2 s without. The peak resident
+memory does not change. This module owns that one setting; the command line
+and the batch workers apply it when they start.
+Elsewhere than glibc
 (macOS, Windows, musl) it does nothing.
 """
 

@@ -10,9 +10,8 @@ to 12.7 s; the kernel's share 5.2 to 3.0 s) and a 1024 px one a few percent;
 repeated 2048 px matches in one process (a batch worker's) take 2.1 to 2.4 s
 per Mpx, as 1024 px ones do, against 2.8 to 3.2 s without. The peak resident
 memory does not change. This module owns that one setting; the command line
-and the batch workers apply it when they start.
-Elsewhere than glibc
-(macOS, Windows, musl) it does nothing.
+and the batch workers apply it when they start. Elsewhere than glibc (macOS,
+Windows, musl) it does nothing.
 """
 
 from __future__ import annotations

@@ -5,8 +5,9 @@ occluding ridge, the rim of a wheel) is won by the more textured side, most
 often the nearer surface, which then spreads over the farther one by up to
 half a window ("fattening"). A smaller window fattens less but is noisy
 alone. This module owns the regularisation that makes a small window usable
-in those zones: the costs ``1 - NCC`` of the dense search's candidates are
-summed along four scanline paths (left, right, up, down) with the
+in those zones: the small windows' costs of the dense search's candidates
+(``1 - NCC``, or the census cost of :mod:`stereo.match.census`) are summed
+along four scanline paths (left, right, up, down) with the
 semi-global recursion of Hirschmueller (2008, "Stereo processing by
 semiglobal matching and mutual information", eq. 13)::
 

@@ -11,13 +11,13 @@ matching:            # hierarchical area correlation (002 sections 2, 2.1, 3)
   pyramid_min_size: 64   # the coarsest pyramid level's short side in pixels; >= 16
   interest_cell: 32  # interest points are spread over square cells of this side (px); >= 4
   interest_per_cell: 4   # at most this many interest points per cell; >= 1
-  search_radius: 4   # dense stage: search range along the epipolar lines, px around the prediction at each level; >= 1
+  search_radius: 5   # dense stage: search range along the epipolar lines, px around the prediction at each level; >= 1
   discontinuity_window: 5  # where the parallax jumps, choose again with windows of this side and semi-global aggregation; 0 (off) or odd >= 3
   discontinuity_px: 1.0    # a zone: the parallax ranges over more than this (px) within one window; > 0
-  discontinuity_p1: 0.3    # semi-global penalty on a parallax step of one pixel, in units of the cost; >= 0
-  discontinuity_p2: 2.0    # semi-global penalty on a larger jump, in units of the cost; >= 0
+  discontinuity_p1: 0.15   # semi-global penalty on a parallax step of one pixel, in units of the cost; >= 0
+  discontinuity_p2: 0.8    # semi-global penalty on a larger jump, in units of the cost; >= 0
   discontinuity_bin_px: 500000  # pyramid levels of more pixels than this aggregate on 2x2 bins (a quarter of the time); 0: never; >= 0
-  discontinuity_cost: ncc  # the small windows' cost: ncc (1 - NCC, 0 to 2) or census (Hamming distance of census codes, 0 to 1; less fattening, slower)
+  discontinuity_cost: census  # the small windows' cost: census (Hamming distance of census codes, 0 to 1; less fattening) or ncc (1 - NCC, 0 to 2)
 
 geometry:            # robust estimation of M_I and Q (002 sections 2.1-2.3)
   ransac_threshold_px: 1.0   # inlier threshold, symmetric epipolar distance in px; > 0

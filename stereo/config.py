@@ -65,14 +65,14 @@ class MatchingConfig:
     pyramid_min_size: int = _param(64, _at_least(16))
     interest_cell: int = _param(32, _at_least(4))
     interest_per_cell: int = _param(4, _at_least(1))
-    search_radius: int = _param(4, _at_least(1))
+    search_radius: int = _param(5, _at_least(1))
     discontinuity_window: int = _param(5, lambda v: None if v == 0 or (v >= 3 and v % 2 == 1)
                                        else "must be 0 (off) or an odd integer >= 3")
     discontinuity_px: float = _param(1.0, _greater(0.0))
-    discontinuity_p1: float = _param(0.3, _at_least(0.0))
-    discontinuity_p2: float = _param(2.0, _at_least(0.0))
+    discontinuity_p1: float = _param(0.15, _at_least(0.0))
+    discontinuity_p2: float = _param(0.8, _at_least(0.0))
     discontinuity_bin_px: int = _param(500_000, _at_least(0))
-    discontinuity_cost: str = _param("ncc", _one_of("ncc", "census"))
+    discontinuity_cost: str = _param("census", _one_of("census", "ncc"))
 
 
 @dataclass(frozen=True)

@@ -43,16 +43,16 @@ class SemiGlobal:
     correlation ``window`` (px), the ``jump_px`` that makes a zone, the
     penalties ``p1``, ``p2`` of eq. 13 in units of the cost, the level size
     (px) above which costs are aggregated on 2 x 2 bins (0: never), and the
-    ``cost`` of a window: ``"ncc"`` (``1 - NCC``, in [0, 2]) or ``"census"``
-    (the normalised Hamming distance of census codes, in [0, 1];
-    :mod:`stereo.match.census`)."""
+    ``cost`` of a window: ``"census"`` (the normalised Hamming distance of
+    census codes, in [0, 1]; :mod:`stereo.match.census`) or ``"ncc"``
+    (``1 - NCC``, in [0, 2])."""
 
     window: int
     jump_px: float
     p1: float
     p2: float
     bin_above_px: int = 0
-    cost: str = "ncc"
+    cost: str = "census"
 
 
 def discontinuity_zone(t: np.ndarray, valid: np.ndarray, window: int, jump_px: float) -> np.ndarray:

@@ -21,7 +21,7 @@ views only fill the holes it leaves. The two-view points lie where one view
 is occluded, or where the matchings disagree; on the Pleiades triplet,
 mixed in with the triples they cost the DEM 0.013 m of NMAD against the
 reference DSM (0.574 against 0.561 m), left out 1.6 % of completeness
-(97.85 against 99.44 %).
+(97.85 against 99.44 %), measured with the matcher's NCC costs of the time.
 """
 
 from __future__ import annotations

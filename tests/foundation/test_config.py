@@ -51,7 +51,7 @@ def test_config_is_frozen():
         ("matching: 3\n", "matching: must be a mapping"),
         ("matching:\n  min_score: 1.5\n", "matching.min_score: must be strictly between -1.0 and 1.0, got 1.5"),
         ("gcp:\n  reject_blunders: 1\n", "gcp.reject_blunders: must be true or false, got 1"),
-        ("matching:\n  discontinuity_cost: sad\n", "matching.discontinuity_cost: must be one of ncc, census, got 'sad'"),
+        ("matching:\n  discontinuity_cost: sad\n", "matching.discontinuity_cost: must be one of census, ncc, got 'sad'"),
         ("matching:\n  discontinuity_cost: 1\n", "matching.discontinuity_cost: must be a str, got 1"),
         ("dem:\n  resolution: -1\n", "dem.resolution: must be > 0.0, got -1.0"),
         ("dem:\n  fill_max_px: null\n", "dem.fill_max_px: must not be empty"),

@@ -108,9 +108,9 @@ def test_survives_a_tie_point_200_px_wrong():
 @pytest.mark.parametrize(
     ("config", "least_density", "most_bad"),
     [
-        # measured 78.8 % dense, 6.2 % of errors > 2 px
-        (None, 0.75, 0.08),
-        # census costs, a 9 px window and a wider search: 78.2 %, 3.8 %
+        # measured 76.9 % dense, 4.3 % of errors > 2 px
+        (None, 0.74, 0.055),
+        # a 9 px window and a wider search: 78.2 %, 3.8 %
         ("close_range.yaml", 0.74, 0.05),
     ],
 )

@@ -3,8 +3,6 @@ reading of its equation, the zones, and less fattening at a parallax step."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import cv2
 import numpy as np
 import yaml
@@ -14,8 +12,6 @@ from stereo.match.pipeline import match_pair
 from stereo.match.sgm import aggregate, discontinuity_zone
 
 from .synthetic import texture
-
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 def direct_aggregate(cost, t0, p1, p2):
@@ -91,13 +87,13 @@ def step_pair(size=200, near=14.0, far=6.0):
     return to8(image1), to8(image2), disp, square, hidden, tie1, tie2
 
 
-def errors_near_the_edges(discontinuity_window, tmp_path, bin_px=500_000, config=None):
+def errors_near_the_edges(discontinuity_window, tmp_path, bin_px=500_000, cost="census"):
     image1, image2, disp, square, hidden, tie1, tie2 = step_pair()
-    path = tmp_path / f"c{discontinuity_window}_{bin_px}.yaml"
-    matching = {"discontinuity_window": discontinuity_window, "discontinuity_bin_px": bin_px, "grid_step": 1}
+    path = tmp_path / f"c{discontinuity_window}_{bin_px}_{cost}.yaml"
+    matching = {"discontinuity_window": discontinuity_window, "discontinuity_bin_px": bin_px, "grid_step": 1,
+                "discontinuity_cost": cost}
     path.write_text(yaml.safe_dump({"matching": matching}))
-    base = load_config(path) if config is None else load_config(config).replace({"matching.grid_step": 1})
-    result = match_pair(image1, image2, tie1, tie2, base)
+    result = match_pair(image1, image2, tie1, tie2, load_config(path))
     cols, rows = result.uv1[:, 0].astype(int), result.uv1[:, 1].astype(int)
     err = np.abs(result.uv1[:, 0] - result.uv2[:, 0] - disp[rows, cols])
     edge = cv2.dilate(cv2.morphologyEx(square.astype(np.uint8), cv2.MORPH_GRADIENT, np.ones((3, 3))), np.ones((13, 13)))
@@ -108,8 +104,8 @@ def errors_near_the_edges(discontinuity_window, tmp_path, bin_px=500_000, config
 
 def test_semi_global_choice_fattens_a_step_less(tmp_path):
     """Within 6 px of the square's edges, on the ground both images see, the
-    share of matches off by more than 1 px falls by about a third (0.19 to
-    0.13 here; 0.14 on 2 x 2 bins), with as many matches accepted."""
+    share of matches off by more than 1 px falls by more than a third (0.18
+    to 0.11 here; 0.14 on 2 x 2 bins), with as many matches accepted."""
     bad_window, _, n_window = errors_near_the_edges(0, tmp_path)
     bad_semi, _, n_semi = errors_near_the_edges(5, tmp_path)
     assert bad_semi < 0.8 * bad_window, (bad_semi, bad_window)
@@ -119,10 +115,10 @@ def test_semi_global_choice_fattens_a_step_less(tmp_path):
     assert n_binned > 0.95 * n_window
 
 
-def test_census_costs_of_the_close_range_config_fatten_less(tmp_path):
-    """``configs/close_range.yaml`` (census costs, a wider search) against
-    the default's NCC costs at the square's edges: 0.13 to 0.11 here."""
-    bad_ncc, _, n_ncc = errors_near_the_edges(5, tmp_path)
-    bad_census, _, n_census = errors_near_the_edges(5, tmp_path, config=CONFIGS / "close_range.yaml")
-    assert bad_census < 0.9 * bad_ncc, (bad_census, bad_ncc)
+def test_census_costs_fatten_less_than_ncc_costs(tmp_path):
+    """The zones' census costs against their NCC costs, all else equal, at
+    the square's edges: 0.145 to 0.114 here."""
+    bad_ncc, _, n_ncc = errors_near_the_edges(5, tmp_path, cost="ncc")
+    bad_census, _, n_census = errors_near_the_edges(5, tmp_path)
+    assert bad_census < 0.85 * bad_ncc, (bad_census, bad_ncc)
     assert n_census > 0.95 * n_ncc

@@ -63,7 +63,7 @@ def census(image: np.ndarray, size: int) -> np.ndarray:
                 continue
             darker = cv2.compare(padded[r + dv : r + dv + h, r + du : r + du + w], image, cv2.CMP_LT)
             plane = codes[bit // 8]
-            cv2.bitwise_or(plane, cv2.bitwise_and(darker, 1 << (bit % 8)), dst=plane)
+            cv2.bitwise_or(plane, 1 << (bit % 8), dst=plane, mask=darker)
             bit += 1
     return codes
 
@@ -77,7 +77,9 @@ def hamming_cost(codes: np.ndarray, target: np.ndarray, target_mask: np.ndarray,
     distance = np.zeros(target.shape, np.uint8)
     for mine, theirs in zip(codes, census(target, size), strict=True):
         cv2.add(distance, cv2.LUT(cv2.bitwise_xor(mine, theirs), _POPCOUNT), dst=distance)
-    cost = distance.astype(np.float32) / np.float32(bits)
+    cost = distance.astype(np.float32)
+    np.divide(cost, np.float32(bits), out=cost)
     kernel = np.ones((size, size), np.uint8)
-    inside = cv2.erode(target_mask.astype(np.float32), kernel, borderType=cv2.BORDER_REFLECT) > 0.5
-    return np.where(inside, cost, np.float32(1.0))
+    outside = cv2.erode(target_mask.astype(np.float32), kernel, borderType=cv2.BORDER_REFLECT) <= 0.5
+    np.copyto(cost, np.float32(1.0), where=outside)
+    return cost

@@ -5,11 +5,12 @@ plane per candidate and operation, at every level). glibc's malloc gives
 blocks above its thresholds back to the kernel when they are freed
 (``munmap``, or trimming the top of the heap), so the next temporary of the
 same size is page-faulted in again, page by page. On this project's 2-core
-test machine, keeping freed memory makes one 2048 px match 15 % faster (14.9
-to 12.7 s; the kernel's share 5.2 to 3.0 s) and a 1024 px one a few percent;
-repeated 2048 px matches in one process (a batch worker's) take 2.1 to 2.4 s
-per Mpx, as 1024 px ones do, against 2.8 to 3.2 s without. The peak resident
-memory does not change. This module owns that one setting; the command line
+test machine, keeping freed memory makes one 2048 px match about 12 % faster
+(15.0 to 17.0 s before, 13.3 to 14.9 s after, over runs; the kernel's share
+6.4 to 4.1 s) and a 1024 px one a few percent; repeated 2048 px matches in
+one process (a batch worker's) take 2.6 s per Mpx, against 3.6 to 3.9 s
+without and 2.3 s at 1024 px. The peak resident memory does not change.
+This module owns that one setting; the command line
 and the batch workers apply it when they start. Elsewhere than glibc (macOS,
 Windows, musl) it does nothing.
 """

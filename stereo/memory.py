@@ -10,9 +10,9 @@ test machine, keeping freed memory makes one 2048 px match about 12 % faster
 6.4 to 4.1 s) and a 1024 px one a few percent; repeated 2048 px matches in
 one process (a batch worker's) take 2.6 s per Mpx, against 3.6 to 3.9 s
 without and 2.3 s at 1024 px. The peak resident memory does not change.
-This module owns that one setting; the command line
-and the batch workers apply it when they start. Elsewhere than glibc (macOS,
-Windows, musl) it does nothing.
+This module owns that one setting; the command line and the batch workers
+apply it when they start. Elsewhere than glibc (macOS, Windows, musl) it does
+nothing.
 """
 
 from __future__ import annotations

@@ -13,7 +13,6 @@ sees them; the outputs gain the third view's matches and camera.
 from __future__ import annotations
 
 import json
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +31,7 @@ from stereo.match.threeway import TripletMatch, match_triplet
 from stereo.recon.gcp_refine import refine_observations
 from stereo.recon.multiview import dem_two_tiers, refine_gcp_observations
 from stereo.recon.orientation import Orientation, ground_sample_distance, orient, orient_cameras
+from stereo.timing import Clock
 from stereo.recon.points import WorldPoints, world_points, world_points_many
 
 Log = Callable[[str], None]
@@ -152,16 +152,8 @@ def run_pair(
     """
     say = log or (lambda _msg: None)
     stage_done = on_stage or (lambda _name, _seconds: None)
-    timings: dict[str, float] = {}
-    clock = time.perf_counter()
-
-    def lap(name: str) -> None:
-        nonlocal clock
-        now = time.perf_counter()
-        timings[name] = round(now - clock, 4)
-        stage_done(name, timings[name])
-        clock = now
-
+    clock = Clock(stage_done)
+    lap, timings = clock.lap, clock.timings
     check_output_dir(out, force)
     pair = read_pair(pair_folder, views=views)
     config = effective_config(pair, config_path)

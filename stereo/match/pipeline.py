@@ -11,7 +11,6 @@ lines.
 
 from __future__ import annotations
 
-import time
 import warnings
 from dataclasses import dataclass, field
 
@@ -34,6 +33,7 @@ from stereo.match.epipolar import REJECT_OUTSIDE, REJECT_REASONS
 from stereo.match.interest import interest_points
 from stereo.match.pyramid import build_pyramid, mask_pyramid, normalize_radiometry, pyramid_depth, valid_mask
 from stereo.match.sgm import SemiGlobal
+from stereo.timing import Clock
 
 # Dense matches used for the robust re-estimation of Q: a deterministic
 # subsample keeps RANSAC fast; the final linear fit uses every inlier.
@@ -73,17 +73,6 @@ class MatchResult:
     counts: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
-
-
-class _Clock:
-    def __init__(self) -> None:
-        self.timings: dict[str, float] = {}
-        self._t = time.perf_counter()
-
-    def lap(self, name: str) -> None:
-        now = time.perf_counter()
-        self.timings[name] = round(now - self._t, 4)
-        self._t = now
 
 
 def prepare(image: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -131,7 +120,7 @@ def match_pair(
     """
     config = config or Config()
     m = config.matching
-    clock = _Clock()
+    clock = Clock()
     notes: list[str] = []
     tie1 = np.asarray(tie1, float)
     tie2 = np.asarray(tie2, float)

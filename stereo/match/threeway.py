@@ -37,7 +37,6 @@ other two; that is where the third view adds completeness.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -52,6 +51,7 @@ from stereo.geometry.transfer import transfer_epipolar
 from stereo.geometry.triangulation import triangulate_many
 from stereo.geometry.trifocal import transfer_point, trifocal_from_cameras
 from stereo.match.pipeline import match_pair
+from stereo.timing import Clock
 
 PAIRS = ("left_right", "left_third", "right_third")
 
@@ -367,15 +367,8 @@ def match_triplet(
     config = config or Config()
     step = config.matching.grid_step
     seed = config.geometry.seed
-    timings: dict[str, float] = {}
-    clock = time.perf_counter()
-
-    def lap(name: str) -> None:
-        nonlocal clock
-        now = time.perf_counter()
-        timings[name] = round(now - clock, 4)
-        clock = now
-
+    clock = Clock()
+    lap, timings = clock.lap, clock.timings
     m12 = _match_named("left-right", left, right, tiepoints, config)
     lap("left_right")
     m13 = _match_named("left-third", left, third, tiepoints_third, config)

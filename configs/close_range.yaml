@@ -1,12 +1,12 @@
-# Close-range scenes with large parallax jumps (objects in front of a wall,
-# buildings seen obliquely from low altitude): the keys that differ from
-# configs/default.yaml. A smaller window spreads a nearer surface less far
-# over its background, and the wider search reaches across jumps that the
-# coarser levels have blurred. The dense stage takes about 1.4 times as long.
-# Measured (scripts/bench_match.py, bench_run.py): Middlebury's motorcycle
-# 75.7 % dense with 3.3 % of errors > 2 px (default: 76.0 %, 3.8 %); height
-# NMAD on urban 0.80 m (default 0.93), on the Pleiades pair 0.36 m (0.36);
-# on the smooth hills 0.28 m, where the default's 0.22 m is better.
+# Close-range scenes with large parallax jumps (objects in front of a wall):
+# the keys that differ from configs/default.yaml. A smaller window spreads a
+# nearer surface less far over its background, and the wider search reaches
+# across jumps that the coarser levels have blurred. The dense stage takes
+# about 1.4 times as long. Measured (scripts/bench_match.py, bench_run.py):
+# Middlebury's motorcycle 76.3 % dense with 3.3 % of errors > 2 px (default:
+# 75.9 %, 3.7 %). On the aerial pairs the default is as good or better:
+# height NMAD on urban 0.93 m (default 0.84), on hills 0.28 m (0.21), on the
+# Pleiades pair 0.35 m (0.36).
 #   stereo run <pair> --out <dir> --config configs/close_range.yaml
 
 matching:

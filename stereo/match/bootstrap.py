@@ -182,15 +182,14 @@ def hierarchical_match(
     M_I: np.ndarray,
     half: int,
     min_score: float,
-    stop_level: int = 0,
 ) -> tuple[SparseMatches, np.ndarray]:
     """Unconstrained matching of ``points[l]`` (interest points of level ``l``)
-    from the coarsest level down to ``stop_level``, re-estimating ``M_I``
-    after each level. Returns the matches of the last level (in level-0
+    from the coarsest level down to level 0, re-estimating ``M_I`` after
+    each level. Returns the matches of the last level (in level-0
     pixels) and the refined ``M_I``."""
     tree, parallax = None, np.empty((0, 2))
     result = SparseMatches(np.empty((0, 2)), np.empty((0, 2)), np.empty(0))
-    for level in range(len(pyr1) - 1, stop_level - 1, -1):
+    for level in range(len(pyr1) - 1, -1, -1):
         S = level_scale(level)
         pts0 = points[level] / S[0, 0]
         guess = pts0 + _interpolate_parallax(tree, parallax, pts0)

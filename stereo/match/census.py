@@ -14,10 +14,11 @@ the census each neighbour counts by one bit, whatever its contrast, so the
 far side of the edge keeps its share of the window. Hirschmueller and
 Scharstein (2009, "Evaluation of stereo matching costs on images with
 radiometric differences") found it the most robust of the costs they
-compared. Here (``scripts/bench_match.py``, ``bench_run.py``) it brings the
-errors > 2 px on Middlebury's motorcycle from 5.5 to 3.8 %, and the height
-NMAD of ``urban`` from 1.02 to 0.93 m and of the Pleiades pair from 0.39 to
-0.36 m; the smooth ``hills`` lose a little, 0.19 to 0.22 m.
+compared. Here (``scripts/bench_match.py``, ``bench_run.py``), against
+``1 - NCC`` of the same windows, it brings the errors > 2 px on Middlebury's
+motorcycle from 4.9 to 3.7 % and leaves the height NMAD of ``urban`` (0.84
+m) and of the Pleiades pair (0.36 m) about the same; the smooth ``hills``
+lose a little, 0.17 to 0.21 m.
 """
 
 from __future__ import annotations

@@ -145,9 +145,7 @@ def match_pair(
             tie1, tie2, pyr1, pyr2, masks2, points[-1], level_half(half, levels - 1), m.min_score
         )
     notes += [str(w.message) for w in caught]
-    sparse, M_I = hierarchical_match(
-        pyr1, pyr2, masks2, points, M_I, half, m.min_score, stop_level=min(1, levels - 1)
-    )
+    sparse, M_I = hierarchical_match(pyr1, pyr2, masks2, points, M_I, half, m.min_score)
     clock.lap("unconstrained_matching")
 
     g = config.geometry

@@ -73,6 +73,8 @@ class MatchingConfig:
     discontinuity_p2: float = _param(0.8, _at_least(0.0))
     discontinuity_bin_px: int = _param(500_000, _at_least(0))
     discontinuity_cost: str = _param("census", _one_of("census", "ncc"))
+    discontinuity_refine_window: int = _param(9, lambda v: None if v == 0 or (v >= 3 and v % 2 == 1)
+                                              else "must be 0 (off) or an odd integer >= 3")
 
 
 @dataclass(frozen=True)

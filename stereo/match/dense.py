@@ -9,15 +9,16 @@ processes; the whole image is one tile by default.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields as dataclass_fields
+from dataclasses import dataclass, fields as dataclass_fields, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from stereo.match.correlate import apply_homography
-from stereo.match.epipolar import fields_to_matches, match_fields
+from stereo.match.epipolar import ParallaxFields, fields_to_matches, grid_points, match_fields
 from stereo.match.pyramid import build_pyramid, mask_pyramid, pyramid_depth
-from stereo.match.sgm import SemiGlobal
+from stereo.match.sgm import SemiGlobal, discontinuity_zone
+from stereo.match.slanted import slanted_parallax
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,21 @@ def _coarse_prediction(seed_uv: np.ndarray, seed_t: np.ndarray, shape: tuple[int
     _, idx = cKDTree(seed_uv).query(grid, k=k)
     t = np.median(seed_t[idx.reshape(len(grid), k)], axis=1) / 2.0**level
     return t.reshape(shape).astype(np.float32)
+
+
+def _refined_zones(fields: ParallaxFields, image1: np.ndarray, image2: np.ndarray, mask2: np.ndarray, H: np.ndarray,
+                   semi_global: SemiGlobal, grid_step: int, origin: tuple[int, int]) -> ParallaxFields:
+    """``fields`` with the parallax of the grid points in discontinuity zones
+    measured again by :func:`stereo.match.slanted.slanted_parallax`."""
+    valid = fields.reason == 0
+    zone = discontinuity_zone(fields.t, valid, semi_global.refine_window, semi_global.jump_px)
+    rows, cols = grid_points(fields.t.shape, grid_step, origin)
+    keep = zone[rows, cols]
+    rows, cols = rows[keep], cols[keep]
+    t = fields.t.copy()
+    t[rows, cols] = slanted_parallax(image1, valid, image2, mask2.astype(np.float32), H, fields.d, fields.t, rows, cols,
+                                     semi_global.refine_window)
+    return replace(fields, t=t)
 
 
 def match_region(
@@ -125,6 +141,8 @@ def match_region(
         window=window, radius=radius, coarse_radius=radius, min_score=min_score, lr_tolerance=lr_tolerance,
         min_texture=min_texture, semi_global=semi_global,
     )
+    if semi_global is not None and semi_global.refine_window:
+        fields = _refined_zones(fields, pyr1[0], pyr2[0], masks2[0], M_tile, semi_global, grid_step, (a0, b0))
     uv1, uv2, across, score, reason = fields_to_matches(fields, M_I, grid_step, origin=(a0, b0))
     inside = (uv1[:, 0] >= c0) & (uv1[:, 0] < c1) & (uv1[:, 1] >= r0) & (uv1[:, 1] < r1)
     return DenseMatches(uv1[inside], uv2[inside], across[inside], score[inside], reason[inside])

@@ -418,17 +418,23 @@ def match_fields(
     return ParallaxFields(t, p, score, reason, d)
 
 
-def fields_to_matches(fields: ParallaxFields, M_I: np.ndarray, step: int, origin=(0.0, 0.0)):
-    """Grid points (level-0 pixels ``step // 2 + k step``) of the first image
-    with their matches in the second: ``uv1``, ``uv2`` (N, 2) on the searched
-    epipolar lines, ``across`` (N, 2) the matches moved by the offsets across
-    the lines, ``score`` (N,), ``reason`` (N,). ``origin`` (integers) is the
-    level-0 position of the fields' pixel (0, 0), so tiles share one grid."""
-    h, w = fields.t.shape
+def grid_points(shape: tuple[int, int], step: int, origin=(0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns (N,) of the grid points (level-0 pixels ``step // 2
+    + k step``) in fields of ``shape`` whose pixel (0, 0) is at level-0
+    position ``origin`` (integers), so that tiles share one grid."""
+    h, w = shape
     first_col = (step // 2 - int(origin[0])) % step
     first_row = (step // 2 - int(origin[1])) % step
     rows, cols = np.mgrid[first_row:h:step, first_col:w:step]
-    rows, cols = rows.ravel(), cols.ravel()
+    return rows.ravel(), cols.ravel()
+
+
+def fields_to_matches(fields: ParallaxFields, M_I: np.ndarray, step: int, origin=(0.0, 0.0)):
+    """The grid points (:func:`grid_points`) of the first image with their
+    matches in the second: ``uv1``, ``uv2`` (N, 2) on the searched epipolar
+    lines, ``across`` (N, 2) the matches moved by the offsets across the
+    lines, ``score`` (N,), ``reason`` (N,)."""
+    rows, cols = grid_points(fields.t.shape, step, origin)
     t = fields.t[rows, cols].astype(float)
     p = fields.p[rows, cols].astype(float)
     d = fields.d[rows, cols].astype(float)

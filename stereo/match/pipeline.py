@@ -88,7 +88,7 @@ def semi_global_settings(m: MatchingConfig) -> SemiGlobal | None:
     if m.discontinuity_window == 0:
         return None
     return SemiGlobal(m.discontinuity_window, m.discontinuity_px, m.discontinuity_p1, m.discontinuity_p2,
-                      m.discontinuity_bin_px, m.discontinuity_cost)
+                      m.discontinuity_bin_px, m.discontinuity_cost, m.discontinuity_refine_window)
 
 
 def _refit_q(uv1: np.ndarray, uv2: np.ndarray, config: Config) -> tuple[np.ndarray, np.ndarray]:

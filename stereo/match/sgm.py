@@ -45,7 +45,9 @@ class SemiGlobal:
     (px) above which costs are aggregated on 2 x 2 bins (0: never), and the
     ``cost`` of a window: ``"census"`` (the normalised Hamming distance of
     census codes, in [0, 1]; :mod:`stereo.match.census`) or ``"ncc"``
-    (``1 - NCC``, in [0, 2])."""
+    (``1 - NCC``, in [0, 2]); the side (px) of the slanted windows that
+    measure the zones' sub-pixel parallax again (:mod:`stereo.match.slanted`;
+    0: not at all)."""
 
     window: int
     jump_px: float
@@ -53,6 +55,7 @@ class SemiGlobal:
     p2: float
     bin_above_px: int = 0
     cost: str = "census"
+    refine_window: int = 0
 
 
 def discontinuity_zone(t: np.ndarray, valid: np.ndarray, window: int, jump_px: float) -> np.ndarray:

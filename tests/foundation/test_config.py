@@ -53,6 +53,8 @@ def test_config_is_frozen():
         ("gcp:\n  reject_blunders: 1\n", "gcp.reject_blunders: must be true or false, got 1"),
         ("matching:\n  discontinuity_cost: sad\n", "matching.discontinuity_cost: must be one of census, ncc, got 'sad'"),
         ("matching:\n  discontinuity_cost: 1\n", "matching.discontinuity_cost: must be a str, got 1"),
+        ("matching:\n  discontinuity_refine_window: 4\n",
+         "matching.discontinuity_refine_window: must be 0 (off) or an odd integer >= 3, got 4"),
         ("dem:\n  resolution: -1\n", "dem.resolution: must be > 0.0, got -1.0"),
         ("dem:\n  fill_max_px: null\n", "dem.fill_max_px: must not be empty"),
         ("geometry:\n  ransac_threshold_px: .nan\n", "geometry.ransac_threshold_px: must be a finite number"),

@@ -1,0 +1,98 @@
+"""Slanted, same-surface windows against an exact parallax field with a step."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from stereo.match import slanted
+from stereo.match.slanted import slanted_parallax
+
+from .synthetic import texture
+
+SIZE = 96
+STEP_COL = 48
+
+
+def _truth() -> np.ndarray:
+    """A sloping surface (0.3 px of parallax per column) beside a tilted
+    higher one, with a 6 px jump between them at column ``STEP_COL``."""
+    v, u = np.mgrid[0:SIZE, 0:SIZE].astype(np.float32)
+    return np.where(u < STEP_COL, 2.0 + 0.03 * u, 9.0 - 0.02 * v).astype(np.float32)
+
+
+def _pair(truth: np.ndarray):
+    """The second image a texture (blurred as by a lens); the first one
+    sampled from it so that its pixel ``(u, v)`` matches ``(u + truth, v)``
+    exactly (lines along rows)."""
+    target = cv2.GaussianBlur(texture(SIZE + 32, seed=3)[:SIZE, : SIZE + 32], (0, 0), 1.0)
+    v, u = np.mgrid[0:SIZE, 0:SIZE].astype(np.float32)
+    reference = cv2.remap(target, u + truth, v, cv2.INTER_CUBIC)
+    d = np.zeros((SIZE, SIZE, 2), np.float32)
+    d[..., 0] = 1.0
+    return reference, target, d
+
+
+def _near_the_step() -> tuple[np.ndarray, np.ndarray]:
+    rows, cols = np.mgrid[8 : SIZE - 8 : 2, STEP_COL - 4 : STEP_COL + 4]
+    return rows.ravel(), cols.ravel()
+
+
+def _refine_noisy(truth: np.ndarray):
+    reference, target, d = _pair(truth)
+    rng = np.random.default_rng(0)
+    noisy = (truth + rng.uniform(-0.4, 0.4, truth.shape)).astype(np.float32)
+    rows, cols = _near_the_step()
+    valid = np.ones(truth.shape, bool)
+    mask = np.ones(target.shape, np.float32)
+    t = slanted_parallax(reference, valid, target, mask, np.eye(3), d, noisy, rows, cols, 9)
+    return noisy[rows, cols], t, truth[rows, cols]
+
+
+def test_windows_beside_a_jump_find_the_parallax():
+    """Within 4 px of a 6 px jump, parallaxes off by up to 0.4 px (as the
+    census windows leave them) come back to a few hundredths of a pixel: the
+    floor of a 9 px window's parabola, 0.045 px on this texture with exact
+    parallaxes given."""
+    truth = _truth()
+    before, after, exact = _refine_noisy(truth)
+    err_before, err_after = np.abs(before - exact), np.abs(after - exact)
+    assert np.median(err_before) > 0.15
+    assert np.median(err_after) < 0.1
+    assert np.median(err_after) < 0.5 * np.median(err_before)
+    assert np.percentile(err_after, 95) < 0.3
+
+
+def test_without_the_same_surface_support_the_jump_pulls_the_window(monkeypatch):
+    """What the support is for: with every pixel of the window in it (one
+    plane fitted across the jump), the values it changes are off by a pixel."""
+    monkeypatch.setattr(slanted, "SUPPORT_PX", 100.0)
+    truth = _truth()
+    before, after, exact = _refine_noisy(truth)
+    changed = after != before
+    assert changed.any()
+    assert np.median(np.abs(after[changed] - exact[changed])) > 0.5
+
+
+def test_no_correlation_keeps_the_parallax_given():
+    truth = _truth()
+    reference, _, d = _pair(truth)
+    unrelated = cv2.GaussianBlur(np.random.default_rng(1).random((SIZE, SIZE + 32), np.float32), (0, 0), 1.0)
+    rows, cols = _near_the_step()
+    valid = np.ones(truth.shape, bool)
+    mask = np.ones(unrelated.shape, np.float32)
+    t = slanted_parallax(reference, valid, unrelated, mask, np.eye(3), d, truth, rows, cols, 9)
+    assert np.mean(t == truth[rows, cols]) > 0.95
+
+
+def test_a_support_that_leaves_the_second_image_keeps_the_parallax_given():
+    truth = _truth()
+    reference, target, d = _pair(truth)
+    rows, cols = _near_the_step()
+    valid = np.ones(truth.shape, bool)
+    mask = np.ones(target.shape, np.float32)
+    mask[:, STEP_COL : STEP_COL + 6] = 0.0  # where the left surface's windows land
+    noisy = (truth + 0.3).astype(np.float32)
+    t = slanted_parallax(reference, valid, target, mask, np.eye(3), d, noisy, rows, cols, 9)
+    left = cols < STEP_COL
+    assert np.all(t[left] == noisy[rows[left], cols[left]])

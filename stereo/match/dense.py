@@ -17,8 +17,8 @@ from scipy.spatial import cKDTree
 from stereo.match.correlate import apply_homography
 from stereo.match.epipolar import ParallaxFields, fields_to_matches, grid_points, match_fields
 from stereo.match.pyramid import build_pyramid, mask_pyramid, pyramid_depth
-from stereo.match.sgm import SemiGlobal, discontinuity_zone
-from stereo.match.slanted import slanted_parallax
+from stereo.match.sgm import SemiGlobal
+from stereo.match.slanted import slanted_parallax, step_zone
 
 
 @dataclass(frozen=True)
@@ -69,10 +69,10 @@ def _coarse_prediction(seed_uv: np.ndarray, seed_t: np.ndarray, shape: tuple[int
 
 def _refined_zones(fields: ParallaxFields, image1: np.ndarray, image2: np.ndarray, mask2: np.ndarray, H: np.ndarray,
                    semi_global: SemiGlobal, grid_step: int, origin: tuple[int, int]) -> ParallaxFields:
-    """``fields`` with the parallax of the grid points in discontinuity zones
+    """``fields`` with the parallax of the grid points near parallax steps
     measured again by :func:`stereo.match.slanted.slanted_parallax`."""
     valid = fields.reason == 0
-    zone = discontinuity_zone(fields.t, valid, semi_global.refine_window, semi_global.jump_px)
+    zone = step_zone(fields.t, valid, semi_global.refine_window)
     rows, cols = grid_points(fields.t.shape, grid_step, origin)
     keep = zone[rows, cols]
     rows, cols = rows[keep], cols[keep]

@@ -46,8 +46,8 @@ class SemiGlobal:
     ``cost`` of a window: ``"census"`` (the normalised Hamming distance of
     census codes, in [0, 1]; :mod:`stereo.match.census`) or ``"ncc"``
     (``1 - NCC``, in [0, 2]); the side (px) of the slanted windows that
-    measure the zones' sub-pixel parallax again (:mod:`stereo.match.slanted`;
-    0: not at all)."""
+    measure the sub-pixel parallax near steps again
+    (:mod:`stereo.match.slanted`; 0: not at all)."""
 
     window: int
     jump_px: float

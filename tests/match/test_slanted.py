@@ -96,3 +96,15 @@ def test_a_support_that_leaves_the_second_image_keeps_the_parallax_given():
     t = slanted_parallax(reference, valid, target, mask, np.eye(3), d, noisy, rows, cols, 9)
     left = cols < STEP_COL
     assert np.all(t[left] == noisy[rows[left], cols[left]])
+
+
+def test_the_zone_is_near_steps_not_on_slopes():
+    truth = _truth()  # a 6 px jump at STEP_COL; slopes of 0.03 and 0.02 px per pixel
+    valid = np.ones(truth.shape, bool)
+    zone = slanted.step_zone(truth, valid, 9)
+    cols = np.arange(SIZE)
+    near = np.abs(cols - (STEP_COL - 0.5)) < 5  # within half a window of the jump's two pixels
+    assert np.all(zone[:, near])
+    assert not np.any(zone[:, ~near])
+    valid[:, STEP_COL:] = False  # a step to rejected pixels is no step
+    assert not np.any(slanted.step_zone(truth, valid, 9))

@@ -43,8 +43,8 @@ MIN_SCORE = 0.9
 MIN_SUPPORT = 0.25
 # A step: adjacent accepted pixels whose parallaxes differ by more than this.
 # Zones by the parallax's range (those of the second choice) also take in
-# smooth slopes, 55 % of the Pleiades pair's grid points against 16 % within
-# half a window of a step, with the same heights (0.36 m; urban 0.70 m,
+# smooth slopes, 55 % of the Pleiades pair's grid points against 13 % within
+# half a window of a step, with the same heights (0.36 m; urban 0.69 m,
 # hills 0.19 m either way).
 STEP_PX = 0.75
 

@@ -5,8 +5,8 @@
 # about 1.4 times as long. Measured (scripts/bench_match.py, bench_run.py):
 # Middlebury's motorcycle 76.3 % dense with 3.3 % of errors > 2 px (default:
 # 75.9 %, 3.7 %). On the aerial pairs the default is as good or better:
-# height NMAD on urban 0.93 m (default 0.84), on hills 0.28 m (0.21), on the
-# Pleiades pair 0.35 m (0.36).
+# height NMAD on urban 0.79 m (default 0.69), on hills 0.28 m (0.19), on the
+# Pleiades pair 0.36 m (0.36).
 #   stereo run <pair> --out <dir> --config configs/close_range.yaml
 
 matching:

@@ -67,7 +67,7 @@ def _coarse_prediction(seed_uv: np.ndarray, seed_t: np.ndarray, shape: tuple[int
     return t.reshape(shape).astype(np.float32)
 
 
-def _refined_zones(fields: ParallaxFields, image1: np.ndarray, image2: np.ndarray, mask2: np.ndarray, H: np.ndarray,
+def _refined_near_steps(fields: ParallaxFields, image1: np.ndarray, image2: np.ndarray, mask2: np.ndarray, H: np.ndarray,
                    semi_global: SemiGlobal, grid_step: int, origin: tuple[int, int]) -> ParallaxFields:
     """``fields`` with the parallax of the grid points near parallax steps
     measured again by :func:`stereo.match.slanted.slanted_parallax`."""
@@ -142,7 +142,7 @@ def match_region(
         min_texture=min_texture, semi_global=semi_global,
     )
     if semi_global is not None and semi_global.refine_window:
-        fields = _refined_zones(fields, pyr1[0], pyr2[0], masks2[0], M_tile, semi_global, grid_step, (a0, b0))
+        fields = _refined_near_steps(fields, pyr1[0], pyr2[0], masks2[0], M_tile, semi_global, grid_step, (a0, b0))
     uv1, uv2, across, score, reason = fields_to_matches(fields, M_I, grid_step, origin=(a0, b0))
     inside = (uv1[:, 0] >= c0) & (uv1[:, 0] < c1) & (uv1[:, 1] >= r0) & (uv1[:, 1] < r1)
     return DenseMatches(uv1[inside], uv2[inside], across[inside], score[inside], reason[inside])

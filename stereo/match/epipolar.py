@@ -125,19 +125,20 @@ class _SmallWindowCost:
         return 1.0 - _ncc(self.reference, b, m)[0]
 
 
-def _epipolar_lines(H: np.ndarray | None, u: np.ndarray, v: np.ndarray, d: np.ndarray):
-    """The homogeneous image through ``H`` of ``u + t d`` as ``base + t
-    step``, so that each candidate ``t`` costs two multiply-adds and a
-    division instead of a homography (``None``: the identity)."""
+def epipolar_lines(H: np.ndarray | None, u: np.ndarray, v: np.ndarray, du: np.ndarray, dv: np.ndarray):
+    """The homogeneous image through ``H`` of ``(u, v) + t (du, dv)`` (arrays
+    of one shape) as ``base + t step``, so that each ``t`` costs two
+    multiply-adds and a division instead of a homography (``None``: the
+    identity)."""
     if H is None:
-        return (u, v, None), (d[..., 0], d[..., 1], None)
+        return (u, v, None), (du, dv, None)
     base = tuple(np.float32(H[i, 0]) * u + np.float32(H[i, 1]) * v + np.float32(H[i, 2]) for i in range(3))
-    step = tuple(np.float32(H[i, 0]) * d[..., 0] + np.float32(H[i, 1]) * d[..., 1] for i in range(3))
+    step = tuple(np.float32(H[i, 0]) * du + np.float32(H[i, 1]) * dv for i in range(3))
     return base, step
 
 
-def _at(base, step, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel positions of ``base + t step`` (:func:`_epipolar_lines`)."""
+def along_lines(base, step, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel positions of ``base + t step`` (:func:`epipolar_lines`)."""
     x, y = base[0] + t * step[0], base[1] + t * step[1]
     if base[2] is None:
         return x, y
@@ -173,14 +174,14 @@ def search_level(
     """
     h, w = reference.shape
     v, u = np.mgrid[0:h, 0:w].astype(np.float32)
-    base, step = _epipolar_lines(H, u, v, d)
+    base, step = epipolar_lines(H, u, v, d[..., 0], d[..., 1])
     ref = _Reference.of(reference, window)
     small = None if semi_global is None else _SmallWindowCost.of(reference, semi_global)
     scores = np.empty((2 * radius + 1, h, w), np.float32)
     valids = np.empty((2 * radius + 1, h, w), bool)
     costs = []
     for i, k in enumerate(range(-radius, radius + 1)):
-        b, m = _resampled(target, target_mask, *_at(base, step, t0 + np.float32(k)))
+        b, m = _resampled(target, target_mask, *along_lines(base, step, t0 + np.float32(k)))
         scores[i], valids[i] = _ncc(ref, b, m)
         if small is not None:
             costs.append(small(b, m))

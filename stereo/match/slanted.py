@@ -37,6 +37,7 @@ import cv2
 import numpy as np
 
 from stereo.match.correlate import parabola_offset
+from stereo.match.epipolar import along_lines, epipolar_lines
 
 SUPPORT_PX = 1.0
 MIN_SCORE = 0.9
@@ -105,7 +106,6 @@ def slanted_parallax(
     design = np.column_stack([np.ones_like(du), du, dv]).astype(np.float32)
     moments = np.column_stack([design, du * du, du * dv, dv * dv]).astype(np.float32)
     centre = len(du) // 2
-    Hf = np.asarray(H, np.float32)
     # Flat planes read by flat indices: np.take is several times faster than
     # indexing with pairs of (N, P) row and column arrays.
     t_flat, valid_flat, ref_flat = t.ravel(), valid.ravel(), reference.ravel()
@@ -130,17 +130,10 @@ def slanted_parallax(
         wa = weight * a
         mean_a = wa.sum(axis=1) / n
         var_a = _row_dot(wa, a) / n - mean_a**2
-        # u + s d through H as base + s step in homogeneous coordinates: each
-        # shift then costs two multiply-adds and a division per coordinate.
-        qu, qv = c.astype(np.float32), r.astype(np.float32)
-        step_u, step_v = d_u.take(flat), d_v.take(flat)
-        base = [Hf[i, 0] * qu + Hf[i, 1] * qv + Hf[i, 2] for i in range(3)]
-        step = [Hf[i, 0] * step_u + Hf[i, 1] * step_v for i in range(3)]
+        base, step = epipolar_lines(H, c.astype(np.float32), r.astype(np.float32), d_u.take(flat), d_v.take(flat))
         scores, stays = [], count >= MIN_SUPPORT * len(du)
         for shift in (-1.0, 0.0, 1.0):
-            s = plane + np.float32(shift)
-            z = base[2] + s * step[2]
-            x, y = (base[0] + s * step[0]) / z, (base[1] + s * step[1]) / z
+            x, y = along_lines(base, step, plane + np.float32(shift))
             b = cv2.remap(target, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
             m = cv2.remap(target_mask, x, y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
             stays &= _row_dot(weight, m) >= count

@@ -28,6 +28,7 @@ from scipy import ndimage
 from stereo.config import Config, load_config
 from stereo.dem import make_dem
 from stereo.eval import score_dem
+from stereo.eval.metrics import NMAD_FACTOR
 from stereo.geometry import fundamental_from_cameras
 from stereo.io.geotiff import read_geotiff, write_geotiff
 from stereo.io.pairfolder import read_pair
@@ -36,6 +37,7 @@ from stereo.memory import keep_freed_memory
 from stereo.recon.points import world_points
 from stereo.synth.cameras import project
 from stereo.synth.raycast import RayCaster
+from stereo.synth.visibility import visible
 from stereo.synth.terrain import Heightfield
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,7 +46,7 @@ FAR_PX = 9.0
 
 
 def nmad(x: np.ndarray) -> float:
-    return float(1.4826 * np.median(np.abs(x - np.median(x))))
+    return float(NMAD_FACTOR * np.median(np.abs(x - np.median(x))))
 
 
 def main() -> None:
@@ -63,8 +65,7 @@ def main() -> None:
 
     truth_xyz = caster.cast_pixels(P1, m.uv1)
     exact2 = project(P2, np.nan_to_num(truth_xyz))
-    back = caster.cast_pixels(P2, exact2)
-    seen = np.linalg.norm(np.nan_to_num(back, nan=1e9) - truth_xyz, axis=1) < 0.5
+    seen = visible(caster, P2, (pair.right.width, pair.right.height), truth_xyz, tolerance=0.5)
     lines = np.column_stack([m.uv1, np.ones(len(m.uv1))]) @ fundamental_from_cameras(P1, P2).T
     along_dir = np.column_stack([lines[:, 1], -lines[:, 0]])
     along_dir /= np.linalg.norm(along_dir, axis=1, keepdims=True)

@@ -36,7 +36,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from stereo.match.correlate import parabola_offset
+from stereo.match.correlate import parabola_offset, window_offsets
 from stereo.match.epipolar import along_lines, epipolar_lines
 
 SUPPORT_PX = 1.0
@@ -64,12 +64,6 @@ def step_zone(t: np.ndarray, valid: np.ndarray, window: int) -> np.ndarray:
     step[1:, :] |= down
     step[:-1, :] |= down
     return valid & (cv2.dilate(step, np.ones((window, window), np.uint8)) > 0)
-
-
-def _offsets(window: int) -> tuple[np.ndarray, np.ndarray]:
-    half = window // 2
-    dv, du = np.mgrid[-half : half + 1, -half : half + 1]
-    return du.ravel(), dv.ravel()
 
 
 def _plane_fit(weight: np.ndarray, values: np.ndarray, design: np.ndarray, moments: np.ndarray) -> np.ndarray:
@@ -102,7 +96,7 @@ def slanted_parallax(
     ``d`` is the direction field, as in :func:`stereo.match.epipolar.search_level`.
     """
     h, w = t.shape
-    du, dv = _offsets(window)
+    du, dv = window_offsets(window // 2).astype(np.intp).T
     design = np.column_stack([np.ones_like(du), du, dv]).astype(np.float32)
     moments = np.column_stack([design, du * du, du * dv, dv * dv]).astype(np.float32)
     centre = len(du) // 2

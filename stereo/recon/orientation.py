@@ -8,7 +8,7 @@ The linear ``H`` carries the GCPs' image noise straight into the model, so a
 small bundle adjustment then refines all the absolute cameras and the space
 points of a subsample of the matches (tracks seen in two or more views),
 minimising the image reprojection error of the GCPs and the matches together
-(scipy.optimize.least_squares with a sparse Jacobian), all in normalised
+(scipy.optimize.least_squares with the sparse Jacobian in closed form), all in normalised
 image and world frames. GCPs whose residual, predicted by the ``H`` of the
 others, stands far above the others' are flagged as blunders, and can be
 dropped.
@@ -172,33 +172,41 @@ def _bundle(A: list[np.ndarray], world: np.ndarray, gcp_view: np.ndarray, gcp_uv
         gauge = np.linalg.norm(cams.reshape(V, 12), axis=1) - 1.0
         return np.concatenate([rg.ravel(), *rm, gauge])
 
-    # Jacobian pattern: a GCP residual depends on its camera; a match
-    # residual on its camera and its point; a gauge residual on its camera.
-    rows, cols = [], []
-
-    def block(r: np.ndarray, c: np.ndarray) -> None:
-        rr, cc = np.broadcast_arrays(r[:, None], c[None, :] if c.ndim == 1 else c)
-        rows.append(rr.ravel())
-        cols.append(cc.ravel())
-
-    cam_cols = 12 * np.asarray(gcp_view)[:, None] + np.arange(12)  # (n_g, 12)
-    for off in (0, 1):
-        block(2 * np.arange(n_g) + off, cam_cols)
-    r0 = 2 * n_g
-    for k in range(V):
-        idx = np.flatnonzero(seen[k])
-        for off in (0, 1):
-            r = r0 + 2 * np.arange(len(idx)) + off
-            block(r, np.arange(12 * k, 12 * k + 12))
-            block(r, n_cam + 3 * idx[:, None] + np.arange(3))
+    # The sparse Jacobian in closed form (finite differences over its pattern
+    # took half of the adjustment's time on hills): a GCP residual depends on
+    # its camera, a match residual on its camera and its point, a gauge
+    # residual on its camera.
+    gcp_rows = 2 * np.arange(n_g)[:, None] + np.arange(2)  # (n_g, 2)
+    match_index = [np.flatnonzero(s) for s in seen]
+    match_rows, r0 = [], 2 * n_g
+    for idx in match_index:
+        match_rows.append(r0 + 2 * np.arange(len(idx))[:, None] + np.arange(2))
         r0 += 2 * len(idx)
-    block(r0 + np.arange(V), 12 * np.arange(V)[:, None] + np.arange(12))
-    rows, cols = np.concatenate(rows), np.concatenate(cols)
-    sparsity = coo_matrix((np.ones(len(rows), np.uint8), (rows, cols)), shape=(r0 + V, n_cam + 3 * n_m)).tocsr()
-    sparsity.data[:] = 1
+    shape = (r0 + V, n_cam + 3 * n_m)
+
+    def jacobian(p: np.ndarray):
+        cams = p[:n_cam].reshape(V, 3, 4)
+        X = p[n_cam:].reshape(-1, 3)
+        rows, cols, vals = [], [], []
+        for k in range(V):
+            for sel_rows, points, point_cols in (
+                (gcp_rows[gcp_view == k], wn[gcp_view == k], None),
+                (match_rows[k], X[match_index[k]], n_cam + 3 * match_index[k]),
+            ):
+                block_cols, block_vals = _projection_jacobian(cams[k], points, 12 * k, point_cols)
+                rows.append(np.broadcast_to(sel_rows[:, :, None], block_cols.shape))
+                cols.append(block_cols)
+                vals.append(block_vals)
+        rows.append(np.repeat(r0 + np.arange(V), 12))
+        cols.append(np.arange(n_cam))
+        vals.append((cams.reshape(V, 12) / np.linalg.norm(cams.reshape(V, 12), axis=1, keepdims=True)).ravel())
+        return coo_matrix((np.concatenate([v.ravel() for v in vals]),
+                           (np.concatenate([r.ravel() for r in rows]), np.concatenate([c.ravel() for c in cols]))),
+                          shape=shape).tocsr()
+
     p0 = np.concatenate([c.ravel() for c in C] + [X0.ravel()])
     f_scale = HUBER_PX * float(scale.mean())
-    fit = least_squares(residuals, p0, jac_sparsity=sparsity, loss="huber", f_scale=f_scale, x_scale="jac",
+    fit = least_squares(residuals, p0, jac=jacobian, loss="huber", f_scale=f_scale, x_scale="jac",
                         method="trf", tr_solver="lsmr", max_nfev=60)
     cams = fit.x[:n_cam].reshape(V, 3, 4)
     refined = [np.linalg.inv(T[k]) @ cams[k] @ Tw for k in range(V)]
@@ -211,6 +219,32 @@ def _bundle(A: list[np.ndarray], world: np.ndarray, gcp_view: np.ndarray, gcp_uv
         r0 += 2 * n_k
     px = np.concatenate(px)
     return refined, float(np.sqrt(np.mean(np.sum(px**2, axis=1))))
+
+
+def _projection_jacobian(C: np.ndarray, X: np.ndarray, cam_col: int, point_cols: np.ndarray | None):
+    """Derivatives of the pixels ``project(C, X)`` (N, 2) with respect to
+    the 12 entries of ``C`` (row-major, from column ``cam_col``) and, when
+    ``point_cols`` (N,) is given, the three coordinates of each ``X`` (from
+    those columns): the columns (N, 2, 12 or 15) and values of the block.
+
+    With ``x = C (X, 1)`` and ``u = (x0 / x2, x1 / x2)``, ``du / dx = [[1,
+    0, -u0], [0, 1, -u1]] / x2``; then ``du / dC_ij = du / dx_i X_j`` and
+    ``du / dX = du / dx C[:, :3]``.
+    """
+    Xh = np.column_stack([X, np.ones(len(X))])
+    x = Xh @ C.T
+    u = x[:, :2] / x[:, 2:]
+    J = np.zeros((len(X), 2, 3))
+    J[:, 0, 0] = J[:, 1, 1] = 1.0
+    J[:, :, 2] = -u
+    J /= x[:, 2, None, None]
+    d_cam = (J[:, :, :, None] * Xh[:, None, None, :]).reshape(len(X), 2, 12)
+    cols = np.broadcast_to(cam_col + np.arange(12), d_cam.shape)
+    if point_cols is None:
+        return cols, d_cam
+    d_point = J @ C[:, :3]
+    point = np.broadcast_to(point_cols[:, None, None] + np.arange(3), d_point.shape)
+    return np.concatenate([cols, point], axis=2), np.concatenate([d_cam, d_point], axis=2)
 
 
 def orient(Q: np.ndarray, uv1: np.ndarray, uv2: np.ndarray, gcp_ids: np.ndarray, gcp_xyz: np.ndarray,

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from stereo.recon.orientation import orient, project
+from stereo.recon.orientation import _projection_jacobian, orient, project
 from stereo.recon.points import world_points
 from tests.truth import true_fundamental
 
@@ -30,6 +30,27 @@ def test_noise_free_orientation_recovers_the_cameras(scene_factory):
     assert pts.keep.mean() > 0.99  # a random cloud has a few isolated points
     assert np.abs(pts.xyz - sc.X).max() < 1e-3  # metres, UTM-sized coordinates
     np.testing.assert_allclose(project(o.A2, sc.X), sc.uv[1], atol=1e-4)
+
+
+@pytest.mark.parametrize("with_points", [False, True])
+def test_the_bundles_analytic_jacobian_matches_finite_differences(with_points):
+    rng = np.random.default_rng(3)
+    C = rng.normal(size=(3, 4))
+    X = rng.normal(size=(6, 3)) + [0.0, 0.0, 6.0]
+    point_cols = 12 + 3 * np.arange(6) if with_points else None
+    cols, vals = _projection_jacobian(C, X, 0, point_cols)
+
+    def pixels(p):
+        return project(p[:12].reshape(3, 4), p[12:].reshape(-1, 3) if with_points else X).ravel()
+
+    p0 = np.concatenate([C.ravel(), X.ravel()]) if with_points else C.ravel()
+    step = 1e-6 * np.eye(len(p0))
+    numeric = np.column_stack([(pixels(p0 + e) - pixels(p0 - e)) / 2e-6 for e in step])
+    analytic = np.zeros_like(numeric)
+    for n in range(6):
+        for r in range(2):
+            analytic[2 * n + r, cols[n, r]] = vals[n, r]
+    np.testing.assert_allclose(analytic, numeric, atol=1e-5 * np.abs(numeric).max())
 
 
 def test_bundle_fits_gcps_no_worse_than_the_linear_h(scene_factory):

@@ -172,6 +172,25 @@ def test_the_sparse_stage_measures_its_matches_at_full_resolution(monkeypatch):
     assert np.median(err) < 0.1
 
 
+def test_both_searches_measure_each_match(monkeypatch):
+    """The accepted parallaxes are the mean of the search from each image
+    (``both_ways``): here they err by 0.044 px (median) against 0.054 px
+    for the first image's search alone."""
+    import stereo.match.epipolar as epipolar
+
+    pair = make_pair(256, 30.0, 1.0, perspective=0.3, seed=2)
+
+    def errors():
+        result = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2)
+        return pair.true_match_error(result.uv1, result.uv2)
+
+    both = errors()
+    monkeypatch.setattr(epipolar, "both_ways", lambda t, s_back, consistent: t)
+    forward = errors()
+    assert np.median(both) < 0.05
+    assert np.median(both) < 0.9 * np.median(forward)
+
+
 @pytest.mark.parametrize(
     ("change", "error", "message"),
     [

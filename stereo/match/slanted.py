@@ -11,10 +11,18 @@ windows are square and flat), measures the fraction again at the grid points
 within half a window of a step (:func:`step_zone`) once the dense search is
 done:
 
-1. the window's support is the pixels whose parallax lies within
-   :data:`SUPPORT_PX` of a plane fitted to the window's parallaxes by least
-   squares over the support, twice over, the first support being the pixels
-   within :data:`SUPPORT_PX` of the centre's own parallax;
+1. the window's support is the pixels on the centre's surface. Beside a
+   step, two planes are fitted to the parallaxes of a wider window
+   (:data:`SURFACE_MARGIN` px more on each side), starting flat at its
+   highest and its lowest values (of the field's 3 x 3 median): each pixel
+   goes to the nearer plane, and to neither when farther than
+   :data:`SURFACE_PX` from it, then both are fitted again. The
+   centre takes the plane nearer its own parallax, and the support is the
+   window's pixels within :data:`SURFACE_PX` of it. Elsewhere (no two planes
+   more than :data:`TWO_SURFACES_PX` apart at the centre), the support is the
+   pixels within :data:`SUPPORT_PX` of one plane, fitted by least squares over
+   the support twice over, the first support being the pixels within
+   :data:`SUPPORT_PX` of the centre's own parallax;
 2. the support is sampled in the second image along that plane (a slanted
    window, which follows a roof's pitch or a wall's face) shifted by -1, 0
    and +1 px along the epipolar lines;
@@ -22,6 +30,16 @@ done:
    the parallax, where the middle shift scores highest, at least
    :data:`MIN_SCORE`, the support covers at least :data:`MIN_SUPPORT` of the
    window and stays inside the second image.
+
+Why two planes from the wider window: the census choice leaves a step
+blurred over a few pixels on either side (on ``urban``, 0.5 px too low on the
+upper side within 2 px of it, 0.4 px too high on the lower side), and a plane
+through the pixels near the centre's own value follows that ramp. The ramp's
+pixels lie far from both planes, which the plateaus beyond it fix; their
+midpoint is where the blurred step crosses, so each pixel of the ramp goes
+to its own side. ``urban``'s height NMAD: 0.70 m with one plane, 0.625 m
+with two (hills 0.168 and 0.166 m, the Pleiades pair 0.345 and 0.344 m; the
+motorcycle's errors > 2 px 3.70 and 3.81 %).
 
 Measured on the way (height NMAD, ``scripts/bench_run.py``): the plane, not
 each pixel's own parallax, places the samples, since following the noisy
@@ -42,6 +60,17 @@ from stereo.match.epipolar import along_lines, epipolar_lines
 SUPPORT_PX = 1.0
 MIN_SCORE = 0.9
 MIN_SUPPORT = 0.25
+# The two surfaces beside a step: fitted over a window this much wider on
+# each side, to the pixels within SURFACE_PX of a plane; two when they
+# differ by more than TWO_SURFACES_PX at the centre, each over at least
+# MIN_SURFACE_PIXELS. With the default 9 px window, urban's height NMAD over
+# windows of 15, 21, 25 and 29 px: 0.643, 0.640, 0.625 and 0.612 m; hills'
+# 0.167 m up to 25 px, 0.171 m at 29.
+SURFACE_MARGIN = 8
+SURFACE_STRIDE = 2  # every other pixel of that window: the same planes in a third of the time
+SURFACE_PX = 0.5
+TWO_SURFACES_PX = 1.0
+MIN_SURFACE_PIXELS = 10
 # A step: adjacent accepted pixels whose parallaxes differ by more than this.
 # Zones by the parallax's range (those of the second choice) also take in
 # smooth slopes, 55 % of the Pleiades pair's grid points against 13 % within
@@ -66,16 +95,52 @@ def step_zone(t: np.ndarray, valid: np.ndarray, window: int) -> np.ndarray:
     return valid & (cv2.dilate(step, np.ones((window, window), np.uint8)) > 0)
 
 
+def _two_planes(tq: np.ndarray, candidates: np.ndarray, smooth: np.ndarray, design: np.ndarray, moments: np.ndarray):
+    """Two planes through the parallaxes ``tq`` (N, P) of the ``candidates``,
+    started flat at the highest and the lowest of their values ``smooth``
+    (N, P), a 3 x 3 median of the field, so that single wild values do not
+    seed a surface of their own: each candidate is assigned to
+    the nearer plane (within :data:`SUPPORT_PX` at first, then
+    :data:`SURFACE_PX`) and both are fitted again, three times. Returns the
+    planes' coefficients (N, 3) and the number of pixels on each (N,)."""
+    upper = np.repeat(np.max(np.where(candidates, smooth, -np.inf), axis=1, keepdims=True), tq.shape[1], axis=1)
+    lower = np.repeat(np.min(np.where(candidates, smooth, np.inf), axis=1, keepdims=True), tq.shape[1], axis=1)
+    for tolerance in (SUPPORT_PX, SURFACE_PX, SURFACE_PX):
+        off_upper, off_lower = np.abs(tq - upper), np.abs(tq - lower)
+        on_upper = candidates & (off_upper < off_lower) & (off_upper <= tolerance)
+        on_lower = candidates & (off_lower <= off_upper) & (off_lower <= tolerance)
+        upper_coef = _plane_fit(on_upper.astype(np.float32), tq, design, moments)
+        lower_coef = _plane_fit(on_lower.astype(np.float32), tq, design, moments)
+        upper, lower = upper_coef @ design.T, lower_coef @ design.T
+    return upper_coef, lower_coef, on_upper.sum(axis=1), on_lower.sum(axis=1)
+
+
 def _plane_fit(weight: np.ndarray, values: np.ndarray, design: np.ndarray, moments: np.ndarray) -> np.ndarray:
     """The planes ``c0 + c1 du + c2 dv`` (at the window's offsets, ``design``
     (P, 3), whose products ``moments`` (P, 6) are ``1, du, dv, du^2, du dv,
     dv^2``) fitted to ``values`` (N, P) by least squares weighted by
-    ``weight`` (N, P): (N, P) values of each plane over its window."""
+    ``weight`` (N, P): their coefficients (N, 3)."""
     m = weight @ moments  # the sums of the normal equations, one matrix product
     normal = m[:, [[0, 1, 2], [1, 3, 4], [2, 4, 5]]] + 1e-3 * np.eye(3, dtype=np.float32)
     rhs = (weight * values) @ design
-    coef = np.linalg.solve(normal, rhs[..., None])[..., 0]
-    return coef @ design.T
+    return np.linalg.solve(normal, rhs[..., None])[..., 0]
+
+
+def _offsets(half: int, stride: int = 1):
+    """A square window's offsets ``du``, ``dv`` (P,) every ``stride`` px out
+    to ``half``, its design (P, 3) and moments (P, 6) for :func:`_plane_fit`."""
+    du, dv = (stride * window_offsets(half // stride)).astype(np.intp).T
+    design = np.column_stack([np.ones_like(du), du, dv]).astype(np.float32)
+    return du, dv, design, np.column_stack([design, du * du, du * dv, dv * dv]).astype(np.float32)
+
+
+def _gather(rows: np.ndarray, cols: np.ndarray, du: np.ndarray, dv: np.ndarray, shape: tuple[int, int]):
+    """Flat indices (N, P) of the window pixels around ``rows``, ``cols``
+    (clipped to the field) and whether each lies inside it."""
+    h, w = shape
+    r, c = rows[:, None] + dv, cols[:, None] + du
+    inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+    return np.clip(r, 0, h - 1) * w + np.clip(c, 0, w - 1), inside
 
 
 def _row_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -96,27 +161,34 @@ def slanted_parallax(
     ``d`` is the direction field, as in :func:`stereo.match.epipolar.search_level`.
     """
     h, w = t.shape
-    du, dv = window_offsets(window // 2).astype(np.intp).T
-    design = np.column_stack([np.ones_like(du), du, dv]).astype(np.float32)
-    moments = np.column_stack([design, du * du, du * dv, dv * dv]).astype(np.float32)
+    du, dv, design, moments = _offsets(window // 2)
+    wide = _offsets(window // 2 + SURFACE_MARGIN, SURFACE_STRIDE)
     centre = len(du) // 2
     # Flat planes read by flat indices: np.take is several times faster than
     # indexing with pairs of (N, P) row and column arrays.
     t_flat, valid_flat, ref_flat = t.ravel(), valid.ravel(), reference.ravel()
+    smooth_flat = cv2.medianBlur(t.astype(np.float32), 3).ravel()
     d_u, d_v = np.ascontiguousarray(d[..., 0]).ravel(), np.ascontiguousarray(d[..., 1]).ravel()
     out = t[rows, cols].astype(np.float32)
     for start in range(0, len(rows), _CHUNK):
-        r0, c0 = rows[start : start + _CHUNK, None], cols[start : start + _CHUNK, None]
-        r, c = r0 + dv, c0 + du
-        inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
-        r, c = np.clip(r, 0, h - 1), np.clip(c, 0, w - 1)
-        flat = r * w + c
+        chunk = slice(start, start + _CHUNK)
+        flat_wide, inside_wide = _gather(rows[chunk], cols[chunk], wide[0], wide[1], (h, w))
+        upper, lower, n_upper, n_lower = _two_planes(t_flat.take(flat_wide), inside_wide & valid_flat.take(flat_wide),
+                                                     smooth_flat.take(flat_wide), wide[2], wide[3])
+        flat, inside = _gather(rows[chunk], cols[chunk], du, dv, (h, w))
         candidates = inside & valid_flat.take(flat)
         tq = t_flat.take(flat)
         support = candidates & (np.abs(tq - tq[:, centre : centre + 1]) <= SUPPORT_PX)
         for _ in range(2):
-            plane = _plane_fit(support.astype(np.float32), tq, design, moments)
+            plane = _plane_fit(support.astype(np.float32), tq, design, moments) @ design.T
             support = candidates & (np.abs(tq - plane) <= SUPPORT_PX)
+        # The plane coefficients' first term is the value at the centre.
+        two = (upper[:, 0] - lower[:, 0] > TWO_SURFACES_PX) & (n_upper >= MIN_SURFACE_PIXELS) \
+            & (n_lower >= MIN_SURFACE_PIXELS)
+        own = tq[:, centre]
+        nearer = np.where((np.abs(own - upper[:, 0]) < np.abs(own - lower[:, 0]))[:, None], upper, lower) @ design.T
+        plane = np.where(two[:, None], nearer, plane)
+        support = np.where(two[:, None], candidates & (np.abs(tq - nearer) <= SURFACE_PX), support)
         weight = support.astype(np.float32)
         count = weight.sum(axis=1)
         n = np.maximum(count, 1.0)
@@ -124,6 +196,7 @@ def slanted_parallax(
         wa = weight * a
         mean_a = wa.sum(axis=1) / n
         var_a = _row_dot(wa, a) / n - mean_a**2
+        r, c = np.divmod(flat, w)
         base, step = epipolar_lines(H, c.astype(np.float32), r.astype(np.float32), d_u.take(flat), d_v.take(flat))
         scores, stays = [], count >= MIN_SUPPORT * len(du)
         for shift in (-1.0, 0.0, 1.0):
@@ -139,5 +212,5 @@ def slanted_parallax(
         left, middle, right = scores
         ok = stays & (middle >= left) & (middle >= right) & (middle >= MIN_SCORE)
         refined = plane[:, centre] + parabola_offset(left, middle, right)
-        out[start : start + _CHUNK] = np.where(ok, refined, out[start : start + _CHUNK])
+        out[chunk] = np.where(ok, refined, out[chunk])
     return out

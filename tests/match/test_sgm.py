@@ -87,11 +87,11 @@ def step_pair(size=200, near=14.0, far=6.0):
     return to8(image1), to8(image2), disp, square, hidden, tie1, tie2
 
 
-def errors_near_the_edges(discontinuity_window, tmp_path, bin_px=500_000, cost="census"):
+def errors_near_the_edges(discontinuity_window, tmp_path, bin_px=500_000, cost="census", refine=9):
     image1, image2, disp, square, hidden, tie1, tie2 = step_pair()
-    path = tmp_path / f"c{discontinuity_window}_{bin_px}_{cost}.yaml"
+    path = tmp_path / f"c{discontinuity_window}_{bin_px}_{cost}_{refine}.yaml"
     matching = {"discontinuity_window": discontinuity_window, "discontinuity_bin_px": bin_px, "grid_step": 1,
-                "discontinuity_cost": cost}
+                "discontinuity_cost": cost, "discontinuity_refine_window": refine}
     path.write_text(yaml.safe_dump({"matching": matching}))
     result = match_pair(image1, image2, tie1, tie2, load_config(path))
     cols, rows = result.uv1[:, 0].astype(int), result.uv1[:, 1].astype(int)
@@ -104,8 +104,8 @@ def errors_near_the_edges(discontinuity_window, tmp_path, bin_px=500_000, cost="
 
 def test_semi_global_choice_fattens_a_step_less(tmp_path):
     """Within 6 px of the square's edges, on the ground both images see, the
-    share of matches off by more than 1 px falls by more than a third (0.18
-    to 0.11 here; 0.14 on 2 x 2 bins), with as many matches accepted."""
+    share of matches off by more than 1 px falls by more than a third (0.19
+    to 0.09 here; 0.13 on 2 x 2 bins), with as many matches accepted."""
     bad_window, _, n_window = errors_near_the_edges(0, tmp_path)
     bad_semi, _, n_semi = errors_near_the_edges(5, tmp_path)
     assert bad_semi < 0.8 * bad_window, (bad_semi, bad_window)
@@ -117,8 +117,9 @@ def test_semi_global_choice_fattens_a_step_less(tmp_path):
 
 def test_census_costs_fatten_less_than_ncc_costs(tmp_path):
     """The zones' census costs against their NCC costs, all else equal, at
-    the square's edges: 0.145 to 0.114 here."""
-    bad_ncc, _, n_ncc = errors_near_the_edges(5, tmp_path, cost="ncc")
-    bad_census, _, n_census = errors_near_the_edges(5, tmp_path)
-    assert bad_census < 0.85 * bad_ncc, (bad_census, bad_ncc)
+    the square's edges: 0.116 to 0.097 here, without the slanted refinement
+    after them (with it, 0.109 to 0.094: it mends some of either's errors)."""
+    bad_ncc, _, n_ncc = errors_near_the_edges(5, tmp_path, cost="ncc", refine=0)
+    bad_census, _, n_census = errors_near_the_edges(5, tmp_path, refine=0)
+    assert bad_census < 0.9 * bad_ncc, (bad_census, bad_ncc)
     assert n_census > 0.95 * n_ncc

@@ -65,13 +65,41 @@ def test_windows_beside_a_jump_find_the_parallax():
 
 def test_without_the_same_surface_support_the_jump_pulls_the_window(monkeypatch):
     """What the support is for: with every pixel of the window in it (one
-    plane fitted across the jump), the values it changes are off by a pixel."""
+    plane fitted across the jump, no two surfaces), the values it changes
+    are off by a pixel."""
     monkeypatch.setattr(slanted, "SUPPORT_PX", 100.0)
+    monkeypatch.setattr(slanted, "TWO_SURFACES_PX", np.inf)
     truth = _truth()
     before, after, exact = _refine_noisy(truth)
     changed = after != before
     assert changed.any()
     assert np.median(np.abs(after[changed] - exact[changed])) > 0.5
+
+
+def _refine_blurred(sigma: float):
+    """The step blurred along the lines over about ``sigma`` px either side,
+    as the census choice leaves it, refined within 3 px of it."""
+    truth = _truth()
+    reference, target, d = _pair(truth)
+    blurred = cv2.GaussianBlur(truth, (0, 0), sigmaX=sigma, sigmaY=0.01)
+    rows, cols = np.mgrid[8 : SIZE - 8 : 2, STEP_COL - 3 : STEP_COL + 3]
+    rows, cols = rows.ravel(), cols.ravel()
+    valid = np.ones(truth.shape, bool)
+    mask = np.ones(target.shape, np.float32)
+    t = slanted_parallax(reference, valid, target, mask, np.eye(3), d, blurred, rows, cols, 9)
+    return np.abs(blurred[rows, cols] - truth[rows, cols]), np.abs(t - truth[rows, cols])
+
+
+def test_two_surfaces_undo_a_blurred_step(monkeypatch):
+    """Beside a step blurred by 1.5 px, the pixels err by 0.7 px (median);
+    the planes of the two plateaus bring them to 0.2 px, where one plane
+    through the values near each centre's own follows the blur (0.64 px)."""
+    before, two = _refine_blurred(1.5)
+    monkeypatch.setattr(slanted, "TWO_SURFACES_PX", np.inf)
+    _, one = _refine_blurred(1.5)
+    assert np.median(before) > 0.6
+    assert np.median(two) < 0.3
+    assert np.median(two) < 0.5 * np.median(one)
 
 
 def test_no_correlation_keeps_the_parallax_given():

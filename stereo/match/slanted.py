@@ -8,8 +8,7 @@ on. On ``urban`` the matches there err by 0.38 px (NMAD, along the lines)
 against 0.10 px elsewhere, and they carry the whole of its height error
 (``scripts/error_budget.py``). This stage, which 002 does not have (its
 windows are square and flat), measures the fraction again at the grid points
-within half a window of a step (:func:`step_zone`) once the dense search is
-done:
+near a step (:func:`step_zone`) once the dense search is done:
 
 1. the window's support is the pixels on the centre's surface. Beside a
    step, two planes are fitted to the parallaxes of a wider window
@@ -74,16 +73,22 @@ MIN_SURFACE_PIXELS = 10
 # A step: adjacent accepted pixels whose parallaxes differ by more than this.
 # Zones by the parallax's range (those of the second choice) also take in
 # smooth slopes, 55 % of the Pleiades pair's grid points against 13 % within
-# half a window of a step, with the same heights (0.36 m; urban 0.69 m,
+# 4 px of a step, with the same heights (0.36 m; urban 0.69 m,
 # hills 0.19 m either way).
 STEP_PX = 0.75
+# The zone reaches at least this far from a step (px), past half a window:
+# the census blur does (on urban, the upper side is 0.2 px too low 2-3 px from
+# a step); urban's height NMAD 0.625 m with the zone 4 px wide, 0.598 m with
+# 6 px, 0.602 m with 8 px.
+STEP_REACH_PX = 6
 
 _CHUNK = 4096  # grid points per block: cv2.remap takes maps of fewer than 32767 rows
 
 
 def step_zone(t: np.ndarray, valid: np.ndarray, window: int) -> np.ndarray:
-    """The ``valid`` pixels within half a ``window`` of a parallax step of
-    ``t`` (more than :data:`STEP_PX` between two valid 4-neighbours)."""
+    """The ``valid`` pixels within half a ``window``, and at least
+    :data:`STEP_REACH_PX`, of a parallax step of ``t`` (more than
+    :data:`STEP_PX` between two valid 4-neighbours)."""
     t = t.astype(np.float32, copy=False)
     step = np.zeros(t.shape, np.uint8)
     across = (np.abs(np.diff(t, axis=1)) > STEP_PX) & valid[:, 1:] & valid[:, :-1]
@@ -92,7 +97,8 @@ def step_zone(t: np.ndarray, valid: np.ndarray, window: int) -> np.ndarray:
     step[:, :-1] |= across
     step[1:, :] |= down
     step[:-1, :] |= down
-    return valid & (cv2.dilate(step, np.ones((window, window), np.uint8)) > 0)
+    side = max(window, 2 * STEP_REACH_PX + 1)
+    return valid & (cv2.dilate(step, np.ones((side, side), np.uint8)) > 0)
 
 
 def _two_planes(tq: np.ndarray, candidates: np.ndarray, smooth: np.ndarray, design: np.ndarray, moments: np.ndarray):

@@ -131,7 +131,7 @@ def test_the_zone_is_near_steps_not_on_slopes():
     valid = np.ones(truth.shape, bool)
     zone = slanted.step_zone(truth, valid, 9)
     cols = np.arange(SIZE)
-    near = np.abs(cols - (STEP_COL - 0.5)) < 5  # within half a window of the jump's two pixels
+    near = np.abs(cols - (STEP_COL - 0.5)) < slanted.STEP_REACH_PX + 1  # within the reach of the jump's two pixels
     assert np.all(zone[:, near])
     assert not np.any(zone[:, ~near])
     valid[:, STEP_COL:] = False  # a step to rejected pixels is no step

@@ -11,7 +11,14 @@ of issue 5 is missed), then, against the pair's truth:
 * the height NMAD of the DEM triangulated with the true cameras from the same
   matches (the orientation's share left out), then with parts of the matches
   replaced by their exact positions: all those within 1 px of the truth (what
-  the sub-pixel errors cost), and only those 9 px or more from a slope.
+  the sub-pixel errors cost), and only those 9 px or more from a slope;
+* the ceiling of window correlation on the pair: the height NMAD, with the
+  true cameras, when every grid point's window (of the matcher's size) is
+  sampled in the second image at each of its pixels' true matches, the
+  window shifted as a whole by -1, 0 and +1 px along the true epipolar lines
+  and the parabola's vertex taken as the match's error. A matcher that knew
+  each window's shape exactly, steps and all, would measure this well: what
+  is left between it and "as matched" is the cost of not knowing the shapes.
 
 Run: ``python scripts/error_budget.py [PAIR] [--config FILE]``.
 """
@@ -22,6 +29,7 @@ import argparse
 import tempfile
 from pathlib import Path
 
+import cv2
 import numpy as np
 from scipy import ndimage
 
@@ -33,6 +41,7 @@ from stereo.geometry import fundamental_from_cameras
 from stereo.io.geotiff import read_geotiff, write_geotiff
 from stereo.io.pairfolder import read_pair
 from stereo.match.pipeline import match_pair
+from stereo.match.correlate import parabola_offset, window_offsets
 from stereo.memory import keep_freed_memory
 from stereo.recon.points import world_points
 from stereo.synth.cameras import project
@@ -47,6 +56,37 @@ FAR_PX = 9.0
 
 def nmad(x: np.ndarray) -> float:
     return float(NMAD_FACTOR * np.median(np.abs(x - np.median(x))))
+
+
+def window_ceiling(image1: np.ndarray, image2: np.ndarray, exact2: np.ndarray, along_dir: np.ndarray,
+                   seen: np.ndarray, uv1: np.ndarray, window: int) -> np.ndarray:
+    """The error (px, along the lines) of a window match at the pixels
+    ``uv1`` (N, 2) of ``image1`` when the window's pixels are sampled in
+    ``image2`` at their true matches ``exact2`` (h, w, 2) moved together along
+    their true lines ``along_dir`` (h, w, 2): the parabola's vertex through
+    the NCCs at -1, 0 and +1 px, over the pixels the second camera sees
+    (``seen``, (h, w)); 0 where the middle NCC is not the largest."""
+    h, w = image1.shape
+    du, dv = window_offsets(window // 2).astype(np.intp).T
+    r, c = uv1[:, 1].astype(np.intp)[:, None] + dv, uv1[:, 0].astype(np.intp)[:, None] + du
+    inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+    r, c = np.clip(r, 0, h - 1), np.clip(c, 0, w - 1)
+    weight = (inside & seen[r, c]).astype(np.float32)
+    n = np.maximum(weight.sum(axis=1), 1.0)
+    a = image1[r, c]
+    mean_a = (weight * a).sum(axis=1) / n
+    var_a = (weight * a * a).sum(axis=1) / n - mean_a**2
+    scores = []
+    for shift in (-1.0, 0.0, 1.0):
+        x, y = (exact2[r, c, k] + shift * along_dir[r, c, k] for k in (0, 1))
+        b = np.concatenate([cv2.remap(image2, x[i : i + 8192].astype(np.float32), y[i : i + 8192].astype(np.float32),
+                                      cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                            for i in range(0, len(x), 8192)])  # cv2.remap takes maps of fewer than 32767 rows
+        mean_b = (weight * b).sum(axis=1) / n
+        cov = (weight * a * b).sum(axis=1) / n - mean_a * mean_b
+        scores.append(cov / np.sqrt(np.maximum(var_a * ((weight * b * b).sum(axis=1) / n - mean_b**2), 1e-12)))
+    left, middle, right = scores
+    return np.where((middle >= left) & (middle >= right), parabola_offset(left, middle, right), 0.0)
 
 
 def main() -> None:
@@ -98,6 +138,22 @@ def main() -> None:
         uv2 = m.uv2.copy()
         uv2[s] = exact2[s]
         print(f"    the matches {label} exact ({int(s.sum())}): {dem_nmad(uv2):.3f} m")
+
+    # The ceiling, on the same grid: every pixel's true match and line.
+    pix = np.column_stack([u.ravel(), v.ravel()]).astype(float)
+    pix_xyz = caster.cast_pixels(P1, pix)
+    pix_seen = visible(caster, P2, (pair.right.width, pair.right.height), pix_xyz, tolerance=0.5).reshape(h, w)
+    pix2 = project(P2, np.nan_to_num(pix_xyz)).reshape(h, w, 2)
+    pix_lines = np.column_stack([pix, np.ones(len(pix))]) @ fundamental_from_cameras(P1, P2).T
+    pix_dir = np.column_stack([pix_lines[:, 1], -pix_lines[:, 0]])
+    pix_dir = (pix_dir / np.linalg.norm(pix_dir, axis=1, keepdims=True)).reshape(h, w, 2)
+    window = config.matching.window
+    offset = window_ceiling(pair.left.data.astype(np.float32), pair.right.data.astype(np.float32), pix2, pix_dir,
+                            pix_seen, m.uv1[seen], window)
+    uv2 = m.uv2.copy()
+    uv2[seen] = exact2[seen] + offset[:, None] * along_dir[seen]
+    print(f"  the ceiling of {window} px windows that know their shapes: {nmad(offset):.3f} px along the lines, "
+          f"height NMAD {dem_nmad(uv2):.3f} m with the true cameras")
 
 
 if __name__ == "__main__":

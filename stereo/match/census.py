@@ -16,9 +16,9 @@ Scharstein (2009, "Evaluation of stereo matching costs on images with
 radiometric differences") found it the most robust of the costs they
 compared. Here (``scripts/bench_match.py``, ``bench_run.py``), against
 ``1 - NCC`` of the same windows, it brings the errors > 2 px on Middlebury's
-motorcycle from 4.8 to 3.7 % and the height NMAD of ``urban`` from 0.84 to
-0.69 m, and leaves the Pleiades pair's the same (0.36 m); the smooth
-``hills`` lose a little, 0.17 to 0.19 m.
+motorcycle from 4.9 to 3.8 % and the height NMAD of ``urban`` from 0.70 to
+0.60 m and the Pleiades pair's from 0.355 to 0.344 m; the smooth ``hills``
+lose, 0.14 to 0.17 m.
 """
 
 from __future__ import annotations

@@ -231,7 +231,7 @@ def semi_global_choice(
     Levels of more than ``semi_global.bin_above_px`` pixels are aggregated
     on 2 x 2 bins of the costs. Besides a quarter of the work, the bins
     smooth the census costs of large levels, whose single pixels are noisy:
-    unbinned, ``hills`` gets 0.30 m of height NMAD instead of 0.19 m.
+    unbinned, ``hills`` gets 0.25 m of height NMAD instead of 0.17 m.
 
     Returns the chosen ``k + radius`` and the sub-pixel offsets (the vertex
     of the parabola through the aggregated costs) there.

@@ -153,6 +153,36 @@ def _row_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("np,np->n", a, b)
 
 
+def _measure(a: np.ndarray, target: np.ndarray, target_mask: np.ndarray, lines, plane: np.ndarray,
+             support: np.ndarray, centre: int):
+    """The parallax at the window's ``centre`` measured over ``support``
+    (N, P) of the reference values ``a`` sampled along ``plane`` (N, P) on the
+    epipolar ``lines`` (:func:`epipolar_lines` of the window's pixels) at -1,
+    0 and +1 px: the parabola's vertex and whether it is accepted (the
+    module's step 3)."""
+    base, step = lines
+    weight = support.astype(np.float32)
+    count = weight.sum(axis=1)
+    n = np.maximum(count, 1.0)
+    wa = weight * a
+    mean_a = wa.sum(axis=1) / n
+    var_a = _row_dot(wa, a) / n - mean_a**2
+    scores, stays = [], count >= MIN_SUPPORT * a.shape[1]
+    for shift in (-1.0, 0.0, 1.0):
+        x, y = along_lines(base, step, plane + np.float32(shift))
+        b = cv2.remap(target, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        m = cv2.remap(target_mask, x, y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        stays &= _row_dot(weight, m) >= count
+        wb = weight * b
+        mean_b = wb.sum(axis=1) / n
+        var_b = _row_dot(wb, b) / n - mean_b**2
+        cov = _row_dot(wa, b) / n - mean_a * mean_b
+        scores.append(cov / np.sqrt(np.maximum(var_a * var_b, 1e-12)))
+    left, middle, right = scores
+    ok = stays & (middle >= left) & (middle >= right) & (middle >= MIN_SCORE)
+    return plane[:, centre] + parabola_offset(left, middle, right), ok
+
+
 def slanted_parallax(
     reference: np.ndarray, valid: np.ndarray, target: np.ndarray, target_mask: np.ndarray, H: np.ndarray,
     d: np.ndarray, t: np.ndarray, rows: np.ndarray, cols: np.ndarray, window: int,
@@ -195,28 +225,9 @@ def slanted_parallax(
         nearer = np.where((np.abs(own - upper[:, 0]) < np.abs(own - lower[:, 0]))[:, None], upper, lower) @ design.T
         plane = np.where(two[:, None], nearer, plane)
         support = np.where(two[:, None], candidates & (np.abs(tq - nearer) <= SURFACE_PX), support)
-        weight = support.astype(np.float32)
-        count = weight.sum(axis=1)
-        n = np.maximum(count, 1.0)
-        a = ref_flat.take(flat)
-        wa = weight * a
-        mean_a = wa.sum(axis=1) / n
-        var_a = _row_dot(wa, a) / n - mean_a**2
         r, c = np.divmod(flat, w)
-        base, step = epipolar_lines(H, c.astype(np.float32), r.astype(np.float32), d_u.take(flat), d_v.take(flat))
-        scores, stays = [], count >= MIN_SUPPORT * len(du)
-        for shift in (-1.0, 0.0, 1.0):
-            x, y = along_lines(base, step, plane + np.float32(shift))
-            b = cv2.remap(target, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            m = cv2.remap(target_mask, x, y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            stays &= _row_dot(weight, m) >= count
-            wb = weight * b
-            mean_b = wb.sum(axis=1) / n
-            var_b = _row_dot(wb, b) / n - mean_b**2
-            cov = _row_dot(wa, b) / n - mean_a * mean_b
-            scores.append(cov / np.sqrt(np.maximum(var_a * var_b, 1e-12)))
-        left, middle, right = scores
-        ok = stays & (middle >= left) & (middle >= right) & (middle >= MIN_SCORE)
-        refined = plane[:, centre] + parabola_offset(left, middle, right)
+        lines = epipolar_lines(H, c.astype(np.float32), r.astype(np.float32), d_u.take(flat), d_v.take(flat))
+        a = ref_flat.take(flat)
+        refined, ok = _measure(a, target, target_mask, lines, plane, support, centre)
         out[chunk] = np.where(ok, refined, out[chunk])
     return out

@@ -27,6 +27,11 @@ against its whole truth DEM, the ground any view sees):
 * a synthetic triplet of ``stereo synth --views 3`` (hills, 1024 px, seed 0):
   completeness higher than the best pair, NMAD no worse.
 
+Each DEM's NMAD is over the cells it has, and a pair that covers little of
+the ground (the synthetic right-third pair, 56 %) may cover its easier part;
+so the triplet is also scored against each pair on the cells both have
+(``score_dem``'s ``cells``), and "no worse" is judged there.
+
 Run: ``python scripts/bench_run.py [--keep DIR] [--triplets-only] [--config FILE]``
 (``--config configs/close_range.yaml``: the figures of that configuration).
 """
@@ -43,8 +48,8 @@ from pathlib import Path
 import numpy as np
 
 from stereo.dem import make_dem
-from stereo.eval import score_dem
-from stereo.io.geotiff import write_geotiff
+from stereo.eval import resample_to_grid, score_dem
+from stereo.io.geotiff import read_geotiff, write_geotiff
 from stereo.io.pairfolder import GroundControl, read_pair, write_pair
 from stereo.memory import keep_freed_memory
 from stereo.recon.points import world_points
@@ -140,10 +145,30 @@ def triplet_figures(name: str, folder: Path, base: Path, config: str | None) -> 
         three = figures["triplet"][mask]
         pairs = [figures[label][mask] for label in runs if label != "triplet"]
         best_c = max(s["completeness_pct"] for s in pairs)
-        best_n = min(s["nmad_m"] for s in pairs)
         print(f"  {mask}: triplet completeness {three['completeness_pct']:.2f} % vs best pair {best_c:.2f} % "
-              f"({'better' if three['completeness_pct'] > best_c else 'NOT better'}); NMAD {three['nmad_m']:.3f} m "
-              f"vs best pair {best_n:.3f} m ({'better' if three['nmad_m'] < best_n else 'no worse' if three['nmad_m'] <= best_n else 'WORSE'})")
+              f"({'better' if three['completeness_pct'] > best_c else 'NOT better'})")
+        # Each DEM's NMAD is over its own cells; a pair that covers less
+        # (right-third sees a part of the ground) may cover the easier part,
+        # so each pair is also compared with the triplet on the cells both have.
+        reference = truth if mask == "all ground" else None
+        _, ref_grid = read_geotiff(three["reference"])
+        has = {label: np.isfinite(resample_to_grid(*read_geotiff(base / f"{name}_{label}_out" / "dem.tif"), ref_grid))
+               for label in runs}
+        worse = []
+        for label in runs:
+            if label == "triplet":
+                continue
+            both = has["triplet"] & has[label]
+            s3 = score_dem(folder, base / f"{name}_triplet_out", ref=reference, cells=both)
+            s2 = score_dem(folder, base / f"{name}_{label}_out", ref=reference, cells=both)
+            print(f"    on the {s3['cells_scored']} scored cells the triplet and {label} both have: NMAD {s3['nmad_m']:.3f} m "
+                  f"against {s2['nmad_m']:.3f} m")
+            if s3["nmad_m"] > s2["nmad_m"]:
+                worse.append(label)
+        own = ", ".join(f"{p['nmad_m']:.3f}" for p in pairs)
+        verdict = "no worse than every pair" if not worse else "WORSE than " + ", ".join(worse)
+        print(f"  {mask}: triplet NMAD {three['nmad_m']:.3f} m over its cells, the pairs' {own} m over theirs; "
+              f"on the same cells {verdict}")
 
 
 def main() -> None:

@@ -143,7 +143,7 @@ def epipolar_rms(Q, cameras: dict, sizes: dict, X: np.ndarray) -> float:
     return float(np.sqrt(np.mean(d * d)))
 
 
-def score_dem(pair_folder, out_folder, ref=None) -> dict:
+def score_dem(pair_folder, out_folder, ref=None, cells=None) -> dict:
     """Score ``<out_folder>/dem.tif`` against the truth of ``pair_folder``.
 
     Parameters
@@ -155,6 +155,10 @@ def score_dem(pair_folder, out_folder, ref=None) -> dict:
     ref : path-like or None
         A reference DSM to score against instead of the truth; by default a
         pair's ``truth/dem.tif``, else its ``truth/ref_dsm.tif``.
+    cells : (H, W) bool array or None
+        On the reference's grid: score only these of the cells the mode
+        scores (e.g. those where two DEMs both have a value, to compare
+        them on the same ground).
 
     Returns
     -------
@@ -199,10 +203,16 @@ def score_dem(pair_folder, out_folder, ref=None) -> dict:
                                  sizes_key)
     else:
         scored = np.isfinite(ref_z)
+    if cells is not None:
+        if np.shape(cells) != ref_z.shape:
+            raise InputError(f"score_dem: cells of shape {np.shape(cells)} do not match the reference's grid "
+                             f"{ref_z.shape} ({reference})")
+        scored = scored & np.asarray(cells, bool)
     n_scored = int(scored.sum())
     if n_scored == 0:
         which = "valid and seen by both cameras" if mode == "truth" else "valid"
-        raise InputError(f"{reference}: no reference cell is {which}; nothing to score")
+        among = " among the cells given" if cells is not None else ""
+        raise InputError(f"{reference}: no reference cell{among} is {which}; nothing to score")
     estimate = resample_to_grid(dem, dem_grid, ref_grid)
     stats = dem_error_stats((estimate - ref_z)[scored])
 

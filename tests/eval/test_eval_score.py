@@ -73,6 +73,27 @@ def test_holes_lower_the_completeness(pair_folder, tmp_path):
     assert 5.0 < r["completeness_pct"] < 95.0 and r["rmse_m"] == 0.0
 
 
+def test_cells_restrict_the_scoring_to_the_ground_given(pair_folder, tmp_path):
+    """Two metres off on the west half, exact on the east: scored on the
+    east cells only, the DEM is exact; the cells must lie on the
+    reference's grid."""
+    truth, grid = read_geotiff(pair_folder / "truth" / "dem.tif")
+    dem = truth.astype(float).copy()
+    west = np.zeros(truth.shape, bool)
+    west[:, : truth.shape[1] // 2] = True
+    dem[west] += 2.0
+    out = answer(tmp_path, dem, grid)
+    everywhere = score_dem(pair_folder, out)
+    east = score_dem(pair_folder, out, cells=~west)
+    assert everywhere["bias_m"] > 0.5
+    assert east["bias_m"] == pytest.approx(0.0, abs=1e-4) and east["rmse_m"] == pytest.approx(0.0, abs=1e-4)
+    assert 0 < east["cells_scored"] < everywhere["cells_scored"]
+    with pytest.raises(InputError, match="do not match the reference's grid"):
+        score_dem(pair_folder, out, cells=~west[1:])
+    with pytest.raises(InputError, match="among the cells given"):
+        score_dem(pair_folder, out, cells=np.zeros(truth.shape, bool))
+
+
 def test_visibility_is_the_ground_both_cameras_see(pair_folder):
     pair = read_pair(pair_folder)
     truth, grid = read_geotiff(pair.truth_dem)

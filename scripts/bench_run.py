@@ -161,8 +161,8 @@ def triplet_figures(name: str, folder: Path, base: Path, config: str | None) -> 
             both = has["triplet"] & has[label]
             s3 = score_dem(folder, base / f"{name}_triplet_out", ref=reference, cells=both)
             s2 = score_dem(folder, base / f"{name}_{label}_out", ref=reference, cells=both)
-            print(f"    on the {s3['cells_scored']} scored cells the triplet and {label} both have: NMAD {s3['nmad_m']:.3f} m "
-                  f"against {s2['nmad_m']:.3f} m")
+            print(f"    on the {s3['cells_scored']} scored cells the triplet and {label} both have: "
+                  f"NMAD {s3['nmad_m']:.3f} m against {s2['nmad_m']:.3f} m")
             if s3["nmad_m"] > s2["nmad_m"]:
                 worse.append(label)
         own = ", ".join(f"{p['nmad_m']:.3f}" for p in pairs)

@@ -9,27 +9,24 @@ stderr and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 from collections.abc import Sequence
 
 from stereo import __version__
-from stereo.cli import (
-    batch_cmd,
-    checkgcps_cmd,
-    config_cmd,
-    eval_cmd,
-    run_cmd,
-    synth_cmd,
-    tune_cmd,
-)
 from stereo.errors import StereoError
 from stereo.memory import keep_freed_memory
 
-SUBCOMMANDS = (run_cmd, config_cmd, synth_cmd, eval_cmd, checkgcps_cmd, batch_cmd, tune_cmd)
+# Each subcommand's module, imported only when it is the one run (all of them
+# for the top-level help): importing the batch engine and the tuner's SciPy
+# statistics with the rest cost every `stereo run` 0.45 s of its start.
+SUBCOMMANDS = {"run": "run_cmd", "config": "config_cmd", "synth": "synth_cmd", "eval": "eval_cmd",
+               "check-gcps": "checkgcps_cmd", "batch": "batch_cmd", "tune": "tune_cmd"}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser with every subcommand, or with ``only`` that one."""
     parser = argparse.ArgumentParser(
         prog="stereo",
         description=(
@@ -40,14 +37,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"stereo {__version__}")
     subparsers = parser.add_subparsers(title="subcommands", metavar="<command>")
-    for module in SUBCOMMANDS:
-        module.register(subparsers)
+    for name, module in SUBCOMMANDS.items():
+        if only is None or name == only:
+            importlib.import_module(f"stereo.cli.{module}").register(subparsers)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     keep_freed_memory()
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv[0] if argv and argv[0] in SUBCOMMANDS else None)
     args = parser.parse_args(argv)
     if not hasattr(args, "func"):
         parser.print_help(sys.stderr)

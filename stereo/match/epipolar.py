@@ -331,10 +331,10 @@ def round_trip(t: np.ndarray, s: np.ndarray, d: np.ndarray) -> tuple[np.ndarray,
 
 def both_ways(t: np.ndarray, s_back: np.ndarray, consistent: np.ndarray) -> np.ndarray:
     """The parallax of each ``consistent`` match as the mean of its two
-    measurements: ``t`` from the first image, and ``-s_back``, the second
-    image's search at the match ``w = u + t d`` (its back match ``w + s(w)
-    d`` lands beside ``u`` where ``u - s(w) d`` does, to first order); ``t``
-    elsewhere.
+    measurements: ``t`` from the first image, and ``-s_back`` from the
+    second's search at the match ``w = u + t d`` (``w`` matches ``w + s(w)
+    d``, so, where the parallax changes slowly, ``u`` matches ``u - s(w)
+    d``); ``t`` elsewhere.
 
     The two searches place their windows in either image (the second's
     square in its own frame, warped by ``M_I``, and following its own

@@ -73,8 +73,8 @@ MIN_SURFACE_PIXELS = 10
 # A step: adjacent accepted pixels whose parallaxes differ by more than this.
 # Zones by the parallax's range (those of the second choice) also take in
 # smooth slopes, 55 % of the Pleiades pair's grid points against 13 % within
-# 4 px of a step, with the same heights (0.36 m; urban 0.69 m,
-# hills 0.19 m either way).
+# 4 px of a step, with the same heights (with one plane: 0.36 m; urban
+# 0.69 m, hills 0.19 m either way).
 STEP_PX = 0.75
 # The zone reaches at least this far from a step (px), past half a window:
 # the census blur does (on urban, the upper side is 0.2 px too low 2-3 px from
@@ -119,6 +119,18 @@ def _two_planes(tq: np.ndarray, candidates: np.ndarray, smooth: np.ndarray, desi
         lower_coef = _plane_fit(on_lower.astype(np.float32), tq, design, moments)
         upper, lower = upper_coef @ design.T, lower_coef @ design.T
     return upper_coef, lower_coef, on_upper.sum(axis=1), on_lower.sum(axis=1)
+
+
+def _one_plane(tq: np.ndarray, candidates: np.ndarray, centre: int, design: np.ndarray, moments: np.ndarray):
+    """The plane through the ``candidates`` of ``tq`` (N, P) within
+    :data:`SUPPORT_PX` of it, fitted twice over from those within
+    :data:`SUPPORT_PX` of the ``centre``'s value: its values (N, P) and the
+    support (N, P)."""
+    support = candidates & (np.abs(tq - tq[:, centre : centre + 1]) <= SUPPORT_PX)
+    for _ in range(2):
+        plane = _plane_fit(support.astype(np.float32), tq, design, moments) @ design.T
+        support = candidates & (np.abs(tq - plane) <= SUPPORT_PX)
+    return plane, support
 
 
 def _plane_fit(weight: np.ndarray, values: np.ndarray, design: np.ndarray, moments: np.ndarray) -> np.ndarray:
@@ -214,17 +226,13 @@ def slanted_parallax(
         flat, inside = _gather(rows[chunk], cols[chunk], du, dv, (h, w))
         candidates = inside & valid_flat.take(flat)
         tq = t_flat.take(flat)
-        support = candidates & (np.abs(tq - tq[:, centre : centre + 1]) <= SUPPORT_PX)
-        for _ in range(2):
-            plane = _plane_fit(support.astype(np.float32), tq, design, moments) @ design.T
-            support = candidates & (np.abs(tq - plane) <= SUPPORT_PX)
         # The plane coefficients' first term is the value at the centre.
-        two = (upper[:, 0] - lower[:, 0] > TWO_SURFACES_PX) & (n_upper >= MIN_SURFACE_PIXELS) \
-            & (n_lower >= MIN_SURFACE_PIXELS)
         own = tq[:, centre]
-        nearer = np.where((np.abs(own - upper[:, 0]) < np.abs(own - lower[:, 0]))[:, None], upper, lower) @ design.T
-        plane = np.where(two[:, None], nearer, plane)
-        support = np.where(two[:, None], candidates & (np.abs(tq - nearer) <= SURFACE_PX), support)
+        plane = np.where((np.abs(own - upper[:, 0]) < np.abs(own - lower[:, 0]))[:, None], upper, lower) @ design.T
+        support = candidates & (np.abs(tq - plane) <= SURFACE_PX)
+        one = np.flatnonzero((upper[:, 0] - lower[:, 0] <= TWO_SURFACES_PX) | (n_upper < MIN_SURFACE_PIXELS)
+                             | (n_lower < MIN_SURFACE_PIXELS))
+        plane[one], support[one] = _one_plane(tq[one], candidates[one], centre, design, moments)
         r, c = np.divmod(flat, w)
         lines = epipolar_lines(H, c.astype(np.float32), r.astype(np.float32), d_u.take(flat), d_v.take(flat))
         a = ref_flat.take(flat)

@@ -113,7 +113,9 @@ def main() -> None:
 
     h, w = pair.left.data.shape
     v, u = np.mgrid[0:h, 0:w]
-    height = caster.cast_pixels(P1, np.column_stack([u.ravel(), v.ravel()]).astype(float))[:, 2].reshape(h, w)
+    pix = np.column_stack([u.ravel(), v.ravel()]).astype(float)
+    pix_xyz = caster.cast_pixels(P1, pix)  # every pixel's ground point, for the slopes and the ceiling
+    height = pix_xyz[:, 2].reshape(h, w)
     slope = np.nan_to_num(np.hypot(*np.gradient(height)), nan=np.inf) > SLOPE_M_PER_PX
     to_slope = ndimage.distance_transform_edt(~slope)[m.uv1[:, 1].astype(int), m.uv1[:, 0].astype(int)]
 
@@ -140,8 +142,6 @@ def main() -> None:
         print(f"    the matches {label} exact ({int(s.sum())}): {dem_nmad(uv2):.3f} m")
 
     # The ceiling, on the same grid: every pixel's true match and line.
-    pix = np.column_stack([u.ravel(), v.ravel()]).astype(float)
-    pix_xyz = caster.cast_pixels(P1, pix)
     pix_seen = visible(caster, P2, (pair.right.width, pair.right.height), pix_xyz, tolerance=0.5).reshape(h, w)
     pix2 = project(P2, np.nan_to_num(pix_xyz)).reshape(h, w, 2)
     pix_lines = np.column_stack([pix, np.ones(len(pix))]) @ fundamental_from_cameras(P1, P2).T

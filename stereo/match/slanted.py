@@ -4,9 +4,9 @@ Where the parallax jumps within a window (walls, roof edges, the ground
 beside them), the semi-global second choice finds the right whole candidate
 but measures the fraction from small census windows, which locate it
 poorly, and a square correlation window straddles surfaces the pixel is not
-on. On ``urban`` the matches there err by 0.38 px (NMAD, along the lines)
-against 0.10 px elsewhere, and they carry the whole of its height error
-(``scripts/error_budget.py``). This stage, which 002 does not have (its
+on. On ``urban``, without this stage, the matches there erred by 0.38 px
+(NMAD, along the lines) against 0.10 px elsewhere, and carried most of its
+height error (``scripts/error_budget.py``). This stage, which 002 does not have (its
 windows are square and flat), measures the fraction again at the grid points
 near a step (:func:`step_zone`) once the dense search is done:
 

@@ -29,7 +29,6 @@ import argparse
 import tempfile
 from pathlib import Path
 
-import cv2
 import numpy as np
 from scipy import ndimage
 
@@ -40,8 +39,9 @@ from stereo.eval.metrics import NMAD_FACTOR
 from stereo.geometry import fundamental_from_cameras
 from stereo.io.geotiff import read_geotiff, write_geotiff
 from stereo.io.pairfolder import read_pair
-from stereo.match.pipeline import match_pair
 from stereo.match.correlate import parabola_offset, window_offsets
+from stereo.match.pipeline import match_pair
+from stereo.match.slanted import shifted_ncc
 from stereo.memory import keep_freed_memory
 from stereo.recon.points import world_points
 from stereo.synth.cameras import project
@@ -64,29 +64,24 @@ def window_ceiling(image1: np.ndarray, image2: np.ndarray, exact2: np.ndarray, a
     ``uv1`` (N, 2) of ``image1`` when the window's pixels are sampled in
     ``image2`` at their true matches ``exact2`` (h, w, 2) moved together along
     their true lines ``along_dir`` (h, w, 2): the parabola's vertex through
-    the NCCs at -1, 0 and +1 px, over the pixels the second camera sees
-    (``seen``, (h, w)); 0 where the middle NCC is not the largest."""
+    the NCCs at -1, 0 and +1 px (:func:`stereo.match.slanted.shifted_ncc`),
+    over the pixels the second camera sees (``seen``, (h, w)); 0 where the
+    middle NCC is not the largest."""
     h, w = image1.shape
     du, dv = window_offsets(window // 2).astype(np.intp).T
-    r, c = uv1[:, 1].astype(np.intp)[:, None] + dv, uv1[:, 0].astype(np.intp)[:, None] + du
-    inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
-    r, c = np.clip(r, 0, h - 1), np.clip(c, 0, w - 1)
-    weight = (inside & seen[r, c]).astype(np.float32)
-    n = np.maximum(weight.sum(axis=1), 1.0)
-    a = image1[r, c]
-    mean_a = (weight * a).sum(axis=1) / n
-    var_a = (weight * a * a).sum(axis=1) / n - mean_a**2
-    scores = []
-    for shift in (-1.0, 0.0, 1.0):
-        x, y = (exact2[r, c, k] + shift * along_dir[r, c, k] for k in (0, 1))
-        b = np.concatenate([cv2.remap(image2, x[i : i + 8192].astype(np.float32), y[i : i + 8192].astype(np.float32),
-                                      cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-                            for i in range(0, len(x), 8192)])  # cv2.remap takes maps of fewer than 32767 rows
-        mean_b = (weight * b).sum(axis=1) / n
-        cov = (weight * a * b).sum(axis=1) / n - mean_a * mean_b
-        scores.append(cov / np.sqrt(np.maximum(var_a * ((weight * b * b).sum(axis=1) / n - mean_b**2), 1e-12)))
-    left, middle, right = scores
-    return np.where((middle >= left) & (middle >= right), parabola_offset(left, middle, right), 0.0)
+    exact2, along_dir = exact2.astype(np.float32), along_dir.astype(np.float32)  # cv2.remap's maps
+    whole = np.ones(image2.shape, np.float32)
+    offsets = []
+    for start in range(0, len(uv1), 4096):  # cv2.remap takes maps of fewer than 32767 rows
+        r = uv1[start : start + 4096, 1].astype(np.intp)[:, None] + dv
+        c = uv1[start : start + 4096, 0].astype(np.intp)[:, None] + du
+        inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+        r, c = np.clip(r, 0, h - 1), np.clip(c, 0, w - 1)
+        lines = ((exact2[r, c, 0], exact2[r, c, 1], None), (along_dir[r, c, 0], along_dir[r, c, 1], None))
+        (left, middle, right), _ = shifted_ncc(image1[r, c], image2, whole, lines, np.zeros(r.shape, np.float32),
+                                               inside & seen[r, c])
+        offsets.append(np.where((middle >= left) & (middle >= right), parabola_offset(left, middle, right), 0.0))
+    return np.concatenate(offsets)
 
 
 def main() -> None:

@@ -165,13 +165,13 @@ def _row_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("np,np->n", a, b)
 
 
-def _measure(a: np.ndarray, target: np.ndarray, target_mask: np.ndarray, lines, plane: np.ndarray,
-             support: np.ndarray, centre: int):
-    """The parallax at the window's ``centre`` measured over ``support``
-    (N, P) of the reference values ``a`` sampled along ``plane`` (N, P) on the
-    epipolar ``lines`` (:func:`epipolar_lines` of the window's pixels) at -1,
-    0 and +1 px: the parabola's vertex and whether it is accepted (the
-    module's step 3)."""
+def shifted_ncc(a: np.ndarray, target: np.ndarray, target_mask: np.ndarray, lines, plane: np.ndarray,
+                support: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+    """The NCCs (N,) over ``support`` (N, P) of the windows' values ``a``
+    (N, P) with ``target`` sampled along ``plane`` (N, P) on the epipolar
+    ``lines`` (:func:`epipolar_lines` of the windows' pixels) shifted by -1,
+    0 and +1 px, and whether the support stays inside ``target_mask`` at
+    every shift. N must stay under cv2.remap's 32767 rows."""
     base, step = lines
     weight = support.astype(np.float32)
     count = weight.sum(axis=1)
@@ -179,7 +179,7 @@ def _measure(a: np.ndarray, target: np.ndarray, target_mask: np.ndarray, lines, 
     wa = weight * a
     mean_a = wa.sum(axis=1) / n
     var_a = _row_dot(wa, a) / n - mean_a**2
-    scores, stays = [], count >= MIN_SUPPORT * a.shape[1]
+    scores, stays = [], np.ones(len(a), bool)
     for shift in (-1.0, 0.0, 1.0):
         x, y = along_lines(base, step, plane + np.float32(shift))
         b = cv2.remap(target, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
@@ -190,8 +190,16 @@ def _measure(a: np.ndarray, target: np.ndarray, target_mask: np.ndarray, lines, 
         var_b = _row_dot(wb, b) / n - mean_b**2
         cov = _row_dot(wa, b) / n - mean_a * mean_b
         scores.append(cov / np.sqrt(np.maximum(var_a * var_b, 1e-12)))
-    left, middle, right = scores
-    ok = stays & (middle >= left) & (middle >= right) & (middle >= MIN_SCORE)
+    return scores, stays
+
+
+def _measure(a: np.ndarray, target: np.ndarray, target_mask: np.ndarray, lines, plane: np.ndarray,
+             support: np.ndarray, centre: int):
+    """The parallax at the window's ``centre`` from :func:`shifted_ncc`: the
+    parabola's vertex and whether it is accepted (the module's step 3)."""
+    (left, middle, right), stays = shifted_ncc(a, target, target_mask, lines, plane, support)
+    ok = stays & (support.sum(axis=1) >= MIN_SUPPORT * a.shape[1])
+    ok &= (middle >= left) & (middle >= right) & (middle >= MIN_SCORE)
     return plane[:, centre] + parabola_offset(left, middle, right), ok
 
 

@@ -68,7 +68,7 @@ def _coarse_prediction(seed_uv: np.ndarray, seed_t: np.ndarray, shape: tuple[int
 
 
 def _refined_near_steps(fields: ParallaxFields, image1: np.ndarray, image2: np.ndarray, mask2: np.ndarray, H: np.ndarray,
-                   semi_global: SemiGlobal, grid_step: int, origin: tuple[int, int]) -> ParallaxFields:
+                        semi_global: SemiGlobal, grid_step: int, origin: tuple[int, int]) -> ParallaxFields:
     """``fields`` with the parallax of the grid points near parallax steps
     measured again by :func:`stereo.match.slanted.slanted_parallax`."""
     valid = fields.reason == 0

@@ -82,7 +82,7 @@ def with_true_cameras(result, folder: Path, base: Path) -> dict:
     m = result.match
     pts = world_points(cams["left"], cams["right"], m.uv1, m.uv2, result.pair.gcps.world_xyz)
     product = make_dem(pts.xyz[pts.keep], result.dem.grid.resolution, fill_max_px=result.config.dem.fill_max_px,
-                       epsg=result.pair.crs_epsg)
+                       median_px=result.config.dem.median_px, epsg=result.pair.crs_epsg)
     out = base / f"{folder.name}_true_cameras"
     out.mkdir(exist_ok=True)
     write_geotiff(out / "dem.tif", product.dem, product.grid)

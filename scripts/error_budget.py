@@ -123,7 +123,7 @@ def main() -> None:
     def dem_nmad(uv2: np.ndarray) -> float:
         pts = world_points(P1, P2, m.uv1, uv2, pair.gcps.world_xyz)
         product = make_dem(pts.xyz[pts.keep], pair.dem_resolution or 1.0, fill_max_px=config.dem.fill_max_px,
-                           epsg=pair.crs_epsg)
+                           median_px=config.dem.median_px, epsg=pair.crs_epsg)
         with tempfile.TemporaryDirectory() as out:
             write_geotiff(Path(out) / "dem.tif", product.dem, product.grid)
             return score_dem(args.pair, out)["nmad_m"]

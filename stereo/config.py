@@ -49,6 +49,10 @@ def _one_of(*choices: str) -> Check:
     return lambda v: None if v in choices else "must be one of " + ", ".join(choices)
 
 
+def _in(*choices: int) -> Check:
+    return lambda v: None if v in choices else "must be one of " + ", ".join(map(str, choices))
+
+
 def _param(default: Any, check: Check | None = None) -> Any:
     return field(default=default, metadata={"check": check})
 
@@ -102,6 +106,7 @@ class DemConfig:
 
     resolution: float | None = _param(None, _greater(0.0))
     fill_max_px: int = _param(12, _at_least(0))
+    median_px: int = _param(5, _in(0, 3, 5))
     smooth_sigma: float = _param(0.0, _at_least(0.0))
 
 

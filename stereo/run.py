@@ -184,7 +184,7 @@ def run_pair(
 
     resolution = _dem_resolution(config, pair, o.A1, pts.xyz[kept])
     dem = make_dem(pts.xyz[kept], resolution, error=pts.ray_error[kept], fill_max_px=config.dem.fill_max_px,
-                   smooth_sigma=config.dem.smooth_sigma, epsg=pair.crs_epsg)
+                   median_px=config.dem.median_px, smooth_sigma=config.dem.smooth_sigma, epsg=pair.crs_epsg)
     lap("dem")
 
     P1, P2, H = realisation(o.A1, o.A2)
@@ -294,7 +294,8 @@ def _run_triplet(pair: Pair, config: Config, out: str | Path, force: bool, write
 
     resolution = _dem_resolution(config, pair, o.A1, pts.xyz[kept])
     dem = dem_two_tiers(pts.xyz[kept], tm.confirmed[kept], resolution, pts.ray_error[kept],
-                        fill_max_px=config.dem.fill_max_px, smooth_sigma=config.dem.smooth_sigma, epsg=pair.crs_epsg)
+                        fill_max_px=config.dem.fill_max_px, median_px=config.dem.median_px,
+                        smooth_sigma=config.dem.smooth_sigma, epsg=pair.crs_epsg)
     lap("dem")
 
     A1, A2, A3 = o.absolute_cameras

@@ -1,6 +1,7 @@
-"""The DEM stage: grid the points, fill small holes, smooth, write the layers.
+"""The DEM stage: grid the points, fill small holes, filter, write the layers.
 
-Owns :func:`fill_holes` (harmonic interpolation of the narrow gaps),
+Owns :func:`fill_holes` (the narrow gaps: edge-keeping values next to the
+data, harmonic interpolation beyond), :func:`median_filter` (NaN-aware),
 :func:`smooth` (NaN-aware Gaussian smoothing), :func:`make_dem` (the whole
 stage, giving a :class:`DemProduct`) and :func:`write_layers` (its four
 GeoTIFFs on one grid). The points-to-cells step is :mod:`stereo.dem.grid`.
@@ -37,6 +38,15 @@ _CG_RTOL = 1e-4
 # Gaps at most a few cells wide converge in tens of iterations (42 for 2.5
 # million unknowns between points three cells apart).
 _CG_MAX_ITERS = 2000
+
+# make_dem's gaps within this many cells of a measured one, beside a step,
+# take edge-keeping values (fill_holes' nearest_px and step); the matches of a
+# grid step of 2 px leave most cells at 1 px ground sampling empty, 78 % of
+# urban's, each within 2 cells of a point. A step: the nearest values of the
+# square around the cell span more than STEP_CELLS cell sides of height.
+NEAREST_PX = 2
+STEP_CELLS = 2.0
+MEDIAN_SIZES = (0, 3, 5)  # the sizes median_filter takes (OpenCV's float median has 3 and 5)
 
 
 @dataclass(frozen=True)
@@ -162,7 +172,7 @@ def _harmonic_fill(values: np.ndarray, unknown: np.ndarray) -> np.ndarray:
     return out
 
 
-def fill_holes(dem, max_px: int) -> tuple[np.ndarray, np.ndarray]:
+def fill_holes(dem, max_px: int, nearest_px: int = 0, step: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Fill the gaps of ``dem`` that are at most ``max_px`` cells wide.
 
     An empty (NaN) cell stays empty when it lies in a square of
@@ -192,12 +202,35 @@ def fill_holes(dem, max_px: int) -> tuple[np.ndarray, np.ndarray]:
     surface (Rayleigh's principle), which is our reading of the phrase, not
     the paper's statement.
 
+    Except beside a step, within ``nearest_px`` cells (Euclidean, to half a
+    cell) of a valid cell: there a gap cell takes the median, over the
+    ``(2 nearest_px + 1)``-square around it, of the grid filled by nearest
+    valid cells, when that square's nearest values span more than ``step``
+    (elevation units). A harmonic fill across a roof's edge makes a ramp
+    from the roof down to the ground, which the median of the nearest
+    values does not: each cell takes one side's height. On slopes the
+    harmonic fill is the better one (it keeps planes; the nearest values
+    make stairs), hence the step test. Measured with :func:`median_filter`
+    of 5 after the fill (``make_dem``'s ``step`` of 2 cell sides), the DEM's
+    NMAD: ``urban`` (matches every other pixel, cells of a pixel) 0.558 m
+    with the harmonic fill alone, 0.486 m with these values beside steps
+    (0.486 m with them at every cell near the data; 0.497 m with a ``step``
+    of 5 cell sides); ``hills`` 0.158 m either way (0.169 m with them at
+    every cell near the data); the Pleiades pair 0.340 and 0.341 m. On
+    ``urban`` the cells within 2 m of a step then err by 1.07 m (NMAD)
+    instead of 1.92 m. The harmonic cells beyond take these as their rim.
+
     Parameters
     ----------
     dem : (height, width) float array
         NaN = no data.
     max_px : int
         Widest gap filled, in cells.
+    nearest_px : int
+        Reach of the edge-keeping values, in cells; 0: harmonic everywhere.
+    step : float
+        Least span of the nearest values, in elevation units, that calls
+        for them.
 
     Returns
     -------
@@ -208,6 +241,10 @@ def fill_holes(dem, max_px: int) -> tuple[np.ndarray, np.ndarray]:
     dem = _as_grid_array(dem, "fill_holes: dem")
     if isinstance(max_px, bool) or not isinstance(max_px, (int, np.integer)) or max_px < 0:
         raise InputError(f"fill_holes: max_px must be an integer >= 0, got {max_px!r}")
+    if isinstance(nearest_px, bool) or not isinstance(nearest_px, (int, np.integer)) or nearest_px < 0:
+        raise InputError(f"fill_holes: nearest_px must be an integer >= 0, got {nearest_px!r}")
+    if isinstance(step, bool) or not isinstance(step, (int, float, np.number)) or not (math.isfinite(step) and step >= 0):
+        raise InputError(f"fill_holes: step must be a number >= 0, got {step!r}")
     empty = ~np.isfinite(dem)
     none = np.zeros(dem.shape, dtype=bool)
     if max_px == 0 or not empty.any() or empty.all():
@@ -220,7 +257,72 @@ def fill_holes(dem, max_px: int) -> tuple[np.ndarray, np.ndarray]:
     mask = anchored[labels]
     if not mask.any():
         return dem.copy(), none
-    return _harmonic_fill(dem, mask).astype(dem.dtype), mask
+    out = dem.copy()
+    harmonic = mask
+    if nearest_px > 0:
+        near, values = _nearest_median(dem, nearest_px, step)
+        near &= mask
+        out[near] = values[near]
+        harmonic = mask & ~near
+    if harmonic.any():
+        out = _harmonic_fill(out, harmonic).astype(dem.dtype)
+    return out, mask
+
+
+def _nearest_median(dem: np.ndarray, reach: int, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """The empty cells within ``reach`` cells of a valid one whose
+    ``(2 reach + 1)``-square spans more than ``step`` once ``dem`` is filled
+    by the nearest valid cells (OpenCV's labelled distance transform), and
+    per cell the median over that square of the filled grid."""
+    valid = np.isfinite(dem)
+    distance, label = cv2.distanceTransformWithLabels((~valid).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_5,
+                                                      labelType=cv2.DIST_LABEL_PIXEL)
+    value_of = np.zeros(int(label.max()) + 1, np.float32)
+    value_of[label[valid]] = dem[valid]
+    nearest = value_of[label]
+    # Elevations relative to their mean: float32 keeps millimetres there.
+    ref = float(dem[valid].mean())
+    nearest -= np.float32(ref)
+    square = np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)
+    span = cv2.dilate(nearest, square) - cv2.erode(nearest, square)
+    near = ~valid & (distance <= reach + 0.5) & (span > step)
+    return near, cv2.medianBlur(nearest, 2 * reach + 1).astype(np.float64) + ref
+
+
+def median_filter(dem, size: int) -> np.ndarray:
+    """NaN-aware median filter: each valid cell becomes the median of the
+    valid cells of the ``size``-square around it (the lower of the two middle
+    values for an even count); NaN cells stay NaN. ``size`` is 0 (a copy),
+    3 or 5.
+
+    A median keeps steps (a roof's edge stays where it is, at full height)
+    and planes, and removes the matches' cell-to-cell noise: the DEM's NMAD
+    on ``urban`` is 0.486 m with a 5-cell median against 0.524 m without,
+    ``hills`` 0.159 against 0.166 m, the Pleiades pair 0.341 against
+    0.349 m (with ``make_dem``'s fill; 3 cells: 0.502, 0.163 and 0.342 m).
+    """
+    dem = _as_grid_array(dem, "median_filter: dem")
+    if isinstance(size, bool) or size not in MEDIAN_SIZES:
+        raise InputError(f"median_filter: size must be one of {', '.join(map(str, MEDIAN_SIZES))}, got {size!r}")
+    valid = np.isfinite(dem)
+    if size == 0 or not valid.any():
+        return dem.copy()
+    ref = float(dem[valid].mean())
+    relative = np.where(valid, dem - ref, 0.0).astype(np.float32)
+    out = cv2.medianBlur(relative, size).astype(np.float64)
+    # Cells whose square holds an empty cell or leaves the grid: the median of
+    # their valid cells, taken exactly (a thin rim around the holes).
+    half = size // 2
+    cut = cv2.dilate((~valid).astype(np.uint8), np.ones((size, size), np.uint8), borderType=cv2.BORDER_CONSTANT,
+                     borderValue=1).astype(bool) & valid
+    rows, cols = np.nonzero(cut)
+    padded = np.pad(np.where(valid, relative, np.inf), half, constant_values=np.inf)
+    dr, dc = np.mgrid[0:size, 0:size]
+    window = np.sort(padded[rows[:, None] + dr.ravel(), cols[:, None] + dc.ravel()], axis=1)
+    count = np.isfinite(window).sum(axis=1)
+    out[rows, cols] = window[np.arange(len(rows)), (count - 1) // 2]
+    out[~valid] = np.nan
+    return (out + ref).astype(dem.dtype)
 
 
 def smooth(dem, sigma: float) -> np.ndarray:
@@ -249,11 +351,13 @@ def smooth(dem, sigma: float) -> np.ndarray:
     return out.astype(dem.dtype)
 
 
-def make_dem(xyz, resolution: float, error=None, fill_max_px: int = 5, smooth_sigma: float = 0.0,
-             epsg: int | None = None) -> DemProduct:
+def make_dem(xyz, resolution: float, error=None, fill_max_px: int = 5, median_px: int = 0,
+             smooth_sigma: float = 0.0, epsg: int | None = None) -> DemProduct:
     """The DEM stage: :func:`~stereo.dem.grid.grid_for_points`,
     :func:`~stereo.dem.grid.rasterize` (per-cell medians), :func:`fill_holes`
-    then :func:`smooth`.
+    (edge-keeping values beside steps within :data:`NEAREST_PX` cells of the
+    data),
+    :func:`median_filter` then :func:`smooth`.
 
     Parameters
     ----------
@@ -265,6 +369,8 @@ def make_dem(xyz, resolution: float, error=None, fill_max_px: int = 5, smooth_si
         Per-point error (metres) whose per-cell median is the error layer.
     fill_max_px : int
         Widest hole filled, cells (``DemConfig.fill_max_px``).
+    median_px : int
+        Median filter's size, cells; 0 = off (``DemConfig.median_px``).
     smooth_sigma : float
         Gaussian sigma, cells; 0 = off (``DemConfig.smooth_sigma``).
     epsg : int or None
@@ -272,8 +378,8 @@ def make_dem(xyz, resolution: float, error=None, fill_max_px: int = 5, smooth_si
     """
     grid = grid_for_points(xyz, resolution, epsg)
     raster = rasterize(xyz, grid, error)
-    filled_dem, filled = fill_holes(raster.dem, fill_max_px)
-    dem = smooth(filled_dem, smooth_sigma).astype(np.float32)
+    filled_dem, filled = fill_holes(raster.dem, fill_max_px, NEAREST_PX, STEP_CELLS * grid.resolution)
+    dem = smooth(median_filter(filled_dem, median_px), smooth_sigma).astype(np.float32)
     return DemProduct(
         grid=grid, dem=dem, count=raster.count, error=raster.error, filled=filled.astype(np.uint8),
         cells_valid=int(np.count_nonzero(np.isfinite(dem))), cells_filled=int(np.count_nonzero(filled)),

@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from stereo.dem.grid import grid_for_points, rasterize
-from stereo.dem.layers import DemProduct, fill_holes, smooth
+from stereo.dem.layers import NEAREST_PX, STEP_CELLS, DemProduct, fill_holes, median_filter, smooth
 from stereo.geometry.residuals import epipolar_distance
 from stereo.match.threeway import field_at
 from stereo.recon.gcp_refine import FIELD_FLOOR_PX, refine_observations, refine_pairs
@@ -86,14 +86,16 @@ def refine_gcp_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, f
 
 
 def dem_two_tiers(xyz: np.ndarray, reliable: np.ndarray, resolution: float, error: np.ndarray,
-                  fill_max_px: int = 5, smooth_sigma: float = 0.0, epsg: int | None = None) -> DemProduct:
+                  fill_max_px: int = 5, median_px: int = 0, smooth_sigma: float = 0.0,
+                  epsg: int | None = None) -> DemProduct:
     """The DEM stage (:func:`~stereo.dem.make_dem`) with the ``reliable``
     (N,) points of ``xyz`` (N, 3) first.
 
     Both sets are gridded and their holes filled on one grid (over all the
     points); a cell takes the reliable points' elevation (measured or
     filled) where it has one, else that of all the points together. The
-    count, error and filled layers follow the elevation they go with.
+    count, error and filled layers follow the elevation they go with; the
+    median filter and the smoothing act on the merged grid.
     """
     grid = grid_for_points(xyz, resolution, epsg)
 
@@ -103,13 +105,13 @@ def dem_two_tiers(xyz: np.ndarray, reliable: np.ndarray, resolution: float, erro
             return (np.full(grid.shape, np.nan), np.zeros(grid.shape, np.int32),
                     np.full(grid.shape, np.nan, np.float32), np.zeros(grid.shape, bool))
         raster = rasterize(xyz[subset], grid, error[subset])
-        dem, filled = fill_holes(raster.dem, fill_max_px)
+        dem, filled = fill_holes(raster.dem, fill_max_px, NEAREST_PX, STEP_CELLS * grid.resolution)
         return dem, raster.count, raster.error, filled
 
     first, every = layers(np.asarray(reliable, bool)), layers(np.ones(len(xyz), bool))
     use_first = np.isfinite(first[0])
     dem, count, err, filled = (np.where(use_first, a, b) for a, b in zip(first, every))
-    dem = smooth(dem, smooth_sigma).astype(np.float32)
+    dem = smooth(median_filter(dem, median_px), smooth_sigma).astype(np.float32)
     return DemProduct(
         grid=grid, dem=dem, count=count.astype(np.int32), error=err.astype(np.float32),
         filled=filled.astype(np.uint8), cells_valid=int(np.count_nonzero(np.isfinite(dem))),

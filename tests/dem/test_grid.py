@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from stereo.dem import DemProduct, fill_holes, grid_for_points, make_dem, rasterize, smooth, write_layers
+from stereo.dem import (DemProduct, fill_holes, grid_for_points, make_dem, median_filter, rasterize, smooth,
+                        write_layers)
 from stereo.dem.grid import _sorted_within_cells
 from stereo.errors import InputError, NotEnoughMatchesError
 from stereo.io.geotiff import GeoGrid, read_geotiff
@@ -328,6 +329,79 @@ def test_max_px_zero_fills_nothing_and_bad_arguments_are_refused():
         fill_holes(dem, 2.5)
     with pytest.raises(InputError, match="2-D float"):
         fill_holes(np.zeros((3, 3), int), 5)
+
+
+def _roof(shape=(40, 40), low=420.0, high=432.0):
+    """A flat roof ``high`` on ground ``low``, its edge along a column."""
+    dem = np.full(shape, low)
+    dem[:, shape[1] // 2:] = high
+    return dem
+
+
+def test_gaps_beside_a_step_take_one_side_and_gaps_on_a_slope_stay_harmonic():
+    roof = _roof()
+    sparse = np.full(roof.shape, np.nan)
+    sparse[::2, ::2] = roof[::2, ::2]  # one measured cell in four, as matches every other pixel leave them
+    harmonic, mask = fill_holes(sparse, 5)
+    near, near_mask = fill_holes(sparse, 5, nearest_px=2, step=2.0)
+    assert np.array_equal(mask, near_mask) and np.array_equal(mask[:-1, :-1], np.isnan(sparse[:-1, :-1]))
+    # The harmonic fill ramps across the edge; the nearest values keep it.
+    between = lambda dem: (dem > 420.5) & (dem < 431.5)  # noqa: E731
+    assert between(harmonic[mask]).sum() >= roof.shape[0]
+    assert not between(near[mask]).any()
+    away = mask.copy()
+    away[:, 18:22] = False
+    assert np.max(np.abs(near - roof)[away]) < 0.01  # the conjugate gradients' tolerance
+    # On a slope below the step's rise the fill is the harmonic one.
+    _, slope = surface_grid(plane, (40, 40))
+    sparse = np.full(slope.shape, np.nan)
+    sparse[::2, ::2] = slope[::2, ::2]
+    filled, mask = fill_holes(sparse, 5, nearest_px=2, step=2.0)
+    assert np.array_equal(filled, fill_holes(sparse, 5)[0], equal_nan=True)
+    with pytest.raises(InputError, match="nearest_px"):
+        fill_holes(sparse, 5, nearest_px=-1)
+    with pytest.raises(InputError, match="step"):
+        fill_holes(sparse, 5, nearest_px=2, step=float("nan"))
+
+
+def _lower_median_reference(dem, size):
+    """Per valid cell, the lower middle of the sorted valid values of its square."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    half = size // 2
+    padded = np.pad(np.where(np.isfinite(dem), dem, np.inf), half, constant_values=np.inf)
+    window = np.sort(sliding_window_view(padded, (size, size)).reshape(dem.shape + (-1,)), axis=-1)
+    count = np.isfinite(window).sum(axis=-1)
+    out = np.take_along_axis(window, np.maximum(count - 1, 0)[..., None] // 2, axis=-1)[..., 0]
+    return np.where(np.isfinite(dem), out, np.nan)
+
+
+@pytest.mark.parametrize("size", [3, 5])
+def test_median_filter_equals_the_median_of_each_cells_valid_neighbours(size):
+    rng = np.random.default_rng(21)
+    dem = 2150.0 + rng.normal(0.0, 3.0, (30, 40))
+    dem[rng.random(dem.shape) < 0.2] = np.nan
+    dem[5:12, 20:30] = np.nan
+    out = median_filter(dem, size)
+    assert np.array_equal(np.isnan(out), np.isnan(dem))
+    assert np.nanmax(np.abs(out - _lower_median_reference(dem, size))) < 1e-3  # float32 relative to the mean
+
+
+def test_median_filter_keeps_steps_and_planes_and_removes_noise():
+    rng = np.random.default_rng(22)
+    roof = _roof((60, 60))
+    noisy = roof + rng.normal(0.0, 0.4, roof.shape)
+    out = median_filter(noisy, 5)
+    # The 12 m edge stays put: its cells lean by about the noise (0.4 m), no ramp.
+    edge = (out - roof)[:, 27:33]
+    assert np.abs(edge).max() < 2.0 and np.abs(edge.mean(axis=0)).max() < 0.5
+    inner = np.s_[5:-5, [*range(5, 26), *range(34, 55)]]
+    assert (out - roof)[inner].std() < 0.6 * (noisy - roof)[inner].std()
+    _, slope = surface_grid(plane, (30, 30))
+    assert np.max(np.abs(median_filter(slope, 5) - slope)[2:-2, 2:-2]) < 1e-3
+    assert np.array_equal(median_filter(noisy, 0), noisy)
+    with pytest.raises(InputError, match="size"):
+        median_filter(noisy, 7)
 
 
 # --- smooth ------------------------------------------------------------------

@@ -57,6 +57,7 @@ def test_config_is_frozen():
          "matching.discontinuity_refine_window: must be 0 (off) or an odd integer >= 3, got 4"),
         ("dem:\n  resolution: -1\n", "dem.resolution: must be > 0.0, got -1.0"),
         ("dem:\n  fill_max_px: null\n", "dem.fill_max_px: must not be empty"),
+        ("dem:\n  median_px: 7\n", "dem.median_px: must be one of 0, 3, 5, got 7"),
         ("geometry:\n  ransac_threshold_px: .nan\n", "geometry.ransac_threshold_px: must be a finite number"),
         ("- a\n- b\n", "expected a mapping of config keys"),
         ("matching: {window: [\n", "not valid YAML"),

@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """Where a synthetic pair's height error comes from, printed; not a test.
 
-Matches the pair (default ``sample_pairs/urban``, the pair whose NMAD target
-of issue 5 is missed), then, against the pair's truth:
+Matches the pair (default ``sample_pairs/urban``, the pair with the tightest
+NMAD target of issue 5), then, against the pair's truth:
 
 * the matches' error along the true epipolar lines (px), as an NMAD, split by
   the distance in the first image to the nearest sloping surface (a wall

@@ -45,11 +45,7 @@ def _open_between(lo: float, hi: float) -> Check:
     return lambda v: None if lo < v < hi else f"must be strictly between {lo} and {hi}"
 
 
-def _one_of(*choices: str) -> Check:
-    return lambda v: None if v in choices else "must be one of " + ", ".join(choices)
-
-
-def _in(*choices: int) -> Check:
+def _one_of(*choices: Any) -> Check:
     return lambda v: None if v in choices else "must be one of " + ", ".join(map(str, choices))
 
 
@@ -106,7 +102,7 @@ class DemConfig:
 
     resolution: float | None = _param(None, _greater(0.0))
     fill_max_px: int = _param(12, _at_least(0))
-    median_px: int = _param(5, _in(0, 3, 5))
+    median_px: int = _param(5, _one_of(0, 3, 5))
     smooth_sigma: float = _param(0.0, _at_least(0.0))
 
 

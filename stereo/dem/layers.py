@@ -3,7 +3,8 @@
 Owns :func:`fill_holes` (the narrow gaps: edge-keeping values next to the
 data, harmonic interpolation beyond), :func:`median_filter` (NaN-aware),
 :func:`smooth` (NaN-aware Gaussian smoothing), :func:`make_dem` (the whole
-stage, giving a :class:`DemProduct`) and :func:`write_layers` (its four
+stage, giving a :class:`DemProduct`; its fill and filters are
+:func:`fill_dem` and :func:`filter_dem`) and :func:`write_layers` (its four
 GeoTIFFs on one grid). The points-to-cells step is :mod:`stereo.dem.grid`.
 """
 
@@ -351,13 +352,24 @@ def smooth(dem, sigma: float) -> np.ndarray:
     return out.astype(dem.dtype)
 
 
+def fill_dem(dem, resolution: float, max_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`fill_holes` as the DEM stage runs it on a grid of
+    ``resolution`` metres: edge-keeping values within :data:`NEAREST_PX`
+    cells of the data beside steps of more than :data:`STEP_CELLS` cell sides."""
+    return fill_holes(dem, max_px, NEAREST_PX, STEP_CELLS * resolution)
+
+
+def filter_dem(dem, median_px: int, smooth_sigma: float) -> np.ndarray:
+    """The DEM stage's filters of a filled grid: :func:`median_filter`, then
+    :func:`smooth`; float32."""
+    return smooth(median_filter(dem, median_px), smooth_sigma).astype(np.float32)
+
+
 def make_dem(xyz, resolution: float, error=None, fill_max_px: int = 5, median_px: int = 0,
              smooth_sigma: float = 0.0, epsg: int | None = None) -> DemProduct:
     """The DEM stage: :func:`~stereo.dem.grid.grid_for_points`,
-    :func:`~stereo.dem.grid.rasterize` (per-cell medians), :func:`fill_holes`
-    (edge-keeping values beside steps within :data:`NEAREST_PX` cells of the
-    data),
-    :func:`median_filter` then :func:`smooth`.
+    :func:`~stereo.dem.grid.rasterize` (per-cell medians), :func:`fill_dem`
+    and :func:`filter_dem`.
 
     Parameters
     ----------
@@ -378,8 +390,8 @@ def make_dem(xyz, resolution: float, error=None, fill_max_px: int = 5, median_px
     """
     grid = grid_for_points(xyz, resolution, epsg)
     raster = rasterize(xyz, grid, error)
-    filled_dem, filled = fill_holes(raster.dem, fill_max_px, NEAREST_PX, STEP_CELLS * grid.resolution)
-    dem = smooth(median_filter(filled_dem, median_px), smooth_sigma).astype(np.float32)
+    filled_dem, filled = fill_dem(raster.dem, grid.resolution, fill_max_px)
+    dem = filter_dem(filled_dem, median_px, smooth_sigma)
     return DemProduct(
         grid=grid, dem=dem, count=raster.count, error=raster.error, filled=filled.astype(np.uint8),
         cells_valid=int(np.count_nonzero(np.isfinite(dem))), cells_filled=int(np.count_nonzero(filled)),

@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from stereo.dem.grid import grid_for_points, rasterize
-from stereo.dem.layers import NEAREST_PX, STEP_CELLS, DemProduct, fill_holes, median_filter, smooth
+from stereo.dem.layers import DemProduct, fill_dem, filter_dem
 from stereo.geometry.residuals import epipolar_distance
 from stereo.match.threeway import field_at
 from stereo.recon.gcp_refine import FIELD_FLOOR_PX, refine_observations, refine_pairs
@@ -105,13 +105,13 @@ def dem_two_tiers(xyz: np.ndarray, reliable: np.ndarray, resolution: float, erro
             return (np.full(grid.shape, np.nan), np.zeros(grid.shape, np.int32),
                     np.full(grid.shape, np.nan, np.float32), np.zeros(grid.shape, bool))
         raster = rasterize(xyz[subset], grid, error[subset])
-        dem, filled = fill_holes(raster.dem, fill_max_px, NEAREST_PX, STEP_CELLS * grid.resolution)
+        dem, filled = fill_dem(raster.dem, grid.resolution, fill_max_px)
         return dem, raster.count, raster.error, filled
 
     first, every = layers(np.asarray(reliable, bool)), layers(np.ones(len(xyz), bool))
     use_first = np.isfinite(first[0])
     dem, count, err, filled = (np.where(use_first, a, b) for a, b in zip(first, every))
-    dem = smooth(median_filter(dem, median_px), smooth_sigma).astype(np.float32)
+    dem = filter_dem(dem, median_px, smooth_sigma)
     return DemProduct(
         grid=grid, dem=dem, count=count.astype(np.int32), error=err.astype(np.float32),
         filled=filled.astype(np.uint8), cells_valid=int(np.count_nonzero(np.isfinite(dem))),

@@ -25,14 +25,16 @@ from stereo.match.slanted import slanted_parallax, step_zone
 class DenseMatches:
     """Grid points of the first image ``uv1`` with matches ``uv2`` (N, 2) on
     the searched epipolar lines, the matches ``across`` (N, 2) moved by their
-    measured offsets across the lines, scores (N,) and reject codes (N,)
-    (0 = accepted)."""
+    measured offsets across the lines, scores (N,), reject codes (N,)
+    (0 = accepted) and whether each lies near a parallax step (N,),
+    :func:`~stereo.match.slanted.step_zone`."""
 
     uv1: np.ndarray
     uv2: np.ndarray
     across: np.ndarray
     score: np.ndarray
     reason: np.ndarray
+    near_step: np.ndarray
 
     @classmethod
     def concatenate(cls, parts: list[DenseMatches]) -> DenseMatches:
@@ -67,12 +69,12 @@ def _coarse_prediction(seed_uv: np.ndarray, seed_t: np.ndarray, shape: tuple[int
     return t.reshape(shape).astype(np.float32)
 
 
-def _refined_near_steps(fields: ParallaxFields, image1: np.ndarray, image2: np.ndarray, mask2: np.ndarray, H: np.ndarray,
-                        semi_global: SemiGlobal, grid_step: int, origin: tuple[int, int]) -> ParallaxFields:
-    """``fields`` with the parallax of the grid points near parallax steps
+def _refined_near_steps(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, image2: np.ndarray,
+                        mask2: np.ndarray, H: np.ndarray, semi_global: SemiGlobal, grid_step: int,
+                        origin: tuple[int, int]) -> ParallaxFields:
+    """``fields`` with the parallax of the grid points in the step ``zone``
     measured again by :func:`stereo.match.slanted.slanted_parallax`."""
     valid = fields.reason == 0
-    zone = step_zone(fields.t, valid, semi_global.refine_window)
     rows, cols = grid_points(fields.t.shape, grid_step, origin)
     keep = zone[rows, cols]
     rows, cols = rows[keep], cols[keep]
@@ -126,7 +128,8 @@ def match_region(
     q0 = int(np.clip(np.floor(cv.min()) - m2, 0, h2))
     p1 = int(np.clip(np.ceil(cu.max()) + m2, 0, w2))
     q1 = int(np.clip(np.ceil(cv.max()) + m2, 0, h2))
-    empty = DenseMatches(np.empty((0, 2)), np.empty((0, 2)), np.empty((0, 2)), np.empty(0), np.empty(0, np.uint8))
+    empty = DenseMatches(np.empty((0, 2)), np.empty((0, 2)), np.empty((0, 2)), np.empty(0), np.empty(0, np.uint8),
+                         np.empty(0, bool))
     if p1 - p0 < window or q1 - q0 < window:
         return empty
     crop2, cmask2 = image2[q0:q1, p0:p1], mask2[q0:q1, p0:p1]
@@ -141,8 +144,13 @@ def match_region(
         window=window, radius=radius, coarse_radius=radius, min_score=min_score, lr_tolerance=lr_tolerance,
         min_texture=min_texture, semi_global=semi_global,
     )
-    if semi_global is not None and semi_global.refine_window:
-        fields = _refined_near_steps(fields, pyr1[0], pyr2[0], masks2[0], M_tile, semi_global, grid_step, (a0, b0))
+    refine = semi_global is not None and semi_global.refine_window
+    zone = step_zone(fields.t, fields.reason == 0, semi_global.refine_window if refine else window)
+    if refine:
+        fields = _refined_near_steps(fields, zone, pyr1[0], pyr2[0], masks2[0], M_tile, semi_global, grid_step,
+                                     (a0, b0))
     uv1, uv2, across, score, reason = fields_to_matches(fields, M_I, grid_step, origin=(a0, b0))
+    rows, cols = grid_points(fields.t.shape, grid_step, (a0, b0))  # fields_to_matches' order
+    near_step = zone[rows, cols]
     inside = (uv1[:, 0] >= c0) & (uv1[:, 0] < c1) & (uv1[:, 1] >= r0) & (uv1[:, 1] < r1)
-    return DenseMatches(uv1[inside], uv2[inside], across[inside], score[inside], reason[inside])
+    return DenseMatches(uv1[inside], uv2[inside], across[inside], score[inside], reason[inside], near_step[inside])

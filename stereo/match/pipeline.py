@@ -36,8 +36,16 @@ from stereo.match.sgm import SemiGlobal
 from stereo.timing import Clock
 
 # Dense matches used for the robust re-estimation of Q: a deterministic
-# subsample keeps RANSAC fast; the final linear fit uses every inlier.
+# subsample keeps RANSAC fast; the final linear fit uses every inlier away
+# from parallax steps, where there are at least MIN_SMOOTH_MATCHES of them.
+# Near steps the offsets across the lines lean one way: on urban, against
+# the true epipolar lines, by -0.015 px (median) where the parallax varies by
+# less than 0.3 px over 14 px, by -0.07 to -0.10 px where it varies by more
+# than 1 px. Q's RMS error (stereo eval) from all the inliers: urban 0.120
+# px, hills 0.0066 px; from those away from steps: 0.076 and 0.0048 px
+# (urban's height NMAD 0.486 -> 0.478 m, hills 0.159 -> 0.158 m).
 MAX_RANSAC_MATCHES = 5000
+MIN_SMOOTH_MATCHES = 500
 
 # Fewer accepted grid points than this share of those in the overlap means
 # the images were not matched at all (different scenes, no overlap).
@@ -91,9 +99,11 @@ def semi_global_settings(m: MatchingConfig) -> SemiGlobal | None:
                       m.discontinuity_bin_px, m.discontinuity_cost, m.discontinuity_refine_window)
 
 
-def _refit_q(uv1: np.ndarray, uv2: np.ndarray, config: Config) -> tuple[np.ndarray, np.ndarray]:
+def _refit_q(uv1: np.ndarray, uv2: np.ndarray, near_step: np.ndarray, config: Config) -> tuple[np.ndarray, np.ndarray]:
     """Robust ``Q`` from many matches: RANSAC on a deterministic subsample,
-    then the linear fit (002 eq. (9)) on every match within the threshold."""
+    then the linear fit (002 eq. (9)) on every match within the threshold,
+    leaving out those ``near_step`` (N,) when enough remain
+    (:data:`MIN_SMOOTH_MATCHES`). Returns ``Q`` and the inliers (N,)."""
     g = config.geometry
     rng = np.random.default_rng(g.seed)
     sub = rng.choice(len(uv1), MAX_RANSAC_MATCHES, replace=False) if len(uv1) > MAX_RANSAC_MATCHES else slice(None)
@@ -101,7 +111,10 @@ def _refit_q(uv1: np.ndarray, uv2: np.ndarray, config: Config) -> tuple[np.ndarr
     inliers = epipolar_distance(Q, uv1, uv2) <= g.ransac_threshold_px
     if inliers.sum() < 8:
         raise NotEnoughMatchesError(f"matching: only {int(inliers.sum())} matches agree on Q, need 8")
-    return fundamental_linear(uv1[inliers], uv2[inliers]), inliers
+    fit = inliers & ~near_step
+    if fit.sum() < MIN_SMOOTH_MATCHES:
+        fit = inliers
+    return fundamental_linear(uv1[fit], uv2[fit]), inliers
 
 
 def match_pair(
@@ -181,7 +194,7 @@ def match_pair(
     # then each match moves onto its new epipolar line, a smooth correction
     # without the noise of the single offsets (which would cost accuracy
     # where Q was already right).
-    Q, q_inliers = _refit_q(dense.uv1[ok], dense.across[ok], config)
+    Q, q_inliers = _refit_q(dense.uv1[ok], dense.across[ok], dense.near_step[ok], config)
     uv2 = onto_epipolar_lines(Q, dense.uv1, dense.uv2)
     M_I = homography_compatible(dense.uv1[ok][q_inliers], uv2[ok][q_inliers], Q)
     clock.lap("refit")

@@ -246,3 +246,48 @@ def test_quick_sample_pair_against_its_truth_cameras_and_dem():
     assert np.median(err) < 0.15
     assert np.mean(err > 2.0) < 0.01
     assert result.counts["accepted"] > 0.6 * result.counts["grid_points"]  # 72 % of the left image overlaps
+
+
+def _pair_on_true_lines(n_smooth: int, n_step: int, lean_px: float, seed: int = 3):
+    """Matches of two known cameras: ``n_smooth`` exact to 0.02 px, then
+    ``n_step`` moved ``lean_px`` across their true epipolar lines, all one
+    way (as offsets measured next to parallax steps lean); the true Q."""
+    from stereo.geometry import fundamental_from_cameras
+
+    rng = np.random.default_rng(seed)
+    K = np.array([[800.0, 0, 256], [0, 800.0, 256], [0, 0, 1]])
+    a = np.deg2rad(8.0)
+    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    P1 = K @ np.hstack([np.eye(3), np.zeros((3, 1))])
+    P2 = K @ np.hstack([R, [[-120.0], [5.0], [10.0]]])
+    n = n_smooth + n_step
+    X = np.column_stack([rng.uniform(-300, 300, n), rng.uniform(-300, 300, n), rng.uniform(900, 1100, n), np.ones(n)])
+    x1, x2 = X @ P1.T, X @ P2.T
+    uv1, uv2 = x1[:, :2] / x1[:, 2:], x2[:, :2] / x2[:, 2:]
+    F = fundamental_from_cameras(P1, P2)
+    line = np.column_stack([uv1, np.ones(n)]) @ F.T
+    normal = line[:, :2] / np.linalg.norm(line[:, :2], axis=1, keepdims=True)
+    uv2 = uv2 + rng.normal(0.0, 0.02, (n, 2))
+    uv2[n_smooth:] += lean_px * normal[n_smooth:]
+    near_step = np.arange(n) >= n_smooth
+    return uv1, uv2, near_step, F, (x1[:, :2] / x1[:, 2:], x2[:, :2] / x2[:, 2:])
+
+
+def test_q_is_refitted_from_the_matches_away_from_steps():
+    from stereo.match.pipeline import MIN_SMOOTH_MATCHES, _refit_q
+
+    uv1, uv2, near_step, _, (true1, true2) = _pair_on_true_lines(1000, 4000, 0.3)
+    config = Config()
+    Q, inliers = _refit_q(uv1, uv2, near_step, config)
+    Q_all, inliers_all = _refit_q(uv1, uv2, np.zeros(len(uv1), bool), config)
+    assert inliers.all() and inliers_all.all()  # every match is within the 1 px threshold
+    # Exact correspondences lie on Q's lines to the noise, and not on those of
+    # the fit that takes in the leaning matches.
+    assert np.sqrt(np.mean(epipolar_distance(Q, true1, true2) ** 2)) < 0.01
+    assert np.sqrt(np.mean(epipolar_distance(Q_all, true1, true2) ** 2)) > 0.1
+    # Too few matches away from steps: all the inliers, as before.
+    few = near_step.copy()
+    few[MIN_SMOOTH_MATCHES - 1:] = True
+    Q_few, _ = _refit_q(uv1, uv2, few, config)
+    assert np.allclose(Q_few / np.linalg.norm(Q_few), Q_all / np.linalg.norm(Q_all), atol=1e-9) or \
+        np.allclose(Q_few / np.linalg.norm(Q_few), -Q_all / np.linalg.norm(Q_all), atol=1e-9)

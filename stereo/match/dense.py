@@ -15,10 +15,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from stereo.match.correlate import apply_homography
-from stereo.match.epipolar import ParallaxFields, fields_to_matches, grid_points, match_fields
+from stereo.match.epipolar import ParallaxFields, fields_to_matches, grid_points, match_fields, warp_to_first
 from stereo.match.pyramid import build_pyramid, mask_pyramid, pyramid_depth
 from stereo.match.sgm import SemiGlobal
-from stereo.match.slanted import slanted_parallax, step_zone
+from stereo.match.slanted import slanted_measure, step_zone, with_backward
 
 
 @dataclass(frozen=True)
@@ -69,18 +69,22 @@ def _coarse_prediction(seed_uv: np.ndarray, seed_t: np.ndarray, shape: tuple[int
     return t.reshape(shape).astype(np.float32)
 
 
-def _refined_near_steps(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, image2: np.ndarray,
-                        mask2: np.ndarray, H: np.ndarray, semi_global: SemiGlobal, grid_step: int,
+def _refined_near_steps(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, mask1: np.ndarray,
+                        image2: np.ndarray, mask2: np.ndarray, H: np.ndarray, semi_global: SemiGlobal, grid_step: int,
                         origin: tuple[int, int]) -> ParallaxFields:
     """``fields`` with the parallax of the grid points in the step ``zone``
-    measured again by :func:`stereo.match.slanted.slanted_parallax`."""
+    measured again by :func:`stereo.match.slanted.slanted_measure` in the
+    first image, and with two planes, in the second image too
+    (:func:`stereo.match.slanted.with_backward`)."""
     valid = fields.reason == 0
     rows, cols = grid_points(fields.t.shape, grid_step, origin)
     keep = zone[rows, cols]
     rows, cols = rows[keep], cols[keep]
+    window = semi_global.refine_window
+    forward = slanted_measure(image1, valid, image2, mask2.astype(np.float32), H, fields.d, fields.t, rows, cols, window)
+    warped, warped_mask = warp_to_first(image2, mask2, H, image1.shape)
     t = fields.t.copy()
-    t[rows, cols] = slanted_parallax(image1, valid, image2, mask2.astype(np.float32), H, fields.d, fields.t, rows, cols,
-                                     semi_global.refine_window)
+    t[rows, cols] = with_backward(forward, rows, cols, fields.d, warped, warped_mask, image1, mask1, fields.s, window)
     return replace(fields, t=t)
 
 
@@ -147,8 +151,8 @@ def match_region(
     refine = semi_global is not None and semi_global.refine_window
     zone = step_zone(fields.t, fields.reason == 0, semi_global.refine_window if refine else window)
     if refine:
-        fields = _refined_near_steps(fields, zone, pyr1[0], pyr2[0], masks2[0], M_tile, semi_global, grid_step,
-                                     (a0, b0))
+        fields = _refined_near_steps(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, semi_global,
+                                     grid_step, (a0, b0))
     uv1, uv2, across, score, reason = fields_to_matches(fields, M_I, grid_step, origin=(a0, b0))
     rows, cols = grid_points(fields.t.shape, grid_step, (a0, b0))  # fields_to_matches' order
     near_step = zone[rows, cols]

@@ -367,7 +367,9 @@ class ParallaxFields:
     ``t``: parallax along ``d`` (px); ``p``: offset across the epipolar line
     (px, along ``d`` turned by +90 degrees; :func:`offset_across`); ``score``:
     NCC; ``reason``: 0 where the match is accepted, else one of the
-    ``REJECT_*`` codes; ``d``: the direction field.
+    ``REJECT_*`` codes; ``d``: the direction field; ``s``: the second
+    image's own search, on the first image's grid through ``M_I``
+    (:func:`warp_to_first`): its pixel ``w`` matches ``w + s(w) d(w)``.
     """
 
     t: np.ndarray
@@ -375,6 +377,7 @@ class ParallaxFields:
     score: np.ndarray
     reason: np.ndarray
     d: np.ndarray
+    s: np.ndarray
 
 
 def match_fields(
@@ -439,7 +442,7 @@ def match_fields(
     reason[~textured] = REJECT_TEXTURE
     reason[~valid | ~masks1[0]] = REJECT_OUTSIDE
     p = offset_across(pyr1[0], pyr2[0], masks2[0].astype(np.float32), M, d, t, window)
-    return ParallaxFields(t, p, score, reason, d)
+    return ParallaxFields(t, p, score, reason, d, s)
 
 
 def grid_points(shape: tuple[int, int], step: int, origin=(0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:

@@ -28,7 +28,10 @@ near a step (:func:`step_zone`) once the dense search is done:
 3. the vertex of the parabola through the three NCCs of the support becomes
    the parallax, where the middle shift scores highest, at least
    :data:`MIN_SCORE`, the support covers at least :data:`MIN_SUPPORT` of the
-   window and stays inside the second image.
+   window and stays inside the second image;
+4. where that came from two planes, the second image's own field is
+   measured the same way at the match and the two are averaged
+   (:func:`with_backward`), as the rest of the field is at level 0.
 
 Why two planes from the wider window: the census choice leaves a step
 blurred over a few pixels on either side (on ``urban``, 0.5 px too low on the
@@ -49,6 +52,8 @@ the views differ in more than gain and offset, the census choice is kept.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -82,7 +87,23 @@ STEP_PX = 0.75
 # 6 px, 0.602 m with 8 px.
 STEP_REACH_PX = 6
 
+# The second image's slanted measurement joins the first's (their mean) where
+# the two agree within this (px), as the left-right check lets both_ways.
+BACK_AGREE_PX = 1.0
+
 _CHUNK = 4096  # grid points per block: cv2.remap takes maps of fewer than 32767 rows
+
+
+@dataclass(frozen=True)
+class Slanted:
+    """:func:`slanted_measure` at N grid points: the parallax ``t`` (N,)
+    (the field's own value where the measurement is not accepted), whether
+    an accepted measurement came from two planes ``two_planes`` (N,), and
+    the slope (N, 2) of the centre's plane, d t / d (u, v)."""
+
+    t: np.ndarray
+    two_planes: np.ndarray
+    slope: np.ndarray
 
 
 def step_zone(t: np.ndarray, valid: np.ndarray, window: int) -> np.ndarray:
@@ -207,6 +228,14 @@ def slanted_parallax(
     reference: np.ndarray, valid: np.ndarray, target: np.ndarray, target_mask: np.ndarray, H: np.ndarray,
     d: np.ndarray, t: np.ndarray, rows: np.ndarray, cols: np.ndarray, window: int,
 ) -> np.ndarray:
+    """The parallax (N,) of :func:`slanted_measure`."""
+    return slanted_measure(reference, valid, target, target_mask, H, d, t, rows, cols, window).t
+
+
+def slanted_measure(
+    reference: np.ndarray, valid: np.ndarray, target: np.ndarray, target_mask: np.ndarray, H: np.ndarray,
+    d: np.ndarray, t: np.ndarray, rows: np.ndarray, cols: np.ndarray, window: int,
+) -> Slanted:
     """The parallax at the pixels ``rows``, ``cols`` of the field ``t``
     measured again with slanted, same-surface windows of ``window`` px (the
     module's steps); ``t``'s own value where the measurement is not accepted.
@@ -226,6 +255,8 @@ def slanted_parallax(
     smooth_flat = cv2.medianBlur(t.astype(np.float32), 3).ravel()
     d_u, d_v = np.ascontiguousarray(d[..., 0]).ravel(), np.ascontiguousarray(d[..., 1]).ravel()
     out = t[rows, cols].astype(np.float32)
+    two_planes = np.zeros(len(rows), bool)
+    slope = np.zeros((len(rows), 2), np.float32)
     for start in range(0, len(rows), _CHUNK):
         chunk = slice(start, start + _CHUNK)
         flat_wide, inside_wide = _gather(rows[chunk], cols[chunk], wide[0], wide[1], (h, w))
@@ -236,14 +267,60 @@ def slanted_parallax(
         tq = t_flat.take(flat)
         # The plane coefficients' first term is the value at the centre.
         own = tq[:, centre]
-        plane = np.where((np.abs(own - upper[:, 0]) < np.abs(own - lower[:, 0]))[:, None], upper, lower) @ design.T
+        coef = np.where((np.abs(own - upper[:, 0]) < np.abs(own - lower[:, 0]))[:, None], upper, lower)
+        plane = coef @ design.T
         support = candidates & (np.abs(tq - plane) <= SURFACE_PX)
-        one = np.flatnonzero((upper[:, 0] - lower[:, 0] <= TWO_SURFACES_PX) | (n_upper < MIN_SURFACE_PIXELS)
-                             | (n_lower < MIN_SURFACE_PIXELS))
+        single = (upper[:, 0] - lower[:, 0] <= TWO_SURFACES_PX) | (n_upper < MIN_SURFACE_PIXELS) \
+            | (n_lower < MIN_SURFACE_PIXELS)
+        one = np.flatnonzero(single)
         plane[one], support[one] = _one_plane(tq[one], candidates[one], centre, design, moments)
         r, c = np.divmod(flat, w)
         lines = epipolar_lines(H, c.astype(np.float32), r.astype(np.float32), d_u.take(flat), d_v.take(flat))
         a = ref_flat.take(flat)
         refined, ok = _measure(a, target, target_mask, lines, plane, support, centre)
         out[chunk] = np.where(ok, refined, out[chunk])
-    return out
+        two_planes[chunk] = ok & ~single
+        slope[chunk] = coef[:, 1:]
+    return Slanted(out, two_planes, slope)
+
+
+def with_backward(forward: Slanted, rows: np.ndarray, cols: np.ndarray, d: np.ndarray, warped: np.ndarray,
+                  warped_mask: np.ndarray, reference: np.ndarray, reference_mask: np.ndarray, s: np.ndarray,
+                  window: int) -> np.ndarray:
+    """The first image's slanted parallaxes ``forward`` at ``rows``, ``cols``
+    averaged with the second image's, as :func:`stereo.match.epipolar.both_ways`
+    does for the rest of the field; where it measured with two planes.
+
+    The second image's field ``s`` (on the first image's grid, ``warped``
+    and ``warped_mask`` the second image there, ``reference`` and
+    ``reference_mask`` the first image) is measured again by
+    :func:`slanted_measure` at the pixel nearest each match ``w = u + t
+    d(u)``, and carried to ``w`` along its plane's slope. Where that
+    measurement has two planes too and ``-s(w)`` lies within
+    :data:`BACK_AGREE_PX` of ``t``, the parallax is their mean.
+
+    On ``urban`` the height NMAD goes from 0.478 to 0.465 m; ``hills``, the
+    Pleiades pair and the motorcycle are unchanged (0.158 m, 0.341 m and
+    3.82 % > 2 px): away from steps there are few two-plane points (427 on
+    ``hills``). Measuring the second image's field at the four pixels
+    around each match instead (and at one-plane points too) gave urban
+    0.578 against 0.598 m before the DEM's median filter, for three times
+    urban's dense time.
+    """
+    h, w = s.shape
+    pick = np.flatnonzero(forward.two_planes)
+    t = forward.t.copy()
+    if pick.size == 0:
+        return t
+    r, c = rows[pick], cols[pick]
+    wu = c + t[pick] * d[r, c, 0]
+    wv = r + t[pick] * d[r, c, 1]
+    pr = np.clip(np.rint(wv).astype(np.intp), 0, h - 1)
+    pc = np.clip(np.rint(wu).astype(np.intp), 0, w - 1)
+    valid = np.isfinite(s) & (warped_mask > 0)
+    back = slanted_measure(warped, valid, reference, reference_mask.astype(np.float32), None, d,
+                           np.where(valid, s, 0.0).astype(np.float32), pr, pc, window)
+    s_w = back.t + back.slope[:, 0] * (wu - pc) + back.slope[:, 1] * (wv - pr)
+    agree = back.two_planes & (np.abs(t[pick] + s_w) < BACK_AGREE_PX)
+    t[pick] = np.where(agree, 0.5 * (t[pick] - s_w), t[pick])
+    return t

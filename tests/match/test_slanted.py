@@ -102,6 +102,45 @@ def test_two_surfaces_undo_a_blurred_step(monkeypatch):
     assert np.median(two) < 0.5 * np.median(one)
 
 
+def _both_images_beside_a_blurred_step(shift_back: float = 0.0):
+    """The forward field and the second image's (on the first image's grid,
+    the second image there being ``target`` itself: lines along rows, M_I the
+    identity) blurred by 1 px across the step, measured by
+    :func:`slanted.slanted_measure` and then with the second image's too."""
+    truth = _truth()
+    reference, target, d = _pair(truth)
+    v, u = np.mgrid[0:SIZE, 0:SIZE].astype(np.float32)
+    # The second image's pixel w shows the first's u with w = u + truth(u):
+    # w = 1.03 u + 2 on the left surface, u + 9 - 0.02 v on the right one.
+    s_true = np.where(u < 1.03 * STEP_COL + 1.5, -(2 + 0.03 * (u - 2) / 1.03), -(9 - 0.02 * v)).astype(np.float32)
+    blurred = cv2.GaussianBlur(truth, (0, 0), sigmaX=1.0, sigmaY=0.01)
+    s_blurred = cv2.GaussianBlur(s_true, (0, 0), sigmaX=1.0, sigmaY=0.01) + np.float32(shift_back)
+    rows, cols = np.mgrid[8 : SIZE - 8 : 2, STEP_COL - 3 : STEP_COL + 3]
+    rows, cols = rows.ravel(), cols.ravel()
+    valid = np.ones(truth.shape, bool)
+    forward = slanted.slanted_measure(reference, valid, target, np.ones(target.shape, np.float32), np.eye(3), d,
+                                      blurred, rows, cols, 9)
+    warped = np.ascontiguousarray(target[:, :SIZE])
+    both = slanted.with_backward(forward, rows, cols, d, warped, np.ones(warped.shape, np.float32), reference,
+                                 np.ones(reference.shape, bool), s_blurred, 9)
+    return forward, both, truth[rows, cols]
+
+
+def test_the_second_images_measurement_joins_the_first_beside_a_step():
+    """Where both images' slanted windows have two planes, their mean errs
+    less than the first's alone (0.063 against 0.107 px here); a second
+    image's field that disagrees by more than BACK_AGREE_PX is left out."""
+    forward, both, exact = _both_images_beside_a_blurred_step()
+    two = forward.two_planes
+    assert two.sum() > 100
+    assert np.array_equal(both[~two], forward.t[~two])
+    assert np.mean(both[two] != forward.t[two]) > 0.3
+    err_forward, err_both = np.median(np.abs(forward.t - exact)[two]), np.median(np.abs(both - exact)[two])
+    assert err_both < 0.8 * err_forward
+    forward, both, _ = _both_images_beside_a_blurred_step(shift_back=3.0 * slanted.BACK_AGREE_PX)
+    assert np.array_equal(both, forward.t)
+
+
 def test_no_correlation_keeps_the_parallax_given():
     truth = _truth()
     reference, _, d = _pair(truth)

@@ -39,6 +39,17 @@ MAX_RADIUS_PX = 12.0
 # The match field is never trusted to better than this (px).
 FIELD_FLOOR_PX = 0.05
 
+# A GCP whose weight would fall below this (its local fit's residual more
+# than three times the clicks' noise) keeps its clicks: the affine field
+# there spans a step, and its value at the GCP can be off by far more than
+# the residual says. On urban, where three GCPs stand by buildings (weights
+# 0.04-0.09), moving even that little onto the field cost them 0.1-0.5 m of
+# height (G05: 0.06 m from its clicks, 0.54 m refined, 11.7 m on the field);
+# the height NMAD is 0.465 m with the small weights, 0.449 m without them
+# (seed 1: 0.501 and 0.478 m). On hills the smallest weight is 0.28, and a
+# threshold of 0.3 would cost it 0.158 -> 0.173 m.
+MIN_FIELD_WEIGHT = 0.1
+
 
 def neighbour_count(tree: cKDTree, points: np.ndarray) -> int:
     """Number of matches within about ``FIT_RADIUS_PX`` of a point, from the
@@ -83,11 +94,21 @@ def refine_pairs(uv_left: np.ndarray, uv_right: np.ndarray, match1: np.ndarray, 
     return np.where(ok[:, None], left, uv_left), np.where(ok[:, None], right, uv_right), ok, fit_rms
 
 
+def field_weight(click_sigma: float, fit_rms: np.ndarray, usable: np.ndarray) -> np.ndarray:
+    """How far (0 to 1) each pair of clicks moves onto the match field:
+    ``s_c^2 / (s_c^2 + s_f^2)`` with ``s_c`` the clicks' noise and ``s_f`` the
+    field's (``fit_rms``, at least :data:`FIELD_FLOOR_PX`); 0 where the field
+    is not ``usable`` or the weight is under :data:`MIN_FIELD_WEIGHT`."""
+    field_sigma = np.maximum(fit_rms, FIELD_FLOOR_PX)
+    w = click_sigma**2 / (click_sigma**2 + field_sigma**2)
+    return np.where(usable & (w >= MIN_FIELD_WEIGHT), w, 0.0)
+
+
 def refine_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, match1: np.ndarray,
                         match2: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """GCP observations (``view`` 0 = left, 1 = right) with the pairs of the
     GCPs seen in both images moved towards the match field by the weight
-    ``s_c^2 / (s_c^2 + s_f^2)``, ``s_c`` the clicks' noise (from their
+    of :func:`field_weight`, ``s_c`` the clicks' noise (from their
     epipolar distances under ``Q``) and ``s_f`` the field's (its local fit
     residual); returns the new ``uv`` and the weight of each observation."""
     left = np.flatnonzero(view == 0)
@@ -99,8 +120,7 @@ def refine_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, match
         return uv.copy(), weight
     new_l, new_r, ok, fit_rms = refine_pairs(uv[li], uv[ri], match1, match2)
     click_sigma = float(np.sqrt(np.mean(epipolar_distance(Q, uv[li], uv[ri]) ** 2) / 2.0))
-    field_sigma = np.maximum(fit_rms, FIELD_FLOOR_PX)
-    w = np.where(ok, click_sigma**2 / (click_sigma**2 + field_sigma**2), 0.0)[:, None]
+    w = field_weight(click_sigma, fit_rms, ok)[:, None]
     out = uv.copy()
     out[li] = uv[li] + w * (new_l - uv[li])
     out[ri] = uv[ri] + w * (new_r - uv[ri])

@@ -32,7 +32,7 @@ from stereo.dem.grid import grid_for_points, rasterize
 from stereo.dem.layers import DemProduct, fill_dem, filter_dem
 from stereo.geometry.residuals import epipolar_distance
 from stereo.match.threeway import field_at
-from stereo.recon.gcp_refine import FIELD_FLOOR_PX, refine_observations, refine_pairs
+from stereo.recon.gcp_refine import field_weight, refine_observations, refine_pairs
 
 
 def refine_gcp_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, fields, step: int) -> np.ndarray:
@@ -79,8 +79,7 @@ def refine_gcp_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, f
         target = field_at(uv_a, uv_k, step, out[rows_a])
         _, _, ok, fit_rms = refine_pairs(out[rows_a], uv[rows_k], uv_a, uv_k)
         click = float(np.sqrt(np.mean(epipolar_distance(Q, uv[rows_a], uv[rows_k]) ** 2) / 2.0))
-        field_sigma = np.maximum(fit_rms, FIELD_FLOOR_PX)
-        w = np.where(ok & np.all(np.isfinite(target), axis=1), click**2 / (click**2 + field_sigma**2), 0.0)
+        w = field_weight(click, fit_rms, ok & np.all(np.isfinite(target), axis=1))
         out[rows_k] = uv[rows_k] + w[:, None] * (np.nan_to_num(target) - uv[rows_k])
     return out
 

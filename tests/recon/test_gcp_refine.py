@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from stereo.recon.gcp_refine import refine_observations, refine_pairs
+from stereo.recon.gcp_refine import MIN_FIELD_WEIGHT, field_weight, refine_observations, refine_pairs
 
 
 def field(x):
@@ -78,8 +78,19 @@ def test_a_discontinuity_keeps_the_clicks():
     ids, view, uv, _ = clicks(0.3, n=12)
     uv[:12] = np.column_stack([np.full(12, 100.5), np.linspace(40, 160, 12)])
     uv[12:] = rectified_field(uv[:12]) + np.random.default_rng(3).normal(0, 0.3, (12, 2))
-    _, weight = refine_observations(ids, view, uv, g, m2, Q_RECTIFIED)
-    assert weight.max() < 0.05
+    out, weight = refine_observations(ids, view, uv, g, m2, Q_RECTIFIED)
+    assert weight.max() == 0.0 and np.array_equal(out, uv)  # not even a little: the field is off by 15 px there
+
+
+def test_the_field_weight_is_the_noises_ratio_down_to_its_threshold():
+    """``s_c^2 / (s_c^2 + s_f^2)``, the field's noise floored; under
+    MIN_FIELD_WEIGHT (a fit residual of more than 3 s_c) no weight at all."""
+    fit = np.array([0.0, 0.3, 0.6, 0.89, 0.91, 2.0])
+    w = field_weight(0.3, fit, np.ones(len(fit), bool))
+    expect = 0.09 / (0.09 + np.maximum(fit, 0.05) ** 2)
+    assert expect[3] > MIN_FIELD_WEIGHT > expect[4]
+    np.testing.assert_allclose(w, np.where(expect >= MIN_FIELD_WEIGHT, expect, 0.0))
+    assert field_weight(0.3, fit, np.zeros(len(fit), bool)).max() == 0.0
 
 
 @pytest.mark.parametrize("spacing", [1.0, 2.0, 4.0])

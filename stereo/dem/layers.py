@@ -220,6 +220,14 @@ def fill_holes(dem, max_px: int, nearest_px: int = 0, step: float = 0.0) -> tupl
     every cell near the data); the Pleiades pair 0.340 and 0.341 m. On
     ``urban`` the cells within 2 m of a step then err by 1.07 m (NMAD)
     instead of 1.92 m. The harmonic cells beyond take these as their rim.
+    The span alone cannot tell a step from a slope steeper than 2 cell sides
+    over the square: on the ridges and cliff of ``stereo synth --terrain
+    mountain`` (seed 1, 768 px; NMAD 1.3 m) these values cost 0.024 m
+    without the median filter, 0.015 m with it. Asking for most of the
+    span in one jump between neighbours gave that back on the mountain
+    (1.351 against 1.364 m) and changed nothing elsewhere, but a slope's
+    stairs pass that test where the square is cut by the grid's edge or a
+    wide hole; it was left out.
 
     Parameters
     ----------

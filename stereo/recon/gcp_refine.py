@@ -16,7 +16,8 @@ lines (a click pair off by ``s`` px per coordinate lies ``s sqrt(2)`` px from
 its line on average), the match field's from the residual of the local affine
 fit, which also flags GCPs at a discontinuity (a building's edge) where the
 field cannot be trusted. Accurate clicks (real data measured to a few
-hundredths of a pixel) then barely move.
+hundredths of a pixel) then barely move, and a GCP whose weight would be
+small (:data:`MIN_FIELD_WEIGHT`) keeps its clicks.
 """
 
 from __future__ import annotations

@@ -361,6 +361,13 @@ def warp_to_first(image2: np.ndarray, mask2: np.ndarray, M: np.ndarray, shape: t
     return warped, wmask
 
 
+# Images larger than this (pixels) run the two searches of every level one
+# after the other: at once they hold both searches' cost volumes, which on a
+# 2048 px pair raised the matcher's peak memory from 1.8 to 3.1 GB (2.3 GB
+# with only level 0 one after the other); on hills (1024 px) from 430 to
+# 630 MB.
+CONCURRENT_MAX_PIXELS = 2**21
+
 @dataclass(frozen=True)
 class ParallaxFields:
     """Result of the dense epipolar search on the level-0 grid of the first image.
@@ -407,11 +414,13 @@ def match_fields(
     (:func:`search_level`). The parallaxes that pass the left-right check
     at level 0 are the mean of both searches' (:func:`both_ways`).
 
-    The two searches of a level run in two threads: numpy and OpenCV
-    release the GIL in their array work, and the dense stage on ``hills``
-    takes 2.2-2.4 s against 2.5-2.8 s with one after the other (two cores).
+    The two searches of a level run in two threads where the first image
+    has at most :data:`CONCURRENT_MAX_PIXELS`: numpy and OpenCV release the
+    GIL in their array work, and the dense stage on ``hills`` (1024 px)
+    takes 2.47 s (median of six runs) against 2.98 s one after the other
+    (two cores).
     """
-    with ThreadPoolExecutor(max_workers=2) as pool:
+    with ThreadPoolExecutor(max_workers=2 if pyr1[0].size <= CONCURRENT_MAX_PIXELS else 1) as pool:
         return _match_fields(pool, pyr1, masks1, pyr2, masks2, M_I, epipole1, t_coarse, window, radius, coarse_radius,
                              min_score, lr_tolerance, min_texture, semi_global)
 

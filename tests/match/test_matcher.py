@@ -291,3 +291,16 @@ def test_q_is_refitted_from_the_matches_away_from_steps():
     Q_few, _ = _refit_q(uv1, uv2, few, config)
     assert np.allclose(Q_few / np.linalg.norm(Q_few), Q_all / np.linalg.norm(Q_all), atol=1e-9) or \
         np.allclose(Q_few / np.linalg.norm(Q_few), -Q_all / np.linalg.norm(Q_all), atol=1e-9)
+
+
+def test_the_two_searches_give_the_same_matches_in_two_threads_as_in_one(monkeypatch):
+    import stereo.match.epipolar as epipolar
+
+    pair = make_pair(192, 30.0, 1.2, perspective=0.3, seed=4)
+    monkeypatch.setattr(epipolar, "CONCURRENT_MAX_PIXELS", 0)  # one thread
+    alone = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2)
+    monkeypatch.setattr(epipolar, "CONCURRENT_MAX_PIXELS", 2**30)
+    together = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2)
+    assert len(alone.uv1) > 1000
+    assert np.array_equal(alone.uv1, together.uv1) and np.array_equal(alone.uv2, together.uv2)
+    assert np.array_equal(alone.Q, together.Q)

@@ -252,7 +252,8 @@ def fill_holes(dem, max_px: int, nearest_px: int = 0, step: float = 0.0) -> tupl
         raise InputError(f"fill_holes: max_px must be an integer >= 0, got {max_px!r}")
     if isinstance(nearest_px, bool) or not isinstance(nearest_px, (int, np.integer)) or nearest_px < 0:
         raise InputError(f"fill_holes: nearest_px must be an integer >= 0, got {nearest_px!r}")
-    if isinstance(step, bool) or not isinstance(step, (int, float, np.number)) or not (math.isfinite(step) and step >= 0):
+    if isinstance(step, bool) or not isinstance(step, (int, float, np.number)) \
+            or not (math.isfinite(step) and step >= 0):
         raise InputError(f"fill_holes: step must be a number >= 0, got {step!r}")
     empty = ~np.isfinite(dem)
     none = np.zeros(dem.shape, dtype=bool)

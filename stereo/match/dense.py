@@ -81,7 +81,8 @@ def _refined_near_steps(fields: ParallaxFields, zone: np.ndarray, image1: np.nda
     keep = zone[rows, cols]
     rows, cols = rows[keep], cols[keep]
     window = semi_global.refine_window
-    forward = slanted_measure(image1, valid, image2, mask2.astype(np.float32), H, fields.d, fields.t, rows, cols, window)
+    forward = slanted_measure(image1, valid, image2, mask2.astype(np.float32), H, fields.d, fields.t, rows, cols,
+                              window)
     warped, warped_mask = warp_to_first(image2, mask2, H, image1.shape)
     t = fields.t.copy()
     t[rows, cols] = with_backward(forward, rows, cols, fields.d, warped, warped_mask, image1, mask1, fields.s, window)

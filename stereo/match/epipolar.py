@@ -368,6 +368,7 @@ def warp_to_first(image2: np.ndarray, mask2: np.ndarray, M: np.ndarray, shape: t
 # 630 MB.
 CONCURRENT_MAX_PIXELS = 2**21
 
+
 @dataclass(frozen=True)
 class ParallaxFields:
     """Result of the dense epipolar search on the level-0 grid of the first image.

@@ -22,8 +22,9 @@ import numpy as np
 from stereo import __version__
 from stereo.config import Config, asdict, load_config
 from stereo.dem import make_dem, write_layers
+from stereo.dem.layers import LAYER_FILES
 from stereo.errors import InputError
-from stereo.io.atomic import atomic_output_dir, check_output_dir
+from stereo.io.atomic import OutputKind, atomic_output_dir, check_output_dir, check_output_space, write_text
 from stereo.io.pairfolder import VIEWS, Pair, read_pair
 from stereo.io.ply import write_ply
 from stereo.match.pipeline import MatchResult, match_pair
@@ -37,6 +38,19 @@ from stereo.recon.points import WorldPoints, world_points, world_points_many
 Log = Callable[[str], None]
 
 STAGES = ("read", "match", "orientation", "triangulation", "dem", "write", "report")
+
+# What a run writes: ``--force`` replaces only a folder of exactly these files
+# (``eval.json`` is where the README's ``stereo eval --json`` puts its figures).
+RUN_OUTPUT = OutputKind(
+    what="a `stereo run` output", maker="`stereo run`", marker="report.json",
+    marker_keys=("stereo_version", "config"),
+    names=(*LAYER_FILES.values(), "points.ply", "matches.csv", "matches_third.csv", "matches_right_third.csv",
+           "geometry.json", "report.json", "report.html", "eval.json"),
+)
+# Output bytes per pixel of the first image and view pair, and a fixed part
+# (report.html), for the free-space check; a run writes less than this.
+_OUTPUT_BYTES_PER_PIXEL = 32
+_OUTPUT_BYTES_FIXED = 8_000_000
 
 
 @dataclass(frozen=True)
@@ -146,20 +160,26 @@ def run_pair(
     of each stage as it ends (of :data:`STAGES`). ``views``:
     ``('left', 'right')`` runs a triplet folder as a pair,
     ``('left', 'right', 'third')`` requires the third image; by default the
-    third image is used when the folder has one. Raises a
-    :class:`~stereo.errors.StereoError` for any bad input, before anything is
-    written; ``out`` appears complete or not at all.
+    third image is used when the folder has one. ``force`` lets ``out`` be
+    an earlier run output (:data:`RUN_OUTPUT`), which is replaced once the
+    new one is complete. Raises a :class:`~stereo.errors.StereoError` for any
+    bad input, before anything is written, and for an output location that
+    is not writable or has too little free space, before the matching;
+    ``out`` appears complete or not at all.
     """
     say = log or (lambda _msg: None)
     stage_done = on_stage or (lambda _name, _seconds: None)
     clock = Clock(stage_done)
     lap, timings = clock.lap, clock.timings
-    check_output_dir(out, force)
+    protect = (pair_folder, *([config_path] if config_path is not None else []))
+    out = check_output_dir(out, force, kind=RUN_OUTPUT, protect=protect)
     pair = read_pair(pair_folder, views=views)
     config = effective_config(pair, config_path)
+    pairs_of_views = 1 if pair.third is None else 3
+    check_output_space(out, _OUTPUT_BYTES_FIXED + _OUTPUT_BYTES_PER_PIXEL * pairs_of_views * pair.left.data.size)
     lap("read")
     if pair.third is not None:
-        return _run_triplet(pair, config, out, force, write_report_html, say, lap, timings)
+        return _run_triplet(pair, config, out, force, protect, write_report_html, say, lap, timings)
 
     match = match_pair(pair.left.data, pair.right.data, *pair.tiepoints, config)
     for note in match.warnings:
@@ -210,12 +230,12 @@ def run_pair(
         "dem_resolution_m": resolution, "crs_epsg": pair.crs_epsg, "counts": counts, "residuals": residuals,
         "gcps": gcp_table, "warnings": list(match.warnings), "timings_s": timings,
     }
-    with atomic_output_dir(out, force) as tmp:
+    with atomic_output_dir(out, force, kind=RUN_OUTPUT, protect=protect) as tmp:
         write_layers(tmp, dem)
         write_ply(tmp / "points.ply", pts.xyz[kept], score=match.score[kept].astype(np.float32),
                   ray_error=pts.ray_error[kept].astype(np.float32))
         _write_matches(tmp / "matches.csv", match)
-        (tmp / "geometry.json").write_text(json.dumps(geometry, indent=1))
+        write_text(tmp / "geometry.json", json.dumps(geometry, indent=1))
         lap("write")
         _write_reports(tmp, pair, match, dem, gcp_table, counts, timings, report, write_report_html, lap,
                        f"stereo run: {pair.folder.name}")
@@ -238,7 +258,7 @@ def _write_reports(tmp: Path, pair: Pair, match: MatchResult, dem, gcp_table: li
         lap("report")
     timings["total"] = round(sum(v for k, v in timings.items() if "." not in k), 4)
     report["timings_s"] = timings
-    (tmp / "report.json").write_text(json.dumps(report, indent=1))
+    write_text(tmp / "report.json", json.dumps(report, indent=1))
 
 
 def _kept_points(pts: WorldPoints, pair: Pair) -> np.ndarray:
@@ -261,11 +281,11 @@ def _write_matches(path: Path, match: MatchResult, header: str = "u_left,v_left,
     table = np.column_stack([match.uv1, match.uv2, match.score])
     # One format over the whole table: what np.savetxt writes, in half the time.
     rows = "%.3f,%.3f,%.3f,%.3f,%.4f\n" * len(table) % tuple(table.ravel())
-    path.write_text(header + "\n" + rows)
+    write_text(path, header + "\n" + rows)
 
 
-def _run_triplet(pair: Pair, config: Config, out: str | Path, force: bool, write_report_html: bool, say: Log,
-                 lap: Callable[[str], None], timings: dict) -> RunResult:
+def _run_triplet(pair: Pair, config: Config, out: Path, force: bool, protect: tuple, write_report_html: bool,
+                 say: Log, lap: Callable[[str], None], timings: dict) -> RunResult:
     """The stages of :func:`run_pair` for three views (002 section 4)."""
     tm = match_triplet(pair.left.data, pair.right.data, pair.third.data, pair.tiepoints, pair.tiepoints_third,
                        config)
@@ -337,14 +357,14 @@ def _run_triplet(pair: Pair, config: Config, out: str | Path, force: bool, write
         "dem_resolution_m": resolution, "crs_epsg": pair.crs_epsg, "counts": counts, "residuals": residuals,
         "gcps": gcp_table, "warnings": list(tm.warnings), "timings_s": timings,
     }
-    with atomic_output_dir(out, force) as tmp:
+    with atomic_output_dir(out, force, kind=RUN_OUTPUT, protect=protect) as tmp:
         write_layers(tmp, dem)
         write_ply(tmp / "points.ply", pts.xyz[kept], score=tm.score[kept].astype(np.float32),
                   ray_error=pts.ray_error[kept].astype(np.float32), views=seen_kept.sum(axis=0).astype(np.float32))
         _write_matches(tmp / "matches.csv", m12)
         _write_matches(tmp / "matches_third.csv", m13, "u_left,v_left,u_third,v_third,score")
         _write_matches(tmp / "matches_right_third.csv", m23, "u_right,v_right,u_third,v_third,score")
-        (tmp / "geometry.json").write_text(json.dumps(geometry, indent=1))
+        write_text(tmp / "geometry.json", json.dumps(geometry, indent=1))
         lap("write")
         _write_reports(tmp, pair, m12, dem, gcp_table, counts, timings, report, write_report_html, lap,
                        f"stereo run: {pair.folder.name} (three views; matches shown: left-right)")

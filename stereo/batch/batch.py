@@ -27,7 +27,6 @@ import csv
 import io
 import json
 import os
-import shutil
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -52,8 +51,9 @@ from stereo.batch.jobs import (
 )
 from stereo.config import asdict, load_config
 from stereo.errors import InputError, InputFileError
-from stereo.io.atomic import atomic_write_text
+from stereo.io.atomic import atomic_write_text, sweep_stale_temporaries
 from stereo.io.images import IMAGE_SUFFIXES
+from stereo.run import RUN_OUTPUT
 
 BATCH_JSON = "batch.json"
 BATCH_CSV = "batch.csv"
@@ -134,14 +134,10 @@ def batch_lock(out: Path) -> Iterator[None]:
 
 
 def remove_stale_temporaries(out: Path, names: Iterable[str]) -> None:
-    """Remove the hidden temporaries ``.<name>.tmp-*`` and ``.<name>.old-*``
-    that a killed run leaves next to its output folder (only under the lock,
-    when no run of this batch folder can be writing them)."""
+    """Remove the temporaries that killed runs left next to the pairs' output
+    folders in ``out`` (:func:`~stereo.io.atomic.sweep_stale_temporaries`)."""
     for name in names:
-        for stale in out.glob(f".{name}.tmp-*"):
-            shutil.rmtree(stale, ignore_errors=True)
-        for stale in out.glob(f".{name}.old-*"):
-            shutil.rmtree(stale, ignore_errors=True)
+        sweep_stale_temporaries(out / name, RUN_OUTPUT)
 
 
 def plan_job(job: Job, previous: dict | None, batch_hash: str, retry_failed: bool) -> Job | dict:

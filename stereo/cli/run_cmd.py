@@ -25,7 +25,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("pair", help="pair folder")
     parser.add_argument("--out", required=True, help="output folder (must not exist, unless --force)")
     parser.add_argument("--config", help="config YAML over the defaults (see configs/default.yaml)")
-    parser.add_argument("--force", action="store_true", help="replace an existing output folder")
+    parser.add_argument("--force", action="store_true",
+                        help="replace an earlier output of stereo run (never the pair folder, one of its "
+                             "ancestors, the current folder or a folder holding other files)")
     parser.add_argument("--views", nargs="+", metavar="VIEW",
                         help="the views to use: 'left right' (a triplet folder run as a pair) or "
                              "'left right third' (default: the third too when the folder has one)")

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from stereo.errors import ConfigError
-from stereo.io.atomic import atomic_output_dir, check_output_dir
+from stereo.io.atomic import OutputKind, atomic_output_dir, check_output_dir
 from stereo.io.geotiff import GeoGrid
 from stereo.io.pairfolder import GroundControl, write_pair
 from stereo.synth.cameras import Rig, base_to_height, design_rig, footprint, ground_sample_distance
@@ -323,13 +323,22 @@ def render_pair(spec: SynthSpec) -> SyntheticPair:
                          tiepoints_third, scene, timings)
 
 
+# What ``stereo synth`` writes: ``--force`` replaces only a folder of these files.
+SYNTH_OUTPUT = OutputKind(
+    what="a `stereo synth` pair folder", maker="`stereo synth`", marker="truth/scene.json",
+    marker_keys=("spec", "terrain", "seed"),
+    names=("left.tif", "right.tif", "third.tif", "tiepoints.csv", "tiepoints_third.csv", "gcps.csv", "pair.yaml",
+           "truth/dem.tif", "truth/cameras.json", "truth/scene.json"),
+)
+
+
 def write_synthetic_pair(pair: SyntheticPair, folder, force: bool = False, command: str | None = None) -> Path:
     """Write ``pair`` as a pair folder (all or nothing; an existing folder
     only with ``force``). ``command`` (the command line that made it) is
     recorded in ``truth/scene.json``."""
     spec = pair.spec
     scene = dict(pair.scene, command=command or spec.command(str(folder)))
-    with atomic_output_dir(folder, force) as tmp:
+    with atomic_output_dir(folder, force, kind=SYNTH_OUTPUT) as tmp:
         third = pair.images.get("third")
         write_pair(tmp, pair.images["left"], pair.images["right"], pair.tiepoints, pair.gcps,
                    crs=f"EPSG:{EPSG}", dem_resolution=float(spec.gsd), third=third,
@@ -342,7 +351,7 @@ def write_synthetic_pair(pair: SyntheticPair, folder, force: bool = False, comma
 def synthesize(folder, spec: SynthSpec, force: bool = False, command: str | None = None) -> SyntheticPair:
     """Render ``spec`` and write it to ``folder``; returns the pair. An
     existing ``folder`` without ``force`` is refused before any rendering."""
-    check_output_dir(folder, force)
+    check_output_dir(folder, force, kind=SYNTH_OUTPUT)
     pair = render_pair(spec)
     write_synthetic_pair(pair, folder, force, command)
     return pair

@@ -252,3 +252,18 @@ def test_existing_folder_needs_force(tmp_path, capsys):
     assert "exists" in capsys.readouterr().err
     assert main(["synth", str(tmp_path / "x"), "--size", "64", "--gsd", "10", "--force"]) == 0
     assert read_pair(tmp_path / "x").left.shape == (64, 64)
+    assert main(["synth", str(tmp_path / "x"), "--size", "64", "--gsd", "20", "--force"]) == 0
+    assert read_pair(tmp_path / "x").left.shape == (64, 64)
+
+
+def test_force_replaces_only_a_synthetic_pair_folder(tmp_path, capsys):
+    folder = tmp_path / "x"
+    assert main(["synth", str(folder), "--size", "64", "--gsd", "20"]) == 0
+    (folder / "truth" / "my.txt").write_text("mine")
+    (tmp_path / "y").mkdir()
+    (tmp_path / "y" / "a.tif").write_bytes(b"II*")
+    for target, message in ((folder, "x: holds truth/my.txt, which `stereo synth` does not write"),
+                            (tmp_path / "y", "y: is not a `stereo synth` pair folder (no readable truth/scene.json)")):
+        assert main(["synth", str(target), "--size", "64", "--gsd", "20", "--force"]) == 2
+        assert message in capsys.readouterr().err
+    assert (folder / "truth" / "my.txt").read_text() == "mine" and (tmp_path / "y" / "a.tif").exists()

@@ -18,11 +18,15 @@
   (the Pleiades left/right images resampled to each size, or the
   motorcycle when the shared data is absent), and the peak resident memory.
 
-Run: ``python scripts/bench_match.py``.
+The figures go to this script's section of ``BENCHMARKS.md`` (``--no-write``
+to only print them, ``--md PATH`` to write another file).
+
+Run: ``python scripts/bench_match.py [--no-write] [--md PATH]``.
 """
 
 from __future__ import annotations
 
+import argparse
 import resource
 import time
 from pathlib import Path
@@ -33,6 +37,7 @@ from skimage import data
 
 from stereo.config import load_config
 from stereo.memory import keep_freed_memory
+from stereo.geometry.projection import project
 from stereo.geometry.residuals import epipolar_distance
 from stereo.io.geotiff import read_geotiff
 from stereo.io.pairfolder import read_pair
@@ -40,16 +45,13 @@ from stereo.match.pipeline import match_pair
 from stereo.synth.raycast import RayCaster
 from stereo.synth.terrain import Heightfield
 
+import benchmarks_md
+
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
 
 
-def project(P: np.ndarray, X: np.ndarray) -> np.ndarray:
-    x = X @ P[:, :3].T + P[:, 3]
-    return x[:, :2] / x[:, 2:]
-
-
-def hills() -> None:
+def hills() -> list[list[str]]:
     folder = ROOT / "sample_pairs" / "hills"
     pair = read_pair(folder)
     P1, P2 = pair.truth_cameras["left"], pair.truth_cameras["right"]
@@ -79,9 +81,15 @@ def hills() -> None:
     print(f"  wall               {wall:6.2f} s   stages {result.timings}")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"  peak memory        {peak:6.0f} MB  (process so far: reading, rendering truth, this match)")
+    return [["hills", "overlap matched", f"{100 * accepted_in_overlap.sum() / overlap.sum():.1f} %", ">= 90 %"],
+            ["hills", "median match error", f"{np.median(err):.3f} px", "< 0.15 px"],
+            ["hills", "match errors > 2 px", f"{100 * np.mean(err > 2):.2f} %", "< 0.5 %"],
+            ["hills", "Q epipolar RMS, true correspondences", f"{q_rms:.3f} px", "< 0.2 px"],
+            ["hills", "match_pair wall", f"{wall:.2f} s", ""],
+            ["hills", "peak memory (reading, truth, match)", f"{peak:.0f} MB", ""]]
 
 
-def motorcycle(config_name: str | None = None) -> None:
+def motorcycle(config_name: str | None = None) -> list[list[str]]:
     left, right, disp = data.stereo_motorcycle()
     g1 = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY).astype(np.float32)
     g2 = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY).astype(np.float32)
@@ -108,9 +116,15 @@ def motorcycle(config_name: str | None = None) -> None:
     print(f"  error > 2 px       {100 * np.mean(err > 2):6.2f} %   (target < 4 % at >= 75 % density)")
     print(f"  median |error|     {np.median(err):6.3f} px")
     print(f"  wall               {wall:6.2f} s")
+    name = f"motorcycle ({config_name or 'default'})"
+    return [[name, f"density (step {step})", f"{100 * density:.1f} %", ">= 75 %"],
+            [name, "disparity error > 1 px", f"{100 * np.mean(err > 1):.2f} %", ""],
+            [name, "disparity error > 2 px", f"{100 * np.mean(err > 2):.2f} %", "< 4 %"],
+            [name, "median disparity error", f"{np.median(err):.3f} px", ""],
+            [name, "match_pair wall", f"{wall:.2f} s", ""]]
 
 
-def pleiades() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+def pleiades(rows: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
     folder = SHARED / "pleiades_pair"
     if not folder.is_dir():
         print("pleiades_pair: ../shared/data absent, skipped")
@@ -128,12 +142,17 @@ def pleiades() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
     print(f"  Q epipolar RMS     {rms:6.3f} px  over {len(a)} GCPs (target < 0.5)")
     print(f"  matched            {100 * result.counts['accepted'] / result.counts['grid_points']:6.1f} % of the image (target >= 85 %)")
     print(f"  wall               {wall:6.2f} s   stages {result.timings}")
+    matched = 100 * result.counts['accepted'] / result.counts['grid_points']
+    rows += [["pleiades_pair", f"Q epipolar RMS over {len(a)} GCPs", f"{rms:.3f} px", "< 0.5 px"],
+             ["pleiades_pair", "matched share of the image", f"{matched:.1f} %", ">= 85 %"],
+             ["pleiades_pair", "match_pair wall", f"{wall:.2f} s", ""]]
     return pair.left.data, pair.right.data, *pair.tiepoints
 
 
-def scaling(images) -> None:
+def scaling(images, source: str) -> list[list[str]]:
     left, right, tie1, tie2 = images
     print("speed (all stages, grid step 2)")
+    rows = []
     for size in (512, 1024, 2048):
         f = size / left.shape[0]  # resampled copies: the same scene at each size
         a = cv2.resize(left, None, fx=f, fy=f, interpolation=cv2.INTER_AREA if f < 1 else cv2.INTER_CUBIC)
@@ -144,23 +163,35 @@ def scaling(images) -> None:
         wall = time.perf_counter() - t
         mpx = a.size / 1e6
         print(f"  {a.shape[1]:5d}x{a.shape[0]:<5d} {wall:6.2f} s  {wall / mpx:5.2f} s/Mpx  accepted {result.counts['accepted']}")
+        rows.append([f"{source} at {a.shape[1]}x{a.shape[0]}", "match_pair wall",
+                     f"{wall:.2f} s ({wall / mpx:.2f} s/Mpx, {result.counts['accepted']} accepted)", ""])
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"  peak resident memory {peak:.0f} MB (whole script)")
+    rows.append(["whole script", "peak resident memory", f"{peak:.0f} MB", ""])
+    return rows
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    benchmarks_md.add_arguments(parser)
+    args = parser.parse_args()
     keep_freed_memory()  # as the command line does (stereo.memory)
-    hills()
-    motorcycle()
-    motorcycle("close_range.yaml")
-    images = pleiades()
+    start = time.perf_counter()
+    rows = hills()
+    rows += motorcycle()
+    rows += motorcycle("close_range.yaml")
+    images = pleiades(rows)
+    source = "pleiades_pair"
     if images is None:
+        source = "motorcycle"
         left, right, disp = data.stereo_motorcycle()
         g1 = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY).astype(np.float32)
         g2 = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY).astype(np.float32)
         tie1 = np.array([[150, 100], [600, 120], [200, 400], [620, 420], [380, 250]], float)
         images = (g1, g2, tie1, tie1 - [40.0, 0.0])
-    scaling(images)
+    rows += scaling(images, source)
+    body = benchmarks_md.table(["pair", "figure", "value", "target"], rows)
+    benchmarks_md.write_section("bench_match.py", body, args, time.perf_counter() - start)
 
 
 if __name__ == "__main__":

@@ -32,7 +32,11 @@ the ground (the synthetic right-third pair, 56 %) may cover its easier part;
 so the triplet is also scored against each pair on the cells both have
 (``score_dem``'s ``cells``), and "no worse" is judged there.
 
-Run: ``python scripts/bench_run.py [--keep DIR] [--triplets-only] [--config FILE]``
+The figures go to this script's section of ``BENCHMARKS.md`` (one section
+per ``--config`` and ``--triplets-only`` choice; ``--no-write`` to only print
+them, ``--md PATH`` to write another file).
+
+Run: ``python scripts/bench_run.py [--keep DIR] [--triplets-only] [--config FILE] [--no-write] [--md PATH]``
 (``--config configs/close_range.yaml``: the figures of that configuration).
 """
 
@@ -55,6 +59,8 @@ from stereo.memory import keep_freed_memory
 from stereo.recon.points import world_points
 from stereo.run import run_pair
 from stereo.synth import SynthSpec, synthesize
+
+import benchmarks_md
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data"
@@ -81,8 +87,7 @@ def with_true_cameras(result, folder: Path, base: Path) -> dict:
     cams = result.pair.truth_cameras
     m = result.match
     pts = world_points(cams["left"], cams["right"], m.uv1, m.uv2, result.pair.gcps.world_xyz)
-    product = make_dem(pts.xyz[pts.keep], result.dem.grid.resolution, fill_max_px=result.config.dem.fill_max_px,
-                       median_px=result.config.dem.median_px, epsg=result.pair.crs_epsg)
+    product = make_dem(pts.xyz[pts.keep], result.dem.grid.resolution, result.config.dem, epsg=result.pair.crs_epsg)
     out = base / f"{folder.name}_true_cameras"
     out.mkdir(exist_ok=True)
     write_geotiff(out / "dem.tif", product.dem, product.grid)
@@ -118,8 +123,10 @@ def pair_folder_of_triplet(triplet, a: str, b: str, folder: Path) -> Path:
     return folder
 
 
-def triplet_figures(name: str, folder: Path, base: Path, config: str | None) -> None:
-    """A triplet's run and its three pairs' runs, scored on common cells."""
+def triplet_figures(name: str, folder: Path, base: Path, config: str | None) -> tuple[list, list]:
+    """A triplet's run and its three pairs' runs, scored on common cells: the
+    rows of the runs' table and of the same-cells table."""
+    rows, same_cells = [], []
     runs = {"triplet": folder}
     for a, b in TRIPLET_PAIRS:
         runs[f"{a}-{b}"] = pair_folder_of_triplet(folder, a, b, base / f"{name}_{a}_{b}")
@@ -137,6 +144,8 @@ def triplet_figures(name: str, folder: Path, base: Path, config: str | None) -> 
         line = ", ".join(f"{mask}: completeness {s['completeness_pct']:.2f} %, NMAD {s['nmad_m']:.3f} m, "
                          f"RMSE {s['rmse_m']:.3f} m, bias {s['bias_m']:+.3f} m" for mask, s in scores.items())
         print(f"  {label:12s} {wall:5.1f} s  {line}")
+        rows += [[name, label, mask, f"{s['completeness_pct']:.2f}", f"{s['nmad_m']:.3f}", f"{s['rmse_m']:.3f}",
+                  f"{s['bias_m']:+.3f}", f"{wall:.1f}"] for mask, s in scores.items()]
         if label == "triplet":
             checks = result.report["counts"]["triple_checks"]
             print(f"               triple checks: {json.dumps(checks)}")
@@ -163,12 +172,14 @@ def triplet_figures(name: str, folder: Path, base: Path, config: str | None) -> 
             s2 = score_dem(folder, base / f"{name}_{label}_out", ref=reference, cells=both)
             print(f"    on the {s3['cells_scored']} scored cells the triplet and {label} both have: "
                   f"NMAD {s3['nmad_m']:.3f} m against {s2['nmad_m']:.3f} m")
+            same_cells.append([name, mask, label, s3["cells_scored"], f"{s3['nmad_m']:.3f}", f"{s2['nmad_m']:.3f}"])
             if s3["nmad_m"] > s2["nmad_m"]:
                 worse.append(label)
         own = ", ".join(f"{p['nmad_m']:.3f}" for p in pairs)
         verdict = "no worse than every pair" if not worse else "WORSE than " + ", ".join(worse)
         print(f"  {mask}: triplet NMAD {three['nmad_m']:.3f} m over its cells, the pairs' {own} m over theirs; "
               f"on the same cells {verdict}")
+    return rows, same_cells
 
 
 def main() -> None:
@@ -177,7 +188,10 @@ def main() -> None:
     parser.add_argument("--keep", help="write the outputs here instead of a temporary folder")
     parser.add_argument("--triplets-only", action="store_true", help="only the triplet figures")
     parser.add_argument("--config", help="a config file for every run (default: the built-in defaults)")
+    benchmarks_md.add_arguments(parser)
     args = parser.parse_args()
+    start = time.perf_counter()
+    pair_rows, triplet_rows, same_cells = [], [], []
     base = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_run_"))
     base.mkdir(parents=True, exist_ok=True)
     for name, folder in [] if args.triplets_only else PAIRS:
@@ -204,6 +218,14 @@ def main() -> None:
         if result.pair.truth_cameras is not None and result.pair.truth_dem is not None:
             true = with_true_cameras(result, folder, base)
             print(f"  with the true cameras: NMAD {true['nmad_m']:.3f} m, bias {true['bias_m']:+.3f} m")
+        residuals = result.report["residuals"]
+        pair_rows.append([name, f"{scores['completeness_pct']:.2f}", f"{scores['nmad_m']:.3f}",
+                          f"{scores['rmse_m']:.3f}",
+                          f"{scores['bias_m']:+.3f}", f"{scores['p99_abs_m']:.3f}", f"{scores['within_1m_pct']:.2f}",
+                          f"{residuals['gcp_rms_px']:.3f} px, {residuals['gcp_rms_m']:.3f} m",
+                          f"{true['nmad_m']:.3f}" if result.pair.truth_cameras is not None
+                          and result.pair.truth_dem is not None else "",
+                          f"{wall_plain:.2f}", f"{wall_full:.2f}"])
     for name, folder in TRIPLETS:
         if folder is None:
             folder = base / name
@@ -213,8 +235,27 @@ def main() -> None:
             print(f"{name}: {folder} absent, skipped")
             continue
         print(f"{name}: {folder}")
-        triplet_figures(name, folder, base, args.config)
+        rows, cells = triplet_figures(name, folder, base, args.config)
+        triplet_rows += rows
+        same_cells += cells
     print(f"outputs in {base}")
+    parts = []
+    if pair_rows:
+        parts.append("Pairs, scored by `stereo eval` (NMAD, RMSE, bias, p99 in m; wall in s, without and\n"
+                     "with report.html):\n\n" + benchmarks_md.table(
+                         ["pair", "completeness %", "NMAD", "RMSE", "bias", "p99 abs", "within 1 m %", "GCP RMS",
+                          "NMAD, true cameras", "wall", "wall with report"], pair_rows))
+    if triplet_rows:
+        parts.append("Triplets and their three pairs on the triplet's cells (`common`) and, for a synthetic\n"
+                     "triplet, on the whole truth (`all ground`); NMAD, RMSE, bias in m, wall in s:\n\n"
+                     + benchmarks_md.table(["triplet", "run", "cells", "completeness %", "NMAD", "RMSE", "bias",
+                                            "wall"], triplet_rows))
+        parts.append("The triplet against each pair on the cells both have (NMAD in m):\n\n" + benchmarks_md.table(
+            ["triplet", "cells", "pair", "cells scored", "triplet NMAD", "pair NMAD"], same_cells))
+    name = "bench_run.py" + (" --triplets-only" if args.triplets_only else "")
+    if args.config:
+        name += f" --config {Path(args.config).name}"
+    benchmarks_md.write_section(name, "\n\n".join(parts), args, time.perf_counter() - start)
 
 
 if __name__ == "__main__":

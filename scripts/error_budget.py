@@ -20,13 +20,18 @@ NMAD target of issue 5), then, against the pair's truth:
   each window's shape exactly, steps and all, would measure this well: what
   is left between it and "as matched" is the cost of not knowing the shapes.
 
-Run: ``python scripts/error_budget.py [PAIR] [--config FILE]``.
+The figures go to this script's section of ``BENCHMARKS.md``, one section per
+pair and ``--config`` (``--no-write`` to only print them, ``--md PATH`` to write
+another file).
+
+Run: ``python scripts/error_budget.py [PAIR] [--config FILE] [--no-write] [--md PATH]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +40,6 @@ from scipy import ndimage
 from stereo.config import Config, load_config
 from stereo.dem import make_dem
 from stereo.eval import score_dem
-from stereo.eval.metrics import NMAD_FACTOR
 from stereo.geometry import fundamental_from_cameras
 from stereo.io.geotiff import read_geotiff, write_geotiff
 from stereo.io.pairfolder import read_pair
@@ -44,18 +48,17 @@ from stereo.match.pipeline import match_pair
 from stereo.match.slanted import shifted_ncc
 from stereo.memory import keep_freed_memory
 from stereo.recon.points import world_points
-from stereo.synth.cameras import project
+from stereo.robust import nmad
+from stereo.geometry.projection import project
 from stereo.synth.raycast import RayCaster
 from stereo.synth.visibility import visible
 from stereo.synth.terrain import Heightfield
 
+import benchmarks_md
+
 ROOT = Path(__file__).resolve().parents[1]
 SLOPE_M_PER_PX = 0.3
 FAR_PX = 9.0
-
-
-def nmad(x: np.ndarray) -> float:
-    return float(NMAD_FACTOR * np.median(np.abs(x - np.median(x))))
 
 
 def window_ceiling(image1: np.ndarray, image2: np.ndarray, exact2: np.ndarray, along_dir: np.ndarray,
@@ -88,7 +91,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("pair", nargs="?", default=str(ROOT / "sample_pairs" / "urban"))
     parser.add_argument("--config", default=None)
+    benchmarks_md.add_arguments(parser)
     args = parser.parse_args()
+    start = time.perf_counter()
     keep_freed_memory()
     pair = read_pair(args.pair)
     if pair.truth_cameras is None or pair.truth_dem is None:
@@ -116,25 +121,32 @@ def main() -> None:
 
     print(f"{Path(args.pair).name}: {len(m.uv1)} matches, {int(seen.sum())} of them on ground both cameras see")
     print(f"  error along the true epipolar lines, NMAD: {nmad(along[seen]):.3f} px")
+    rows = [["matches on ground both cameras see", "error along the true lines, NMAD",
+             f"{nmad(along[seen]):.3f} px over {int(seen.sum())} of {len(m.uv1)}"]]
     for lo, hi in ((0, 3), (3, FAR_PX), (FAR_PX, np.inf)):
         s = seen & (to_slope >= lo) & (to_slope < hi)
         print(f"    {lo:g}-{hi:g} px from a slope: {nmad(along[s]):.3f} px over {int(s.sum())} matches")
+        rows.append([f"matches {lo:g}-{hi:g} px from a slope", "error along the true lines, NMAD",
+                     f"{nmad(along[s]):.3f} px over {int(s.sum())}"])
 
     def dem_nmad(uv2: np.ndarray) -> float:
         pts = world_points(P1, P2, m.uv1, uv2, pair.gcps.world_xyz)
-        product = make_dem(pts.xyz[pts.keep], pair.dem_resolution or 1.0, fill_max_px=config.dem.fill_max_px,
-                           median_px=config.dem.median_px, epsg=pair.crs_epsg)
+        product = make_dem(pts.xyz[pts.keep], pair.dem_resolution or 1.0, config.dem, epsg=pair.crs_epsg)
         with tempfile.TemporaryDirectory() as out:
             write_geotiff(Path(out) / "dem.tif", product.dem, product.grid)
             return score_dem(args.pair, out)["nmad_m"]
 
     print("  height NMAD with the true cameras:")
-    print(f"    as matched: {dem_nmad(m.uv2):.3f} m")
+    as_matched = dem_nmad(m.uv2)
+    print(f"    as matched: {as_matched:.3f} m")
+    rows.append(["as matched", "height NMAD, true cameras", f"{as_matched:.3f} m"])
     for label, s in (("within 1 px of the truth", seen & (np.abs(along) < 1.0)),
                      (f"{FAR_PX:g} px or more from a slope", seen & (to_slope >= FAR_PX))):
         uv2 = m.uv2.copy()
         uv2[s] = exact2[s]
-        print(f"    the matches {label} exact ({int(s.sum())}): {dem_nmad(uv2):.3f} m")
+        exact = dem_nmad(uv2)
+        print(f"    the matches {label} exact ({int(s.sum())}): {exact:.3f} m")
+        rows.append([f"the matches {label} exact ({int(s.sum())})", "height NMAD, true cameras", f"{exact:.3f} m"])
 
     # The ceiling, on the same grid: every pixel's true match and line.
     pix_seen = visible(caster, P2, (pair.right.width, pair.right.height), pix_xyz, tolerance=0.5).reshape(h, w)
@@ -147,8 +159,14 @@ def main() -> None:
                             pix_seen, m.uv1[seen], window)
     uv2 = m.uv2.copy()
     uv2[seen] = exact2[seen] + offset[:, None] * along_dir[seen]
+    ceiling = dem_nmad(uv2)
     print(f"  the ceiling of {window} px windows that know their shapes: {nmad(offset):.3f} px along the lines, "
-          f"height NMAD {dem_nmad(uv2):.3f} m with the true cameras")
+          f"height NMAD {ceiling:.3f} m with the true cameras")
+    rows.append([f"the ceiling of {window} px windows that know their shapes",
+                 "error along the lines, NMAD; height NMAD, true cameras", f"{nmad(offset):.3f} px; {ceiling:.3f} m"])
+    name = f"error_budget.py {Path(args.pair).name}" + (f" --config {Path(args.config).name}" if args.config else "")
+    benchmarks_md.write_section(name, benchmarks_md.table(["what", "figure", "value"], rows), args,
+                                time.perf_counter() - start)
 
 
 if __name__ == "__main__":

@@ -46,7 +46,7 @@ import numpy as np
 
 from stereo.errors import DegenerateError
 from stereo.geometry.cameras import cameras_from_fundamental
-from stereo.geometry.fundamental import fundamental_linear
+from stereo.geometry.fundamental import fundamental_from_matches
 from stereo.geometry.invariants import (
     NOISY_LINE_TOL,
     NOISY_POINT_TOL,
@@ -57,6 +57,7 @@ from stereo.geometry.invariants import (
     six_point_invariants,
 )
 from stereo.geometry.lines3d import lines_from_two_views
+from stereo.geometry.projection import project
 
 # 000 section 9.2, table (35): six-point invariants, sets from images 1-2 (rows)
 # against images 2-3 (columns), distance of eq. (34).
@@ -155,11 +156,6 @@ def camera(azimuth, elevation, distance, focal, skew, aspect, pp, roll) -> np.nd
     return K @ R @ np.hstack([np.eye(3), -centre[:, None]])
 
 
-def project(P: np.ndarray, X: np.ndarray) -> np.ndarray:
-    x = np.hstack([X, np.ones((len(X), 1))]) @ P.T
-    return x[:, :2] / x[:, 2:]
-
-
 def fit_line(points: np.ndarray) -> np.ndarray:
     """Total least-squares image line ``(a, b, c)``, ``a^2 + b^2 = 1``, through ``(n, 2)`` points."""
     centre = points.mean(axis=0)
@@ -231,8 +227,8 @@ def run_experiment(seed: int = 0, noise: float = 0.5) -> Experiment:
     rng = np.random.default_rng(seed)
     Ps = [camera(*c) for c in CAMERAS]
     uvs, lines = observe(Ps, noise, rng)
-    Q12 = fundamental_linear(uvs[0], uvs[1])
-    Q23 = fundamental_linear(uvs[1], uvs[2])
+    Q12 = fundamental_from_matches(uvs[0], uvs[1])
+    Q23 = fundamental_from_matches(uvs[1], uvs[2])
     p12, bad_p12 = _point_invariants(Q12, uvs[0], uvs[1])
     p23, bad_p23 = _point_invariants(Q23, uvs[1], uvs[2])
     l12, bad_l12 = _line_invariants(Q12, lines[0], lines[1])

@@ -49,7 +49,7 @@ from scipy.sparse import lil_matrix
 from stereo.errors import StereoError
 from stereo.geometry.normalize import normalizing_transform
 from stereo.geometry.trifocal import trifocal_from_matches
-from stereo.geometry.trifocal_cameras import refine_cameras, trifocal_cameras
+from stereo.geometry.trifocal_cameras import cameras_from_trifocal, refine_cameras
 from stereo.geometry.trifocal_reconstruction import reconstruct_lines
 
 #: Table 1 of 001 (section 13), copied from the paper's text: noise (px) ->
@@ -234,7 +234,7 @@ def run_trial(rng: np.random.Generator, sigma: float, cams, segs, optimum: bool 
     centre = np.linalg.svd(cams[0])[2][-1]
     true_epi = [_centred_epipole(P, centre) for P in cams[1:]]
     origin = np.array([0.0, 0.0, 0.0, 1.0])  # the centre of P1 = (I | 0)
-    est = trifocal_cameras(trifocal_from_matches(lines=tuple(noisy)))
+    est = cameras_from_trifocal(trifocal_from_matches(lines=tuple(noisy)))
     out = {}
     for name in ("linear", "lm"):
         if name == "lm":

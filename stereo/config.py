@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from collections.abc import Callable, Mapping
@@ -133,20 +134,48 @@ def load_config(path: str | Path | None = None) -> Config:
     """
     if path is None:
         return Config()
-    source = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{source}: cannot read config file ({exc.strerror or exc})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}" if mark is not None else ""
-        raise ConfigError(f"{source}:{where} not valid YAML") from None
+    data = read_yaml(path, "config file")
     if data is None:
         data = {}
-    return Config().replace(data, source)
+    return Config().replace(data, str(path))
+
+
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader, reading the floats of YAML 1.2 that YAML 1.1 reads as strings."""
+
+
+# YAML 1.2's floats (core schema) with a fraction or an exponent: YAML 1.1
+# wants a dot and a signed exponent, so it reads 1e6 and 1.0e6 as strings.
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:(?:\.[0-9]+|[0-9]+\.[0-9]*)(?:[eE][-+]?[0-9]+)?|[0-9]+[eE][-+]?[0-9]+)$"),
+    list("-+.0123456789"),
+)
+
+
+def read_yaml(path: str | Path, what: str) -> Any:
+    """The YAML document of the file ``path`` (None when it is empty), ``what``
+    naming the file in the messages ("config file").
+
+    Floats are read as YAML 1.2 does (``1e6``, ``1.0e6``). Raises
+    :class:`ConfigError` naming the file: it cannot be read, is not UTF-8
+    text, or is not valid YAML (with the line).
+    """
+    source = str(path)
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{source}: cannot read {what} ({exc.strerror or exc})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{source}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start})") from None
+    try:
+        return yaml.load(text, Loader=_Loader)  # noqa: S506 (a SafeLoader)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}:" if mark is not None else ""
+        raise ConfigError(f"{source}:{where} not valid YAML") from None
 
 
 def _nest(overrides: Mapping[str, Any], source: str) -> dict[str, Any]:

@@ -30,3 +30,9 @@ class DegenerateError(StereoError, ValueError):
 
 class NotEnoughMatchesError(StereoError, RuntimeError):
     """Too few correspondences (or too few survive) for the next stage."""
+
+
+def first_line(exc: BaseException) -> str:
+    """``exc`` as one line: its message's first line, or its type's name."""
+    lines = str(exc).strip().splitlines()
+    return lines[0] if lines else type(exc).__name__

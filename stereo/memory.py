@@ -4,12 +4,11 @@ The matcher allocates and frees image-sized temporaries by the hundred (a
 plane per candidate and operation, at every level). glibc's malloc gives
 blocks above its thresholds back to the kernel when they are freed
 (``munmap``, or trimming the top of the heap), so the next temporary of the
-same size is page-faulted in again, page by page. On this project's 2-core
-test machine, keeping freed memory makes one 2048 px match about 12 % faster
-(15.0 to 17.0 s before, 13.3 to 14.9 s after, over runs; the kernel's share
-6.4 to 4.1 s) and a 1024 px one a few percent; repeated 2048 px matches in
-one process (a batch worker's) take 2.6 s per Mpx, against 3.6 to 3.9 s
-without and 2.3 s at 1024 px. The peak resident memory does not change.
+same size is page-faulted in again, page by page. Keeping freed memory
+shortens the kernel's share of a match, most for the largest images and for
+repeated matches in one process (a batch worker's), and leaves the peak
+resident memory as it is. ``scripts/bench_match.py`` times the matcher with
+it, as the command line runs; its figures are in BENCHMARKS.md.
 This module owns that one setting; the command line and the batch workers
 apply it when they start. Elsewhere than glibc (macOS, Windows, musl) it does
 nothing.

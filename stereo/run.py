@@ -21,19 +21,18 @@ import numpy as np
 
 from stereo import __version__
 from stereo.config import Config, asdict, load_config
-from stereo.dem import make_dem, write_layers
-from stereo.dem.layers import LAYER_FILES
+from stereo.dem import LAYER_FILES, DemProduct, make_dem, write_layers
 from stereo.errors import InputError
+from stereo.geometry import cameras_from_fundamental
 from stereo.io.atomic import OutputKind, atomic_output_dir, check_output_dir, check_output_space, write_text
-from stereo.io.pairfolder import VIEWS, Pair, read_pair
+from stereo.io.pairfolder import Pair, read_pair
 from stereo.io.ply import write_ply
 from stereo.match.pipeline import MatchResult, match_pair
 from stereo.match.threeway import TripletMatch, match_triplet
-from stereo.recon.gcp_refine import refine_observations
-from stereo.recon.multiview import dem_two_tiers, refine_gcp_observations
-from stereo.recon.orientation import Orientation, ground_sample_distance, orient, orient_cameras
-from stereo.timing import Clock
+from stereo.recon.gcp_refine import refine_gcp_observations
+from stereo.recon.orientation import Orientation, ground_sample_distance, orient_cameras
 from stereo.recon.points import WorldPoints, world_points, world_points_many
+from stereo.timing import Clock
 
 Log = Callable[[str], None]
 
@@ -66,7 +65,7 @@ class RunResult:
     match: MatchResult
     orientation: Orientation
     points: WorldPoints
-    dem: object
+    dem: DemProduct
     report: dict
     triplet: TripletMatch | None = None
 
@@ -79,68 +78,267 @@ def effective_config(pair: Pair, config_path: str | Path | None) -> Config:
     return config
 
 
-def _gcp_arrays(pair: Pair) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+@dataclass(frozen=True)
+class ViewMatches:
+    """The matching stage's result in one shape for two or three views.
+
+    ``views``: the view names, ``left`` first; ``pairs``: the pairwise
+    matchings by name (``left_right`` first; with a third view also
+    ``left_third`` and ``right_third``); ``cameras``: one projective camera
+    per view, in one frame; ``uv``: the points' image positions, one (N, 2)
+    array per view, NaN rows where a view does not see a point; ``score``
+    (N,); ``reliable`` (N,) bool, the points the DEM is made of first (the
+    confirmed triples of three views; every point of a pair); ``triplet``:
+    the three-view matching, when there is one.
+    """
+
+    views: tuple[str, ...]
+    pairs: dict[str, MatchResult]
+    cameras: tuple[np.ndarray, ...]
+    uv: tuple[np.ndarray, ...]
+    score: np.ndarray
+    reliable: np.ndarray
+    counts: dict
+    warnings: list
+    timings: dict
+    triplet: TripletMatch | None = None
+
+    @property
+    def first(self) -> MatchResult:
+        """The left-right matching."""
+        return self.pairs["left_right"]
+
+    @property
+    def seen(self) -> np.ndarray:
+        """(V, N) bool: which views see each point."""
+        return np.array([np.all(np.isfinite(uv), axis=1) for uv in self.uv])
+
+
+@dataclass(frozen=True)
+class GroundObservations:
+    """The GCP observations in the views of a run: per observation the GCP's
+    ``ids``, surveyed ``xyz`` (metres), ``view`` (index into the run's views)
+    and clicked ``uv`` (px)."""
+
+    ids: np.ndarray
+    xyz: np.ndarray
+    view: np.ndarray
+    uv: np.ndarray
+
+
+def ground_observations(pair: Pair, views: tuple[str, ...]) -> GroundObservations:
+    """The rows of ``pair``'s gcps.csv whose image is one of ``views``."""
     g = pair.gcps
-    two = np.isin(g.image, ("left", "right"))
-    view = np.where(g.image[two] == "left", 0, 1)
-    return g.ids[two], g.world_xyz[two], view, g.uv[two]
+    used = np.isin(g.image, views)
+    view = np.array([views.index(name) for name in g.image[used]], dtype=int)
+    return GroundObservations(g.ids[used], g.world_xyz[used], view, g.uv[used])
 
 
-def realisation(A1: np.ndarray, A2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(P1, P2, H)`` with ``P1 = (I | 0)`` and ``P_i H = A_i``: the refined
-    absolute cameras written in the contract's form (002 section 2.5). ``H``
-    is ``A1`` topped up with the first camera's centre, which makes it
-    invertible."""
+def match_views(pair: Pair, config: Config) -> ViewMatches:
+    """Match the pair's views (002 sections 2.1 to 2.4; three views: 002 section 4)."""
+    if pair.third is None:
+        m = match_pair(pair.left.data, pair.right.data, *pair.tiepoints, config)
+        return ViewMatches(pair.views, {"left_right": m}, cameras_from_fundamental(m.Q), (m.uv1, m.uv2), m.score,
+                           np.ones(len(m.score), bool), dict(m.counts), list(m.warnings), dict(m.timings))
+    t = match_triplet(pair.left.data, pair.right.data, pair.third.data, pair.tiepoints, pair.tiepoints_third,
+                      config)
+    counts = {**t.pairs["left_right"].counts, **t.counts}
+    return ViewMatches(pair.views, t.pairs, t.cameras, t.uv, t.score, t.confirmed, counts, list(t.warnings),
+                       dict(t.timings), t)
+
+
+def orient_views(matches: ViewMatches, gcps: GroundObservations, config: Config
+                 ) -> tuple[Orientation, np.ndarray]:
+    """Absolute cameras from the matches and the ground control (002 section 2.5),
+    and the GCP observations they were fitted to (moved onto the match fields
+    with ``gcp.refine_with_matches``)."""
+    uv = gcps.uv
+    if config.gcp.refine_with_matches:
+        index = {name: i for i, name in enumerate(matches.views)}
+        fields = [((index[a], index[b]), m.uv1, m.uv2, m.Q)
+                  for (a, b), m in ((name.split("_"), m) for name, m in matches.pairs.items())]
+        uv = refine_gcp_observations(gcps.ids, gcps.view, gcps.uv, fields, config.matching.grid_step)
+    orientation = orient_cameras(list(matches.cameras), list(matches.uv), gcps.ids, gcps.xyz, gcps.view, uv,
+                                 config.gcp.blunder_factor, config.gcp.reject_blunders, seed=config.geometry.seed)
+    return orientation, uv
+
+
+def triangulate_views(orientation: Orientation, matches: ViewMatches, gcps: GroundObservations,
+                      pair: Pair) -> WorldPoints:
+    """The world points of the matches, filtered (002 section 2.5; three views:
+    the point closest to all its rays, 002 section 4); too few left is an
+    input error."""
+    if len(matches.views) == 2:
+        points = world_points(orientation.A1, orientation.A2, *matches.uv, gcps.xyz)
+    else:
+        points = world_points_many(orientation.absolute_cameras, matches.uv, gcps.xyz)
+    if points.keep.sum() < 3:
+        raise InputError(f"{pair.folder}: no world points survive the filters; check the ground control points")
+    return points
+
+
+def grid_points(points: WorldPoints, matches: ViewMatches, orientation: Orientation, pair: Pair,
+                config: Config) -> DemProduct:
+    """The elevation grid of the kept points (the reliable ones first), at the
+    config's resolution, else pair.yaml's, else the median ground sample
+    distance of the first camera over (a sample of) the points."""
+    kept = points.keep
+    xyz = points.xyz[kept]
+    resolution = config.dem.resolution or pair.dem_resolution
+    if resolution is None:
+        resolution = float(np.median(ground_sample_distance(orientation.A1, xyz[:: max(1, len(xyz) // 5000)])))
+    return make_dem(xyz, resolution, config.dem, error=points.ray_error[kept], reliable=matches.reliable[kept],
+                    epsg=pair.crs_epsg)
+
+
+def realisation(cameras: tuple[np.ndarray, ...]) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+    """``((P1, P2, ...), H)`` with ``P1 = (I | 0)`` and ``P_i H = A_i``: the
+    refined absolute cameras written in the contract's form (002 section
+    2.5). ``H`` is ``A1`` topped up with the first camera's centre, which
+    makes it invertible."""
+    A1 = cameras[0]
     centre = np.linalg.svd(A1)[2][-1]
     H = np.vstack([A1, centre / np.linalg.norm(centre) * np.linalg.norm(A1[2])])
     Hinv = np.linalg.inv(H)
-    return A1 @ Hinv, A2 @ Hinv, H
+    return tuple(A @ Hinv for A in cameras), H
 
 
-def _gcp_arrays_all(pair: Pair) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The GCP observations of every view, ``view`` indexing :data:`VIEWS`."""
-    g = pair.gcps
-    view = np.array([VIEWS.index(name) for name in g.image], dtype=int)
-    return g.ids, g.world_xyz, view, g.uv
+def _gcp_table(gcps: GroundObservations, views: tuple[str, ...], o: Orientation, used_uv: np.ndarray) -> list[dict]:
+    shift = np.linalg.norm(used_uv - gcps.uv, axis=1)
+    names = np.array(views)[gcps.view]
+    flagged = {str(b) for b in (*o.blunder_ids, *o.dropped_ids)}
+    dropped = {str(b) for b in o.dropped_ids}
+    return [
+        {
+            "id": str(i), "image": str(n), "residual_px": round(float(p), 3), "residual_m": round(float(m), 3),
+            "linear_residual_px": round(float(lp), 3), "moved_to_matches_px": round(float(sh), 3),
+            "blunder": str(i) in flagged, "dropped": str(i) in dropped,
+        }
+        for i, n, p, m, lp, sh in zip(gcps.ids, names, o.gcp_residual_px, o.gcp_residual_m, o.gcp_residual_linear_px,
+                                      shift)
+    ]
 
 
-def _point_counts(pts, kept: np.ndarray, dem) -> dict:
-    """Counts of the reconstruction and grid stages for report.json."""
+def _counts(matches: ViewMatches, points: WorldPoints, dem: DemProduct) -> dict:
+    """report.json's counts: the matching's, and those of the later stages."""
+    kept = points.keep
+    extra = {}
+    if matches.triplet is not None:
+        extra = {
+            "points_per_view": {name: int(n) for name, n in zip(matches.views, matches.seen[:, kept].sum(axis=1))},
+            "points_confirmed_triples": int(np.count_nonzero(matches.reliable[kept])),
+        }
     return {
-        "triangulated": int(len(pts.xyz)),
-        "filtered": pts.removed,
+        **matches.counts, **extra,
+        "triangulated": int(len(points.xyz)),
+        "filtered": points.removed,
         "points_kept": int(kept.sum()),
         "dem_cells_valid": int(dem.cells_valid),
         "dem_cells_filled": int(dem.cells_filled),
     }
 
 
-def _fit_residuals(o: Orientation, pts, kept: np.ndarray) -> dict:
+def _residuals(matches: ViewMatches, o: Orientation, points: WorldPoints) -> dict:
     """How well the cameras fit: GCP residuals (refined and linear), the
-    bundle's RMS and the median ray-intersection distance."""
+    bundle's RMS and the median ray-intersection distance (and with three
+    views the triples' median transfer distance); the GCPs flagged."""
+    extra = {}
+    if matches.triplet is not None:
+        extra = {"transfer_median_px": matches.triplet.counts["triple_checks"]["transfer_median_px"]}
     return {
         "gcp_rms_px": float(np.sqrt(np.mean(o.gcp_residual_px**2))),
         "gcp_rms_m": float(np.sqrt(np.mean(o.gcp_residual_m**2))),
         "gcp_rms_linear_px": float(np.sqrt(np.mean(o.gcp_residual_linear_px**2))),
         "bundle_rms_px": o.bundle_cost_px,
-        "ray_error_median_m": float(np.median(pts.ray_error[kept])),
+        "ray_error_median_m": float(np.median(points.ray_error[points.keep])),
+        **extra,
+        "blunder_ids": [str(i) for i in o.blunder_ids],
+        "dropped_ids": [str(i) for i in o.dropped_ids],
     }
 
 
-def _gcp_table(pair: Pair, o: Orientation, used_uv: np.ndarray) -> list[dict]:
-    ids, _, view, clicks = _gcp_arrays(pair) if pair.third is None else _gcp_arrays_all(pair)
-    shift = np.linalg.norm(used_uv - clicks, axis=1)
-    names = np.array(VIEWS)[view]
-    flagged = set(o.blunder_ids) | set(o.dropped_ids)
-    return [
-        {
-            "id": str(i), "image": str(n), "residual_px": round(float(p), 3), "residual_m": round(float(m), 3),
-            "linear_residual_px": round(float(lp), 3), "moved_to_matches_px": round(float(sh), 3),
-            "blunder": str(i) in {str(b) for b in flagged}, "dropped": str(i) in {str(b) for b in o.dropped_ids},
-        }
-        for i, n, p, m, lp, sh in zip(ids, names, o.gcp_residual_px, o.gcp_residual_m, o.gcp_residual_linear_px,
-                                      shift)
-    ]
+# The names of the other pairs' matrices in geometry.json.
+_PAIR_SUFFIX = {"left_third": "_third", "right_third": "_right_third"}
+
+
+def _geometry(matches: ViewMatches, o: Orientation, gcp_table: list, residuals: dict) -> dict:
+    """geometry.json: the contract's M_I, Q, P1, P2, H and residuals, the
+    absolute and projective cameras, and with three views the third camera,
+    the other pairs' M_I and Q and the trifocal tensor."""
+    contract, H = realisation(o.absolute_cameras)
+    first = matches.first
+    geometry = {"M_I": first.M_I.tolist(), "Q": first.Q.tolist()}
+    geometry.update({f"P{i}": P.tolist() for i, P in enumerate(contract, 1)})
+    geometry["H"] = H.tolist()
+    geometry["absolute_cameras"] = {name: A.tolist() for name, A in zip(matches.views, o.absolute_cameras)}
+    for name, suffix in _PAIR_SUFFIX.items():
+        if name in matches.pairs:
+            geometry[f"M_I{suffix}"] = matches.pairs[name].M_I.tolist()
+            geometry[f"Q{suffix}"] = matches.pairs[name].Q.tolist()
+    if matches.triplet is not None:
+        geometry["trifocal_tensor"] = matches.triplet.T.tolist()
+    geometry.update({f"P{i}_projective": P.tolist() for i, P in enumerate(o.projective_cameras, 1)})
+    geometry["H_linear"] = o.H.tolist()
+    geometry["residuals"] = {"gcps": gcp_table, **residuals}
+    conventions = "u_right^T Q u_left = 0; u ~ P_i H X for world X = (x, y, z, 1); u ~ M_I u_left"
+    if matches.triplet is not None:
+        conventions = ("u_right^T Q u_left = 0, u_third^T Q_third u_left = 0, u_third^T Q_right_third u_right = 0; "
+                       "u ~ P_i H X for world X = (x, y, z, 1); u ~ M_I u_left; trifocal_tensor[i][j][k] = T_ijk "
+                       "of the projective cameras (001)")
+    geometry["conventions"] = conventions
+    return geometry
+
+
+def _write_matches(path: Path, match: MatchResult, header: str) -> None:
+    table = np.column_stack([match.uv1, match.uv2, match.score])
+    # One format over the whole table: what np.savetxt writes, in half the time.
+    rows = "%.3f,%.3f,%.3f,%.3f,%.4f\n" * len(table) % tuple(table.ravel())
+    write_text(path, header + "\n" + rows)
+
+
+# The matches files: name and header, by pair.
+_MATCH_FILES = {
+    "left_right": ("matches.csv", "u_left,v_left,u_right,v_right,score"),
+    "left_third": ("matches_third.csv", "u_left,v_left,u_third,v_third,score"),
+    "right_third": ("matches_right_third.csv", "u_right,v_right,u_third,v_third,score"),
+}
+
+
+def write_output(folder: Path, pair: Pair, matches: ViewMatches, points: WorldPoints, dem: DemProduct,
+                 geometry: dict) -> None:
+    """The contract's files but the reports into ``folder``: the DEM's layers,
+    points.ply, the matches of every pair and geometry.json."""
+    kept = points.keep
+    extra = {} if matches.triplet is None else {"views": matches.seen[:, kept].sum(axis=0).astype(np.float32)}
+    write_layers(folder, dem)
+    write_ply(folder / "points.ply", points.xyz[kept], score=matches.score[kept].astype(np.float32),
+              ray_error=points.ray_error[kept].astype(np.float32), **extra)
+    for name, match in matches.pairs.items():
+        _write_matches(folder / _MATCH_FILES[name][0], match, _MATCH_FILES[name][1])
+    write_text(folder / "geometry.json", json.dumps(geometry, indent=1))
+
+
+def write_reports(folder: Path, pair: Pair, matches: ViewMatches, dem: DemProduct, report: dict,
+                  write_report_html: bool, lap: Callable[[str], None]) -> None:
+    """``report.html`` (optional; the left-right matches drawn) and
+    ``report.json`` with the total time, the last files of an output."""
+    timings = report["timings_s"]
+    if write_report_html:
+        from stereo.report import write_report
+
+        first = matches.first
+        title = f"stereo run: {pair.folder.name}"
+        if matches.triplet is not None:
+            title += " (three views; matches shown: left-right)"
+        write_report(
+            folder / "report.html", image1=pair.left.data, image2=pair.right.data,
+            accepted_uv1=first.uv1, accepted_uv2=first.uv2, rejected_uv1=first.rejected_uv1,
+            rejected_reason=first.rejected_reason, M_I=first.M_I, Q=first.Q, dem=dem.dem, grid=dem.grid,
+            gcp_table=report["gcps"], counts=report["counts"], timings=timings, title=title,
+        )
+        lap("report")
+    timings["total"] = round(sum(v for k, v in timings.items() if "." not in k), 4)
+    write_text(folder / "report.json", json.dumps(report, indent=1))
 
 
 def run_pair(
@@ -168,8 +366,7 @@ def run_pair(
     ``out`` appears complete or not at all.
     """
     say = log or (lambda _msg: None)
-    stage_done = on_stage or (lambda _name, _seconds: None)
-    clock = Clock(stage_done)
+    clock = Clock(on_stage)
     lap, timings = clock.lap, clock.timings
     protect = (pair_folder, *([config_path] if config_path is not None else []))
     out = check_output_dir(out, force, kind=RUN_OUTPUT, protect=protect)
@@ -178,195 +375,36 @@ def run_pair(
     pairs_of_views = 1 if pair.third is None else 3
     check_output_space(out, _OUTPUT_BYTES_FIXED + _OUTPUT_BYTES_PER_PIXEL * pairs_of_views * pair.left.data.size)
     lap("read")
-    if pair.third is not None:
-        return _run_triplet(pair, config, out, force, protect, write_report_html, say, lap, timings)
 
-    match = match_pair(pair.left.data, pair.right.data, *pair.tiepoints, config)
-    for note in match.warnings:
+    matches = match_views(pair, config)
+    for note in matches.warnings:
         say(f"warning: {note}")
-    timings.update({f"match.{k}": v for k, v in match.timings.items()})
+    timings.update({f"match.{k}": v for k, v in matches.timings.items()})
     lap("match")
 
-    ids, xyz, view, clicks = _gcp_arrays(pair)
-    uv = clicks
-    if config.gcp.refine_with_matches:
-        uv, _ = refine_observations(ids, view, clicks, match.uv1, match.uv2, match.Q)
-    o = orient(match.Q, match.uv1, match.uv2, ids, xyz, view, uv, config.gcp.blunder_factor,
-               config.gcp.reject_blunders, seed=config.geometry.seed)
-    if o.blunder_ids:
-        say(f"warning: ground control points {', '.join(map(str, o.blunder_ids))} look like blunders"
-            + (" and were dropped" if o.dropped_ids else " (gcp.reject_blunders: true drops them)"))
+    gcps = ground_observations(pair, matches.views)
+    orientation, used_uv = orient_views(matches, gcps, config)
+    if orientation.blunder_ids:
+        say(f"warning: ground control points {', '.join(map(str, orientation.blunder_ids))} look like blunders"
+            + (" and were dropped" if orientation.dropped_ids else " (gcp.reject_blunders: true drops them)"))
     lap("orientation")
 
-    pts = world_points(o.A1, o.A2, match.uv1, match.uv2, xyz)
-    kept = _kept_points(pts, pair)
+    points = triangulate_views(orientation, matches, gcps, pair)
     lap("triangulation")
 
-    resolution = _dem_resolution(config, pair, o.A1, pts.xyz[kept])
-    dem = make_dem(pts.xyz[kept], resolution, error=pts.ray_error[kept], fill_max_px=config.dem.fill_max_px,
-                   median_px=config.dem.median_px, smooth_sigma=config.dem.smooth_sigma, epsg=pair.crs_epsg)
+    dem = grid_points(points, matches, orientation, pair, config)
     lap("dem")
 
-    P1, P2, H = realisation(o.A1, o.A2)
-    counts = {
-        **match.counts,
-        **_point_counts(pts, kept, dem),
-    }
-    gcp_table = _gcp_table(pair, o, uv)
-    residuals = {
-        **_fit_residuals(o, pts, kept),
-        "blunder_ids": [str(i) for i in o.blunder_ids],
-        "dropped_ids": [str(i) for i in o.dropped_ids],
-    }
-    geometry = {
-        "M_I": match.M_I.tolist(), "Q": match.Q.tolist(), "P1": P1.tolist(), "P2": P2.tolist(), "H": H.tolist(),
-        "absolute_cameras": {"left": o.A1.tolist(), "right": o.A2.tolist()},
-        "P1_projective": o.P1.tolist(), "P2_projective": o.P2.tolist(), "H_linear": o.H.tolist(),
-        "residuals": {"gcps": gcp_table, **residuals},
-        "conventions": "u_right^T Q u_left = 0; u ~ P_i H X for world X = (x, y, z, 1); u ~ M_I u_left",
-    }
+    gcp_table = _gcp_table(gcps, matches.views, orientation, used_uv)
+    residuals = _residuals(matches, orientation, points)
     report = {
-        "stereo_version": __version__, "pair": str(pair.folder), "config": asdict(config),
-        "dem_resolution_m": resolution, "crs_epsg": pair.crs_epsg, "counts": counts, "residuals": residuals,
-        "gcps": gcp_table, "warnings": list(match.warnings), "timings_s": timings,
+        "stereo_version": __version__, "pair": str(pair.folder), "views": list(matches.views),
+        "config": asdict(config), "dem_resolution_m": dem.grid.resolution, "crs_epsg": pair.crs_epsg,
+        "counts": _counts(matches, points, dem), "residuals": residuals, "gcps": gcp_table,
+        "warnings": list(matches.warnings), "timings_s": timings,
     }
     with atomic_output_dir(out, force, kind=RUN_OUTPUT, protect=protect) as tmp:
-        write_layers(tmp, dem)
-        write_ply(tmp / "points.ply", pts.xyz[kept], score=match.score[kept].astype(np.float32),
-                  ray_error=pts.ray_error[kept].astype(np.float32))
-        _write_matches(tmp / "matches.csv", match)
-        write_text(tmp / "geometry.json", json.dumps(geometry, indent=1))
+        write_output(tmp, pair, matches, points, dem, _geometry(matches, orientation, gcp_table, residuals))
         lap("write")
-        _write_reports(tmp, pair, match, dem, gcp_table, counts, timings, report, write_report_html, lap,
-                       f"stereo run: {pair.folder.name}")
-    return RunResult(pair, config, match, o, pts, dem, report)
-
-
-def _write_reports(tmp: Path, pair: Pair, match: MatchResult, dem, gcp_table: list, counts: dict, timings: dict,
-                   report: dict, write_report_html: bool, lap: Callable[[str], None], title: str) -> None:
-    """``report.html`` (optional; the matches drawn are ``match``'s) and
-    ``report.json`` with the total time, the last files of an output."""
-    if write_report_html:
-        from stereo.report import write_report
-
-        write_report(
-            tmp / "report.html", image1=pair.left.data, image2=pair.right.data,
-            accepted_uv1=match.uv1, accepted_uv2=match.uv2, rejected_uv1=match.rejected_uv1,
-            rejected_reason=match.rejected_reason, M_I=match.M_I, Q=match.Q, dem=dem.dem, grid=dem.grid,
-            gcp_table=gcp_table, counts=counts, timings=timings, title=title,
-        )
-        lap("report")
-    timings["total"] = round(sum(v for k, v in timings.items() if "." not in k), 4)
-    report["timings_s"] = timings
-    write_text(tmp / "report.json", json.dumps(report, indent=1))
-
-
-def _kept_points(pts: WorldPoints, pair: Pair) -> np.ndarray:
-    """The points that survived the filters; too few of them is an input error."""
-    if pts.keep.sum() < 3:
-        raise InputError(f"{pair.folder}: no world points survive the filters; check the ground control points")
-    return pts.keep
-
-
-def _dem_resolution(config: Config, pair: Pair, A1: np.ndarray, xyz: np.ndarray) -> float:
-    """The DEM's cell size: the config's, else pair.yaml's, else the median
-    ground sample distance of the first camera over (a sample of) the points."""
-    resolution = config.dem.resolution or pair.dem_resolution
-    if resolution is None:
-        resolution = float(np.median(ground_sample_distance(A1, xyz[:: max(1, len(xyz) // 5000)])))
-    return resolution
-
-
-def _write_matches(path: Path, match: MatchResult, header: str = "u_left,v_left,u_right,v_right,score") -> None:
-    table = np.column_stack([match.uv1, match.uv2, match.score])
-    # One format over the whole table: what np.savetxt writes, in half the time.
-    rows = "%.3f,%.3f,%.3f,%.3f,%.4f\n" * len(table) % tuple(table.ravel())
-    write_text(path, header + "\n" + rows)
-
-
-def _run_triplet(pair: Pair, config: Config, out: Path, force: bool, protect: tuple, write_report_html: bool,
-                 say: Log, lap: Callable[[str], None], timings: dict) -> RunResult:
-    """The stages of :func:`run_pair` for three views (002 section 4)."""
-    tm = match_triplet(pair.left.data, pair.right.data, pair.third.data, pair.tiepoints, pair.tiepoints_third,
-                       config)
-    for note in tm.warnings:
-        say(f"warning: {note}")
-    m12 = tm.pairs["left_right"]
-    timings.update({f"match.{k}": v for k, v in tm.timings.items()})
-    lap("match")
-
-    ids, xyz, view, clicks = _gcp_arrays_all(pair)
-    uv = clicks
-    if config.gcp.refine_with_matches:
-        views_of = {"left_right": (0, 1), "left_third": (0, 2), "right_third": (1, 2)}
-        fields = [(views_of[name], m.uv1, m.uv2, m.Q) for name, m in tm.pairs.items()]
-        uv = refine_gcp_observations(ids, view, clicks, fields, config.matching.grid_step)
-    o = orient_cameras(list(tm.cameras), list(tm.uv), ids, xyz, view, uv, config.gcp.blunder_factor,
-                       config.gcp.reject_blunders, seed=config.geometry.seed)
-    if o.blunder_ids:
-        say(f"warning: ground control points {', '.join(map(str, o.blunder_ids))} look like blunders"
-            + (" and were dropped" if o.dropped_ids else " (gcp.reject_blunders: true drops them)"))
-    lap("orientation")
-
-    pts = world_points_many(o.absolute_cameras, tm.uv, xyz)
-    kept = _kept_points(pts, pair)
-    lap("triangulation")
-
-    resolution = _dem_resolution(config, pair, o.A1, pts.xyz[kept])
-    dem = dem_two_tiers(pts.xyz[kept], tm.confirmed[kept], resolution, pts.ray_error[kept],
-                        fill_max_px=config.dem.fill_max_px, median_px=config.dem.median_px,
-                        smooth_sigma=config.dem.smooth_sigma, epsg=pair.crs_epsg)
-    lap("dem")
-
-    A1, A2, A3 = o.absolute_cameras
-    P1, P2, H = realisation(A1, A2)
-    P3 = A3 @ np.linalg.inv(H)
-    seen = tm.seen
-    seen_kept = seen[:, kept]
-    counts = {
-        **m12.counts,
-        **tm.counts,
-        "points_per_view": {name: int(n) for name, n in zip(VIEWS, seen_kept.sum(axis=1))},
-        "points_confirmed_triples": int(np.count_nonzero(tm.confirmed[kept])),
-        **_point_counts(pts, kept, dem),
-    }
-    gcp_table = _gcp_table(pair, o, uv)
-    residuals = {
-        **_fit_residuals(o, pts, kept),
-        "transfer_median_px": tm.counts["triple_checks"]["transfer_median_px"],
-        "blunder_ids": [str(i) for i in o.blunder_ids],
-        "dropped_ids": [str(i) for i in o.dropped_ids],
-    }
-    m13, m23 = tm.pairs["left_third"], tm.pairs["right_third"]
-    geometry = {
-        "M_I": m12.M_I.tolist(), "Q": m12.Q.tolist(), "P1": P1.tolist(), "P2": P2.tolist(), "P3": P3.tolist(),
-        "H": H.tolist(),
-        "absolute_cameras": {name: A.tolist() for name, A in zip(VIEWS, o.absolute_cameras)},
-        "M_I_third": m13.M_I.tolist(), "Q_third": m13.Q.tolist(),
-        "M_I_right_third": m23.M_I.tolist(), "Q_right_third": m23.Q.tolist(),
-        "trifocal_tensor": tm.T.tolist(),
-        "P1_projective": o.P1.tolist(), "P2_projective": o.P2.tolist(),
-        "P3_projective": o.projective_cameras[2].tolist(), "H_linear": o.H.tolist(),
-        "residuals": {"gcps": gcp_table, **residuals},
-        "conventions": ("u_right^T Q u_left = 0, u_third^T Q_third u_left = 0, u_third^T Q_right_third u_right = 0; "
-                        "u ~ P_i H X for world X = (x, y, z, 1); u ~ M_I u_left; trifocal_tensor[i][j][k] = T_ijk "
-                        "of the projective cameras (001)"),
-    }
-    report = {
-        "stereo_version": __version__, "pair": str(pair.folder), "views": list(VIEWS), "config": asdict(config),
-        "dem_resolution_m": resolution, "crs_epsg": pair.crs_epsg, "counts": counts, "residuals": residuals,
-        "gcps": gcp_table, "warnings": list(tm.warnings), "timings_s": timings,
-    }
-    with atomic_output_dir(out, force, kind=RUN_OUTPUT, protect=protect) as tmp:
-        write_layers(tmp, dem)
-        write_ply(tmp / "points.ply", pts.xyz[kept], score=tm.score[kept].astype(np.float32),
-                  ray_error=pts.ray_error[kept].astype(np.float32), views=seen_kept.sum(axis=0).astype(np.float32))
-        _write_matches(tmp / "matches.csv", m12)
-        _write_matches(tmp / "matches_third.csv", m13, "u_left,v_left,u_third,v_third,score")
-        _write_matches(tmp / "matches_right_third.csv", m23, "u_right,v_right,u_third,v_third,score")
-        write_text(tmp / "geometry.json", json.dumps(geometry, indent=1))
-        lap("write")
-        _write_reports(tmp, pair, m12, dem, gcp_table, counts, timings, report, write_report_html, lap,
-                       f"stereo run: {pair.folder.name} (three views; matches shown: left-right)")
-    return RunResult(pair, config, m12, o, pts, dem, report, tm)
-
+        write_reports(tmp, pair, matches, dem, report, write_report_html, lap)
+    return RunResult(pair, config, matches.first, orientation, points, dem, report, matches.triplet)

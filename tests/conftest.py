@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from stereo.geometry import project
+
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 
 
@@ -36,12 +38,6 @@ def look_at_camera(rng, centre, target, focal, skew=0.0, aspect=1.0, pp=(0.0, 0.
     R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ R
     K = np.array([[focal, skew, pp[0]], [0.0, focal * aspect, pp[1]], [0.0, 0.0, 1.0]])
     return K @ R @ np.hstack([np.eye(3), -centre[:, None]])
-
-
-def project(P, X):
-    Xh = np.hstack([X, np.ones((len(X), 1))])
-    x = Xh @ P.T
-    return x[:, :2] / x[:, 2:]
 
 
 def make_scene(n=60, views=2, noise=0.0, seed=0, offset=(0.0, 0.0, 0.0), extent=100.0, relief=30.0):

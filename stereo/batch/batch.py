@@ -30,7 +30,6 @@ import os
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path
 
 from stereo import __version__
@@ -48,6 +47,7 @@ from stereo.batch.jobs import (
     expected_hash,
     output_state,
     run_job,
+    utc_now,
 )
 from stereo.config import asdict, load_config
 from stereo.errors import InputError, InputFileError
@@ -182,9 +182,9 @@ def run_jobs(jobs: Sequence[Job], executor, on_record: Callable[[int, dict], Non
 
     The runs of the largest pairs start first (longest processing time
     first): a long run started last would leave the other workers idle
-    while it ends. On 8 sample pairs given in turn (quick, hills, urban, ...)
-    on 2 local workers this takes the batch from 19.3 s to 15.4 s
-    (``scripts/bench_batch.py``).
+    while it ends; ``scripts/bench_batch.py`` times a batch of the sample
+    pairs given in turn (quick, hills, urban, ...) on two workers (figures in
+    BENCHMARKS.md).
     """
     sizes = {pair: image_bytes(pair) for pair in {job.pair for job in jobs}}
     order = sorted(range(len(jobs)), key=lambda i: (jobs[i].kind != RUN, -sizes[jobs[i].pair]))
@@ -223,10 +223,6 @@ class BatchResult:
     executor: str
     wall_s: float
     tallies: dict = field(default_factory=dict)
-
-
-def _now() -> str:
-    return datetime.now(UTC).isoformat(timespec="seconds")
 
 
 def _tally(records: Iterable[dict]) -> dict[str, int]:
@@ -363,7 +359,7 @@ def run_batch(
         records, jobs, slots = _plan_batch(folders, out, config_path, previous, batch_hash, retry_failed,
                                            report_html)
         header = {"stereo_version": __version__, "command": "batch", "out": str(out.resolve()),
-                  "config": config_path, "batch_config_hash": batch_hash, "started": _now(), "finished": None,
+                  "config": config_path, "batch_config_hash": batch_hash, "started": utc_now(), "finished": None,
                   "executor": None, "workers": None}
 
         def save() -> None:
@@ -407,7 +403,7 @@ def run_batch(
             if on_start is not None:
                 on_start("nothing to run", 0)
             notify(progress)
-        header["finished"] = _now()
+        header["finished"] = utc_now()
         save()
     return BatchResult(records, out / BATCH_JSON, out / BATCH_CSV, header["executor"] or "none",
                        round(time.perf_counter() - clock, 3), _tally(records))

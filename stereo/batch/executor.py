@@ -42,25 +42,20 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
-from stereo.errors import InputError
+from stereo.errors import InputError, first_line
 from stereo.memory import keep_freed_memory
 
 # How long a scheduler address may take to answer, and to show a worker.
 CONNECT_TIMEOUT_S = 10.0
 _PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
 # Dask starts its worker processes with this glibc setting, which makes every
-# large array an mmap of fresh pages: a run of sample_pairs/hills takes 37 s
-# with it instead of 8 s. The LocalCluster is started without it.
+# large array an mmap of fresh pages, and a run of sample_pairs/hills takes
+# several times longer with it (stereo.memory says why). The LocalCluster is
+# started without it.
 _SLOW_MALLOC = "MALLOC_TRIM_THRESHOLD_"
 _WORKER_DIED = "its worker process died while running it (killed, or out of memory)"
 
 Outcome = tuple[int, Any, str | None]
-
-
-def one_line(exc: BaseException) -> str:
-    """``exc`` as one line: its message's first line, or its type's name."""
-    text = str(exc).strip().splitlines()
-    return text[0] if text else type(exc).__name__
 
 
 def _start_worker() -> None:
@@ -82,7 +77,7 @@ def _die_with_parent() -> None:
 
 def _outcome(i: int, future) -> Outcome:
     exc = future.exception()
-    return (i, future.result(), None) if exc is None else (i, None, one_line(exc))
+    return (i, future.result(), None) if exc is None else (i, None, first_line(exc))
 
 
 class LocalExecutor:
@@ -156,15 +151,16 @@ class DaskExecutor:
             try:
                 self._client = distributed.Client(scheduler, timeout=timeout_s)
             except (OSError, TimeoutError, ValueError) as exc:
-                raise InputError(f"--scheduler {scheduler}: no Dask scheduler answers there ({one_line(exc)}); "
+                raise InputError(f"--scheduler {scheduler}: no Dask scheduler answers there ({first_line(exc)}); "
                                  "expected the address of a running `dask scheduler`, e.g. tcp://host:8786, "
                                  "or `local` to start a LocalCluster") from None
             try:
                 self._client.wait_for_workers(1, timeout=timeout_s)
             except (OSError, TimeoutError) as exc:
                 self.close()
-                raise InputError(f"--scheduler {scheduler}: the scheduler answers but has no worker "
-                                 f"({one_line(exc)}); start one with `dask worker {scheduler} --nthreads 1`") from None
+                reason = first_line(exc)
+                raise InputError(f"--scheduler {scheduler}: the scheduler answers but has no worker ({reason}); "
+                                 f"start one with `dask worker {scheduler} --nthreads 1`") from None
             where = f"the Dask scheduler at {scheduler}"
         self._client.run(keep_freed_memory)  # on every worker; Dask's own setting is the opposite
         self.workers = max(1, sum(self._client.nthreads().values()))
@@ -181,7 +177,7 @@ class DaskExecutor:
             for future in self._distributed.as_completed(futures):
                 i = index[future.key]
                 if future.status == "error":
-                    yield i, None, one_line(future.exception())
+                    yield i, None, first_line(future.exception())
                 elif future.status == "cancelled":
                     yield i, None, "the cluster cancelled it"
                 else:

@@ -27,12 +27,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from stereo.config import asdict
-from stereo.errors import InputFileError, StereoError
+from stereo.errors import InputFileError, StereoError, first_line
 from stereo.eval import RESULT_KEYS, score_dem
-from stereo.eval.metrics import NMAD_FACTOR
 from stereo.geometry.residuals import epipolar_distance
 from stereo.io.pairfolder import read_pair
 from stereo.io.ply import read_ply
+from stereo.robust import nmad
 from stereo.run import effective_config, run_pair
 
 RUN, COLLECT = "run", "collect"
@@ -103,22 +103,13 @@ def output_state(out, expected: str | None) -> str:
     return COMPLETE if expected is not None and config_hash(report["config"]) == expected else OTHER_CONFIG
 
 
-def _now() -> str:
+def utc_now() -> str:
+    """The time now, UTC, to the second, as ISO 8601 (the records' ``started``, ``finished``)."""
     return datetime.now(UTC).isoformat(timespec="seconds")
-
-
-def _first_line(exc: BaseException) -> str:
-    lines = str(exc).strip().splitlines()
-    return lines[0] if lines else type(exc).__name__
 
 
 def _finite(value):
     return None if isinstance(value, float) and not math.isfinite(value) else value
-
-
-def nmad(values: np.ndarray) -> float:
-    """Normalised median absolute deviation of ``values`` (1-D)."""
-    return NMAD_FACTOR * float(np.median(np.abs(values - np.median(values))))
 
 
 def point_roughness(xyz: np.ndarray) -> float | None:
@@ -218,7 +209,7 @@ def run_job(job: Job) -> dict:
     (:func:`self_check`), ``eval`` (the figures of ``stereo eval`` when the
     pair has truth, else None) and ``eval_note`` (why ``eval`` is None).
     """
-    record = blank_record(job, started=_now(), host=socket.gethostname(), pid=os.getpid())
+    record = blank_record(job, started=utc_now(), host=socket.gethostname(), pid=os.getpid())
     clock = time.perf_counter()
     try:
         if job.kind == RUN:
@@ -231,9 +222,9 @@ def run_job(job: Job) -> dict:
         record.update(status="ok", config_hash=config_hash(report["config"]), timings_s=report.get("timings_s"),
                       counts=report.get("counts"), residuals=report.get("residuals"))
     except StereoError as exc:
-        record["reason"] = _first_line(exc)
+        record["reason"] = first_line(exc)
     except Exception as exc:  # noqa: BLE001 -- a bug, not the user's input: keep its traceback in the record
-        record.update(reason=f"internal error: {type(exc).__name__}: {_first_line(exc)}",
+        record.update(reason=f"internal error: {type(exc).__name__}: {first_line(exc)}",
                       traceback=traceback.format_exc())
     if record["status"] == "ok":
         # The output is complete and stays so; a failure to score it is only a note.
@@ -245,6 +236,6 @@ def run_job(job: Job) -> dict:
             else:
                 record["eval_note"] = f"{job.pair}: no truth/dem.tif or truth/ref_dsm.tif to score against"
         except Exception as exc:  # noqa: BLE001 -- the record must come back whatever the scoring does
-            record["eval_note"] = f"cannot score the output: {type(exc).__name__}: {_first_line(exc)}"
-    record.update(finished=_now(), wall_s=round(time.perf_counter() - clock, 3), peak_rss_mb=peak_rss_mb())
+            record["eval_note"] = f"cannot score the output: {type(exc).__name__}: {first_line(exc)}"
+    record.update(finished=utc_now(), wall_s=round(time.perf_counter() - clock, 3), peak_rss_mb=peak_rss_mb())
     return record

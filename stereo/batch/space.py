@@ -17,12 +17,9 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
-import yaml
-
-from stereo.config import Config
+from stereo.config import Config, read_yaml
 from stereo.errors import ConfigError
 
 RANGE_KEYS = ("from", "to", "step")
@@ -137,16 +134,4 @@ def parse_space(data: Any, source: str = "<space>", base: Config | None = None) 
 
 def load_space(path, base: Config | None = None) -> SearchSpace:
     """Read and check a space file (see the module docstring)."""
-    source = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{source}: cannot read the search space file "
-                          f"({getattr(exc, 'strerror', None) or exc})") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}:" if mark is not None else ""
-        raise ConfigError(f"{source}:{where} not valid YAML") from None
-    return parse_space(data, source, base)
+    return parse_space(read_yaml(path, "the search space file"), str(path), base)

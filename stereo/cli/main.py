@@ -20,7 +20,7 @@ from stereo.memory import keep_freed_memory
 
 # Each subcommand's module, imported only when it is the one run (all of them
 # for the top-level help): importing the batch engine and the tuner's SciPy
-# statistics with the rest cost every `stereo run` 0.45 s of its start.
+# statistics with the rest would lengthen the start of every `stereo run`.
 SUBCOMMANDS = {"run": "run_cmd", "config": "config_cmd", "synth": "synth_cmd", "eval": "eval_cmd",
                "check-gcps": "checkgcps_cmd", "batch": "batch_cmd", "tune": "tune_cmd"}
 

@@ -19,6 +19,7 @@ import numpy as np
 from scipy import ndimage, sparse
 from scipy.sparse.linalg import cg, spsolve
 
+from stereo.config import DemConfig
 from stereo.dem.grid import grid_for_points, rasterize
 from stereo.errors import InputError
 from stereo.io.geotiff import GeoGrid, write_geotiff
@@ -32,18 +33,18 @@ LAYER_FILES = {
 
 # Relative residual of the conjugate-gradient fill, on elevations taken
 # relative to their mean (so the tolerance is on relief, not on altitude).
-# On the hills sample's DEM (600 k filled cells) 1e-4 is within 2 mm of the
-# converged fill at the 99th percentile (10 cm at worst, in the widest gaps)
-# in half the time of 1e-6.
+# 1e-4 keeps the fill of the sample pairs' DEMs (``sample_pairs/hills`` has
+# the most filled cells) within millimetres of the converged fill, far below
+# the matches' noise, in much less time than 1e-6.
 _CG_RTOL = 1e-4
-# Gaps at most a few cells wide converge in tens of iterations (42 for 2.5
-# million unknowns between points three cells apart).
+# Gaps at most a few cells wide converge in tens of iterations, even for
+# millions of unknowns.
 _CG_MAX_ITERS = 2000
 
 # make_dem's gaps within this many cells of a measured one, beside a step,
 # take edge-keeping values (fill_holes' nearest_px and step); the matches of a
-# grid step of 2 px leave most cells at 1 px ground sampling empty, 78 % of
-# urban's, each within 2 cells of a point. A step: the nearest values of the
+# grid step of two pixels leave most cells at a ground sampling of one pixel
+# empty, each within two cells of a point. A step: the nearest values of the
 # square around the cell span more than STEP_CELLS cell sides of height.
 NEAREST_PX = 2
 STEP_CELLS = 2.0
@@ -138,11 +139,10 @@ def _harmonic_fill(values: np.ndarray, unknown: np.ndarray) -> np.ndarray:
 
     Between data on all sides a harmonic fill reproduces planes exactly and
     obeys the maximum principle: a noisy rim cannot make it overshoot, where
-    a biharmonic fill extrapolates the noise. On smooth hills (50 m relief,
-    280-cell wavelength) with 5x5-cell holes, scikit-image's
-    ``inpaint_biharmonic`` fits a clean rim better (rms 4 mm against 35 mm)
-    but with 0.3 m of noise on the cells, as in a matched DEM, it is worse
-    (rms 0.23 m against 0.12 m), so the harmonic fill is used.
+    a biharmonic fill extrapolates the noise. On smooth synthetic relief with
+    small square holes, scikit-image's ``inpaint_biharmonic`` fits a clean rim
+    better, but with noise on the cells as in a matched DEM it errs more than
+    the harmonic fill, so the harmonic fill is used.
     """
     flat = values.ravel()
     known = np.isfinite(flat)
@@ -193,9 +193,11 @@ def fill_holes(dem, max_px: int, nearest_px: int = 0, step: float = 0.0) -> tupl
     4-connected path to a valid cell stay NaN. ``max_px = 0`` fills nothing.
 
     Filling only enclosed holes (NaN regions not touching the grid border)
-    fills nothing once points are sparser than the cells: on the quick sample
-    pair at 2 m (one point per seven cells) it left the DEM covering 21 % of
-    the truth's footprint; this rule covers 92 % at the same rms error.
+    fills nothing once points are sparser than the cells (as on
+    ``sample_pairs/quick``, whose cells are wider than its matches' spacing):
+    the DEM then covers a small part of the truth's footprint, where this
+    rule covers most of it at the same error (``scripts/bench_run.py``
+    scores the completeness; figures in BENCHMARKS.md).
 
     The values come from :func:`_harmonic_fill`. 002 section 3 fills the
     missing points of its terrain model by "Rayleigh interpolation" without
@@ -211,23 +213,17 @@ def fill_holes(dem, max_px: int, nearest_px: int = 0, step: float = 0.0) -> tupl
     from the roof down to the ground, which the median of the nearest
     values does not: each cell takes one side's height. On slopes the
     harmonic fill is the better one (it keeps planes; the nearest values
-    make stairs), hence the step test. Measured with :func:`median_filter`
-    of 5 after the fill (``make_dem``'s ``step`` of 2 cell sides), the DEM's
-    NMAD: ``urban`` (matches every other pixel, cells of a pixel) 0.558 m
-    with the harmonic fill alone, 0.486 m with these values beside steps
-    (0.486 m with them at every cell near the data; 0.497 m with a ``step``
-    of 5 cell sides); ``hills`` 0.158 m either way (0.169 m with them at
-    every cell near the data); the Pleiades pair 0.340 and 0.341 m. On
-    ``urban`` the cells within 2 m of a step then err by 1.07 m (NMAD)
-    instead of 1.92 m. The harmonic cells beyond take these as their rim.
-    The span alone cannot tell a step from a slope steeper than 2 cell sides
-    over the square: on the ridges and cliff of ``stereo synth --terrain
-    mountain`` (seed 1, 768 px; NMAD 1.3 m) these values cost 0.024 m
-    without the median filter, 0.015 m with it. Asking for most of the
-    span in one jump between neighbours gave that back on the mountain
-    (1.351 against 1.364 m) and changed nothing elsewhere, but a slope's
-    stairs pass that test where the square is cut by the grid's edge or a
-    wide hole; it was left out.
+    make stairs), hence the step test, applied only beside steps: on
+    ``sample_pairs/urban`` (roofs and walls) these values lower the DEM's
+    NMAD, most near the steps, and on the smooth ``hills`` they would cost
+    accuracy if used at every cell near the data. The harmonic cells beyond
+    take these as their rim. The span alone cannot tell a step from a slope
+    steeper than ``step`` over the square, so on steep ridges and cliffs
+    (``stereo synth --terrain mountain``) the values cost a little accuracy;
+    a test on the largest jump between neighbours does not help there,
+    since a slope's stairs pass it where the square is cut by the grid's
+    edge or a wide hole. The defaults are chosen on ``scripts/bench_run.py``'s
+    pairs (urban, hills, the Pleiades pair); its figures are in BENCHMARKS.md.
 
     Parameters
     ----------
@@ -306,10 +302,10 @@ def median_filter(dem, size: int) -> np.ndarray:
     3 or 5.
 
     A median keeps steps (a roof's edge stays where it is, at full height)
-    and planes, and removes the matches' cell-to-cell noise: the DEM's NMAD
-    on ``urban`` is 0.486 m with a 5-cell median against 0.524 m without,
-    ``hills`` 0.159 against 0.166 m, the Pleiades pair 0.341 against
-    0.349 m (with ``make_dem``'s fill; 3 cells: 0.502, 0.163 and 0.342 m).
+    and planes, and removes the matches' cell-to-cell noise: on every pair of
+    ``scripts/bench_run.py`` (urban most, then hills and the Pleiades pair)
+    the 5-cell median gives a lower DEM NMAD than none or 3 cells (figures in
+    BENCHMARKS.md).
     """
     dem = _as_grid_array(dem, "median_filter: dem")
     if isinstance(size, bool) or size not in MEDIAN_SIZES:
@@ -374,11 +370,22 @@ def filter_dem(dem, median_px: int, smooth_sigma: float) -> np.ndarray:
     return smooth(median_filter(dem, median_px), smooth_sigma).astype(np.float32)
 
 
-def make_dem(xyz, resolution: float, error=None, fill_max_px: int = 5, median_px: int = 0,
-             smooth_sigma: float = 0.0, epsg: int | None = None) -> DemProduct:
+def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, error=None, reliable=None,
+             epsg: int | None = None) -> DemProduct:
     """The DEM stage: :func:`~stereo.dem.grid.grid_for_points`,
     :func:`~stereo.dem.grid.rasterize` (per-cell medians), :func:`fill_dem`
-    and :func:`filter_dem`.
+    and :func:`filter_dem`, with the ``dem`` section's fill and filters.
+
+    With ``reliable``, the DEM is made of points of two reliabilities (the
+    confirmed triples of three views, 002 section 4): both the reliable
+    points and all the points are gridded and their holes filled on one grid
+    (over all the points); a cell takes the reliable points' elevation
+    (measured or filled) where it has one, else that of all the points
+    together. The count, error and filled layers follow the elevation they
+    go with; the median filter and the smoothing act on the merged grid. The
+    two-view points lie where one view is occluded or the matchings
+    disagree: mixed in with the triples they cost accuracy, left out they
+    cost completeness (``scripts/bench_run.py``'s triplets decide it).
 
     Parameters
     ----------
@@ -386,24 +393,41 @@ def make_dem(xyz, resolution: float, error=None, fill_max_px: int = 5, median_px
         Finite world points, metres.
     resolution : float
         Cell side, metres.
+    dem : DemConfig or None
+        ``fill_max_px``, ``median_px`` and ``smooth_sigma`` (None: the
+        defaults); its ``resolution`` is the caller's to resolve.
     error : (N,) array or None
         Per-point error (metres) whose per-cell median is the error layer.
-    fill_max_px : int
-        Widest hole filled, cells (``DemConfig.fill_max_px``).
-    median_px : int
-        Median filter's size, cells; 0 = off (``DemConfig.median_px``).
-    smooth_sigma : float
-        Gaussian sigma, cells; 0 = off (``DemConfig.smooth_sigma``).
+    reliable : (N,) bool array or None
+        The points gridded first; None (or all true): every point alike.
     epsg : int or None
         CRS of the grid.
     """
+    dem = dem or DemConfig()
+    xyz = np.asarray(xyz)
     grid = grid_for_points(xyz, resolution, epsg)
-    raster = rasterize(xyz, grid, error)
-    filled_dem, filled = fill_dem(raster.dem, grid.resolution, fill_max_px)
-    dem = filter_dem(filled_dem, median_px, smooth_sigma)
+
+    def layers(subset: np.ndarray | None) -> tuple[np.ndarray, ...]:
+        """Elevation (filled), count, error and filled mask of ``subset``'s points (None: all)."""
+        if subset is not None and not subset.any():
+            return (np.full(grid.shape, np.nan), np.zeros(grid.shape, np.int32),
+                    np.full(grid.shape, np.nan, np.float32), np.zeros(grid.shape, bool))
+        raster = (rasterize(xyz, grid, error) if subset is None
+                  else rasterize(xyz[subset], grid, None if error is None else np.asarray(error)[subset]))
+        filled_dem, filled = fill_dem(raster.dem, grid.resolution, dem.fill_max_px)
+        return filled_dem, raster.count, raster.error, filled
+
+    every = layers(None)
+    if reliable is not None and not np.all(reliable):
+        first = layers(np.asarray(reliable, bool))
+        use_first = np.isfinite(first[0])
+        every = tuple(np.where(use_first, a, b) for a, b in zip(first, every))
+    elevation, count, err, filled = every
+    elevation = filter_dem(elevation, dem.median_px, dem.smooth_sigma)
     return DemProduct(
-        grid=grid, dem=dem, count=raster.count, error=raster.error, filled=filled.astype(np.uint8),
-        cells_valid=int(np.count_nonzero(np.isfinite(dem))), cells_filled=int(np.count_nonzero(filled)),
+        grid=grid, dem=elevation, count=count.astype(np.int32),
+        error=err.astype(np.float32), filled=filled.astype(np.uint8),
+        cells_valid=int(np.count_nonzero(np.isfinite(elevation))), cells_filled=int(np.count_nonzero(filled)),
     )
 
 

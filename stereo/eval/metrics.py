@@ -10,9 +10,7 @@ import math
 
 import numpy as np
 
-# The normalised median absolute deviation: 1.4826 MAD estimates the standard
-# deviation of normally distributed errors, and ignores blunders.
-NMAD_FACTOR = 1.4826
+from stereo.robust import NMAD_FACTOR, nmad  # noqa: F401 (NMAD_FACTOR re-exported)
 
 STAT_KEYS = (
     "count",
@@ -50,7 +48,7 @@ def dem_error_stats(errors) -> dict:
         "bias_m": float(e.mean()),
         "rmse_m": float(np.sqrt(np.mean(e * e))),
         "median_abs_m": float(np.median(a)),
-        "nmad_m": float(NMAD_FACTOR * np.median(np.abs(e - np.median(e)))),
+        "nmad_m": nmad(e),
         "p90_abs_m": float(p90),
         "p99_abs_m": float(p99),
         "within_1m_pct": float(100.0 * np.mean(a <= 1.0)),

@@ -34,7 +34,7 @@ from stereo.geometry.residuals import epipolar_distance
 from stereo.io.geotiff import GeoGrid, read_geotiff
 from stereo.io.pairfolder import read_pair
 from stereo.io.run_geometry import read_run_fundamental
-from stereo.synth.cameras import project
+from stereo.geometry.projection import project
 from stereo.synth.raycast import RayCaster
 from stereo.synth.terrain import Heightfield
 from stereo.synth.visibility import inside_image, visible

@@ -41,7 +41,7 @@ from stereo.gcpcheck.residual_opinion import (
     residual_opinion,
 )
 from stereo.geometry.checks import as_matrix
-from stereo.geometry.fundamental import fundamental_linear, fundamental_robust
+from stereo.geometry.fundamental import fundamental_from_matches, fundamental_from_matches_robust
 from stereo.io.pairfolder import GroundControl, Pair
 
 VIEWS = ("left", "right")
@@ -174,10 +174,10 @@ def _check_threshold(value: float, name: str) -> float:
 def _residual_q(uv_left: np.ndarray, uv_right: np.ndarray) -> tuple[np.ndarray, str | None]:
     """``Q`` of all GCPs seen in both images; the robust fit when the linear one is ambiguous."""
     try:
-        return fundamental_linear(uv_left, uv_right), None
+        return fundamental_from_matches(uv_left, uv_right), None
     except DegenerateError as linear_error:
         try:
-            Q, inliers = fundamental_robust(uv_left, uv_right, threshold_px=ROBUST_Q_THRESHOLD_PX)
+            Q, inliers = fundamental_from_matches_robust(uv_left, uv_right, threshold_px=ROBUST_Q_THRESHOLD_PX)
         except (DegenerateError, NotEnoughMatchesError) as exc:
             raise DegenerateError(f"{linear_error}; robust fit: {exc}") from None
         return Q, (
@@ -235,7 +235,7 @@ def _invariant_check(uv_left, uv_right, world, ids, Q, threshold: float):
         # Only g's score is wanted, and the Q fitted without g is that of the accepted GCPs.
         rows = np.append(accepted, g)
         try:
-            q_g = Q if Q is not None else fundamental_linear(uv_left[accepted], uv_right[accepted])
+            q_g = Q if Q is not None else fundamental_from_matches(uv_left[accepted], uv_right[accepted])
         except DegenerateError:
             alone = opinion(rows)
         else:

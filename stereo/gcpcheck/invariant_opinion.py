@@ -25,18 +25,19 @@ blunder) and many times more for a GCP whose image position or world
 coordinates are wrong, which makes every set containing it disagree. The
 score is a ratio of medians, so it needs no noise model: the eq. (34)
 distance of clean sets depends on the noise, the relief of the GCPs and the
-parallax, from 1e-4 (Pleiades GCPs, 0.01 px) to 0.4 (sample_pairs/quick,
-0.3 px of noise on 6 px of parallax), and only sets of the same GCPs under
-the same ``Q`` are compared. The distance saturates (unrelated invariants
+parallax, by orders of magnitude between the precisely clicked Pleiades GCPs
+and ``sample_pairs/quick`` (noisy clicks on a small parallax), and only sets
+of the same GCPs under the same ``Q`` are compared. The distance saturates (unrelated invariants
 are :data:`SATURATED_DISTANCE` apart), so where the clean sets already
 disagree by much the score cannot rise far whatever the error: the
 ``ceiling`` of each GCP says how far it can.
 
-Measured with 0.3 px of Gaussian noise on the GCP images (30 seeds per
-pair), the largest clean score of a set of 12 is 1.9 in median and reaches
-5.9 (hills) and 7.4 (urban) once in 30; a 10 px error along the epipolar
-line scores 4 to 8 in median, and the Pleiades GCPs (0.01 px) give clean
-scores below 2.9 and blunders above 17.
+:data:`INVARIANT_THRESHOLD` is chosen on the sample pairs and the Pleiades
+pair with Gaussian noise added to the GCP images over many seeds: it sits
+above the largest clean score in nearly every seed, and an error of ten
+pixels along the epipolar line scores around it (far above it on the
+precisely clicked Pleiades GCPs); ``tests/gcpcheck/test_check.py`` checks
+both sides on the sample pairs.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ from itertools import combinations
 import numpy as np
 
 from stereo.errors import DegenerateError, NotEnoughMatchesError
-from stereo.geometry.fundamental import fundamental_linear
+from stereo.geometry.fundamental import fundamental_from_matches
 from stereo.geometry.invariants import (
     NOISY_POINT_TOL,
     invariant_distance,
@@ -60,8 +61,8 @@ from stereo.geometry.invariants import (
 INVARIANT_THRESHOLD = 5.0
 
 # The median eq. (34) distance of unrelated invariants (random directions of
-# R^4: 0.77) bounds what a gross error makes of a set (sets with a 200 px
-# error measure 0.55 in median on the sample pairs and the Pleiades pair). A
+# R^4: 0.77) bounds what a gross error makes of a set (sets with an error of
+# hundreds of pixels come close to it on the sample pairs). A
 # GCP whose sets without it already disagree by ``d`` cannot score much more
 # than this over ``d``: see InvariantOpinion.ceiling.
 SATURATED_DISTANCE = 0.77
@@ -70,14 +71,14 @@ SATURATED_DISTANCE = 0.77
 # six-point set (6 others) for its sets to be compared with sets without it.
 MIN_GCPS = 7
 
-# Q from the GCPs: fundamental_linear needs 8 points, and leaving one out 9.
+# Q from the GCPs: fundamental_from_matches needs 8 points, and leaving one out 9.
 MIN_FOR_Q = 8
 
 # All C(n, 6) subsets up to this many (924 for 12 GCPs, 38760 for 20), else a
 # seeded random sample of this many distinct ones (each GCP is then in about
-# 6 / n of them, 1500 for 20 GCPs). A check of 20 GCPs then takes about 2 s,
-# one of 30 about 3 s (each GCP left out of Q in turn, six orders per set),
-# twice that when a blunder is set aside and the others scored again.
+# 6 / n of them, 1500 for 20 GCPs). A check of 20 or 30 GCPs then takes
+# seconds (each GCP left out of Q in turn, six orders per set), twice that
+# when a blunder is set aside and the others scored again.
 MAX_SUBSETS = 5000
 SUBSET_SEED = 0
 
@@ -160,7 +161,7 @@ def _judging_fundamentals(uv_left: np.ndarray, uv_right: np.ndarray, ids) -> tup
     notes: list[str] = []
     q_all, all_error = None, None
     try:
-        q_all = fundamental_linear(uv_left, uv_right)
+        q_all = fundamental_from_matches(uv_left, uv_right)
     except (DegenerateError, NotEnoughMatchesError) as exc:
         all_error = exc
     if k - 1 < MIN_FOR_Q:
@@ -176,7 +177,7 @@ def _judging_fundamentals(uv_left: np.ndarray, uv_right: np.ndarray, ids) -> tup
     for g in range(k):
         keep = np.arange(k) != g
         try:
-            judged.append((fundamental_linear(uv_left[keep], uv_right[keep]), True))
+            judged.append((fundamental_from_matches(uv_left[keep], uv_right[keep]), True))
         except (DegenerateError, NotEnoughMatchesError):
             undetermined.append(str(ids[g]))
             judged.append((q_all, False))
@@ -252,7 +253,7 @@ def invariant_opinion(uv_left, uv_right, world_xyz, ids, Q=None, subsets=None) -
     Q : (3, 3) array, optional
         A fundamental matrix from elsewhere (a run's matches), ``u_right^T Q
         u_left = 0``; it then judges every GCP. By default each GCP is judged
-        with ``Q`` fitted to the other GCPs (``fundamental_linear``, 8 or more
+        with ``Q`` fitted to the other GCPs (``fundamental_from_matches``, 8 or more
         points), or to all of them where the others do not determine one.
     subsets : (S, 6) int array, optional
         By default :func:`six_point_subsets` of ``K``.

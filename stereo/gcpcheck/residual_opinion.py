@@ -1,7 +1,7 @@
 """The residual opinion on ground control points: reprojection residuals of the absolute transform (002 section 2.5).
 
 Owns the second opinion of ``stereo check-gcps``: ``H`` fitted by
-:func:`~stereo.geometry.absolute.absolute_transform` to every GCP
+:func:`~stereo.geometry.absolute.absolute_transform_from_gcps` to every GCP
 observation (both images, GCPs seen in one image included) with the
 projective cameras of :func:`~stereo.geometry.cameras.cameras_from_fundamental`,
 and each GCP's largest reprojection residual in pixels, judged against the
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereo.geometry.absolute import absolute_residuals, absolute_transform
+from stereo.geometry.absolute import absolute_residuals, absolute_transform_from_gcps
 from stereo.geometry.cameras import cameras_from_fundamental
 
 # A GCP is flagged when its residual exceeds this many times the median
@@ -75,10 +75,10 @@ def residual_opinion(Q, world_xyz, image_index, uv, point_index, n_points: int,
     Raises
     ------
     NotEnoughMatchesError, DegenerateError
-        The observations do not determine ``H`` (see ``absolute_transform``).
+        The observations do not determine ``H`` (see ``absolute_transform_from_gcps``).
     """
     cameras = cameras_from_fundamental(Q)
-    H = absolute_transform(cameras, world_xyz, image_index, uv)
+    H = absolute_transform_from_gcps(cameras, world_xyz, image_index, uv)
     err = absolute_residuals(cameras, H, world_xyz, image_index, uv)
     residual = np.zeros(n_points)
     np.maximum.at(residual, point_index, err)

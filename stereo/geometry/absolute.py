@@ -135,7 +135,7 @@ def _project(cams: np.ndarray, Hn: np.ndarray, Xh: np.ndarray) -> np.ndarray:
     return x[:, :2] / x[:, 2:]
 
 
-def absolute_transform(cameras, world_xyz, image_index, uv, refine: bool = True) -> np.ndarray:
+def absolute_transform_from_gcps(cameras, world_xyz, image_index, uv, refine: bool = True) -> np.ndarray:
     """The 4x4 ``H`` with ``u ~ P_i H X`` for every ground control observation (002 section 2.5).
 
     Linear solution: with the unknown scale ``w`` eliminated, each observation

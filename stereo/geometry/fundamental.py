@@ -18,7 +18,7 @@ from stereo.geometry.homography import RANK_TOL, require_not_collinear
 from stereo.geometry.normalize import normalize_points, to_homogeneous
 from stereo.geometry.residuals import epipolar_distance
 
-# fundamental_linear: if the second-best solution of the normalised system
+# fundamental_from_matches: if the second-best solution of the normalised system
 # fits less than this factor worse than the best (ratio of its two smallest
 # singular values), the data do not single out one Q. Measured on the test
 # scenes with 0.5 px noise: planar, 1.0-1.2 for 200 or more points (1.0-1.6 for
@@ -26,11 +26,11 @@ from stereo.geometry.residuals import epipolar_distance
 # extent, 2.7-6.6 for 20 or more points; relief 30 %, above 50.
 CONDITION_MIN_RATIO = 1.5
 
-# fundamental_robust skips 7-point samples whose smaller principal spread is
+# fundamental_from_matches_robust skips 7-point samples whose smaller principal spread is
 # below this fraction of the larger in either image (nearly collinear).
 SAMPLE_COLLINEAR_RATIO = 1e-2
 
-# fundamental_robust scores a hypothesis on a first block of this many points
+# fundamental_from_matches_robust scores a hypothesis on a first block of this many points
 # (in random order) and abandons it when that block's mean cost exceeds the
 # best's by this many standard deviations of the block mean (at most
 # t^2 / (2 sqrt(block))): for large N most hypotheses are then rejected at a
@@ -39,7 +39,7 @@ SAMPLE_COLLINEAR_RATIO = 1e-2
 BAILOUT_BLOCK = 4096
 BAILOUT_SIGMAS = 4.0
 
-# Final re-fits of fundamental_robust (linear fit on the inliers, new mask).
+# Final re-fits of fundamental_from_matches_robust (linear fit on the inliers, new mask).
 ROBUST_REFITS = 3
 
 
@@ -79,7 +79,7 @@ def _linear_normalized(x1n: np.ndarray, x2n: np.ndarray) -> tuple[np.ndarray, np
     return _rank2(vt[-1].reshape(3, 3)), s
 
 
-def fundamental_linear(uv1, uv2, equal_singular_values: bool = False) -> np.ndarray:
+def fundamental_from_matches(uv1, uv2, equal_singular_values: bool = False) -> np.ndarray:
     """``Q`` from ``N >= 8`` matches by the normalised 8-point algorithm (002 eq. (9), 000 eqs. (2)-(4)).
 
     The least-squares ``min ||A q||``, ``||q|| = 1`` of 000 section 2.1 on
@@ -197,7 +197,7 @@ def _seven_point_normalized(x1n: np.ndarray, x2n: np.ndarray) -> list[np.ndarray
     return _cubic_roots(vt[-2].reshape(3, 3), vt[-1].reshape(3, 3))
 
 
-def fundamental_7pt(uv1, uv2) -> list[np.ndarray]:
+def fundamental_from_matches_7pt(uv1, uv2) -> list[np.ndarray]:
     """All real ``Q`` of rank 2 through exactly 7 matches (000 section 3, eq. (5)).
 
     The 7x9 system of 000 eq. (2) has a two-dimensional null space spanned by
@@ -229,7 +229,7 @@ def fundamental_7pt(uv1, uv2) -> list[np.ndarray]:
     if len(a) != 7:
         raise InputError(
             f"uv1, uv2: the 7-point solver takes exactly 7 correspondences, got {len(a)}; "
-            "use fundamental_linear or fundamental_robust for more"
+            "use fundamental_from_matches or fundamental_from_matches_robust for more"
         )
     x1n, T1 = normalize_points(a)
     x2n, T2 = normalize_points(b)
@@ -323,7 +323,7 @@ def _required_iterations(inlier_ratio: float, confidence: float, sample: int, ca
     return int(min(cap, np.ceil(np.log1p(-confidence) / np.log1p(-good))))
 
 
-def fundamental_robust(
+def fundamental_from_matches_robust(
     uv1,
     uv2,
     threshold_px: float = 1.0,
@@ -342,7 +342,7 @@ def fundamental_robust(
     score improves). The number of draws adapts to the best inlier ratio ``w``:
     ``log(1 - confidence) / log(1 - w^7)``, at most ``max_iters``. Samples
     whose 7 points are nearly collinear in either image are skipped. The
-    answer is re-fitted by :func:`fundamental_linear` on its inliers and the
+    answer is re-fitted by :func:`fundamental_from_matches` on its inliers and the
     mask recomputed with the new ``Q``, until the mask stops changing (at most
     ``ROBUST_REFITS`` times).
 
@@ -441,7 +441,7 @@ def fundamental_robust(
     mask = np.empty(n, dtype=bool)
     mask[order] = best_mask
     for _ in range(ROBUST_REFITS):
-        Q = fundamental_linear(a[mask], b[mask])
+        Q = fundamental_from_matches(a[mask], b[mask])
         new_mask = epipolar_distance(Q, a, b) <= threshold_px
         if np.count_nonzero(new_mask) < 8:
             raise NotEnoughMatchesError(

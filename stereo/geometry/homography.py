@@ -113,7 +113,7 @@ def _solve_constrained(A: np.ndarray, basis: np.ndarray) -> np.ndarray:
     return basis @ vt[-1]
 
 
-def homography_dlt(uv1, uv2) -> np.ndarray:
+def homography_from_matches(uv1, uv2) -> np.ndarray:
     """Image-to-image transformation ``M_I`` with ``u2 ~ M_I u1`` (002 eqs. (7)-(8)).
 
     The least-squares solution of 002 eq. (8), ``min ||A x||`` with
@@ -178,7 +178,7 @@ def constraint_matrix(Q) -> np.ndarray:
     return B.reshape(6, 9)
 
 
-def homography_compatible(uv1, uv2, Q) -> np.ndarray:
+def homography_from_matches_compatible(uv1, uv2, Q) -> np.ndarray:
     """``M_I`` compatible with ``Q``: ``min ||A x||`` subject to ``B x = 0`` (002 section 2.3).
 
     ``A`` is the system of 002 eq. (8) and ``B`` that of eq. (11), so that
@@ -207,12 +207,12 @@ def homography_compatible(uv1, uv2, Q) -> np.ndarray:
     Returns
     -------
     M : (3, 3) array
-        Scaled as by :func:`homography_dlt`.
+        Scaled as by :func:`homography_from_matches`.
 
     Raises
     ------
     NotEnoughMatchesError, InputError, DegenerateError
-        As :func:`homography_dlt`; also ``InputError`` if ``Q`` is not of rank
+        As :func:`homography_from_matches`; also ``InputError`` if ``Q`` is not of rank
         2 and ``DegenerateError`` if its rank is below 2.
     """
     a, b = as_point_pairs(uv1, uv2, 4)
@@ -229,7 +229,7 @@ def homography_compatible(uv1, uv2, Q) -> np.ndarray:
     if sq[2] > 1e-6 * sq[0]:
         raise InputError(
             f"Q: must have rank 2, but its smallest singular value is {sq[2] / sq[0]:.2g} of the largest; "
-            "enforce rank 2 first (fundamental_linear does)"
+            "enforce rank 2 first (fundamental_from_matches does)"
         )
     _, _, vt = np.linalg.svd(constraint_matrix(Qn), full_matrices=True)
     Mn = _solve_constrained(dlt_matrix(x1, x2), vt[5:].T).reshape(3, 3)

@@ -57,18 +57,28 @@ def lines_through(ends: np.ndarray, name: str) -> np.ndarray:
     return lines / ab[:, None]
 
 
-def normalize_lines(lines, name: str) -> np.ndarray:
-    """``(L, 3)`` lines scaled to ``a^2 + b^2 = 1``; the line at infinity is refused."""
+def check_lines(lines, name: str) -> np.ndarray:
+    """``lines`` as a finite float ``(L, 3)`` array of image lines ``(a, b, c)``.
+
+    A line whose ``(a, b)`` is below :data:`COINCIDENT_TOL` of its norm (the
+    line at infinity, or zero) is refused with :class:`DegenerateError`.
+    """
     lines = np.asarray(lines, dtype=float)
     if lines.ndim != 2 or lines.shape[1] != 3:
-        raise InputError(f"{name}: expected (L, 3) homogeneous lines, got shape {lines.shape}")
+        raise InputError(f"{name}: expected an (L, 3) array of homogeneous image lines, got shape {lines.shape}")
     if not np.all(np.isfinite(lines)):
         raise InputError(f"{name}: has NaN or infinite entries")
-    ab = np.hypot(lines[:, 0], lines[:, 1])
-    bad = np.flatnonzero(~(ab > COINCIDENT_TOL * np.linalg.norm(lines, axis=1)))
+    bad = np.flatnonzero(~(np.hypot(lines[:, 0], lines[:, 1]) > COINCIDENT_TOL * np.linalg.norm(lines, axis=1)))
     if len(bad):
-        raise DegenerateError(f"{name}: lines {bad[:10].tolist()} are the line at infinity or zero")
-    return lines / ab[:, None]
+        raise DegenerateError(f"{name}: lines {bad[:10].tolist()} have a = b = 0 (the line at infinity, or zero), "
+                              "which is not a line of the image")
+    return lines
+
+
+def normalize_lines(lines, name: str) -> np.ndarray:
+    """``(L, 3)`` lines (:func:`check_lines`) scaled to ``a^2 + b^2 = 1``."""
+    lines = check_lines(lines, name)
+    return lines / np.hypot(lines[:, 0], lines[:, 1])[:, None]
 
 
 def as_lines(lines, name: str) -> np.ndarray:

@@ -15,6 +15,7 @@ import numpy as np
 
 from stereo.errors import DegenerateError, InputError
 from stereo.geometry.checks import as_matrix
+from stereo.geometry.lines import check_lines
 
 # Rank decisions on unit-norm rows: a singular value below this fraction of the
 # largest is zero up to rounding (exact data give ~1e-16; genuine structure in a
@@ -90,17 +91,7 @@ def lines_from_two_views(P1, P2, l1, l2) -> np.ndarray:
     """
     P1 = as_matrix(P1, (3, 4), "P1")
     P2 = as_matrix(P2, (3, 4), "P2")
-    lines = []
-    for name, l in (("l1", l1), ("l2", l2)):
-        arr = np.asarray(l, dtype=float)
-        if arr.ndim != 2 or arr.shape[1] != 3:
-            raise InputError(f"{name}: expected an (L, 3) array of homogeneous image lines, got shape {arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            raise InputError(f"{name}: has NaN or infinite entries")
-        zero = np.flatnonzero(np.linalg.norm(arr[:, :2], axis=1) == 0)
-        if zero.size:
-            raise DegenerateError(f"{name}: line {int(zero[0])} has a = b = 0, which is not a line of the image")
-        lines.append(arr)
+    lines = [check_lines(l1, "l1"), check_lines(l2, "l2")]
     if len(lines[0]) != len(lines[1]):
         raise InputError(f"l1 and l2: expected the same number of lines, got {len(lines[0])} and {len(lines[1])}")
     if len(lines[0]) == 0:

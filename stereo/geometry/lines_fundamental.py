@@ -23,6 +23,7 @@ import numpy as np
 
 from stereo.errors import DegenerateError, InputError, NotEnoughMatchesError
 from stereo.geometry.checks import null_vector
+from stereo.geometry.lines import check_lines
 from stereo.geometry.normalize import normalizing_transform
 
 MIN_LINES = 13
@@ -33,20 +34,8 @@ MIN_LINES = 13
 RANK2_TOL = 1e-8
 
 
-def _as_lines(n, name: str) -> np.ndarray:
-    arr = np.asarray(n, dtype=float)
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        raise InputError(f"{name}: expected an (N, 3) array of homogeneous image lines, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise InputError(f"{name}: has NaN or infinite entries")
-    zero = np.flatnonzero(np.hypot(arr[:, 0], arr[:, 1]) == 0)
-    if zero.size:
-        raise DegenerateError(f"{name}: line {int(zero[0])} has a = b = 0, which is not a line of the image")
-    return arr
-
-
 def _check_views(n0, n1, n2) -> list[np.ndarray]:
-    views = [_as_lines(n, f"n{k}") for k, n in enumerate((n0, n1, n2))]
+    views = [check_lines(n, f"n{k}") for k, n in enumerate((n0, n1, n2))]
     counts = [len(v) for v in views]
     if len(set(counts)) != 1:
         raise InputError(f"n0, n1, n2: expected the same number of lines in each view, got {counts}")

@@ -3,7 +3,7 @@
 Seven matches leave a pencil ``Q(l) = F2 + l (F1 - F2)`` of matrices with
 ``u'^T Q u = 0`` on them; ``det Q(l) = 0`` is a cubic with three roots, real or
 one real and a complex conjugate pair (complex roots are what
-:func:`stereo.geometry.fundamental.fundamental_7pt` drops). A further point
+:func:`stereo.geometry.fundamental.fundamental_from_matches_7pt` drops). A further point
 ``u`` of the first image can match any ``u'`` with
 ``prod_i u'^T Q_i u = 0``: three real lines ``Q_i u``, or one real line and two
 complex conjugate lines. This module owns that construction and the complex

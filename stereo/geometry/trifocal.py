@@ -286,7 +286,7 @@ def _denormalise(Tn: np.ndarray, H) -> np.ndarray:
     return T / np.linalg.norm(T)
 
 
-def estimate_trifocal(
+def trifocal_estimate_from_matches(
     points=None,
     lines=None,
     *,
@@ -318,7 +318,7 @@ def estimate_trifocal(
         Then find the epipoles (section 9) and solve the same weighted equations
         again for ``A``, ``B`` with the epipoles fixed (the recomputation
         method), so that ``T`` has exactly the form of eq. (4) and its cameras
-        (:func:`~stereo.geometry.trifocal_cameras.trifocal_cameras`) are exact.
+        (:func:`~stereo.geometry.trifocal_cameras.cameras_from_trifocal`) are exact.
     max_iterations : int
         Cap on the re-weighted solutions of each stage.
 
@@ -372,11 +372,11 @@ def trifocal_from_matches(
 ) -> np.ndarray:
     """The trifocal tensor ``T`` (3, 3, 3) from matched points and lines in
     three images, ``T[i]`` the paper's ``T_i`` (001 eqs. (5), (6), (14), (18),
-    section 8; see :func:`estimate_trifocal` for the parameters).
+    section 8; see :func:`trifocal_estimate_from_matches` for the parameters).
 
     Solvable once ``2 #lines + 4 #points >= 26`` (13 lines, 7 points, or a mix).
     """
-    return estimate_trifocal(
+    return trifocal_estimate_from_matches(
         points,
         lines,
         all_trilinearities=all_trilinearities,

@@ -65,7 +65,7 @@ def _balance(T: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
     return Tn / np.linalg.norm(Tn), [np.diag(v) for v in d]
 
 
-def trifocal_cameras(T, method: str = "linear") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def cameras_from_trifocal(T, method: str = "linear") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Camera matrices ``(P1, P2, P3)`` with ``P1 = (I | 0)`` from a tensor
     (001 section 9).
 
@@ -117,9 +117,9 @@ def trifocal_cameras(T, method: str = "linear") -> tuple[np.ndarray, np.ndarray,
 def fundamental_from_trifocal(T) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The fundamental matrices ``(Q12, Q13, Q23)`` of the three image pairs
     (001 abstract and section 12), ``u_j^T Q_ij u_i = 0``, through the cameras of
-    :func:`trifocal_cameras` (for ``Q12`` this equals ``[a4]_x A``, for ``Q13``
+    :func:`cameras_from_trifocal` (for ``Q12`` this equals ``[a4]_x A``, for ``Q13``
     ``[b4]_x B``)."""
-    P1, P2, P3 = trifocal_cameras(T)
+    P1, P2, P3 = cameras_from_trifocal(T)
     return fundamental_from_cameras(P1, P2), fundamental_from_cameras(P1, P3), fundamental_from_cameras(P2, P3)
 
 
@@ -130,7 +130,7 @@ def _canonical_frame(cameras, name: str = "cameras") -> tuple[np.ndarray, np.nda
     P1, P2, P3 = (as_matrix(P, (3, 4), f"P{k + 1}") for k, P in enumerate(cameras))
     scale = P1[0, 0]
     if scale == 0 or not np.allclose(P1 / scale, np.eye(3, 4), atol=1e-9):
-        raise InputError("P1: expected a multiple of (I | 0), as trifocal_cameras returns")
+        raise InputError("P1: expected a multiple of (I | 0), as cameras_from_trifocal returns")
     return np.eye(3, 4), P2, P3
 
 
@@ -175,7 +175,7 @@ def refine_cameras(cameras, points=None, lines=None, *, max_nfev: int = 200):
     ----------
     cameras : (P1, P2, P3)
         Initial cameras, ``P1`` a multiple of ``(I | 0)`` (from
-        :func:`trifocal_cameras`).
+        :func:`cameras_from_trifocal`).
     points, lines
         The matches, as for :func:`~stereo.geometry.trifocal.trifocal_from_matches`.
     max_nfev : int

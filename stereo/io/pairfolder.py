@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from stereo.errors import InputError, InputFileError
+from stereo.config import read_yaml
+from stereo.errors import ConfigError, InputError, InputFileError
 from stereo.io.geotiff import GeoGrid, parse_crs, write_geotiff
 from stereo.io.images import IMAGE_SUFFIXES, Image, read_image, write_image
 from stereo.io.run_geometry import read_json
@@ -340,13 +341,9 @@ def _read_pair_yaml(path: Path) -> tuple[int | None, float | None, dict]:
     if not path.exists():
         return None, None, {}
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}:" if mark is not None else ""
-        raise InputFileError(f"{path}:{where} not valid YAML; expected keys such as crs: \"EPSG:32740\"") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputFileError(f"{path}: cannot read ({getattr(exc, 'strerror', None) or exc})") from None
+        data = read_yaml(path, "the pair's settings")
+    except ConfigError as exc:
+        raise InputFileError(f"{exc}; expected keys such as crs: \"EPSG:32740\"") from None
     if data is None:
         data = {}
     if not isinstance(data, dict):

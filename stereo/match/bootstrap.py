@@ -22,9 +22,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from stereo.errors import DegenerateError, InputError, NotEnoughMatchesError
-from stereo.geometry.homography import homography_dlt
-from stereo.match.correlate import apply_homography, ncc_over_shifts, parabola_offset, windows_at
+from stereo.geometry.homography import homography_from_matches
+from stereo.geometry.projection import apply_homography
+from stereo.match.correlate import ncc_over_shifts, parabola_offset, windows_at
 from stereo.match.pyramid import level_scale
+from stereo.robust import robust_sigma
 
 # Windows whose grey-value standard deviation (in the normalised [0, 1] range)
 # is below this carry no texture to correlate.
@@ -34,7 +36,7 @@ MIN_TEXTURE_STD = 0.01
 # alone (a few px of error each, amplified by a 4-point fit), and at the
 # levels below, which start from a coarser level's matches. Not the dense
 # stage's matching.search_radius: a 2-D search area grows as its square, and
-# one of 33 x 33 px at the coarsest level of a 512 px image finds false peaks
+# one as wide as the dense stage's at the coarsest level finds false peaks
 # for most points (sample_pairs/urban then fails to get Q).
 COARSE_RADIUS = 8
 FINE_RADIUS = 2
@@ -152,9 +154,9 @@ def robust_homography(uv1: np.ndarray, uv2: np.ndarray, scale_px: float) -> tupl
     if H is None:
         raise DegenerateError("matching: the matches do not determine M_I (collinear or coincident points)")
     res = np.linalg.norm(np.column_stack(apply_homography(H, uv1[:, 0], uv1[:, 1])) - uv2, axis=1)
-    sigma = 1.4826 * np.median(res)
+    sigma = robust_sigma(res)
     inliers = res <= max(2.5 * sigma, scale_px)
-    return homography_dlt(uv1[inliers], uv2[inliers]), inliers
+    return homography_from_matches(uv1[inliers], uv2[inliers]), inliers
 
 
 def affine_fit(uv1: np.ndarray, uv2: np.ndarray) -> np.ndarray:
@@ -248,7 +250,7 @@ def bootstrap_homography(
         # badly; the affine fit of the same points is the safer start.
         hypotheses.append((keep, affine_fit(tie1[keep], tie2[keep])))
         with contextlib.suppress(DegenerateError):  # the affine hypothesis of the subset stands alone
-            hypotheses.append((keep, homography_dlt(tie1[keep], tie2[keep])))
+            hypotheses.append((keep, homography_from_matches(tie1[keep], tie2[keep])))
     for keep, M0 in hypotheses:
         # A fit to four or five rough tie points can be several pixels off;
         # a few rounds of matching and re-fitting at the coarsest level pull

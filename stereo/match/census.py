@@ -14,11 +14,11 @@ the census each neighbour counts by one bit, whatever its contrast, so the
 far side of the edge keeps its share of the window. Hirschmueller and
 Scharstein (2009, "Evaluation of stereo matching costs on images with
 radiometric differences") found it the most robust of the costs they
-compared. Here (``scripts/bench_match.py``, ``bench_run.py``), against
-``1 - NCC`` of the same windows, it brings the errors > 2 px on Middlebury's
-motorcycle from 4.9 to 3.8 % and the height NMAD of ``urban`` from 0.70 to
-0.60 m and the Pleiades pair's from 0.355 to 0.344 m; the smooth ``hills``
-lose, 0.14 to 0.17 m.
+compared. Here, against ``1 - NCC`` of the same windows, it lowers the
+share of large errors on Middlebury's motorcycle (``scripts/bench_match.py``)
+and the height NMAD of ``urban`` and of the Pleiades pair
+(``scripts/bench_run.py``); the smooth ``hills`` lose a little. The figures
+of the default are in BENCHMARKS.md.
 """
 
 from __future__ import annotations

@@ -23,14 +23,6 @@ def window_offsets(half: int) -> np.ndarray:
     return np.column_stack([du.ravel(), dv.ravel()])
 
 
-def apply_homography(H: np.ndarray | None, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``H`` applied to coordinate arrays of any shape (``None`` is the identity)."""
-    if H is None:
-        return u, v
-    w = H[2, 0] * u + H[2, 1] * v + H[2, 2]
-    return (H[0, 0] * u + H[0, 1] * v + H[0, 2]) / w, (H[1, 0] * u + H[1, 1] * v + H[1, 2]) / w
-
-
 def sample(image: np.ndarray, u: np.ndarray, v: np.ndarray, cubic: bool = False) -> np.ndarray:
     """Values of ``image`` at positions ``(u, v)`` of shape ``(..., P)``;
     NaN where a sample is outside the image (or within a pixel of its edge,

@@ -14,7 +14,7 @@ from dataclasses import dataclass, fields as dataclass_fields, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from stereo.match.correlate import apply_homography
+from stereo.geometry.projection import apply_homography
 from stereo.match.epipolar import ParallaxFields, fields_to_matches, grid_points, match_fields, warp_to_first
 from stereo.match.pyramid import build_pyramid, mask_pyramid, pyramid_depth
 from stereo.match.sgm import SemiGlobal
@@ -77,16 +77,17 @@ def _refined_near_steps(fields: ParallaxFields, zone: np.ndarray, image1: np.nda
     first image, and with two planes, in the second image too
     (:func:`stereo.match.slanted.with_backward`)."""
     valid = fields.reason == 0
-    rows, cols = grid_points(fields.t.shape, grid_step, origin)
+    rows, cols = grid_points(fields.parallax.shape, grid_step, origin)
     keep = zone[rows, cols]
     rows, cols = rows[keep], cols[keep]
     window = semi_global.refine_window
-    forward = slanted_measure(image1, valid, image2, mask2.astype(np.float32), H, fields.d, fields.t, rows, cols,
-                              window)
+    forward = slanted_measure(image1, valid, image2, mask2.astype(np.float32), H, fields.direction, fields.parallax,
+                              rows, cols, window)
     warped, warped_mask = warp_to_first(image2, mask2, H, image1.shape)
-    t = fields.t.copy()
-    t[rows, cols] = with_backward(forward, rows, cols, fields.d, warped, warped_mask, image1, mask1, fields.s, window)
-    return replace(fields, t=t)
+    parallax = fields.parallax.copy()
+    parallax[rows, cols] = with_backward(forward, rows, cols, fields.direction, warped, warped_mask, image1, mask1,
+                                         fields.second_parallax, window)
+    return replace(fields, parallax=parallax)
 
 
 def match_region(
@@ -150,12 +151,12 @@ def match_region(
         min_texture=min_texture, semi_global=semi_global,
     )
     refine = semi_global is not None and semi_global.refine_window
-    zone = step_zone(fields.t, fields.reason == 0, semi_global.refine_window if refine else window)
+    zone = step_zone(fields.parallax, fields.reason == 0, semi_global.refine_window if refine else window)
     if refine:
         fields = _refined_near_steps(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, semi_global,
                                      grid_step, (a0, b0))
     uv1, uv2, across, score, reason = fields_to_matches(fields, M_I, grid_step, origin=(a0, b0))
-    rows, cols = grid_points(fields.t.shape, grid_step, (a0, b0))  # fields_to_matches' order
+    rows, cols = grid_points(fields.parallax.shape, grid_step, (a0, b0))  # fields_to_matches' order
     near_step = zone[rows, cols]
     inside = (uv1[:, 0] >= c0) & (uv1[:, 0] < c1) & (uv1[:, 1] >= r0) & (uv1[:, 1] < r1)
     return DenseMatches(uv1[inside], uv2[inside], across[inside], score[inside], reason[inside], near_step[inside])

@@ -26,8 +26,9 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
+from stereo.geometry.projection import apply_homography
 from stereo.match.census import census, hamming_cost
-from stereo.match.correlate import apply_homography, parabola_offset
+from stereo.match.correlate import parabola_offset
 from stereo.match.sgm import SemiGlobal, aggregate, discontinuity_zone
 
 REJECT_OUTSIDE, REJECT_TEXTURE, REJECT_SCORE, REJECT_LR = 1, 2, 3, 4
@@ -232,7 +233,8 @@ def semi_global_choice(
     Levels of more than ``semi_global.bin_above_px`` pixels are aggregated
     on 2 x 2 bins of the costs. Besides a quarter of the work, the bins
     smooth the census costs of large levels, whose single pixels are noisy:
-    unbinned, ``hills`` gets 0.25 m of height NMAD instead of 0.17 m.
+    unbinned, the smooth ``hills`` get a clearly worse height NMAD
+    (``scripts/bench_run.py``; figures in BENCHMARKS.md).
 
     Returns the chosen ``k + radius`` and the sub-pixel offsets (the vertex
     of the parabola through the aggregated costs) there.
@@ -339,12 +341,11 @@ def both_ways(t: np.ndarray, s_back: np.ndarray, consistent: np.ndarray) -> np.n
 
     The two searches place their windows in either image (the second's
     square in its own frame, warped by ``M_I``, and following its own
-    prediction), so their errors are only partly shared: correlated by 0.5 on
-    ``hills`` away from steps, where the mean errs by 0.077 px (NMAD) against
-    0.093 px for ``t`` alone; ``hills``' height NMAD drops from 0.19 to
-    0.17 m and the Pleiades pair's from 0.36 to 0.345 m. Beside steps both
-    fields blur alike (a correlation of 0.95 on ``urban``), and the mean
-    gains nothing there. A constant sub-pixel shift's bias towards whole
+    prediction), so their errors are only partly shared away from steps,
+    where the mean errs less than ``t`` alone and lowers the height NMAD of
+    ``hills`` and the Pleiades pair (``scripts/bench_run.py``; figures in
+    BENCHMARKS.md). Beside steps both fields blur alike (as on ``urban``),
+    and the mean gains nothing there. A constant sub-pixel shift's bias towards whole
     pixels is the same in both directions and stays.
     """
     return np.where(consistent, 0.5 * (t - s_back), t).astype(np.float32)
@@ -362,10 +363,9 @@ def warp_to_first(image2: np.ndarray, mask2: np.ndarray, M: np.ndarray, shape: t
 
 
 # Images larger than this (pixels) run the two searches of every level one
-# after the other: at once they hold both searches' cost volumes, which on a
-# 2048 px pair raised the matcher's peak memory from 1.8 to 3.1 GB (2.3 GB
-# with only level 0 one after the other); on hills (1024 px) from 430 to
-# 630 MB.
+# after the other: at once they hold both searches' cost volumes, which
+# raises the matcher's peak memory by more than half on the largest images
+# (scripts/bench_match.py's speed and memory figures, in BENCHMARKS.md).
 CONCURRENT_MAX_PIXELS = 2**21
 
 
@@ -373,20 +373,21 @@ CONCURRENT_MAX_PIXELS = 2**21
 class ParallaxFields:
     """Result of the dense epipolar search on the level-0 grid of the first image.
 
-    ``t``: parallax along ``d`` (px); ``p``: offset across the epipolar line
-    (px, along ``d`` turned by +90 degrees; :func:`offset_across`); ``score``:
-    NCC; ``reason``: 0 where the match is accepted, else one of the
-    ``REJECT_*`` codes; ``d``: the direction field; ``s``: the second
+    ``parallax`` (``t``): along ``direction`` (px); ``across`` (``p``): the
+    offset across the epipolar line (px, along ``direction`` turned by +90
+    degrees; :func:`offset_across`); ``score``: NCC; ``reason``: 0 where the
+    match is accepted, else one of the ``REJECT_*`` codes; ``direction``
+    (``d``): the direction field; ``second_parallax`` (``s``): the second
     image's own search, on the first image's grid through ``M_I``
     (:func:`warp_to_first`): its pixel ``w`` matches ``w + s(w) d(w)``.
     """
 
-    t: np.ndarray
-    p: np.ndarray
+    parallax: np.ndarray
+    across: np.ndarray
     score: np.ndarray
     reason: np.ndarray
-    d: np.ndarray
-    s: np.ndarray
+    direction: np.ndarray
+    second_parallax: np.ndarray
 
 
 def match_fields(
@@ -417,9 +418,9 @@ def match_fields(
 
     The two searches of a level run in two threads where the first image
     has at most :data:`CONCURRENT_MAX_PIXELS`: numpy and OpenCV release the
-    GIL in their array work, and the dense stage on ``hills`` (1024 px)
-    takes 2.47 s (median of six runs) against 2.98 s one after the other
-    (two cores).
+    GIL in their array work, so on two cores the dense stage of a pair the
+    size of ``sample_pairs/hills`` is clearly faster than one search after the
+    other (``scripts/bench_match.py``; figures in BENCHMARKS.md).
     """
     with ThreadPoolExecutor(max_workers=2 if pyr1[0].size <= CONCURRENT_MAX_PIXELS else 1) as pool:
         return _match_fields(pool, pyr1, masks1, pyr2, masks2, M_I, epipole1, t_coarse, window, radius, coarse_radius,
@@ -464,7 +465,7 @@ def _match_fields(pool, pyr1, masks1, pyr2, masks2, M_I, epipole1, t_coarse, win
     reason[~textured] = REJECT_TEXTURE
     reason[~valid | ~masks1[0]] = REJECT_OUTSIDE
     p = offset_across(pyr1[0], pyr2[0], masks2[0].astype(np.float32), M, d, t, window)
-    return ParallaxFields(t, p, score, reason, d, s)
+    return ParallaxFields(parallax=t, across=p, score=score, reason=reason, direction=d, second_parallax=s)
 
 
 def grid_points(shape: tuple[int, int], step: int, origin=(0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
@@ -483,10 +484,10 @@ def fields_to_matches(fields: ParallaxFields, M_I: np.ndarray, step: int, origin
     matches in the second: ``uv1``, ``uv2`` (N, 2) on the searched epipolar
     lines, ``across`` (N, 2) the matches moved by the offsets across the
     lines, ``score`` (N,), ``reason`` (N,)."""
-    rows, cols = grid_points(fields.t.shape, step, origin)
-    t = fields.t[rows, cols].astype(float)
-    p = fields.p[rows, cols].astype(float)
-    d = fields.d[rows, cols].astype(float)
+    rows, cols = grid_points(fields.parallax.shape, step, origin)
+    t = fields.parallax[rows, cols].astype(float)
+    p = fields.across[rows, cols].astype(float)
+    d = fields.direction[rows, cols].astype(float)
     u = cols + t * d[:, 0] + origin[0]
     v = rows + t * d[:, 1] + origin[1]
     uv2 = np.column_stack(apply_homography(M_I, u, v))

@@ -18,8 +18,8 @@ import numpy as np
 
 from stereo.config import Config, MatchingConfig
 from stereo.errors import InputError, NotEnoughMatchesError
-from stereo.geometry.fundamental import epipoles, fundamental_linear, fundamental_robust
-from stereo.geometry.homography import homography_compatible
+from stereo.geometry.fundamental import epipoles, fundamental_from_matches, fundamental_from_matches_robust
+from stereo.geometry.homography import homography_from_matches_compatible
 from stereo.geometry.residuals import epipolar_distance, onto_epipolar_lines
 from stereo.match.bootstrap import (
     TiePointWarning,
@@ -38,12 +38,11 @@ from stereo.timing import Clock
 # Dense matches used for the robust re-estimation of Q: a deterministic
 # subsample keeps RANSAC fast; the final linear fit uses every inlier away
 # from parallax steps, where there are at least MIN_SMOOTH_MATCHES of them.
-# Near steps the offsets across the lines lean one way: on urban, against
-# the true epipolar lines, by -0.015 px (median) where the parallax varies by
-# less than 0.3 px over 14 px, by -0.07 to -0.10 px where it varies by more
-# than 1 px. Q's RMS error (stereo eval) from all the inliers: urban 0.120
-# px, hills 0.0066 px; from those away from steps: 0.076 and 0.0048 px
-# (urban's height NMAD 0.486 -> 0.478 m, hills 0.159 -> 0.158 m).
+# Near steps the offsets across the lines lean one way (on urban, against
+# the true epipolar lines, several times more than where the parallax varies
+# little), so Q fitted to the matches away from steps has a smaller RMS error
+# (stereo eval) on urban and hills and a slightly lower height NMAD
+# (scripts/bench_run.py; figures in BENCHMARKS.md).
 MAX_RANSAC_MATCHES = 5000
 MIN_SMOOTH_MATCHES = 500
 
@@ -107,14 +106,15 @@ def _refit_q(uv1: np.ndarray, uv2: np.ndarray, near_step: np.ndarray, config: Co
     g = config.geometry
     rng = np.random.default_rng(g.seed)
     sub = rng.choice(len(uv1), MAX_RANSAC_MATCHES, replace=False) if len(uv1) > MAX_RANSAC_MATCHES else slice(None)
-    Q, _ = fundamental_robust(uv1[sub], uv2[sub], g.ransac_threshold_px, g.ransac_confidence, g.ransac_max_iters, g.seed)
+    Q, _ = fundamental_from_matches_robust(uv1[sub], uv2[sub], g.ransac_threshold_px, g.ransac_confidence,
+                                           g.ransac_max_iters, g.seed)
     inliers = epipolar_distance(Q, uv1, uv2) <= g.ransac_threshold_px
     if inliers.sum() < 8:
         raise NotEnoughMatchesError(f"matching: only {int(inliers.sum())} matches agree on Q, need 8")
     fit = inliers & ~near_step
     if fit.sum() < MIN_SMOOTH_MATCHES:
         fit = inliers
-    return fundamental_linear(uv1[fit], uv2[fit]), inliers
+    return fundamental_from_matches(uv1[fit], uv2[fit]), inliers
 
 
 def match_pair(
@@ -162,10 +162,10 @@ def match_pair(
     clock.lap("unconstrained_matching")
 
     g = config.geometry
-    Q, inliers = fundamental_robust(
+    Q, inliers = fundamental_from_matches_robust(
         sparse.uv1, sparse.uv2, g.ransac_threshold_px, g.ransac_confidence, g.ransac_max_iters, g.seed
     )
-    M_I = homography_compatible(sparse.uv1[inliers], sparse.uv2[inliers], Q)
+    M_I = homography_from_matches_compatible(sparse.uv1[inliers], sparse.uv2[inliers], Q)
     e1, _ = epipoles(Q)
     clock.lap("fundamental")
 
@@ -196,7 +196,7 @@ def match_pair(
     # where Q was already right).
     Q, q_inliers = _refit_q(dense.uv1[ok], dense.across[ok], dense.near_step[ok], config)
     uv2 = onto_epipolar_lines(Q, dense.uv1, dense.uv2)
-    M_I = homography_compatible(dense.uv1[ok][q_inliers], uv2[ok][q_inliers], Q)
+    M_I = homography_from_matches_compatible(dense.uv1[ok][q_inliers], uv2[ok][q_inliers], Q)
     clock.lap("refit")
 
     # Interest points of level 0 share the dense stage's fields: an interest

@@ -4,9 +4,9 @@ Where the parallax jumps within a window (walls, roof edges, the ground
 beside them), the semi-global second choice finds the right whole candidate
 but measures the fraction from small census windows, which locate it
 poorly, and a square correlation window straddles surfaces the pixel is not
-on. On ``urban``, without this stage, the matches there erred by 0.38 px
-(NMAD, along the lines) against 0.10 px elsewhere, and carried most of its
-height error (``scripts/error_budget.py``). This stage, which 002 does not have (its
+on. On ``urban``, without this stage, the matches there erred several times
+more than elsewhere and carried most of its height error (as
+``scripts/error_budget.py`` splits it). This stage, which 002 does not have (its
 windows are square and flat), measures the fraction again at the grid points
 near a step (:func:`step_zone`) once the dense search is done:
 
@@ -34,21 +34,20 @@ near a step (:func:`step_zone`) once the dense search is done:
    (:func:`with_backward`), as the rest of the field is at level 0.
 
 Why two planes from the wider window: the census choice leaves a step
-blurred over a few pixels on either side (on ``urban``, 0.5 px too low on the
-upper side within 2 px of it, 0.4 px too high on the lower side), and a plane
+blurred over a few pixels on either side (too low on the upper side, too
+high on the lower side), and a plane
 through the pixels near the centre's own value follows that ramp. The ramp's
 pixels lie far from both planes, which the plateaus beyond it fix; their
 midpoint is where the blurred step crosses, so each pixel of the ramp goes
-to its own side. ``urban``'s height NMAD: 0.70 m with one plane, 0.625 m
-with two (hills 0.168 and 0.166 m, the Pleiades pair 0.345 and 0.344 m; the
-motorcycle's errors > 2 px 3.70 and 3.81 %).
+to its own side. Two planes lower ``urban``'s height NMAD clearly and leave
+the smooth pairs as they were (``scripts/bench_run.py``; the motorcycle's
+errors in ``scripts/bench_match.py``).
 
-Measured on the way (height NMAD, ``scripts/bench_run.py``): the plane, not
-each pixel's own parallax, places the samples, since following the noisy
-parallaxes themselves made ``urban`` worse than no second measurement (0.95
-against 0.93 m, when flat windows gave 0.85); without the score threshold
-the Pleiades pair lost what ``urban`` gained (0.38 against 0.36 m): where
-the views differ in more than gain and offset, the census choice is kept.
+The plane, not each pixel's own parallax, places the samples: the noisy
+parallaxes themselves are worse than no second measurement on ``urban``.
+The score threshold keeps the census choice where the views differ in more
+than gain and offset, which the Pleiades pair needs. Both are chosen on
+``scripts/bench_run.py``'s pairs; its figures are in BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -67,9 +66,9 @@ MIN_SUPPORT = 0.25
 # The two surfaces beside a step: fitted over a window this much wider on
 # each side, to the pixels within SURFACE_PX of a plane; two when they
 # differ by more than TWO_SURFACES_PX at the centre, each over at least
-# MIN_SURFACE_PIXELS. With the default 9 px window, urban's height NMAD over
-# windows of 15, 21, 25 and 29 px: 0.643, 0.640, 0.625 and 0.612 m; hills'
-# 0.167 m up to 25 px, 0.171 m at 29.
+# MIN_SURFACE_PIXELS. A wider window helps urban's roofs and, past a point,
+# costs the smooth hills; the margin is chosen on scripts/bench_run.py's pairs
+# (figures in BENCHMARKS.md).
 SURFACE_MARGIN = 8
 SURFACE_STRIDE = 2  # every other pixel of that window: the same planes in a third of the time
 SURFACE_PX = 0.5
@@ -77,14 +76,13 @@ TWO_SURFACES_PX = 1.0
 MIN_SURFACE_PIXELS = 10
 # A step: adjacent accepted pixels whose parallaxes differ by more than this.
 # Zones by the parallax's range (those of the second choice) also take in
-# smooth slopes, 55 % of the Pleiades pair's grid points against 13 % within
-# 4 px of a step, with the same heights (with one plane: 0.36 m; urban
-# 0.69 m, hills 0.19 m either way).
+# smooth slopes, several times as many of the Pleiades pair's grid points as
+# the zones near a step, for the same heights on scripts/bench_run.py's pairs.
 STEP_PX = 0.75
 # The zone reaches at least this far from a step (px), past half a window:
-# the census blur does (on urban, the upper side is 0.2 px too low 2-3 px from
-# a step); urban's height NMAD 0.625 m with the zone 4 px wide, 0.598 m with
-# 6 px, 0.602 m with 8 px.
+# the census blur does, on urban's roof edges. Narrower zones leave part of
+# the blur and wider ones gain nothing on urban (scripts/bench_run.py;
+# figures in BENCHMARKS.md).
 STEP_REACH_PX = 6
 
 # The second image's slanted measurement joins the first's (their mean) where
@@ -299,13 +297,12 @@ def with_backward(forward: Slanted, rows: np.ndarray, cols: np.ndarray, d: np.nd
     measurement has two planes too and ``-s(w)`` lies within
     :data:`BACK_AGREE_PX` of ``t``, the parallax is their mean.
 
-    On ``urban`` the height NMAD goes from 0.478 to 0.465 m; ``hills``, the
-    Pleiades pair and the motorcycle are unchanged (0.158 m, 0.341 m and
-    3.82 % > 2 px): away from steps there are few two-plane points (427 on
-    ``hills``). Measuring the second image's field at the four pixels
-    around each match instead (and at one-plane points too) gave urban
-    0.578 against 0.598 m before the DEM's median filter, for three times
-    urban's dense time.
+    It lowers ``urban``'s height NMAD and leaves ``hills``, the Pleiades
+    pair and the motorcycle as they are, since away from steps there are few
+    two-plane points (``scripts/bench_run.py``, ``scripts/bench_match.py``;
+    figures in BENCHMARKS.md). Measuring the second image's field at the
+    four pixels around each match instead (and at one-plane points too)
+    gains little for a much longer dense search on ``urban``.
     """
     h, w = s.shape
     pick = np.flatnonzero(forward.two_planes)

@@ -9,9 +9,9 @@ triple ``(u, u', u'')``. A triple is checked
 * by transfer: ``u''`` must lie close to the point the trifocal tensor
   transfers from ``(u, u')`` (001 eq. (13)). The tensor is that of ``P1, P2``
   realising the left-right ``Q`` and ``P3`` resected from the triples (a
-  robust DLT). Where the tensor's transfer is undefined (``u`` at the epipole
-  of the second camera) the epipolar transfer ``u'' = Q13 u x Q23 u'`` (000
-  section 3) is the fallback. It is not the main test because it fails near
+  robust DLT, :mod:`stereo.geometry.resection`). Where the tensor's transfer
+  is undefined (``u`` at the epipole of the second camera) the epipolar
+  transfer ``u'' = Q13 u x Q23 u'`` (000 section 3) is the fallback. It is not the main test because it fails near
   the trifocal plane (the plane of the three camera centres), where both
   epipolar lines are that plane's trace: for an along-track satellite
   triplet, whose centres are nearly collinear, that is every point (the
@@ -43,10 +43,10 @@ import numpy as np
 from scipy import ndimage
 
 from stereo.config import Config
-from stereo.errors import DegenerateError, NotEnoughMatchesError, StereoError
-from stereo.geometry.cameras import cameras_from_fundamental, fundamental_from_cameras
-from stereo.geometry.checks import null_vector
-from stereo.geometry.normalize import apply_transform, normalizing_transform, to_homogeneous
+from stereo.errors import NotEnoughMatchesError, StereoError
+from stereo.geometry.cameras import fundamental_from_cameras
+from stereo.geometry.normalize import to_homogeneous
+from stereo.geometry.resection import camera_from_points, projective_cameras
 from stereo.geometry.transfer import transfer_epipolar
 from stereo.geometry.triangulation import triangulate_many
 from stereo.geometry.trifocal import transfer_point, trifocal_from_cameras
@@ -58,10 +58,9 @@ PAIRS = ("left_right", "left_third", "right_third")
 # The checks' tolerance: TOL_SIGMAS sigmas of the distances of the candidate
 # triples, sigma estimated from their median (the distance of a 2-D Gaussian
 # error has median 1.1774 sigma), kept between MIN_TOL_PX and MAX_TOL_PX.
-# Measured on the Pleiades triplet (transfer and rotation medians 0.13 and
-# 0.11 px): triples 0.3 to 0.5 px off have NMAD 0.74 and 1.2 m against the
-# reference DSM, above 0.5 px 1 to 4 m, against 0.6 m below 0.2 px; three
-# sigmas are 0.34 and 0.29 px.
+# Chosen on the Pleiades triplet (scripts/bench_run.py): the triples farther
+# off than about three sigmas have a height error against the reference DSM
+# that grows quickly with the distance, those within it the least.
 TOL_SIGMAS = 3.0
 RAYLEIGH_MEDIAN = 1.1774
 MIN_TOL_PX = 0.25
@@ -70,13 +69,8 @@ MAX_TOL_PX = 2.0
 # Fewer candidate triples than this cannot fix the third camera reliably.
 MIN_TRIPLES = 50
 
-# The third camera is resected from a deterministic subsample of the triples:
-# least median of squares over minimal samples, then least squares on the
-# points within RESECTION_SIGMAS robust sigmas (at least RESECTION_FLOOR_PX).
+# The third camera is resected from a deterministic subsample of the triples.
 RESECTION_POINTS = 4000
-RESECTION_SAMPLES = 300
-RESECTION_SIGMAS = 3.0
-RESECTION_FLOOR_PX = 0.5
 
 # The epipolar transfer is ill-conditioned where its two lines meet at less
 # than this angle.
@@ -158,88 +152,16 @@ def field_at(grid_uv: np.ndarray, match_uv: np.ndarray, step: int, query: np.nda
     return np.where(inside[:, None], value, np.nan)
 
 
-def _whitening(X: np.ndarray) -> np.ndarray:
-    """The symmetric 4x4 ``G`` giving the homogeneous points ``X G`` (unit
-    rows first) unit second moment: the DLT's conditioning in space."""
-    Xu = X / np.linalg.norm(X, axis=1, keepdims=True)
-    evals, evecs = np.linalg.eigh(Xu.T @ Xu / len(Xu))
-    if not evals[0] > 1e-14 * evals[-1]:
-        raise DegenerateError("space points: they lie in a plane, so no camera can be resected from them")
-    return evecs @ np.diag(evals**-0.5) @ evecs.T
-
-
-def _dlt_rows(Xw: np.ndarray, un: np.ndarray) -> np.ndarray:
-    """The two DLT rows of each correspondence ``un ~ P Xw``, shape (..., 2, 12)."""
-    zero = np.zeros_like(Xw)
-    r1 = np.concatenate([Xw, zero, -un[..., :1] * Xw], axis=-1)
-    r2 = np.concatenate([zero, Xw, -un[..., 1:] * Xw], axis=-1)
-    return np.stack([r1, r2], axis=-2)
-
-
-def _project_h(P: np.ndarray, X: np.ndarray) -> np.ndarray:
-    x = X @ P.T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return x[..., :2] / x[..., 2:]
-
-
-def resect(X: np.ndarray, uv: np.ndarray, seed: int = 0) -> np.ndarray:
-    """A camera ``P`` (3, 4) with ``uv ~ P X`` from space points ``X`` (N, 4)
-    of any projective frame and their image points ``uv`` (N, 2), robustly.
-
-    The direct linear transform (the camera counterpart of 002 eq. (8):
-    two equations ``C u = A``, ``C v = B`` a point, linear in the 12 entries
-    of ``P``), in normalised image coordinates and a whitened frame of space;
-    least median of squares over minimal samples of six points, then least
-    squares on the points within :data:`RESECTION_SIGMAS` robust sigmas
-    (at least :data:`RESECTION_FLOOR_PX`), three times. ``P`` has unit norm.
-    """
-    if len(X) < 6:
-        raise NotEnoughMatchesError(f"resection: at least 6 points are needed, got {len(X)}")
-    Tn = normalizing_transform(uv)
-    un = apply_transform(Tn, uv)
-    G = _whitening(X)
-    Xw = X / np.linalg.norm(X, axis=1, keepdims=True) @ G
-    rows = _dlt_rows(Xw, un)  # (N, 2, 12)
-    rng = np.random.default_rng(seed)
-    samples = np.array([rng.choice(len(X), 6, replace=False) for _ in range(RESECTION_SAMPLES)])
-    systems = rows[samples].reshape(RESECTION_SAMPLES, 12, 12)
-    hypotheses = np.linalg.svd(systems)[2][:, -1, :].reshape(-1, 3, 4)  # (S, 3, 4)
-    x = hypotheses @ Xw.T  # (S, 3, N)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        err = np.linalg.norm(x[:, :2] / x[:, 2:] - un.T, axis=1)  # (S, N)
-    err = np.where(np.isfinite(err), err, np.inf)
-    P = hypotheses[int(np.argmin(np.median(err, axis=1)))]
-    floor = RESECTION_FLOOR_PX * Tn[0, 0]
-    for _ in range(3):
-        e = np.linalg.norm(_project_h(P, Xw) - un, axis=1)
-        e = np.where(np.isfinite(e), e, np.inf)
-        inliers = e <= max(RESECTION_SIGMAS * 1.4826 * np.median(e), floor)
-        P = null_vector(rows[inliers].reshape(-1, 12), "resection", 11).reshape(3, 4)
-    P = np.linalg.inv(Tn) @ P @ G
-    return P / np.linalg.norm(P)
-
-
-def projective_cameras(Q: np.ndarray, uv1: np.ndarray, uv2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A realisation ``(P1, P2)`` of ``Q`` (000 Proposition 4.9) made in
-    normalised image coordinates (each image's matches ``uv1``, ``uv2``
-    (N, 2) centred and scaled): in pixels the frame of ``P1 = (I | 0)``
-    squeezes a scene into a sliver of projective space (measured on a
-    synthetic triplet: second moments of the points 1e-17 of the largest),
-    too thin to resect a third camera from."""
-    T1, T2 = normalizing_transform(uv1), normalizing_transform(uv2)
-    A, B = cameras_from_fundamental(np.linalg.inv(T2).T @ Q @ np.linalg.inv(T1))
-    return np.linalg.inv(T1) @ A, np.linalg.inv(T2) @ B
-
-
 def third_camera(P1: np.ndarray, P2: np.ndarray, uv1: np.ndarray, uv2: np.ndarray, uv3: np.ndarray,
                  seed: int = 0) -> np.ndarray:
     """``P3`` in the frame of ``P1, P2`` from triples ``uv1, uv2, uv3`` (N, 2):
     the triples' points triangulated by the first two cameras (000 section
-    4.3), then :func:`resect` on a deterministic subsample of them."""
+    4.3), then :func:`~stereo.geometry.resection.camera_from_points` on a
+    deterministic subsample of them."""
     rng = np.random.default_rng(seed)
     pick = rng.choice(len(uv1), RESECTION_POINTS, replace=False) if len(uv1) > RESECTION_POINTS else slice(None)
     X = triangulate_many([P1, P2], [uv1[pick], uv2[pick]])
-    return resect(X, uv3[pick], seed)
+    return camera_from_points(X, uv3[pick], seed)
 
 
 def epipolar_angle(Q13: np.ndarray, Q23: np.ndarray, uv1: np.ndarray, uv2: np.ndarray) -> np.ndarray:

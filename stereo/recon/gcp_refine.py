@@ -18,6 +18,14 @@ fit, which also flags GCPs at a discontinuity (a building's edge) where the
 field cannot be trusted. Accurate clicks (real data measured to a few
 hundredths of a pixel) then barely move, and a GCP whose weight would be
 small (:data:`MIN_FIELD_WEIGHT`) keeps its clicks.
+
+With three images (002 section 4, :func:`refine_gcp_observations`) a GCP
+may be clicked in any two or all three. Each GCP is refined once, by the
+first pair of images (in the order given, left-right first) in which it is
+clicked in both; a click in a further image ``k`` is then moved towards
+where the dense matching of the pair's first image with ``k`` takes the
+refined position, weighted the same way. With two images this is
+:func:`refine_observations`.
 """
 
 from __future__ import annotations
@@ -26,6 +34,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from stereo.geometry.residuals import epipolar_distance
+from stereo.match.threeway import field_at
 
 # The local affine match field is fitted to the matches within about this
 # radius (px) of a GCP, however dense the grid: a fixed number of neighbours
@@ -43,12 +52,11 @@ FIELD_FLOOR_PX = 0.05
 # A GCP whose weight would fall below this (its local fit's residual more
 # than three times the clicks' noise) keeps its clicks: the affine field
 # there spans a step, and its value at the GCP can be off by far more than
-# the residual says. On urban, where three GCPs stand by buildings (weights
-# 0.04-0.09), moving even that little onto the field cost them 0.1-0.5 m of
-# height (G05: 0.06 m from its clicks, 0.54 m refined, 11.7 m on the field);
-# the height NMAD is 0.465 m with the small weights, 0.449 m without them
-# (seed 1: 0.501 and 0.478 m). On hills the smallest weight is 0.28, and a
-# threshold of 0.3 would cost it 0.158 -> 0.173 m.
+# the residual says. On urban three GCPs stand by buildings, with small
+# weights: moving even that little onto the field costs them height, and the
+# DEM's NMAD is lower when they keep their clicks. On hills the smallest
+# weight is not far above this, and a higher threshold would cost it accuracy.
+# Chosen on scripts/bench_run.py's pairs; its figures are in BENCHMARKS.md.
 MIN_FIELD_WEIGHT = 0.1
 
 
@@ -127,3 +135,52 @@ def refine_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, match
     out[ri] = uv[ri] + w * (new_r - uv[ri])
     weight[li] = weight[ri] = w[:, 0]
     return out, weight
+
+
+def refine_gcp_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, fields, step: int) -> np.ndarray:
+    """GCP observations ``uv`` (M, 2) moved towards the match fields.
+
+    Parameters
+    ----------
+    ids : (M,) array
+        GCP id of each observation.
+    view : (M,) int array
+        Index of the image each observation is in.
+    uv : (M, 2) array
+    fields : sequence of ``((a, b), uv_a, uv_b, Q)``
+        The dense matches ``uv_a <-> uv_b`` ((N, 2) each, ``uv_a`` on the
+        matching grid of image ``a``) of views ``a`` and ``b`` with their
+        ``Q`` (``u_b^T Q u_a = 0``), in order of preference.
+    step : int
+        The matching grid's step (px).
+
+    Returns
+    -------
+    (M, 2) array
+    """
+    out = np.array(uv, dtype=float, copy=True)
+    refined: dict = {}  # GCP id -> the pair of views (a, b) that refined it
+    for (a, b), uv_a, uv_b, Q in fields:
+        both = [g for g in np.intersect1d(ids[view == a], ids[view == b]).tolist() if g not in refined]
+        sel = np.isin(view, (a, b)) & np.isin(ids, both)
+        if not sel.any():
+            continue
+        moved, _ = refine_observations(ids[sel], np.where(view[sel] == a, 0, 1), uv[sel], uv_a, uv_b, Q)
+        out[sel] = moved
+        refined.update(dict.fromkeys(both, (a, b)))
+    by_pair = {pair: (uv_a, uv_b, Q) for pair, uv_a, uv_b, Q in fields}
+    # Clicks in a further view k, grouped by (a, k): a the first view of the refining pair.
+    further: dict = {}
+    for i, (gid, k) in enumerate(zip(ids.tolist(), view.tolist())):
+        if gid in refined and k not in refined[gid] and (refined[gid][0], k) in by_pair:
+            further.setdefault((refined[gid][0], k), []).append(i)
+    for (a, k), rows in further.items():
+        rows_k = np.array(rows)
+        rows_a = np.array([np.flatnonzero((view == a) & (ids == ids[i]))[0] for i in rows])
+        uv_a, uv_k, Q = by_pair[(a, k)]
+        target = field_at(uv_a, uv_k, step, out[rows_a])
+        _, _, ok, fit_rms = refine_pairs(out[rows_a], uv[rows_k], uv_a, uv_k)
+        click = float(np.sqrt(np.mean(epipolar_distance(Q, uv[rows_a], uv[rows_k]) ** 2) / 2.0))
+        w = field_weight(click, fit_rms, ok & np.all(np.isfinite(target), axis=1))
+        out[rows_k] = uv[rows_k] + w[:, None] * (np.nan_to_num(target) - uv[rows_k])
+    return out

@@ -23,17 +23,18 @@ from scipy.optimize import least_squares
 from scipy.sparse import coo_matrix
 
 from stereo.errors import NotEnoughMatchesError, StereoError
-from stereo.geometry.absolute import absolute_transform
+from stereo.geometry.absolute import absolute_transform_from_gcps
 from stereo.geometry.cameras import cameras_from_fundamental
 from stereo.geometry.normalize import apply_transform, normalizing_transform
+from stereo.geometry.projection import project
 from stereo.recon.points import rays_least_squares
+from stereo.robust import robust_sigma
 
 # Matches that enter the bundle adjustment (a deterministic subsample): enough
 # to pin the relative orientation far better than the GCPs can, few enough to
-# keep the adjustment to a tenth of a second. The GCPs fix the heights: with
-# 300, 500, 1500, 5000 or 20000 matches, hills, urban and the Pleiades pair
-# get the same NMAD to 0.001 m (the synthetic triplet 0.111 against 0.114 m
-# at 1500).
+# keep the adjustment short. The GCPs fix the heights: from a few hundred to
+# tens of thousands of matches, scripts/bench_run.py's pairs and triplets get
+# the same NMAD to the millimetre or nearly (figures in BENCHMARKS.md).
 BUNDLE_MATCHES = 500
 
 # Huber scale of the adjustment in pixels: a match off by more than this
@@ -74,12 +75,6 @@ class Orientation:
     absolute_cameras: tuple = ()
 
 
-def project(P: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """Pixels ``(N, 2)`` of Euclidean points ``X`` (N, 3) through ``P``."""
-    x = X @ P[:, :3].T + P[:, 3]
-    return x[:, :2] / x[:, 2:]
-
-
 def ground_sample_distance(P: np.ndarray, X: np.ndarray) -> np.ndarray:
     """Metres per pixel of camera ``P`` on the ground at ``X`` (N, 3): the
     inverse of the mean image length of one metre east and one metre north."""
@@ -102,7 +97,7 @@ def leave_one_out_residuals(cameras: list[np.ndarray], ids: np.ndarray, xyz: np.
     for k, gid in enumerate(unique):
         out = ids == gid
         try:
-            H = absolute_transform(cameras, xyz[~out], view[~out], uv[~out], refine=False)
+            H = absolute_transform_from_gcps(cameras, xyz[~out], view[~out], uv[~out], refine=False)
         except StereoError:
             continue  # the others alone cannot fix H: this GCP is not checkable
         A = [P @ H for P in cameras]
@@ -129,7 +124,7 @@ def find_blunders(cameras: list[np.ndarray], ids: np.ndarray, xyz: np.ndarray, v
         k = int(np.nanargmax(worst))
         rest = keep & (ids != unique[k])
         _, others = leave_one_out_residuals(cameras, ids[rest], xyz[rest], view[rest], uv[rest])
-        sigma = 1.4826 * np.nanmedian(others)
+        sigma = robust_sigma(others)
         if not worst[k] > max(factor * sigma, MIN_BLUNDER_PX):
             break
         found.append(unique[k])
@@ -290,7 +285,7 @@ def orient_cameras(cameras: list[np.ndarray], uvs: list[np.ndarray], gcp_ids: np
                 f"gcps.csv: {len(set(gcp_ids[keep].tolist()))} ground control points are left after dropping "
                 f"blunders {dropped}; at least 8 are needed"
             )
-        H = absolute_transform(cameras, gcp_xyz[keep], gcp_view[keep], gcp_uv[keep])
+        H = absolute_transform_from_gcps(cameras, gcp_xyz[keep], gcp_view[keep], gcp_uv[keep])
         A = [P @ H for P in cameras]
         linear_px = _gcp_residuals(A, gcp_xyz, gcp_view, gcp_uv)
         A, cost = _bundle(A, gcp_xyz[keep], gcp_view[keep], gcp_uv[keep], *picked)

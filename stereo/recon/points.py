@@ -16,6 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from stereo.geometry.triangulation import ray_distance, triangulate
+from stereo.robust import robust_sigma
 
 # A point is too high or too low when it is farther outside the GCPs' height
 # range than this many times the range (and at least HEIGHT_MARGIN_MIN_M).
@@ -58,7 +59,7 @@ def isolated(xyz: np.ndarray, k: int = OUTLIER_NEIGHBOURS, sigmas: float = OUTLI
     dist, _ = cKDTree(centred).query(centred, k=k + 1, workers=-1)
     mean = dist[:, 1:].mean(axis=1)
     med = np.median(mean)
-    mad = 1.4826 * np.median(np.abs(mean - med))
+    mad = robust_sigma(mean - med)
     return mean > med + sigmas * max(mad, 1e-9)
 
 

@@ -28,28 +28,11 @@ import numpy as np
 
 from stereo.errors import ConfigError
 from stereo.geometry.checks import as_matrix
+from stereo.geometry.projection import homogeneous_image, project
 
 # Focal length of the left view in pixels, per pixel of image side: a field
 # of view of about 28 degrees, enough for visible perspective.
 FOCAL_PER_PIXEL = 2.0
-
-
-def homogeneous_image(P, X) -> np.ndarray:
-    """``P (X, 1)``, ``(N, 3)``, for world points ``X`` ``(N, 3)``.
-
-    Written out column by column: a matrix product with an inner dimension
-    of 3 is several times slower through BLAS for a million points.
-    """
-    X = np.asarray(X, dtype=float)
-    x, y, z = X[:, 0], X[:, 1], X[:, 2]
-    return np.column_stack([P[i, 0] * x + P[i, 1] * y + P[i, 2] * z + P[i, 3] for i in range(3)])
-
-
-def project(P, X) -> np.ndarray:
-    """Pixels ``(N, 2)`` of world points ``X`` ``(N, 3)`` through ``P``."""
-    x = homogeneous_image(P, X)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return x[:, :2] / x[:, 2:]
 
 
 def camera_centre(P) -> np.ndarray:

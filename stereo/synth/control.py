@@ -14,7 +14,7 @@ import numpy as np
 
 from stereo.errors import DegenerateError
 from stereo.io.pairfolder import GroundControl
-from stereo.synth.cameras import project
+from stereo.geometry.projection import project
 from stereo.synth.raycast import RayCaster
 from stereo.synth.terrain import Heightfield
 from stereo.synth.visibility import pixel_lattice, visible

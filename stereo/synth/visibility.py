@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from stereo.synth.cameras import project
+from stereo.geometry.projection import project
 from stereo.synth.raycast import RayCaster
 
 

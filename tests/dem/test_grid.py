@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from stereo.config import DemConfig
 from stereo.dem import (DemProduct, fill_holes, grid_for_points, make_dem, median_filter, rasterize, smooth,
                         write_layers)
 from stereo.dem.grid import _sorted_within_cells
@@ -444,7 +445,7 @@ def _points_with_holes(seed=13):
 def test_make_dem_grids_fills_and_counts():
     xyz, _, _ = _points_with_holes()
     error = np.full(len(xyz), 0.25)
-    product = make_dem(xyz, 1.0, error=error, fill_max_px=5, epsg=32633)
+    product = make_dem(xyz, 1.0, DemConfig(fill_max_px=5, median_px=0), error=error, epsg=32633)
     assert isinstance(product, DemProduct)
     assert product.grid.shape == (60, 60) and product.grid.epsg == 32633
     expect = np.zeros((60, 60), np.uint8)
@@ -463,7 +464,8 @@ def test_make_dem_grids_fills_and_counts():
 
 def test_layers_decode_to_the_same_grid(tmp_path):
     xyz, _, _ = _points_with_holes(seed=14)
-    product = make_dem(xyz, 1.0, error=np.abs(xyz[:, 2] - 2150.0) / 100, smooth_sigma=1.0, epsg=32633)
+    product = make_dem(xyz, 1.0, DemConfig(fill_max_px=5, median_px=0, smooth_sigma=1.0),
+                       error=np.abs(xyz[:, 2] - 2150.0) / 100, epsg=32633)
     paths = write_layers(tmp_path, product)
     assert sorted(p.name for p in paths.values()) == ["dem.tif", "dem_count.tif", "dem_error.tif", "dem_filled.tif"]
     for name, dtype in (("dem", np.float32), ("count", np.int32), ("error", np.float32), ("filled", np.uint8)):

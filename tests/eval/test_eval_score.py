@@ -14,7 +14,8 @@ from stereo.eval import RESULT_KEYS, resample_to_grid, score_dem, visible_cells
 from stereo.geometry.normalize import skew
 from stereo.io.geotiff import GeoGrid, read_geotiff, write_geotiff
 from stereo.io.pairfolder import read_pair
-from stereo.synth.cameras import camera_centre, project
+from stereo.geometry import project
+from stereo.synth.cameras import camera_centre
 from stereo.synth.scene import SynthSpec, render_pair, write_synthetic_pair
 
 

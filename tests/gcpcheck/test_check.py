@@ -265,7 +265,7 @@ def test_json_holds_the_figures(tmp_path, capsys):
     assert [g["verdict"] for g in data["gcps"]] == list(result.verdict)
     np.testing.assert_allclose([g["invariant_score"] for g in data["gcps"]], result.invariant_score)
     # The blunder makes the 16th singular value of the absolute transform's system
-    # too large for absolute_transform, which then refuses: residuals null, with the reason.
+    # too large for absolute_transform_from_gcps, which then refuses: residuals null, with the reason.
     assert all(g["residual_px"] is None for g in data["gcps"])
     assert "do not determine H" in data["residual_note"]
 

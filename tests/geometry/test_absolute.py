@@ -1,4 +1,4 @@
-"""absolute_transform: from a projective reconstruction to world coordinates (002 section 2.5)."""
+"""absolute_transform_from_gcps: from a projective reconstruction to world coordinates (002 section 2.5)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from stereo.errors import DegenerateError, InputError, NotEnoughMatchesError
-from stereo.geometry.absolute import absolute_residuals, absolute_transform
+from stereo.geometry.absolute import absolute_residuals, absolute_transform_from_gcps
 from stereo.geometry.cameras import cameras_from_fundamental
 from stereo.geometry.normalize import (
     apply_transform,
@@ -53,7 +53,7 @@ def test_exact_utm(scene_factory, seed):
     scene = scene_factory(n=150, seed=seed, offset=UTM)
     cams, x = realised(scene)
     world, index, uv = observations(scene.X, scene.uv)
-    H = absolute_transform(cams, world, index, uv)
+    H = absolute_transform_from_gcps(cams, world, index, uv)
     err = np.linalg.norm(to_world(H, x) - scene.X, axis=1)
     assert err.max() < 1e-6  # metres (measured ~1e-8)
     assert (err / np.linalg.norm(scene.X, axis=1)).max() < 1e-12
@@ -79,7 +79,7 @@ def test_three_cameras_recover_known_transform(scene_factory, offset):
     j = np.arange(15)
     index = j % 3  # every point in one image only
     uv = np.array([scene.uv[k][jj] for jj, k in zip(j, index)])
-    H = absolute_transform(cams, scene.X[j], index, uv)
+    H = absolute_transform_from_gcps(cams, scene.X[j], index, uv)
     assert np.abs(unit(H @ np.linalg.inv(Tw)) - unit(G0)).max() < 1e-8
     x = to_homogeneous(apply_transform(G0, apply_transform(Tw, scene.X)))
     assert np.abs(to_world(H, x) - scene.X).max() < 1e-6
@@ -90,7 +90,7 @@ def test_noisy_gcps(scene_factory, seed):
     scene = scene_factory(n=150, seed=seed, noise=0.3, offset=UTM)
     cams, x = realised(scene)
     world, index, uv = observations(scene.X, scene.noisy)
-    H = absolute_transform(cams, world, index, uv)
+    H = absolute_transform_from_gcps(cams, world, index, uv)
     err = np.linalg.norm(to_world(H, x) - scene.X, axis=1)
     # 0.3 px on 12 points over 100 m: measured max 0.13 to 0.16 m, RMS 0.06 to 0.08 m.
     assert err.max() < 0.3
@@ -98,7 +98,7 @@ def test_noisy_gcps(scene_factory, seed):
     res = absolute_residuals(cams, H, world, index, uv)
     # 36 coordinates, 15 unknowns: expected RMS 0.3 sqrt(21 / 36) = 0.23 px.
     assert 0.1 < np.sqrt(np.mean(res**2)) < 0.4
-    linear = absolute_transform(cams, world, index, uv, refine=False)
+    linear = absolute_transform_from_gcps(cams, world, index, uv, refine=False)
     assert np.sum(res**2) <= np.sum(absolute_residuals(cams, linear, world, index, uv) ** 2) + 1e-12
 
 
@@ -106,7 +106,7 @@ def test_minimal_distinct_points(scene_factory):
     """5 points seen in both images (15 independent equations) suffice noise-free."""
     scene = scene_factory(n=40, seed=3, offset=UTM)
     cams, x = realised(scene)
-    H = absolute_transform(cams, *observations(scene.X, scene.uv, range(5), [], []))
+    H = absolute_transform_from_gcps(cams, *observations(scene.X, scene.uv, range(5), [], []))
     assert np.abs(to_world(H, x) - scene.X).max() < 1e-5
 
 
@@ -116,7 +116,7 @@ def test_single_observation_in_an_image(scene_factory):
     rows = [(j, k) for j in range(5) for k in (0, 1)] + [(5, 2)]
     j, index = np.array(rows).T
     uv = np.array([scene.uv[k][jj] for jj, k in rows])
-    H = absolute_transform(scene.P, scene.X[j], index, uv)  # the true cameras: H = I up to scale
+    H = absolute_transform_from_gcps(scene.P, scene.X[j], index, uv)  # the true cameras: H = I up to scale
     assert np.abs(to_world(H, to_homogeneous(scene.X)) - scene.X).max() < 1e-6
 
 
@@ -125,7 +125,7 @@ def test_coplanar_gcps_are_degenerate(scene_factory, noise, relief):
     scene = scene_factory(n=20, seed=4, noise=noise, offset=UTM, relief=relief)
     cams, _ = realised(scene)
     with pytest.raises(DegenerateError, match="coplanar.*relief"):
-        absolute_transform(cams, *observations(scene.X, scene.noisy))
+        absolute_transform_from_gcps(cams, *observations(scene.X, scene.noisy))
 
 
 @pytest.mark.parametrize("slab, accepted", [(0.1, False), (5.0, True)])
@@ -143,9 +143,9 @@ def test_gcps_in_a_thin_slab_over_hilly_terrain(scene_factory, slab, accepted):
     world, index, uv = observations(gcp, gcp_uv)
     if not accepted:
         with pytest.raises(DegenerateError, match="coplanar"):
-            absolute_transform(cams, world, index, uv)
+            absolute_transform_from_gcps(cams, world, index, uv)
         return
-    H = absolute_transform(cams, world, index, uv)
+    H = absolute_transform_from_gcps(cams, world, index, uv)
     assert np.linalg.norm(to_world(H, x) - scene.X, axis=1).max() < 2.0
 
 
@@ -153,20 +153,20 @@ def test_too_few_observations(scene_factory):
     scene = scene_factory(n=20, seed=5)
     cams, _ = realised(scene)
     with pytest.raises(NotEnoughMatchesError, match="at least 8 observations"):
-        absolute_transform(cams, *observations(scene.X, scene.uv, range(3), [3], []))
+        absolute_transform_from_gcps(cams, *observations(scene.X, scene.uv, range(3), [3], []))
     # 8 observations of only 4 distinct points give 12 equations for 15 unknowns.
     with pytest.raises(NotEnoughMatchesError, match="4 distinct world points .* at most 12"):
-        absolute_transform(cams, *observations(scene.X, scene.uv, range(4), [], []))
+        absolute_transform_from_gcps(cams, *observations(scene.X, scene.uv, range(4), [], []))
     # 7 points in one image fix only its camera (11), 1 in the other adds 2.
     with pytest.raises(NotEnoughMatchesError, match="at most 13"):
-        absolute_transform(cams, *observations(scene.X, scene.uv, [], range(7), [7]))
+        absolute_transform_from_gcps(cams, *observations(scene.X, scene.uv, [], range(7), [7]))
 
 
 def test_one_image_is_degenerate(scene_factory):
     scene = scene_factory(n=20, seed=6)
     cams, _ = realised(scene)
     with pytest.raises(DegenerateError, match="all 10 observations are in image 0"):
-        absolute_transform(cams, *observations(scene.X, scene.uv, [], range(10), []))
+        absolute_transform_from_gcps(cams, *observations(scene.X, scene.uv, [], range(10), []))
 
 
 def test_bad_inputs(scene_factory):
@@ -174,25 +174,25 @@ def test_bad_inputs(scene_factory):
     cams, _ = realised(scene)
     world, index, uv = observations(scene.X, scene.uv)
     with pytest.raises(InputError, match="outside 0..1"):
-        absolute_transform(cams, world, np.where(index == 1, 2, 0), uv)
+        absolute_transform_from_gcps(cams, world, np.where(index == 1, 2, 0), uv)
     with pytest.raises(InputError, match="outside 0..1"):
-        absolute_transform(cams, world, index - 1, uv)
+        absolute_transform_from_gcps(cams, world, index - 1, uv)
     with pytest.raises(InputError, match="integer"):
-        absolute_transform(cams, world, index + 0.5, uv)
+        absolute_transform_from_gcps(cams, world, index + 0.5, uv)
     with pytest.raises(InputError, match="shape"):
-        absolute_transform(cams, world, index[:-1], uv)
+        absolute_transform_from_gcps(cams, world, index[:-1], uv)
     with pytest.raises(InputError, match="one row per observation"):
-        absolute_transform(cams, world, index, uv[:-1])
+        absolute_transform_from_gcps(cams, world, index, uv[:-1])
     bad = world.copy()
     bad[2, 1] = np.nan
     with pytest.raises(InputError, match="NaN"):
-        absolute_transform(cams, bad, index, uv)
+        absolute_transform_from_gcps(cams, bad, index, uv)
     with pytest.raises(InputError, match="NaN"):
-        absolute_transform(cams, world, index, np.where(uv > 500, np.inf, uv))
+        absolute_transform_from_gcps(cams, world, index, np.where(uv > 500, np.inf, uv))
     with pytest.raises(InputError, match=r"\(N, 3\)"):
-        absolute_transform(cams, world[:, :2], index, uv)
+        absolute_transform_from_gcps(cams, world[:, :2], index, uv)
     with pytest.raises(InputError, match="3x4"):
-        absolute_transform([cams[0], cams[1][:, :3]], world, index, uv)
+        absolute_transform_from_gcps([cams[0], cams[1][:, :3]], world, index, uv)
     with pytest.raises(InputError, match="4x4"):
         absolute_residuals(cams, np.eye(3), world, index, uv)
     with pytest.raises(InputError, match="outside"):

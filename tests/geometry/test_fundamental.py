@@ -17,9 +17,9 @@ from stereo.geometry.fundamental import (
     _EpipolarScorer,
     epipolar_matrix,
     epipoles,
-    fundamental_7pt,
-    fundamental_linear,
-    fundamental_robust,
+    fundamental_from_matches_7pt,
+    fundamental_from_matches,
+    fundamental_from_matches_robust,
 )
 from stereo.geometry.normalize import apply_transform, skew
 from stereo.geometry.residuals import epipolar_distance, onto_epipolar_lines
@@ -54,14 +54,14 @@ def with_outliers(uv2, fraction, seed):
     return corrupted, out
 
 
-# --- fundamental_linear ---------------------------------------------------------------------
+# --- fundamental_from_matches ---------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("n", [8, 9, 50])
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_linear_exact(scene_factory, n, seed):
     scene = scene_factory(n=n, seed=seed)
-    Q = fundamental_linear(scene.uv[0], scene.uv[1])
+    Q = fundamental_from_matches(scene.uv[0], scene.uv[1])
     assert same_up_to_scale(Q, true_fundamental(*scene.P)) < 1e-9
     assert np.linalg.norm(Q) == pytest.approx(1.0, abs=1e-14)
     assert np.linalg.svd(Q, compute_uv=False)[2] < 1e-14
@@ -70,13 +70,13 @@ def test_linear_exact(scene_factory, n, seed):
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_linear_noisy_held_back_rms(scene_factory, seed):
     _, fit, check = split_scene(scene_factory, 100, 200, noise=0.5, seed=seed)
-    Q = fundamental_linear(*fit)
+    Q = fundamental_from_matches(*fit)
     assert rms(epipolar_distance(Q, *check)) < 1.0
 
 
 def test_linear_agrees_with_opencv_8point(scene_factory):
     _, fit, check = split_scene(scene_factory, 200, 200, noise=0.5, seed=4)
-    Q = fundamental_linear(*fit)
+    Q = fundamental_from_matches(*fit)
     F_cv, _ = cv2.findFundamentalMat(fit[0], fit[1], cv2.FM_8POINT)
     ours, theirs = rms(epipolar_distance(Q, *check)), rms(epipolar_distance(F_cv, *check))
     assert ours < 1.0
@@ -95,9 +95,9 @@ def test_linear_equal_singular_values_calibrated_cameras():
     Xc = X @ R.T + t
     uv2 = Xc[:, :2] / Xc[:, 2:]
     E = skew(t) @ R
-    exact = fundamental_linear(uv1, uv2, equal_singular_values=True)
+    exact = fundamental_from_matches(uv1, uv2, equal_singular_values=True)
     assert same_up_to_scale(exact, E) < 1e-9
-    noisy = fundamental_linear(uv1 + rng.normal(0, 1e-3, uv1.shape), uv2, equal_singular_values=True)
+    noisy = fundamental_from_matches(uv1 + rng.normal(0, 1e-3, uv1.shape), uv2, equal_singular_values=True)
     s = np.linalg.svd(noisy, compute_uv=False)
     assert s[0] == pytest.approx(s[1], rel=1e-12)
     assert s[2] < 1e-14
@@ -107,13 +107,13 @@ def test_linear_equal_singular_values_calibrated_cameras():
 def test_linear_planar_scene_is_degenerate(scene_factory):
     scene = scene_factory(n=30, seed=6, relief=0.0)
     with pytest.raises(DegenerateError, match="plane"):
-        fundamental_linear(scene.uv[0], scene.uv[1])
+        fundamental_from_matches(scene.uv[0], scene.uv[1])
 
 
 def test_linear_noisy_planar_scene_is_degenerate(scene_factory):
     scene = scene_factory(n=300, noise=0.5, seed=7, relief=0.0)
     with pytest.raises(DegenerateError, match="single out"):
-        fundamental_linear(scene.noisy[0], scene.noisy[1])
+        fundamental_from_matches(scene.noisy[0], scene.noisy[1])
 
 
 @pytest.mark.parametrize(
@@ -128,14 +128,14 @@ def test_linear_noisy_planar_scene_is_degenerate(scene_factory):
 )
 def test_linear_bad_input(uv1, uv2, error, message):
     with pytest.raises(error, match=message):
-        fundamental_linear(uv1, uv2)
+        fundamental_from_matches(uv1, uv2)
 
 
 def test_linear_collinear_points(scene_factory):
     scene = scene_factory(n=20, seed=8)
     uv1 = np.column_stack([scene.uv[0][:, 0], 0.3 * scene.uv[0][:, 0] + 40.0])
     with pytest.raises(DegenerateError, match="uv1: all 20 points are collinear"):
-        fundamental_linear(uv1, scene.uv[1])
+        fundamental_from_matches(uv1, scene.uv[1])
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -157,19 +157,19 @@ def test_linear_covariant_under_similarities(scene_factory, angles, scales, shif
         Tk[:2, :2] = scales[k] * R
         Tk[:2, 2] = shifts[2 * k : 2 * k + 2]
         T.append(Tk)
-    Q = fundamental_linear(*scene.noisy)
-    Q_moved = fundamental_linear(apply_transform(T[0], scene.noisy[0]), apply_transform(T[1], scene.noisy[1]))
+    Q = fundamental_from_matches(*scene.noisy)
+    Q_moved = fundamental_from_matches(apply_transform(T[0], scene.noisy[0]), apply_transform(T[1], scene.noisy[1]))
     expected = np.linalg.inv(T[1]).T @ Q @ np.linalg.inv(T[0])
     assert same_up_to_scale(Q_moved, expected) < 1e-7
 
 
-# --- fundamental_7pt ------------------------------------------------------------------------
+# --- fundamental_from_matches_7pt ------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("seed", range(8))
 def test_seven_point_contains_truth(scene_factory, seed):
     scene = scene_factory(n=7, seed=seed)
-    solutions = fundamental_7pt(scene.uv[0], scene.uv[1])
+    solutions = fundamental_from_matches_7pt(scene.uv[0], scene.uv[1])
     assert len(solutions) in (1, 3)
     assert min(same_up_to_scale(Q, true_fundamental(*scene.P)) for Q in solutions) < 1e-8
     for Q in solutions:
@@ -179,7 +179,7 @@ def test_seven_point_contains_truth(scene_factory, seed):
 
 
 def test_seven_point_finds_one_and_three_solutions(scene_factory):
-    counts = {len(fundamental_7pt(*scene_factory(n=7, seed=seed).uv)) for seed in range(30)}
+    counts = {len(fundamental_from_matches_7pt(*scene_factory(n=7, seed=seed).uv)) for seed in range(30)}
     assert counts == {1, 3}
 
 
@@ -199,22 +199,22 @@ def test_cubic_root_at_infinity_is_kept():
 def test_seven_point_bad_input(scene_factory):
     scene = scene_factory(n=8, seed=11)
     with pytest.raises(InputError, match="exactly 7 correspondences, got 8"):
-        fundamental_7pt(scene.uv[0], scene.uv[1])
+        fundamental_from_matches_7pt(scene.uv[0], scene.uv[1])
     with pytest.raises(NotEnoughMatchesError, match="at least 7"):
-        fundamental_7pt(scene.uv[0][:6], scene.uv[1][:6])
+        fundamental_from_matches_7pt(scene.uv[0][:6], scene.uv[1][:6])
     planar = scene_factory(n=7, seed=11, relief=0.0)
     with pytest.raises(DegenerateError):
-        fundamental_7pt(planar.uv[0], planar.uv[1])
+        fundamental_from_matches_7pt(planar.uv[0], planar.uv[1])
 
 
-# --- fundamental_robust ---------------------------------------------------------------------
+# --- fundamental_from_matches_robust ---------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_robust_with_40_percent_outliers(scene_factory, seed):
     scene, (uv1, uv2), check = split_scene(scene_factory, 1000, 300, noise=0.5, seed=seed)
     uv2, outlier = with_outliers(uv2, 0.4, seed)
-    Q, mask = fundamental_robust(uv1, uv2, threshold_px=2.0, seed=seed)
+    Q, mask = fundamental_from_matches_robust(uv1, uv2, threshold_px=2.0, seed=seed)
     assert rms(epipolar_distance(Q, *check)) < 1.0
     assert same_up_to_scale(Q, true_fundamental(*scene.P)) < 0.05
     true_in = ~outlier
@@ -227,8 +227,8 @@ def test_robust_with_40_percent_outliers(scene_factory, seed):
 def test_robust_is_deterministic(scene_factory):
     _, (uv1, uv2), _ = split_scene(scene_factory, 400, 0, noise=0.5, seed=12)
     uv2, _ = with_outliers(uv2, 0.3, 12)
-    Q_a, mask_a = fundamental_robust(uv1, uv2, threshold_px=2.0, seed=3)
-    Q_b, mask_b = fundamental_robust(uv1, uv2, threshold_px=2.0, seed=3)
+    Q_a, mask_a = fundamental_from_matches_robust(uv1, uv2, threshold_px=2.0, seed=3)
+    Q_b, mask_b = fundamental_from_matches_robust(uv1, uv2, threshold_px=2.0, seed=3)
     assert np.array_equal(Q_a, Q_b)
     assert np.array_equal(mask_a, mask_b)
 
@@ -236,7 +236,7 @@ def test_robust_is_deterministic(scene_factory):
 def test_robust_on_many_matches(scene_factory):
     _, (uv1, uv2), check = split_scene(scene_factory, 50_000, 200, noise=0.5, seed=13)
     uv2, outlier = with_outliers(uv2, 0.3, 13)
-    Q, mask = fundamental_robust(uv1, uv2, threshold_px=2.0)
+    Q, mask = fundamental_from_matches_robust(uv1, uv2, threshold_px=2.0)
     assert rms(epipolar_distance(Q, *check)) < 0.2
     assert np.count_nonzero(mask & ~outlier) / np.count_nonzero(~outlier) > 0.98
 
@@ -245,7 +245,7 @@ def test_robust_without_structure_finds_too_few_inliers():
     rng = np.random.default_rng(14)
     uv1, uv2 = rng.uniform(0, 1000, (2, 200, 2))
     with pytest.raises(NotEnoughMatchesError, match="at least 8 inliers"):
-        fundamental_robust(uv1, uv2, threshold_px=1e-4, max_iters=200)
+        fundamental_from_matches_robust(uv1, uv2, threshold_px=1e-4, max_iters=200)
 
 
 @pytest.mark.parametrize(
@@ -259,13 +259,13 @@ def test_robust_without_structure_finds_too_few_inliers():
 def test_robust_bad_parameters(scene_factory, kwargs, error, message):
     scene = scene_factory(n=20, seed=15)
     with pytest.raises(error, match=message):
-        fundamental_robust(scene.uv[0], scene.uv[1], **kwargs)
+        fundamental_from_matches_robust(scene.uv[0], scene.uv[1], **kwargs)
 
 
 def test_robust_too_few_matches(scene_factory):
     scene = scene_factory(n=7, seed=16)
     with pytest.raises(NotEnoughMatchesError, match="at least 8 correspondences are needed, got 7"):
-        fundamental_robust(scene.uv[0], scene.uv[1])
+        fundamental_from_matches_robust(scene.uv[0], scene.uv[1])
 
 
 def test_scorer_matches_epipolar_distance(scene_factory):
@@ -289,7 +289,7 @@ def test_scorer_matches_epipolar_distance(scene_factory):
 def test_epipoles_are_images_of_camera_centres(scene_factory, seed):
     scene = scene_factory(n=30, seed=seed)
     P1, P2 = scene.P
-    Q = fundamental_linear(scene.uv[0], scene.uv[1])
+    Q = fundamental_from_matches(scene.uv[0], scene.uv[1])
     e1, e2 = epipoles(Q)
     assert np.linalg.norm(Q @ e1) < 1e-12
     assert np.linalg.norm(Q.T @ e2) < 1e-12

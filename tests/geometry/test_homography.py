@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from stereo.errors import DegenerateError, InputError, NotEnoughMatchesError
-from stereo.geometry.fundamental import fundamental_linear
+from stereo.geometry.fundamental import fundamental_from_matches
 from stereo.geometry.homography import (
     constraint_matrix,
     dlt_matrix,
-    homography_compatible,
-    homography_dlt,
+    homography_from_matches_compatible,
+    homography_from_matches,
 )
 from stereo.geometry.normalize import apply_transform, normalize_points
 from tests.truth import true_fundamental
@@ -46,13 +46,13 @@ def planar_scene(scene_factory, n=60, noise=0.0, seed=0):
     return scene_factory(n=n, noise=noise, seed=seed, relief=0.0, offset=(0.0, 0.0, PLANE_Z))
 
 
-# --- homography_dlt -------------------------------------------------------------------------
+# --- homography_from_matches -------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_dlt_exact_for_planar_scene(scene_factory, seed):
     scene = planar_scene(scene_factory, seed=seed)
-    M = homography_dlt(scene.uv[0], scene.uv[1])
+    M = homography_from_matches(scene.uv[0], scene.uv[1])
     H = plane_homography(*scene.P, PLANE_Z)
     assert same_up_to_scale(M, H) < 1e-9
     assert M[2, 2] == pytest.approx(1.0, abs=1e-15)
@@ -77,13 +77,13 @@ def test_dlt_second_row_uses_v_prime(scene_factory):
 
 def test_dlt_minimal_four_points(scene_factory):
     scene = planar_scene(scene_factory, n=4, seed=3)
-    M = homography_dlt(scene.uv[0], scene.uv[1])
+    M = homography_from_matches(scene.uv[0], scene.uv[1])
     assert same_up_to_scale(M, plane_homography(*scene.P, PLANE_Z)) < 1e-9
 
 
 def test_dlt_agrees_with_opencv_on_noisy_data(scene_factory):
     scene = planar_scene(scene_factory, n=100, noise=0.5, seed=4)
-    M = homography_dlt(scene.noisy[0], scene.noisy[1])
+    M = homography_from_matches(scene.noisy[0], scene.noisy[1])
     M_cv, _ = cv2.findHomography(scene.noisy[0], scene.noisy[1], 0)
     ours, theirs = apply_transform(M, scene.uv[0]), apply_transform(M_cv, scene.uv[0])
     assert np.sqrt(np.mean(np.sum((ours - theirs) ** 2, axis=1))) < 0.1
@@ -94,8 +94,8 @@ def test_dlt_agrees_with_opencv_on_noisy_data(scene_factory):
 
 def test_dlt_is_invariant_to_swapping_images(scene_factory):
     scene = planar_scene(scene_factory, n=30, seed=5)
-    forward = homography_dlt(scene.uv[0], scene.uv[1])
-    backward = homography_dlt(scene.uv[1], scene.uv[0])
+    forward = homography_from_matches(scene.uv[0], scene.uv[1])
+    backward = homography_from_matches(scene.uv[1], scene.uv[0])
     assert same_up_to_scale(forward @ backward, np.eye(3)) < 1e-9
 
 
@@ -103,7 +103,7 @@ def test_dlt_three_of_four_collinear():
     uv1 = np.array([[0.0, 0.0], [100.0, 100.0], [200.0, 200.0], [0.0, 300.0]])
     uv2 = uv1 + [5.0, -3.0]
     with pytest.raises(DegenerateError, match="collinear"):
-        homography_dlt(uv1, uv2)
+        homography_from_matches(uv1, uv2)
 
 
 def test_dlt_all_but_one_collinear_of_many():
@@ -112,7 +112,7 @@ def test_dlt_all_but_one_collinear_of_many():
     uv1 = np.vstack([np.column_stack([t, 2 * t + 10]), [[40.0, 400.0]]])
     uv2 = uv1 * 1.1 + 20.0
     with pytest.raises(DegenerateError, match="9 of 10"):
-        homography_dlt(uv1, uv2)
+        homography_from_matches(uv1, uv2)
 
 
 def test_dlt_all_collinear_in_second_image():
@@ -120,13 +120,13 @@ def test_dlt_all_collinear_in_second_image():
     uv1 = rng.uniform(0, 1000, (12, 2))
     uv2 = np.column_stack([uv1[:, 0], 0.5 * uv1[:, 0] + 3.0])
     with pytest.raises(DegenerateError, match="uv2: all 12 points are collinear"):
-        homography_dlt(uv1, uv2)
+        homography_from_matches(uv1, uv2)
 
 
 def test_dlt_coincident_points():
     uv = np.full((6, 2), 250.0)
     with pytest.raises(DegenerateError, match="coincide"):
-        homography_dlt(uv, uv + 1.0)
+        homography_from_matches(uv, uv + 1.0)
 
 
 @pytest.mark.parametrize(
@@ -140,7 +140,7 @@ def test_dlt_coincident_points():
 )
 def test_dlt_bad_input(uv1, uv2, error, message):
     with pytest.raises(error, match=message):
-        homography_dlt(uv1, uv2)
+        homography_from_matches(uv1, uv2)
 
 
 # --- constraint_matrix ----------------------------------------------------------------------
@@ -178,14 +178,14 @@ def test_plane_homography_satisfies_the_constraints(scene_factory):
     assert np.abs(B @ (H.ravel() / np.linalg.norm(H))).max() < 1e-12
 
 
-# --- homography_compatible ------------------------------------------------------------------
+# --- homography_from_matches_compatible ------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_compatible_is_skew_and_maps_onto_epipolar_lines(scene_factory, seed):
     scene = scene_factory(n=80, noise=0.5, seed=seed)
-    Q = fundamental_linear(scene.noisy[0], scene.noisy[1])
-    M = homography_compatible(scene.noisy[0], scene.noisy[1], Q)
+    Q = fundamental_from_matches(scene.noisy[0], scene.noisy[1])
+    M = homography_from_matches_compatible(scene.noisy[0], scene.noisy[1], Q)
     assert skew_defect(M, Q) < 1e-12
     # M u on Q u for every u, also far from the matches: distance in pixels.
     u = np.column_stack([np.random.default_rng(seed).uniform(-2000, 3000, (500, 2)), np.ones(500)])
@@ -200,8 +200,8 @@ def test_compatible_skew_survives_denormalisation(scene_factory):
     # skew in the normalised frames and in pixels alike.
     scene = scene_factory(n=50, noise=0.5, seed=9)
     uv1, uv2 = scene.noisy
-    Q = fundamental_linear(uv1, uv2)
-    M = homography_compatible(uv1, uv2, Q)
+    Q = fundamental_from_matches(uv1, uv2)
+    M = homography_from_matches_compatible(uv1, uv2, Q)
     _, T1 = normalize_points(uv1)
     _, T2 = normalize_points(uv2)
     Qn = np.linalg.inv(T2).T @ Q @ np.linalg.inv(T1)
@@ -215,11 +215,11 @@ def test_compatible_recovers_plane_homography(scene_factory, seed):
     # Q from a scene with relief; M_I from matches on the plane z = PLANE_Z seen
     # by the same cameras: exactly that plane's homography.
     scene = scene_factory(n=40, seed=seed)
-    Q = fundamental_linear(scene.uv[0], scene.uv[1])
+    Q = fundamental_from_matches(scene.uv[0], scene.uv[1])
     rng = np.random.default_rng(seed)
     X = np.column_stack([rng.uniform(-50, 50, (30, 2)), np.full(30, PLANE_Z), np.ones(30)])
     uv1, uv2 = ((X @ P.T)[:, :2] / (X @ P.T)[:, 2:] for P in scene.P)
-    M = homography_compatible(uv1, uv2, Q)
+    M = homography_from_matches_compatible(uv1, uv2, Q)
     assert same_up_to_scale(M, plane_homography(*scene.P, PLANE_Z)) < 1e-9
 
 
@@ -230,8 +230,8 @@ def test_compatible_costs_little_fit(scene_factory, seed):
     # that of the best plane (the scene's parallax), within 20 %.
     scene = scene_factory(n=60, noise=0.5, seed=seed)
     uv1, uv2 = scene.noisy
-    M_free = homography_dlt(uv1, uv2)
-    M_con = homography_compatible(uv1, uv2, fundamental_linear(uv1, uv2))
+    M_free = homography_from_matches(uv1, uv2)
+    M_con = homography_from_matches_compatible(uv1, uv2, fundamental_from_matches(uv1, uv2))
     x1, T1 = normalize_points(uv1)
     x2, T2 = normalize_points(uv2)
     A = dlt_matrix(x1, x2)
@@ -251,12 +251,12 @@ def test_compatible_rejects_bad_q(scene_factory):
     uv1, uv2 = scene.uv
     _, T1, T2 = normalised_fundamental(scene)
     with pytest.raises(InputError, match="rank 2"):
-        homography_compatible(uv1, uv2, T2.T @ np.diag([3.0, 2.0, 1.0]) @ T1)
+        homography_from_matches_compatible(uv1, uv2, T2.T @ np.diag([3.0, 2.0, 1.0]) @ T1)
     with pytest.raises(DegenerateError, match="rank below 2"):
-        homography_compatible(uv1, uv2, np.outer([1.0, 2.0, 3.0], [0.5, -1.0, 2.0]))
+        homography_from_matches_compatible(uv1, uv2, np.outer([1.0, 2.0, 3.0], [0.5, -1.0, 2.0]))
     with pytest.raises(DegenerateError, match="zero matrix"):
-        homography_compatible(uv1, uv2, np.zeros((3, 3)))
+        homography_from_matches_compatible(uv1, uv2, np.zeros((3, 3)))
     with pytest.raises(InputError, match="3x3"):
-        homography_compatible(uv1, uv2, np.eye(4))
+        homography_from_matches_compatible(uv1, uv2, np.eye(4))
     with pytest.raises(NotEnoughMatchesError, match="at least 4"):
-        homography_compatible(uv1[:3], uv2[:3], true_fundamental(*scene.P))
+        homography_from_matches_compatible(uv1[:3], uv2[:3], true_fundamental(*scene.P))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from stereo.errors import DegenerateError, InputError, NotEnoughMatchesError
-from stereo.geometry.fundamental import fundamental_linear
+from stereo.geometry.fundamental import fundamental_from_matches
 from stereo.geometry.invariants import (
     cross_ratio,
     four_line_cross_ratios,
@@ -133,7 +133,7 @@ def test_batched_six_point_invariants_match_single_calls_and_utm_input(scene_fac
 
 def test_six_point_invariant_from_two_views_equals_truth(scene_factory):
     sc = scene_factory(n=30, views=2, seed=5)
-    Q = fundamental_linear(sc.uv[0], sc.uv[1])
+    Q = fundamental_from_matches(sc.uv[0], sc.uv[1])
     Xr = points_from_two_views(Q, sc.uv[0], sc.uv[1])
     assert Xr.shape == (30, 4)
     Xt = homogeneous(sc.X)

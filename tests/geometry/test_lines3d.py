@@ -8,7 +8,7 @@ import pytest
 
 from stereo.errors import DegenerateError, InputError
 from stereo.geometry.cameras import cameras_from_fundamental
-from stereo.geometry.fundamental import fundamental_linear
+from stereo.geometry.fundamental import fundamental_from_matches
 from stereo.geometry.invariants import four_line_invariants, invariant_distance
 from stereo.geometry.lines3d import (
     line_determinant,
@@ -52,7 +52,7 @@ def test_lines_from_a_realisation_of_q_have_the_true_invariants(scene_factory):
     sc = scene_factory(n=40, views=2, seed=1)
     Xh = homogeneous(sc.X)
     A, B = Xh[:12], Xh[12:24]
-    P1, P2 = cameras_from_fundamental(fundamental_linear(sc.uv[0], sc.uv[1]))
+    P1, P2 = cameras_from_fundamental(fundamental_from_matches(sc.uv[0], sc.uv[1]))
     L = lines_from_two_views(P1, P2, image_lines(sc.P[0], A, B), image_lines(sc.P[1], A, B))
     truth = np.stack([A, B], axis=1)
     subsets = np.array([[0, 1, 2, 3], [4, 5, 6, 7], [8, 9, 10, 11], [0, 5, 10, 3]])

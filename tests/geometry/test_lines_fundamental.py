@@ -69,7 +69,7 @@ def test_q_from_lines_bad_input(scene_factory):
         fundamental_from_lines(n0[:12], n1[:12], n2[:12])
     with pytest.raises(InputError, match="same number"):
         fundamental_from_lines(n0, n1[:12], n2)
-    with pytest.raises(InputError, match=r"\(N, 3\)"):
+    with pytest.raises(InputError, match=r"\(L, 3\)"):
         fundamental_from_lines(n0[:, :2], n1, n2)
     bad = n0.copy()
     bad[3] = [0.0, 0.0, 1.0]

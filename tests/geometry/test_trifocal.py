@@ -20,17 +20,17 @@ from stereo.geometry.lines import line_from_points
 from stereo.geometry.normalize import skew
 from stereo.geometry.residuals import epipolar_distance
 from stereo.geometry.trifocal import (
-    estimate_trifocal,
     transfer_line,
     transfer_point,
     trifocal_epipoles,
+    trifocal_estimate_from_matches,
     trifocal_from_cameras,
     trifocal_from_matches,
 )
 from stereo.geometry.trifocal_cameras import (
+    cameras_from_trifocal,
     fundamental_from_trifocal,
     refine_cameras,
-    trifocal_cameras,
 )
 from stereo.geometry.trifocal_reconstruction import (
     reconstruct_lines,
@@ -89,7 +89,7 @@ def test_tensor_from_exact_matches(scene, n_points, n_lines, options):
     T0 = trifocal_from_cameras(*scene.P)
     pts = tuple(u[:n_points] for u in scene.uv) if n_points else None
     seg = tuple(segments(u[n_points : n_points + 2 * n_lines]) for u in scene.uv) if n_lines else None
-    est = estimate_trifocal(pts, seg, **options)
+    est = trifocal_estimate_from_matches(pts, seg, **options)
     assert est.T.shape == (3, 3, 3)
     assert same_up_to_scale(est.T, T0) < 1e-8
     assert est.residual < 1e-6
@@ -191,7 +191,7 @@ def test_eq13_first_expression_fails_on_vertical_epipolar_lines(scene):
 @pytest.mark.parametrize("method", ["linear", "closed_form"])
 def test_cameras_recreate_the_tensor(scene, method):
     T = trifocal_from_cameras(*scene.P)
-    P1, P2, P3 = trifocal_cameras(T, method=method)
+    P1, P2, P3 = cameras_from_trifocal(T, method=method)
     assert np.array_equal(P1, np.eye(3, 4))
     assert same_up_to_scale(trifocal_from_cameras(P1, P2, P3), T) < 1e-10
     # The true epipoles of the first centre, a projective invariant.
@@ -214,7 +214,7 @@ def test_closed_form_equals_linear_and_recomputation_is_better(scene_factory):
         sc = scene_factory(n=80, views=3, seed=seed, noise=1.0)
         pts = tuple(u[:30] for u in sc.noisy)
         T = trifocal_from_matches(pts, recompute=False)
-        tensors = {m: trifocal_from_cameras(*trifocal_cameras(T, method=m)) for m in ("linear", "closed_form")}
+        tensors = {m: trifocal_from_cameras(*cameras_from_trifocal(T, method=m)) for m in ("linear", "closed_form")}
         assert same_up_to_scale(tensors["linear"], tensors["closed_form"]) < 1e-9
         tensors["recompute"] = trifocal_from_matches(pts)
         for method, Tc in tensors.items():
@@ -249,7 +249,7 @@ def test_transfer_point_and_line_are_exact(scene):
 
 def test_reconstruction_reprojects_exactly(scene):
     T = trifocal_from_matches(tuple(u[:20] for u in scene.uv))
-    cams = trifocal_cameras(T)
+    cams = cameras_from_trifocal(T)
     X = reconstruct_points(*cams, *scene.uv)
     assert X.shape == (40, 4)
     for P, uv in zip(cams, scene.uv):
@@ -280,7 +280,7 @@ def test_reconstructed_lines_contain_the_space_points(scene):
 
 def test_adaptive_weights_converge_by_the_paper_rule(scene_factory):
     sc = scene_factory(n=60, views=3, seed=2, noise=0.5)
-    est = estimate_trifocal(tuple(u[:20] for u in sc.noisy), tuple(segments(u[20:]) for u in sc.noisy))
+    est = trifocal_estimate_from_matches(tuple(u[:20] for u in sc.noisy), tuple(segments(u[20:]) for u in sc.noisy))
     assert est.converged
     assert 1 <= est.iterations <= 10
     assert est.criterion < 1e-8
@@ -293,8 +293,8 @@ def test_weighted_lines_fit_no_worse_than_unweighted(scene_factory, recompute):
     for seed in range(3):
         sc = scene_factory(n=60, views=3, seed=seed, noise=1.0)
         seg = tuple(segments(u) for u in sc.noisy)
-        weighted = estimate_trifocal(lines=seg, recompute=recompute)
-        plain = estimate_trifocal(lines=seg, adaptive=False, recompute=recompute)
+        weighted = trifocal_estimate_from_matches(lines=seg, recompute=recompute)
+        plain = trifocal_estimate_from_matches(lines=seg, adaptive=False, recompute=recompute)
         assert weighted.residual <= plain.residual * 1.001
 
 
@@ -307,11 +307,11 @@ def test_weights_balance_points_against_lines(scene_factory):
         pts = tuple(u[:20] for u in sc.noisy)
         seg = tuple(segments(u[20:]) for u in sc.noisy)
         for recompute in (False, True):
-            weighted = estimate_trifocal(pts, seg, recompute=recompute).residual
-            plain = estimate_trifocal(pts, seg, adaptive=False, recompute=recompute).residual
+            weighted = trifocal_estimate_from_matches(pts, seg, recompute=recompute).residual
+            plain = trifocal_estimate_from_matches(pts, seg, adaptive=False, recompute=recompute).residual
             assert weighted < 0.97 * plain
-            weighted = estimate_trifocal(pts, recompute=recompute).residual
-            plain = estimate_trifocal(pts, adaptive=False, recompute=recompute).residual
+            weighted = trifocal_estimate_from_matches(pts, recompute=recompute).residual
+            plain = trifocal_estimate_from_matches(pts, adaptive=False, recompute=recompute).residual
             assert weighted < 1.05 * plain
 
 
@@ -330,7 +330,7 @@ def test_refinement_reduces_the_transfer_error(scene_factory):
         sc = scene_factory(n=80, views=3, seed=seed, noise=0.5)
         pts = tuple(u[:20] for u in sc.noisy)
         seg = tuple(segments(u[20:50]) for u in sc.noisy)
-        cams = trifocal_cameras(trifocal_from_matches(pts, seg))
+        cams = cameras_from_trifocal(trifocal_from_matches(pts, seg))
         refined = refine_cameras(cams, pts, seg)
         assert np.array_equal(refined[0], np.eye(3, 4))
         for name, c in (("linear", cams), ("lm", refined)):
@@ -384,9 +384,9 @@ def test_degenerate_tensor(scene):
     basis = np.linalg.svd(n[None])[2][1:]  # two vectors orthogonal to n
     T = np.stack([basis.T @ rng.normal(size=(2, 3)) for _ in range(3)])
     with pytest.raises(DegenerateError, match="epipole is undetermined"):
-        trifocal_cameras(T)
+        cameras_from_trifocal(T)
     with pytest.raises(DegenerateError, match="zero tensor"):
-        trifocal_cameras(np.zeros((3, 3, 3)))
+        cameras_from_trifocal(np.zeros((3, 3, 3)))
 
 
 def test_coplanar_points_are_refused(scene_factory):
@@ -409,7 +409,7 @@ def test_malformed_input(scene):
     with pytest.raises(InputError, match="multiple of \\(I \\| 0\\)"):
         refine_cameras(tuple(scene.P), tuple(u[:10] for u in scene.uv))
     with pytest.raises(StereoError):
-        trifocal_cameras(trifocal_from_cameras(*scene.P), method="eq21")
+        cameras_from_trifocal(trifocal_from_cameras(*scene.P), method="eq21")
 
 
 # --- 001 Table 1, reduced ------------------------------------------------------------------------

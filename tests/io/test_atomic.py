@@ -217,7 +217,8 @@ def test_output_space_is_checked_before_any_work(tmp_path, monkeypatch):
     (tmp_path / "file").write_text("x")
     with pytest.raises(InputFileError, match=r"out: cannot create the output folder \(.*file is not a folder\)"):
         check_output_space(tmp_path / "file" / "out")
-    monkeypatch.setattr("shutil.disk_usage", lambda _path: shutil._ntuple_diskusage(10**9, 10**9 - 5 * 10**6, 5 * 10**6))
+    five_mb_free = shutil._ntuple_diskusage(10**9, 10**9 - 5 * 10**6, 5 * 10**6)
+    monkeypatch.setattr("shutil.disk_usage", lambda _path: five_mb_free)
     with pytest.raises(InputFileError, match=r"out: the output needs about 20 MB and .* has 5 MB free"):
         check_output_space(tmp_path / "out", 20 * 10**6)
     assert siblings(tmp_path) == ["file"]

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from stereo.recon.orientation import _projection_jacobian, orient, project
+from stereo.geometry import project
+from stereo.recon.orientation import _projection_jacobian, orient
 from stereo.recon.points import world_points
 from tests.truth import true_fundamental
 

@@ -11,7 +11,7 @@ import pytest
 
 from stereo.io.geotiff import read_geotiff
 from stereo.io.pairfolder import read_pair
-from stereo.synth.cameras import project
+from stereo.geometry.projection import project
 from stereo.synth.scene import SynthSpec, frame_and_rig
 
 ROOT = Path(__file__).resolve().parents[2]

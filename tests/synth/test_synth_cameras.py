@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from stereo.errors import ConfigError
+from stereo.geometry import project
 from stereo.synth.cameras import (
     base_to_height,
     camera_centre,
@@ -17,7 +18,6 @@ from stereo.synth.cameras import (
     look_camera,
     planar_overlap,
     plane_jacobian,
-    project,
 )
 
 ORIGIN = (512_345.0, 4_187_654.0)

@@ -18,7 +18,8 @@ from stereo.cli.main import main
 from stereo.errors import ConfigError
 from stereo.io.geotiff import GeoGrid, read_geotiff
 from stereo.io.pairfolder import read_pair
-from stereo.synth.cameras import base_to_height, project
+from stereo.geometry import project
+from stereo.synth.cameras import base_to_height
 from stereo.synth.radiometry import expose, random_radiometry
 from stereo.synth.raycast import RayCaster
 from stereo.synth.scene import SynthSpec, render_pair, render_radiance, write_synthetic_pair

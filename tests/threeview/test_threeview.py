@@ -10,8 +10,12 @@ import sys
 import numpy as np
 import pytest
 
+from stereo.config import DemConfig
+from stereo.dem import make_dem
 from stereo.errors import NotEnoughMatchesError
 from stereo.eval import score_dem
+from stereo.geometry import project
+from stereo.geometry.resection import projective_cameras
 from stereo.geometry.transfer import transfer_epipolar
 from stereo.io.ply import read_ply
 from stereo.match.threeway import (
@@ -19,12 +23,11 @@ from stereo.match.threeway import (
     epipolar_angle,
     field_at,
     join_on_grid,
-    projective_cameras,
     third_camera,
     transfer_to_third,
 )
-from stereo.recon.multiview import dem_two_tiers, refine_gcp_observations
-from stereo.recon.orientation import orient, orient_cameras, project
+from stereo.recon.gcp_refine import refine_gcp_observations
+from stereo.recon.orientation import orient, orient_cameras
 from stereo.recon.points import world_points_many
 from stereo.run import run_pair
 from stereo.synth import SynthSpec, synthesize
@@ -305,7 +308,8 @@ def test_dem_two_tiers_takes_the_reliable_points_first():
     hole = np.linalg.norm(xy - 50.0, axis=1) < 20.0  # no reliable point there
     reliable = ~hole & (rng.random(len(xy)) < 0.5)
     z = np.where(reliable, 10.0, 13.0)  # the others are off by 3 m
-    product = dem_two_tiers(np.column_stack([xy, z]), reliable, 1.0, np.zeros(len(xy)), fill_max_px=3)
+    product = make_dem(np.column_stack([xy, z]), 1.0, DemConfig(fill_max_px=3, median_px=0), error=np.zeros(len(xy)),
+                       reliable=reliable)
     x, y = product.grid.cell_centres()
     r = np.hypot(x - 50.0, y - 50.0)
     valid = np.isfinite(product.dem)

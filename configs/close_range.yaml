@@ -3,9 +3,9 @@
 # nearer surface less far over its background, and the wider search reaches
 # across jumps that the coarser levels have blurred; the dense stage takes
 # longer. On Middlebury's motorcycle it is denser with fewer large errors
-# (scripts/bench_match.py); on the aerial pairs the default is better or as
-# good (python scripts/bench_run.py --config configs/close_range.yaml). The
-# figures of both are in BENCHMARKS.md.
+# (scripts/bench_match.py); on the aerial pairs the default is better (urban,
+# hills) or about as good (the Pleiades pair): python scripts/bench_run.py
+# --config configs/close_range.yaml. The figures of both are in BENCHMARKS.md.
 #   stereo run <pair> --out <dir> --config configs/close_range.yaml
 
 matching:

@@ -36,3 +36,6 @@ dem:                 # the elevation grid
   fill_max_px: 12    # holes up to this many cells across are filled by interpolation (flagged in dem_filled.tif); >= 0
   median_px: 5      # median filter of the grid, in cells: 0 (off), 3 or 5; keeps steps, removes the matches' noise
   smooth_sigma: 0.0  # Gaussian smoothing of the grid in cells; 0 turns it off
+
+io:                  # reading the inputs (set in the --config file, not in pair.yaml: it applies before the pair is read)
+  max_pixels: 400000000  # an image of more pixels is refused from its header, before it is decoded; >= 1

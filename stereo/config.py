@@ -1,8 +1,9 @@
-"""The typed configuration: frozen dataclasses, validated once at load.
+"""The typed configuration: frozen dataclasses, each validated when it is made.
 
 Owns the schema of every tunable (one dataclass per section, each field with
-its range), loading from YAML with a one-line error naming the file and the
-dotted key, and merging overrides (a config file, then a pair's ``pair.yaml``).
+its range, checked in the section's ``__post_init__``), loading from YAML with
+a one-line error naming the file and the dotted key, and merging overrides (a
+config file, then a pair's ``pair.yaml``). Each stage takes its section.
 ``configs/default.yaml`` mirrors the defaults here, key for key, with comments;
 a test keeps the two equal.
 """
@@ -17,7 +18,7 @@ import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import yaml
 
@@ -54,9 +55,28 @@ def _param(default: Any, check: Check | None = None) -> Any:
     return field(default=default, metadata={"check": check})
 
 
+class _Section:
+    """A config section: every field is checked (type and range) in
+    ``__post_init__``, so a bad value is refused however the object is made
+    (from YAML, or in Python: ``MatchingConfig(window=4)``); an integer given
+    for a float field becomes a float."""
+
+    section: ClassVar[str]
+
+    def __post_init__(self) -> None:
+        hints = typing.get_type_hints(type(self))
+        for f in dataclasses.fields(self):
+            value, problem = _checked(getattr(self, f.name), hints[f.name], f.metadata.get("check"))
+            if problem is not None:
+                raise ConfigError(f"{self.section}.{f.name}: {problem}")
+            object.__setattr__(self, f.name, value)
+
+
 @dataclass(frozen=True)
-class MatchingConfig:
+class MatchingConfig(_Section):
     """Hierarchical correlation matching (002 sections 2, 2.1 and 3)."""
+
+    section: ClassVar[str] = "matching"
 
     window: int = _param(11, _odd_at_least(3))
     min_score: float = _param(0.6, _open_between(-1.0, 1.0))
@@ -79,8 +99,10 @@ class MatchingConfig:
 
 
 @dataclass(frozen=True)
-class GeometryConfig:
+class GeometryConfig(_Section):
     """Robust estimation of M_I and Q (002 sections 2.1 to 2.3)."""
+
+    section: ClassVar[str] = "geometry"
 
     ransac_threshold_px: float = _param(1.0, _greater(0.0))
     ransac_confidence: float = _param(0.999, _open_between(0.0, 1.0))
@@ -89,8 +111,10 @@ class GeometryConfig:
 
 
 @dataclass(frozen=True)
-class GcpConfig:
+class GcpConfig(_Section):
     """Absolute orientation from ground control points (002 section 2.5)."""
+
+    section: ClassVar[str] = "gcp"
 
     reject_blunders: bool = _param(False)
     blunder_factor: float = _param(5.0, _greater(1.0))
@@ -98,13 +122,24 @@ class GcpConfig:
 
 
 @dataclass(frozen=True)
-class DemConfig:
+class DemConfig(_Section):
     """The elevation grid."""
+
+    section: ClassVar[str] = "dem"
 
     resolution: float | None = _param(None, _greater(0.0))
     fill_max_px: int = _param(12, _at_least(0))
     median_px: int = _param(5, _one_of(0, 3, 5))
     smooth_sigma: float = _param(0.0, _at_least(0.0))
+
+
+@dataclass(frozen=True)
+class IoConfig(_Section):
+    """Reading the inputs."""
+
+    section: ClassVar[str] = "io"
+
+    max_pixels: int = _param(400_000_000, _at_least(1))
 
 
 @dataclass(frozen=True)
@@ -115,6 +150,13 @@ class Config:
     geometry: GeometryConfig = field(default_factory=GeometryConfig)
     gcp: GcpConfig = field(default_factory=GcpConfig)
     dem: DemConfig = field(default_factory=DemConfig)
+    io: IoConfig = field(default_factory=IoConfig)
+
+    def __post_init__(self) -> None:
+        hints = typing.get_type_hints(type(self))
+        for f in dataclasses.fields(self):
+            if not isinstance(getattr(self, f.name), hints[f.name]):
+                raise ConfigError(f"{f.name}: must be a {hints[f.name].__name__}, got {getattr(self, f.name)!r}")
 
     def replace(self, overrides: Mapping[str, Any], source: str = "<overrides>") -> Config:
         """A copy with ``overrides`` (nested mapping or dotted keys) applied."""
@@ -222,16 +264,19 @@ def _build(cls: type, data: Mapping[str, Any], source: str, prefix: str) -> Any:
                 raise ConfigError(f"{source}: {key}: must be a mapping of keys, got {sub!r}")
             values[name] = _build(hint, sub, source, key + ".")
         elif name in data:
-            values[name] = _coerce(data[name], hint, f.metadata.get("check"), source, key)
-    return cls(**values)
+            values[name] = data[name]
+    try:
+        return cls(**values)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
 
 
-def _coerce(value: Any, hint: Any, check: Check | None, source: str, key: str) -> Any:
+def _checked(value: Any, hint: Any, check: Check | None) -> tuple[Any, str | None]:
+    """``value`` as a field of type ``hint`` holds it (an integer for a float
+    field becomes a float) and what is wrong with it (None: nothing)."""
     optional = isinstance(hint, types.UnionType) and type(None) in typing.get_args(hint)
     if value is None:
-        if optional:
-            return None
-        raise ConfigError(f"{source}: {key}: must not be empty")
+        return None, None if optional else "must not be empty"
     base = next(t for t in typing.get_args(hint) if t is not type(None)) if optional else hint
     if base is bool:
         ok = isinstance(value, bool)
@@ -247,8 +292,6 @@ def _coerce(value: Any, hint: Any, check: Check | None, source: str, key: str) -
         ok = isinstance(value, base)
         kind = f"a {base.__name__}"
     if not ok:
-        raise ConfigError(f"{source}: {key}: must be {kind}, got {value!r}")
+        return value, f"must be {kind}, got {value!r}"
     reason = check(value) if check is not None else None
-    if reason is not None:
-        raise ConfigError(f"{source}: {key}: {reason}, got {value!r}")
-    return value
+    return value, None if reason is None else f"{reason}, got {value!r}"

@@ -32,6 +32,10 @@ class NotEnoughMatchesError(StereoError, RuntimeError):
     """Too few correspondences (or too few survive) for the next stage."""
 
 
+class OutOfMemoryError(StereoError, MemoryError):
+    """A stage ran out of memory; the message names the stage and what to change."""
+
+
 def first_line(exc: BaseException) -> str:
     """``exc`` as one line: its message's first line, or its type's name."""
     lines = str(exc).strip().splitlines()

@@ -11,12 +11,14 @@ resident memory as it is. ``scripts/bench_match.py`` times the matcher with
 it, as the command line runs; its figures are in BENCHMARKS.md.
 This module owns that one setting; the command line and the batch workers
 apply it when they start. Elsewhere than glibc (macOS, Windows, musl) it does
-nothing.
+nothing. It also owns :func:`available_memory`, which stages check a large
+allocation against before they make it.
 """
 
 from __future__ import annotations
 
 import ctypes
+import os
 import sys
 
 # mallopt parameters (glibc's malloc.h).
@@ -40,3 +42,19 @@ def keep_freed_memory() -> bool:
     except (OSError, AttributeError):
         return False
     return bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and bool(mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD))
+
+
+def available_memory() -> int | None:
+    """Bytes of memory the machine can give without swapping (Linux's
+    ``MemAvailable``, else the free physical pages), or None when unknown."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None

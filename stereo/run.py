@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +22,8 @@ import numpy as np
 from stereo import __version__
 from stereo.config import Config, asdict, load_config
 from stereo.dem import LAYER_FILES, DemProduct, make_dem, write_layers
-from stereo.errors import InputError
+from stereo.dem.grid import grid_shape
+from stereo.errors import ConfigError, InputError, OutOfMemoryError
 from stereo.geometry import cameras_from_fundamental
 from stereo.io.atomic import OutputKind, atomic_output_dir, check_output_dir, check_output_space, write_text
 from stereo.io.pairfolder import Pair, read_pair
@@ -30,7 +31,8 @@ from stereo.io.ply import write_ply
 from stereo.match.pipeline import MatchResult, match_pair
 from stereo.match.threeway import TripletMatch, match_triplet
 from stereo.recon.gcp_refine import refine_gcp_observations
-from stereo.recon.orientation import Orientation, ground_sample_distance, orient_cameras
+from stereo.recon.orientation import GroundObservations, Orientation, ground_sample_distance, orient_cameras
+from stereo.memory import available_memory
 from stereo.recon.points import WorldPoints, world_points, world_points_many
 from stereo.timing import Clock
 
@@ -46,6 +48,23 @@ RUN_OUTPUT = OutputKind(
     names=(*LAYER_FILES.values(), "points.ply", "matches.csv", "matches_third.csv", "matches_right_third.csv",
            "geometry.json", "report.json", "report.html", "eval.json"),
 )
+# What to change when a stage runs out of memory.
+_MEMORY_ADVICE = {
+    "read": "the images do not fit in the free memory: free memory, or lower io.max_pixels to refuse such images",
+    "match": "matching holds several hundred bytes per pixel of the first image: free memory, use smaller images, "
+             "or run fewer pairs at once (stereo batch --workers)",
+    "orientation": "free memory, or use smaller images",
+    "triangulation": "free memory, or use smaller images",
+    "dem": "choose a coarser dem.resolution",
+    "write": "free memory",
+    "report": "free memory, or skip the report (--no-report)",
+}
+# The DEM stage's peak memory per cell of a mostly empty grid (the fill's
+# temporaries, two tiers), measured by gridding random points; a grid that
+# would need more than the available memory is refused before it is made.
+DEM_BYTES_PER_CELL = 256
+# A grid of fewer cells than this is no elevation model.
+MIN_DEM_CELLS = 16
 # Output bytes per pixel of the first image and view pair, and a fixed part
 # (report.html), for the free-space check; a run writes less than this.
 _OUTPUT_BYTES_PER_PIXEL = 32
@@ -71,10 +90,17 @@ class RunResult:
 
 
 def effective_config(pair: Pair, config_path: str | Path | None) -> Config:
-    """The config file (or the defaults) with the pair's ``pair.yaml`` overrides on top."""
+    """The config file (or the defaults) with the pair's ``pair.yaml`` overrides
+    on top. The ``io`` section applies before the pair is read, so pair.yaml
+    may not set it."""
     config = load_config(config_path)
     if pair.config_overrides:
-        config = config.replace(pair.config_overrides, source=str(Path(pair.folder) / "pair.yaml"))
+        source = str(Path(pair.folder) / "pair.yaml")
+        early = [key for key in pair.config_overrides if key.partition(".")[0] == "io"]
+        if early:
+            raise ConfigError(f"{source}: {early[0]}: set the io keys in the --config file; they apply before "
+                              "the pair folder is read")
+        config = config.replace(pair.config_overrides, source=source)
     return config
 
 
@@ -114,18 +140,6 @@ class ViewMatches:
         return np.array([np.all(np.isfinite(uv), axis=1) for uv in self.uv])
 
 
-@dataclass(frozen=True)
-class GroundObservations:
-    """The GCP observations in the views of a run: per observation the GCP's
-    ``ids``, surveyed ``xyz`` (metres), ``view`` (index into the run's views)
-    and clicked ``uv`` (px)."""
-
-    ids: np.ndarray
-    xyz: np.ndarray
-    view: np.ndarray
-    uv: np.ndarray
-
-
 def ground_observations(pair: Pair, views: tuple[str, ...]) -> GroundObservations:
     """The rows of ``pair``'s gcps.csv whose image is one of ``views``."""
     g = pair.gcps
@@ -136,12 +150,14 @@ def ground_observations(pair: Pair, views: tuple[str, ...]) -> GroundObservation
 
 def match_views(pair: Pair, config: Config) -> ViewMatches:
     """Match the pair's views (002 sections 2.1 to 2.4; three views: 002 section 4)."""
+    names = tuple(str(image.path) if image.path is not None else f"{view} image"
+                  for view, image in zip(pair.views, pair.images))
     if pair.third is None:
-        m = match_pair(pair.left.data, pair.right.data, *pair.tiepoints, config)
+        m = match_pair(pair.left.data, pair.right.data, *pair.tiepoints, config, names=names)
         return ViewMatches(pair.views, {"left_right": m}, cameras_from_fundamental(m.Q), (m.uv1, m.uv2), m.score,
                            np.ones(len(m.score), bool), dict(m.counts), list(m.warnings), dict(m.timings))
     t = match_triplet(pair.left.data, pair.right.data, pair.third.data, pair.tiepoints, pair.tiepoints_third,
-                      config)
+                      config, names)
     counts = {**t.pairs["left_right"].counts, **t.counts}
     return ViewMatches(pair.views, t.pairs, t.cameras, t.uv, t.score, t.confirmed, counts, list(t.warnings),
                        dict(t.timings), t)
@@ -158,8 +174,8 @@ def orient_views(matches: ViewMatches, gcps: GroundObservations, config: Config
         fields = [((index[a], index[b]), m.uv1, m.uv2, m.Q)
                   for (a, b), m in ((name.split("_"), m) for name, m in matches.pairs.items())]
         uv = refine_gcp_observations(gcps.ids, gcps.view, gcps.uv, fields, config.matching.grid_step)
-    orientation = orient_cameras(list(matches.cameras), list(matches.uv), gcps.ids, gcps.xyz, gcps.view, uv,
-                                 config.gcp.blunder_factor, config.gcp.reject_blunders, seed=config.geometry.seed)
+    orientation = orient_cameras(list(matches.cameras), list(matches.uv), replace(gcps, uv=uv), config.gcp,
+                                 seed=config.geometry.seed)
     return orientation, uv
 
 
@@ -184,11 +200,36 @@ def grid_points(points: WorldPoints, matches: ViewMatches, orientation: Orientat
     distance of the first camera over (a sample of) the points."""
     kept = points.keep
     xyz = points.xyz[kept]
-    resolution = config.dem.resolution or pair.dem_resolution
-    if resolution is None:
-        resolution = float(np.median(ground_sample_distance(orientation.A1, xyz[:: max(1, len(xyz) // 5000)])))
+    gsd = float(np.median(ground_sample_distance(orientation.A1, xyz[:: max(1, len(xyz) // 5000)])))
+    if config.dem.resolution is not None:
+        resolution, key, where = config.dem.resolution, "dem.resolution", "dem.resolution"
+    elif pair.dem_resolution is not None:
+        resolution, key = pair.dem_resolution, "dem_resolution"
+        where = f"{Path(pair.folder) / 'pair.yaml'}: dem_resolution"
+    else:
+        resolution, key, where = gsd, None, "the ground sample distance"
+    pair.check_dem_extent(xyz)
+    _check_grid_size(xyz, resolution, where, key, gsd)
     return make_dem(xyz, resolution, config.dem, error=points.ray_error[kept], reliable=matches.reliable[kept],
                     epsg=pair.crs_epsg)
+
+
+def _check_grid_size(xyz: np.ndarray, resolution: float, where: str, key: str | None, gsd: float) -> None:
+    """Refuse a DEM of fewer than :data:`MIN_DEM_CELLS` cells, or of more than
+    the available memory holds, before it is made. ``where`` says where the
+    resolution came from, ``key`` its config key (None: it is the ground
+    sample distance ``gsd``)."""
+    height, width = grid_shape(xyz, resolution)
+    cells = height * width
+    need, free = cells * DEM_BYTES_PER_CELL, available_memory()
+    if cells < MIN_DEM_CELLS:
+        raise ConfigError(f"{where}: {resolution:g} m gives a DEM of {width} x {height} cells; expected a cell size "
+                          f"near the ground sample distance ({gsd:.3g} m)")
+    if free is not None and need > free:
+        fix = (f"choose a coarser {key} (the ground sample distance is {gsd:.3g} m)" if key
+               else "the points spread far beyond the ground control: check the GCPs")
+        raise ConfigError(f"{where}: {resolution:g} m gives a DEM of {width} x {height} cells, which needs about "
+                          f"{need / 1e9:.1f} GB, and {free / 1e9:.1f} GB are available; {fix}")
 
 
 def realisation(cameras: tuple[np.ndarray, ...]) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
@@ -324,18 +365,13 @@ def write_reports(folder: Path, pair: Pair, matches: ViewMatches, dem: DemProduc
     ``report.json`` with the total time, the last files of an output."""
     timings = report["timings_s"]
     if write_report_html:
-        from stereo.report import write_report
+        from stereo.report import ReportContent, write_report
 
-        first = matches.first
         title = f"stereo run: {pair.folder.name}"
         if matches.triplet is not None:
             title += " (three views; matches shown: left-right)"
-        write_report(
-            folder / "report.html", image1=pair.left.data, image2=pair.right.data,
-            accepted_uv1=first.uv1, accepted_uv2=first.uv2, rejected_uv1=first.rejected_uv1,
-            rejected_reason=first.rejected_reason, M_I=first.M_I, Q=first.Q, dem=dem.dem, grid=dem.grid,
-            gcp_table=report["gcps"], counts=report["counts"], timings=timings, title=title,
-        )
+        content = ReportContent.from_run(pair.left.data, pair.right.data, matches.first, dem, report, title)
+        write_report(folder / "report.html", content)
         lap("report")
     timings["total"] = round(sum(v for k, v in timings.items() if "." not in k), 4)
     write_text(folder / "report.json", json.dumps(report, indent=1))
@@ -365,15 +401,27 @@ def run_pair(
     is not writable or has too little free space, before the matching;
     ``out`` appears complete or not at all.
     """
-    say = log or (lambda _msg: None)
     clock = Clock(on_stage)
+    try:
+        return _run_pair(pair_folder, out, config_path, views, force, write_report_html, log, clock)
+    except MemoryError:
+        stage = next((name for name in STAGES if name not in clock.timings), STAGES[-1])
+        raise OutOfMemoryError(f"{pair_folder}: out of memory in the {stage} stage; {_MEMORY_ADVICE[stage]}") from None
+
+
+def _run_pair(pair_folder: str | Path, out: str | Path, config_path: str | Path | None, views: tuple[str, ...] | None,
+              force: bool, write_report_html: bool, log: Log | None, clock: Clock) -> RunResult:
+    """:func:`run_pair`'s stages, timed by ``clock``."""
+    say = log or (lambda _msg: None)
     lap, timings = clock.lap, clock.timings
     protect = (pair_folder, *([config_path] if config_path is not None else []))
     out = check_output_dir(out, force, kind=RUN_OUTPUT, protect=protect)
-    pair = read_pair(pair_folder, views=views)
+    pair = read_pair(pair_folder, views=views, max_pixels=load_config(config_path).io.max_pixels)
     config = effective_config(pair, config_path)
     pairs_of_views = 1 if pair.third is None else 3
     check_output_space(out, _OUTPUT_BYTES_FIXED + _OUTPUT_BYTES_PER_PIXEL * pairs_of_views * pair.left.data.size)
+    if pair.truth_problem is not None:
+        say(f"warning: {pair.truth_problem}; the run does not use it (stereo eval does)")
     lap("read")
 
     matches = match_views(pair, config)

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from stereo import __version__
-from stereo.batch.executor import CONNECT_TIMEOUT_S, open_executor
+from stereo.batch.executor import CONNECT_TIMEOUT_S, check_workers, open_executor
 from stereo.batch.jobs import (
     ABSENT,
     COLLECT,
@@ -80,6 +80,26 @@ def _entries(folder: Path) -> list[Path]:
         return list(folder.iterdir())
     except OSError as exc:
         raise InputFileError(f"{folder}: cannot list the folder ({exc.strerror or exc})") from None
+
+
+def not_quite_a_pair(path: Path) -> str | None:
+    """Why the folder ``path``, which holds a pair's files (tie points, GCPs,
+    an image named left or right in any case), is not a pair folder; None
+    when it holds none of them (or is a pair folder)."""
+    entries = _entries(path) if path.is_dir() else []
+    if is_pair_folder(path) or not entries:
+        return None
+    images = [p.name for p in entries if p.suffix.lower() in IMAGE_SUFFIXES and p.stem.lower() in ("left", "right")]
+    csvs = [p.name for p in entries if p.name in ("tiepoints.csv", "gcps.csv")]
+    if not images and not csvs:
+        return None
+    stems = {p.stem for p in entries if p.suffix.lower() in IMAGE_SUFFIXES}
+    wrong_case = [name for name in images if Path(name).stem not in ("left", "right")]
+    if wrong_case:
+        return (f"{path}: not a pair folder: {', '.join(sorted(wrong_case))} must be named in lowercase "
+                "(left.<ext>, right.<ext>)")
+    missing = [view for view in ("left", "right") if view not in stems]
+    return f"{path}: not a pair folder: no {' and no '.join(missing)} image ({', '.join(IMAGE_SUFFIXES)})"
 
 
 def find_pairs(paths: Iterable, exclude=None) -> list[Path]:
@@ -212,6 +232,12 @@ class Progress:
     def done(self) -> int:
         return self.ok + self.failed + self.skipped
 
+    def ended(self, record: dict, left: int, workers: int) -> None:
+        """Count ``record``'s pair as ended, ``left`` pairs still to run on ``workers``."""
+        setattr(self, record["status"], getattr(self, record["status"]) + 1)
+        self.running = min(workers, left)
+        self.record = record
+
 
 @dataclass(frozen=True)
 class BatchResult:
@@ -343,7 +369,12 @@ def run_batch(
     any pair runs.
     """
     out = Path(out)
+    pairs = list(pairs)
     folders = find_pairs(pairs, exclude=out)
+    skip = out.resolve()
+    almost = [(p, why) for given in map(Path, pairs) if not is_pair_folder(given)
+              for p in sorted(_entries(given)) if p.resolve() != skip and (why := not_quite_a_pair(p)) is not None]
+    check_workers(workers)
     config_path = str(Path(config).resolve()) if config is not None else None
     batch_hash = config_hash(asdict(load_config(config_path)))
     if out.exists() and not out.is_dir():
@@ -358,6 +389,10 @@ def run_batch(
         remove_stale_temporaries(out, (f.name for f in folders))
         records, jobs, slots = _plan_batch(folders, out, config_path, previous, batch_hash, retry_failed,
                                            report_html)
+        # Folders that hold a pair's files but are not pair folders fail, saying why, instead of vanishing.
+        records += [blank_record(Job(p.name, str(p.resolve()), str((out / p.name).resolve()), config_path),
+                                 reason=why, ran_now=False, runs=0, batch_config_hash=batch_hash)
+                    for p, why in almost]
         header = {"stereo_version": __version__, "command": "batch", "out": str(out.resolve()),
                   "config": config_path, "batch_config_hash": batch_hash, "started": utc_now(), "finished": None,
                   "executor": None, "workers": None}
@@ -392,10 +427,8 @@ def run_batch(
                     record["batch_config_hash"] = batch_hash
                     records[slot] = record
                     save()
-                    setattr(progress, record["status"], getattr(progress, record["status"]) + 1)
                     remaining -= 1
-                    progress.running = min(executor.workers, remaining)
-                    progress.record = record
+                    progress.ended(record, remaining, executor.workers)
                     notify(progress)
 
                 run_jobs(jobs, executor, finished)

@@ -193,6 +193,16 @@ class DaskExecutor:
             self._cluster.close()
 
 
+def check_workers(workers: int | None) -> int:
+    """``workers`` (None: the cores), after checking it is an integer >= 1;
+    called before anything is made, so a bad value leaves nothing behind."""
+    if workers is None:
+        return os.cpu_count() or 1
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise InputError(f"--workers: expected an integer >= 1, got {workers!r}")
+    return workers
+
+
 @contextlib.contextmanager
 def open_executor(workers: int | None = None, scheduler: str | None = None,
                   timeout_s: float = CONNECT_TIMEOUT_S) -> Iterator[LocalExecutor | DaskExecutor]:
@@ -209,10 +219,7 @@ def open_executor(workers: int | None = None, scheduler: str | None = None,
     timeout_s : float
         How long a scheduler address may take to answer.
     """
-    if workers is None:
-        workers = os.cpu_count() or 1
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise InputError(f"--workers: expected an integer >= 1, got {workers!r}")
+    workers = check_workers(workers)
     executor = LocalExecutor(workers) if scheduler is None else DaskExecutor(scheduler, workers, timeout_s)
     try:
         yield executor

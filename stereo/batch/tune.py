@@ -387,10 +387,8 @@ def _run_trials(work: Sequence[tuple[Trial, Sequence[Path]]], out: Path, executo
         if jobs[i].kind == COLLECT and record["status"] == "ok":
             record["status"] = "skipped"
         trial.records[name] = record
-        setattr(progress, record["status"], getattr(progress, record["status"]) + 1)
         left -= 1
-        progress.running = min(executor.workers, left)
-        progress.record = record
+        progress.ended(record, left, executor.workers)
         notify(progress)
 
     run_jobs(jobs, executor, finished)

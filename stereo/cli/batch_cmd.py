@@ -7,13 +7,9 @@ import argparse
 from stereo.batch.batch import BATCH_CSV, BATCH_JSON, Progress, run_batch, summary_table
 from stereo.cli.progress import Reporter
 
-# Peak resident memory of one run of sample_pairs/hills (two 1024 x 1024
-# images, with report.html and scoring), measured by scripts/bench_batch.py.
-HILLS_PEAK_RSS_MB = 515
-
 MEMORY_NOTE = (
-    f"Memory: a worker runs one pair at a time; one pair of 1024 x 1024 images (sample_pairs/hills) peaks at "
-    f"about {HILLS_PEAK_RSS_MB} MB, roughly in proportion to the image area, so N workers need about N times "
+    "Memory: a worker runs one pair at a time, and a pair's peak grows roughly in proportion to its image area "
+    "(BENCHMARKS.md gives a measured pair's, from scripts/bench_batch.py), so N workers need about N times "
     "that. On a Dask cluster a worker runs as many pairs at once as it has threads: start its workers with "
     "--nthreads 1 (--scheduler local does)."
 )
@@ -63,10 +59,7 @@ def run(args: argparse.Namespace) -> int:
     def on_progress(p: Progress) -> None:
         if args.quiet:
             return
-        bar = reporter.bar(p.total, "stereo batch", "pair")
-        if bar is not None:
-            bar.n = p.done
-            bar.set_postfix_str(_postfix(p))
+        reporter.advance(p.done, p.total, "stereo batch", "pair", _postfix(p))
         if p.record is not None:
             r = p.record
             if r["status"] == "failed":

@@ -32,6 +32,16 @@ class Reporter:
             self.progress = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False)
         return self.progress
 
+    def advance(self, done: int, total: int, desc: str, unit: str, postfix: str) -> bool:
+        """Move the bar (opened on the first call) to ``done`` of ``total``
+        with ``postfix``; False when no bar is shown."""
+        bar = self.bar(total, desc, unit)
+        if bar is None:
+            return False
+        bar.n = done
+        bar.set_postfix_str(postfix)
+        return True
+
     def close(self) -> None:
         if self.progress is not None:
             self.progress.close()

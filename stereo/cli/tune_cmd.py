@@ -59,11 +59,9 @@ def run(args: argparse.Namespace) -> int:
     def on_progress(p: Progress) -> None:
         if args.quiet:
             return
-        bar = reporter.bar(p.total, "stereo tune", "run")
-        if bar is not None:
-            bar.n = p.done
-            bar.set_postfix_str(f"ok {p.ok + p.skipped}, failed {p.failed}, running {p.running}")
-        elif p.record is not None:
+        shown = reporter.advance(p.done, p.total, "stereo tune", "run",
+                                 f"ok {p.ok + p.skipped}, failed {p.failed}, running {p.running}")
+        if not shown and p.record is not None:
             r = p.record
             say(f"[{p.done}/{p.total}] {r['name']} {r['status']}" + (f": {r['reason']}" if r["reason"] else ""))
 

@@ -55,6 +55,32 @@ def _points(xyz) -> np.ndarray:
     return xyz
 
 
+def _lattice(xyz: np.ndarray, resolution) -> tuple[float, float, float, int, int]:
+    """``(x_min, y_max, resolution, width, height)`` of the grid over ``xyz``."""
+    if isinstance(resolution, bool) or not isinstance(resolution, (int, float, np.number)) \
+            or not (math.isfinite(resolution) and resolution > 0):
+        raise InputError(f"grid_for_points: resolution must be a positive number of metres, got {resolution!r}")
+    res = float(resolution)
+    lo = xyz[:, :2].min(axis=0)
+    hi = xyz[:, :2].max(axis=0)
+    x_min = math.floor(lo[0] / res) * res
+    if x_min > lo[0]:  # the product rounded up past the point
+        x_min -= res
+    y_max = math.ceil(hi[1] / res) * res
+    if y_max < hi[1]:
+        y_max += res
+    # The same expressions as rasterize's column and row of the extreme points.
+    width = math.floor((hi[0] - x_min) / res) + 1
+    height = math.floor((y_max - lo[1]) / res) + 1
+    return x_min, y_max, res, width, height
+
+
+def grid_shape(xyz, resolution: float) -> tuple[int, int]:
+    """``(height, width)`` of :func:`grid_for_points`' grid, without making it."""
+    _, _, _, width, height = _lattice(_points(xyz), resolution)
+    return height, width
+
+
 def grid_for_points(xyz, resolution: float, epsg: int | None = None, max_cells: int = MAX_CELLS) -> GeoGrid:
     """The north-up grid of ``resolution`` metres covering the points.
 
@@ -80,21 +106,8 @@ def grid_for_points(xyz, resolution: float, epsg: int | None = None, max_cells: 
         For a bad resolution or a grid of more than ``max_cells`` cells.
     """
     xyz = _points(xyz)
-    if isinstance(resolution, bool) or not isinstance(resolution, (int, float, np.number)) \
-            or not (math.isfinite(resolution) and resolution > 0):
-        raise InputError(f"grid_for_points: resolution must be a positive number of metres, got {resolution!r}")
-    res = float(resolution)
-    lo = xyz[:, :2].min(axis=0)
-    hi = xyz[:, :2].max(axis=0)
-    x_min = math.floor(lo[0] / res) * res
-    if x_min > lo[0]:  # the product rounded up past the point
-        x_min -= res
-    y_max = math.ceil(hi[1] / res) * res
-    if y_max < hi[1]:
-        y_max += res
-    # The same expressions as rasterize's column and row of the extreme points.
-    width = math.floor((hi[0] - x_min) / res) + 1
-    height = math.floor((y_max - lo[1]) / res) + 1
+    x_min, y_max, res, width, height = _lattice(xyz, resolution)
+    lo, hi = xyz[:, :2].min(axis=0), xyz[:, :2].max(axis=0)
     if width * height > max_cells:
         raise InputError(
             f"grid_for_points: the points span {hi[0] - lo[0]:.6g} x {hi[1] - lo[1]:.6g} m, "

@@ -143,6 +143,13 @@ def epipolar_rms(Q, cameras: dict, sizes: dict, X: np.ndarray) -> float:
     return float(np.sqrt(np.mean(d * d)))
 
 
+def _span(grid, axis: str) -> str:
+    """The grid's extent along ``axis`` ('x' or 'y') as text, metres."""
+    lo, hi = ((grid.x_min, grid.x_min + grid.width * grid.resolution) if axis == "x"
+              else (grid.y_max - grid.height * grid.resolution, grid.y_max))
+    return f"{lo:.1f} to {hi:.1f} m"
+
+
 def score_dem(pair_folder, out_folder, ref=None, cells=None) -> dict:
     """Score ``<out_folder>/dem.tif`` against the truth of ``pair_folder``.
 
@@ -193,6 +200,8 @@ def score_dem(pair_folder, out_folder, ref=None, cells=None) -> dict:
     sizes = {name: (img.width, img.height) for name, img in zip(pair.views, pair.images, strict=True)}
     cameras = pair.truth_cameras
     if mode == "truth":
+        if cameras is None and pair.truth_problem is not None:
+            raise InputFileError(pair.truth_problem)
         if cameras is None:
             raise InputError(f"{pair.folder}: truth/dem.tif needs truth/cameras.json to tell which cells both "
                              "cameras see")
@@ -215,6 +224,10 @@ def score_dem(pair_folder, out_folder, ref=None, cells=None) -> dict:
         raise InputError(f"{reference}: no reference cell{among} is {which}; nothing to score")
     estimate = resample_to_grid(dem, dem_grid, ref_grid)
     stats = dem_error_stats((estimate - ref_z)[scored])
+    if stats["count"] == 0:
+        raise InputError(f"{out / 'dem.tif'}: no cell of it falls on the reference's scored cells ({reference}): "
+                         f"it spans x {_span(dem_grid, 'x')}, y {_span(dem_grid, 'y')}, the reference x "
+                         f"{_span(ref_grid, 'x')}, y {_span(ref_grid, 'y')}; check the CRS and the GCPs")
 
     Q = read_run_fundamental(out, required=False)
     q_rms, q_note = None, None

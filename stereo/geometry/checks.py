@@ -12,6 +12,17 @@ import numpy as np
 from stereo.errors import DegenerateError, InputError, NotEnoughMatchesError
 
 
+# Points lie on one line when their spread across it is at most this share
+# of their spread along it.
+IN_LINE_RATIO = 1e-3
+
+
+def in_line(uv: np.ndarray) -> bool:
+    """Whether the points ``uv`` (N, 2) all lie on (or very near) one line, or coincide."""
+    spread = np.linalg.svd(np.asarray(uv, float) - np.mean(uv, axis=0), compute_uv=False)
+    return bool(len(spread) < 2 or spread[1] <= IN_LINE_RATIO * spread[0])
+
+
 def as_points(uv, name: str, dim: int = 2, min_count: int = 0) -> np.ndarray:
     """``uv`` as a finite float ``(N, dim)`` array with ``N >= min_count``."""
     arr = np.asarray(uv, dtype=float)

@@ -286,12 +286,12 @@ def _remove_made_parents(out: Path, first_missing: Path | None) -> None:
 
 
 def write_text(path, text: str) -> Path:
-    """Write ``text`` (UTF-8) to ``path``, a failure (a full disk) raising
+    """Write ``text`` (UTF-8, see :func:`_utf8`) to ``path``, a failure (a full disk) raising
     :class:`InputFileError` naming the file. For files inside an
     :func:`atomic_output_dir`, which is whole or absent anyway."""
     path = Path(path)
     try:
-        path.write_text(text, encoding="utf-8")
+        path.write_bytes(_utf8(text))
     except OSError as exc:
         raise InputFileError(f"{path}: cannot write ({exc.strerror or exc})") from None
     return path
@@ -316,6 +316,12 @@ def atomic_write_bytes(path, data: bytes) -> Path:
     return path
 
 
-def atomic_write_text(path, text: str, encoding: str = "utf-8") -> Path:
-    """:func:`atomic_write_bytes` of ``text`` encoded with ``encoding``."""
-    return atomic_write_bytes(path, text.encode(encoding))
+def _utf8(text: str) -> bytes:
+    """``text`` as UTF-8; the bytes of a file name that is not UTF-8 (which
+    Python keeps as lone surrogates) become U+FFFD, so the file is valid text."""
+    return text.encode("utf-8", "surrogateescape").decode("utf-8", "replace").encode("utf-8")
+
+
+def atomic_write_text(path, text: str) -> Path:
+    """:func:`atomic_write_bytes` of ``text`` as UTF-8 (see :func:`_utf8`)."""
+    return atomic_write_bytes(path, _utf8(text))

@@ -1,7 +1,7 @@
-"""North-up GeoTIFF grids: the cell geometry, the CRS string and the tags.
+"""North-up GeoTIFF grids: the cell geometry and the tags.
 
-Owns :class:`GeoGrid` (a north-up grid of square cells in a metric CRS),
-:func:`parse_crs` (the ``crs`` key of ``pair.yaml``), and reading and writing
+Owns :class:`GeoGrid` (a north-up grid of square cells in a metric CRS; the
+CRS itself is :mod:`stereo.io.crs`'s), and reading and writing
 single-band GeoTIFFs with the baseline GeoTIFF 1.0 tags, through tifffile
 alone (the project does not depend on GDAL):
 
@@ -20,7 +20,6 @@ convention of the package, ``(0, 0)`` the centre of the top-left cell.
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +27,7 @@ import numpy as np
 import tifffile
 
 from stereo.errors import InputError, InputFileError
+from stereo.io.crs import crs_name, parse_crs
 
 # TIFF tags of GeoTIFF 1.0 and GDAL.
 MODEL_PIXEL_SCALE = 33550
@@ -43,6 +43,7 @@ GT_MODEL_TYPE = 1024
 GT_RASTER_TYPE = 1025
 GT_CITATION = 1026
 PROJECTED_CS_TYPE = 3072
+PCS_CITATION = 3073
 PROJ_LINEAR_UNITS = 3076
 MODEL_TYPE_PROJECTED = 1
 MODEL_TYPE_GEOGRAPHIC = 2
@@ -55,39 +56,6 @@ LOCAL_CITATION = "local metric frame"
 
 _WRITE_DTYPES = (np.uint8, np.uint16, np.int32, np.float32)
 _TILE = 256
-_CRS_PATTERN = re.compile(r"^\s*epsg\s*:\s*(\d+)\s*$", re.IGNORECASE)
-
-
-def parse_crs(text, source: str = "crs") -> int | None:
-    """The EPSG code of a metric CRS written ``"EPSG:<code>"``, or ``None``.
-
-    ``None`` and ``"local"`` (a local metric frame) give ``None``. Codes
-    4000-4999 are geographic (degrees) or geocentric and are refused, since
-    every world coordinate of the program is in metres; 2000-3999 and
-    5000-32766 (which hold the UTM zones 326xx and 327xx) are accepted as
-    projected.
-
-    Raises :class:`InputError` prefixed with ``source`` for anything else.
-    """
-    if text is None:
-        return None
-    expected = "expected 'EPSG:<code>' (a projected metric CRS, e.g. 'EPSG:32740') or 'local'"
-    if not isinstance(text, str):
-        raise InputError(f"{source}: {expected}, got {text!r}")
-    if text.strip().lower() == "local":
-        return None
-    match = _CRS_PATTERN.match(text)
-    if match is None:
-        raise InputError(f"{source}: {expected}, got {text!r}")
-    code = int(match.group(1))
-    if 4000 <= code <= 4999:
-        raise InputError(
-            f"{source}: EPSG:{code} is a geographic or geocentric CRS; world coordinates must be metric "
-            "(a projected CRS such as UTM 'EPSG:326xx'/'EPSG:327xx', or 'local')"
-        )
-    if not (2000 <= code <= 3999 or 5000 <= code < USER_DEFINED):
-        raise InputError(f"{source}: EPSG:{code} is not a projected CRS code (2000-3999 or 5000-32766); {expected}")
-    return code
 
 
 @dataclass(frozen=True)
@@ -194,8 +162,11 @@ def geo_keys(epsg: int | None) -> tuple[tuple[int, ...], str]:
     """The GeoKeyDirectoryTag values and the GeoAsciiParamsTag text.
 
     With an EPSG code: model type projected, PixelIsArea, ProjectedCSType =
-    the code, linear units metre (the keys GDAL itself writes for an EPSG
-    projected CRS, less the citations).
+    the code, linear units metre, and the CRS's name from the EPSG database
+    as GTCitationGeoKey (as GDAL writes it for an EPSG projected CRS) and
+    PCSCitationGeoKey (GeoTIFF 1.1, where readers look for the projected
+    CRS's name). Readers resolve the CRS from the code; the citations name it
+    for those that do not, and for a person reading the tags.
 
     For a local metric frame, GDAL's reader (``gt_wkt_srs.cpp``, "Handle
     non-standard coordinate systems as LOCAL_CS") turns a user-defined model
@@ -215,10 +186,15 @@ def geo_keys(epsg: int | None) -> tuple[tuple[int, ...], str]:
             (PROJ_LINEAR_UNITS, 0, 1, LINEAR_METER),
         ]
     else:
+        # GeoAsciiParamsTag is ASCII, and "|" ends each string in it.
+        name = crs_name(int(epsg)).encode("ascii", "replace").decode("ascii").replace("|", "/") + "|"
+        ascii_params = name + name
         entries = [
             (GT_MODEL_TYPE, 0, 1, MODEL_TYPE_PROJECTED),
             (GT_RASTER_TYPE, 0, 1, RASTER_PIXEL_IS_AREA),
+            (GT_CITATION, GEO_ASCII_PARAMS, len(name), 0),
             (PROJECTED_CS_TYPE, 0, 1, int(epsg)),
+            (PCS_CITATION, GEO_ASCII_PARAMS, len(name), len(name)),
             (PROJ_LINEAR_UNITS, 0, 1, LINEAR_METER),
         ]
     entries.sort()

@@ -9,11 +9,14 @@ weights of OpenCV's ``cvtColor``); an alpha channel is ignored.
 
 TIFFs are read with tifffile (codecs from imagecodecs), PNG and JPEG with
 OpenCV's decoder; JPEG EXIF orientation is not applied, so pixel coordinates
-are those of the stored raster.
+are those of the stored raster. An image's size is read from its header
+(:func:`image_shape`) and checked against a limit before it is decoded, so
+a header that claims a huge raster is refused without allocating it.
 """
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -138,13 +141,86 @@ def _read_cv(path: Path) -> np.ndarray:
     return samples
 
 
-def read_image(path) -> Image:
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# JPEG start-of-frame markers (every coding process); C4, C8 and CC are other segments.
+_JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+
+
+def _png_shape(head: bytes) -> tuple[int, int] | None:
+    if head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR" or len(head) < 24:
+        return None
+    width, height = struct.unpack(">II", head[16:24])
+    return height, width
+
+
+def _jpeg_shape(path: Path) -> tuple[int, int] | None:
+    """``(height, width)`` from the first start-of-frame segment (which comes
+    before the first scan, so no entropy-coded data is crossed)."""
+    with open(path, "rb") as fh:
+        if fh.read(2) != b"\xff\xd8":
+            return None
+        while True:
+            if fh.read(1) != b"\xff":
+                return None
+            marker = fh.read(1)
+            while marker == b"\xff":  # fill bytes
+                marker = fh.read(1)
+            if not marker or marker[0] == 0xD9:
+                return None
+            if marker[0] == 0x01 or 0xD0 <= marker[0] <= 0xD7:  # segments without a length
+                continue
+            length = fh.read(2)
+            if len(length) < 2:
+                return None
+            if marker[0] in _JPEG_SOF:
+                frame = fh.read(5)
+                return tuple(struct.unpack(">HH", frame[1:5])) if len(frame) == 5 else None
+            fh.seek(struct.unpack(">H", length)[0] - 2, 1)
+
+
+def image_shape(path) -> tuple[int, int]:
+    """``(height, width)`` of an image file, from its header only (nothing is decoded).
+
+    Raises :class:`InputFileError` naming the file when the header cannot be read.
+    """
+    path = Path(path)
+    try:
+        if path.suffix.lower() in TIFF_SUFFIXES:
+            with tifffile.TiffFile(path) as tif:
+                page = tif.pages[0]
+                return int(page.imagelength), int(page.imagewidth)
+        with open(path, "rb") as fh:
+            head = fh.read(24)
+        shape = _png_shape(head) if head.startswith(_PNG_SIGNATURE) else _jpeg_shape(path)
+    except Exception as exc:  # tifffile raises many types for a bad header
+        reason = " ".join(str(exc).split())
+        raise InputFileError(f"{path}: cannot read the image header ({reason}); {_EXPECTED}") from None
+    if shape is None:
+        raise InputFileError(f"{path}: not a readable {path.suffix[1:].upper()} header; {_EXPECTED}")
+    return shape
+
+
+def check_image_size(path, max_pixels: int) -> tuple[int, int]:
+    """``(height, width)`` of the image file ``path`` from its header, after
+    checking it has at most ``max_pixels`` pixels (``io.max_pixels``)."""
+    height, width = image_shape(path)
+    if height * width > max_pixels:
+        raise InputFileError(
+            f"{path}: {width} x {height} pixels ({height * width / 1e6:.6g} MP), more than io.max_pixels "
+            f"({max_pixels / 1e6:.6g} MP); use smaller images or raise io.max_pixels in the --config file"
+        )
+    return height, width
+
+
+def read_image(path, max_pixels: int | None = None) -> Image:
     """Read an image file as an :class:`Image` of grey values.
 
     Raises :class:`InputFileError` naming the file for a missing, unreadable,
     truncated or corrupt file, an unknown extension, a layout other than
     grey or RGB(A), samples other than uint8/uint16, or an empty image.
-    A constant image is accepted (texture is the matcher's to judge).
+    A constant image is accepted (texture is the matcher's to judge). With
+    ``max_pixels``, an image of more pixels is refused from its header,
+    before it is decoded (:func:`check_image_size`).
     """
     path = Path(path)
     suffix = path.suffix.lower()
@@ -152,6 +228,8 @@ def read_image(path) -> Image:
         raise InputFileError(f"{path}: unknown image type {path.suffix!r}; expected one of {', '.join(IMAGE_SUFFIXES)}")
     if not path.is_file():
         raise InputFileError(f"{path}: image file not found; {_EXPECTED}")
+    if max_pixels is not None:
+        check_image_size(path, max_pixels)
     samples = _read_tiff(path) if suffix in TIFF_SUFFIXES else _read_cv(path)
     if samples.dtype not in _BITS:
         raise InputFileError(f"{path}: {samples.dtype} samples; {_EXPECTED}")

@@ -25,7 +25,9 @@ import yaml
 
 from stereo.config import read_yaml
 from stereo.errors import ConfigError, InputError, InputFileError
-from stereo.io.geotiff import GeoGrid, parse_crs, write_geotiff
+from stereo.geometry.checks import in_line
+from stereo.io.crs import check_extent, check_gcp_coordinates, gcps_to_working, parse_crs, parse_gcp_crs
+from stereo.io.geotiff import GeoGrid, write_geotiff
 from stereo.io.images import IMAGE_SUFFIXES, Image, read_image, write_image
 from stereo.io.run_geometry import read_json
 
@@ -116,7 +118,10 @@ class Pair:
     maps view names to ``3x4`` arrays (from ``truth/cameras.json``, else the
     near-truth ``truth/cameras_fit.json`` of real data; ``truth_cameras_path``
     says which). ``config_overrides`` holds the keys of ``pair.yaml`` other
-    than ``crs`` and ``dem_resolution``.
+    than ``crs``, ``gcp_crs`` and ``dem_resolution``. ``gcp_crs`` is the CRS
+    that ``gcps.csv`` is written in when ``pair.yaml`` names one (``gcps``
+    are then converted to ``crs_epsg``). ``truth_problem`` says why an
+    unreadable truth cameras file was left out (``truth_cameras`` is then None).
     """
 
     folder: Path
@@ -133,6 +138,17 @@ class Pair:
     truth_cameras: dict[str, np.ndarray] | None = None
     ref_dsm: Path | None = None
     truth_cameras_path: Path | None = None
+    truth_problem: str | None = None
+    gcp_crs: str | None = None
+
+    def check_dem_extent(self, xyz: np.ndarray) -> None:
+        """Refuse DEM points ``xyz`` (N, 3) whose extent leaves the area of
+        use of the pair's CRS, before the grid is made
+        (:func:`stereo.io.crs.check_extent`; nothing for a local frame)."""
+        xy = np.asarray(xyz, dtype=float)[:, :2]  # (N, 2)
+        if len(xy):
+            check_extent((*xy.min(axis=0), *xy.max(axis=0)), self.crs_epsg,
+                         f"{Path(self.folder) / 'pair.yaml'}: crs", "the DEM's points")
 
     @property
     def views(self) -> tuple[str, ...]:
@@ -281,12 +297,38 @@ def _read_tiepoints(path: Path, columns: tuple[str, ...], images: tuple[Image, I
     pairs = (values[:, :2], values[:, 2:])
     for uv, image, name in zip(pairs, images, names):
         _check_inside(path, lines, uv, image, name, "tie point")
+        _check_spread(path, lines, uv, name)
     return pairs
 
 
-def _read_gcps(path: Path, images: dict[str, Image], ignored: tuple[str, ...]) -> GroundControl:
+# Tie points closer than this (px) are the same point.
+SAME_POINT_PX = 0.5
+
+
+def _check_spread(path: Path, lines: np.ndarray, uv: np.ndarray, name: str) -> None:
+    """Refuse tie points that cannot fix M_I in the ``name`` image: fewer than
+    :data:`MIN_TIEPOINTS` distinct ones, or all of them on one line."""
+    key = np.floor(uv / SAME_POINT_PX).astype(np.int64)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.ravel()
+    if len(first) < MIN_TIEPOINTS:
+        i = int(np.argmax(first[inverse] != np.arange(len(uv))))
+        raise InputError(
+            f"{path}: lines {lines[first[inverse[i]]]} and {lines[i]} are the same point of the {name} image "
+            f"({uv[i, 0]:g}, {uv[i, 1]:g}); at least {MIN_TIEPOINTS} distinct tie points are needed"
+        )
+    if in_line(uv):
+        raise InputError(f"{path}: the tie points lie on one line in the {name} image; at least "
+                         f"{MIN_TIEPOINTS} spread over the overlap, three of them not in line, are needed")
+
+
+def _read_gcps(path: Path, images: dict[str, Image], ignored: tuple[str, ...], epsg: int | None = None,
+               gcp_crs=None) -> GroundControl:
     """Ground control from ``gcps.csv``; rows naming an ``ignored`` view (a
-    third image present in the folder but not used) are dropped."""
+    third image present in the folder but not used) are dropped. With a
+    ``gcp_crs`` (a pyproj CRS) the coordinates are converted to EPSG:``epsg``
+    first; then they are checked against that CRS
+    (:func:`stereo.io.crs.check_gcp_coordinates`)."""
     lines, cells = _read_table(path, GCP_COLUMNS, "ground control points")
     ids, image = cells[:, 0], cells[:, 4]
     if (ids == "").any():
@@ -305,6 +347,8 @@ def _read_gcps(path: Path, images: dict[str, Image], ignored: tuple[str, ...]) -
     keep = ~np.isin(image, list(ignored))
     lines, ids, image, values = lines[keep], ids[keep], image[keep], values[keep]
     xyz, uv = values[:, :3], values[:, 3:]
+    if gcp_crs is not None:
+        xyz = gcps_to_working(xyz, gcp_crs, epsg, path, lines)
 
     _, first, inverse = np.unique(np.char.add(np.char.add(ids, "\n"), image), return_index=True, return_inverse=True)
     repeated = first[inverse] != np.arange(len(ids))
@@ -329,6 +373,10 @@ def _read_gcps(path: Path, images: dict[str, Image], ignored: tuple[str, ...]) -
         _check_inside(path, lines[rows], uv[rows], img, name, "GCP observation")
     if len(first) < MIN_GCP_IDS:
         raise InputError(f"{path}: at least {MIN_GCP_IDS} distinct GCP ids are needed, got {len(first)}")
+    if len(set(image.tolist())) < 2:
+        raise InputError(f"{path}: every observation is in the {image[0]} image; the GCPs must be seen in two "
+                         "images or more (a camera of its own for each view is fitted to them)")
+    check_gcp_coordinates(path, lines, ids, xyz, image, uv, epsg)
     return GroundControl(ids, xyz, image, uv)
 
 
@@ -336,10 +384,11 @@ def _xyz(p: np.ndarray) -> str:
     return f"({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f})"
 
 
-def _read_pair_yaml(path: Path) -> tuple[int | None, float | None, dict]:
-    """``(crs_epsg, dem_resolution, other keys)`` of ``pair.yaml`` (optional)."""
+def _read_pair_yaml(path: Path) -> tuple[int | None, float | None, dict, tuple | None]:
+    """``(crs_epsg, dem_resolution, other keys, gcp_crs)`` of ``pair.yaml``
+    (optional); ``gcp_crs`` is ``(its text, its pyproj CRS)`` or None."""
     if not path.exists():
-        return None, None, {}
+        return None, None, {}, None
     try:
         data = read_yaml(path, "the pair's settings")
     except ConfigError as exc:
@@ -355,12 +404,17 @@ def _read_pair_yaml(path: Path) -> tuple[int | None, float | None, dict]:
         raise InputError(f"{path}: keys must be strings, got {bad_key!r}")
     data = dict(data)
     epsg = parse_crs(data.pop("crs", None), f"{path}: crs")
+    gcp_text = data.pop("gcp_crs", None)
+    gcp_crs = parse_gcp_crs(gcp_text, f"{path}: gcp_crs")
+    if gcp_crs is not None and epsg is None:
+        raise InputError(f"{path}: gcp_crs: {gcp_text} needs crs, the projected CRS in metres to convert the GCPs "
+                         "to; got no crs (or crs: local)")
     resolution = data.pop("dem_resolution", None)
     if resolution is not None:
         if not _is_positive_number(resolution):
             raise InputError(f"{path}: dem_resolution: expected a positive number of metres, got {resolution!r}")
         resolution = float(resolution)
-    return epsg, resolution, data
+    return epsg, resolution, data, (gcp_text.strip(), gcp_crs) if gcp_crs is not None else None
 
 
 def _is_positive_number(value) -> bool:
@@ -389,7 +443,7 @@ def _read_cameras(path: Path) -> dict[str, np.ndarray]:
     return cameras
 
 
-def read_pair(folder, views=None) -> Pair:
+def read_pair(folder, views=None, max_pixels: int | None = None) -> Pair:
     """Read and check a pair folder.
 
     Parameters
@@ -399,6 +453,9 @@ def read_pair(folder, views=None) -> Pair:
         None uses the third image when ``third.*`` exists. With two views
         in a triplet folder, the third image, its tie points and its GCP
         rows are not read.
+    max_pixels : int or None
+        Refuse an image of more pixels from its header, before decoding it
+        (``io.max_pixels``).
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -406,7 +463,7 @@ def read_pair(folder, views=None) -> Pair:
                              "tiepoints.csv and gcps.csv")
     paths = _find_images(folder)
     chosen = _resolve_views(folder, views, paths["third"])
-    images = {name: read_image(paths[name]) for name in chosen}
+    images = {name: read_image(paths[name], max_pixels) for name in chosen}
     tiepoints = _read_tiepoints(folder / "tiepoints.csv", TIEPOINT_COLUMNS,
                                 (images["left"], images["right"]), ("left", "right"))
     tiepoints_third = None
@@ -414,10 +471,16 @@ def read_pair(folder, views=None) -> Pair:
         tiepoints_third = _read_tiepoints(folder / "tiepoints_third.csv", TIEPOINT_THIRD_COLUMNS,
                                           (images["left"], images["third"]), ("left", "third"))
     ignored = ("third",) if paths["third"] is not None and "third" not in chosen else ()
-    gcps = _read_gcps(folder / "gcps.csv", images, ignored)
-    epsg, resolution, overrides = _read_pair_yaml(folder / "pair.yaml")
+    epsg, resolution, overrides, gcp_crs = _read_pair_yaml(folder / "pair.yaml")
+    gcps = _read_gcps(folder / "gcps.csv", images, ignored, epsg, gcp_crs[1] if gcp_crs else None)
     truth = folder / "truth"
     cameras_path = next((p for p in (truth / "cameras.json", truth / "cameras_fit.json") if p.is_file()), None)
+    truth_cameras, truth_problem = None, None
+    if cameras_path is not None:
+        try:
+            truth_cameras = _read_cameras(cameras_path)
+        except InputError as exc:  # the truth is optional: a run goes on without it, scoring needs it
+            truth_problem = str(exc)
     return Pair(
         folder=folder,
         left=images["left"],
@@ -430,9 +493,11 @@ def read_pair(folder, views=None) -> Pair:
         dem_resolution=resolution,
         config_overrides=overrides,
         truth_dem=truth / "dem.tif" if (truth / "dem.tif").is_file() else None,
-        truth_cameras=_read_cameras(cameras_path) if cameras_path is not None else None,
+        truth_cameras=truth_cameras,
+        truth_problem=truth_problem,
         ref_dsm=truth / "ref_dsm.tif" if (truth / "ref_dsm.tif").is_file() else None,
         truth_cameras_path=cameras_path,
+        gcp_crs=gcp_crs[0] if gcp_crs else None,
     )
 
 

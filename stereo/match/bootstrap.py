@@ -22,6 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from stereo.errors import DegenerateError, InputError, NotEnoughMatchesError
+from stereo.geometry.checks import in_line
 from stereo.geometry.homography import homography_from_matches
 from stereo.geometry.projection import apply_homography
 from stereo.match.correlate import ncc_over_shifts, parabola_offset, windows_at
@@ -69,7 +70,7 @@ def at_level(M: np.ndarray, level: int) -> np.ndarray:
 
 
 def check_tiepoints(uv1: np.ndarray, uv2: np.ndarray, shape1, shape2) -> None:
-    """At least 4 tie points, each inside its image."""
+    """At least 4 tie points, each inside its image, not all on one line."""
     if len(uv1) < 4:
         raise NotEnoughMatchesError(f"tie points: at least 4 are needed to bootstrap M_I, got {len(uv1)}")
     for uv, shape, name in ((uv1, shape1, "first"), (uv2, shape2, "second")):
@@ -80,6 +81,9 @@ def check_tiepoints(uv1: np.ndarray, uv2: np.ndarray, shape1, shape2) -> None:
                 f"tie point {i + 1}: ({uv[i, 0]:.1f}, {uv[i, 1]:.1f}) is outside the {name} image "
                 f"({shape[1]}x{shape[0]} pixels)"
             )
+        if in_line(uv):
+            raise DegenerateError(f"tie points: they lie on one line in the {name} image (collinear); at least "
+                                  "4 spread over the overlap, three of them not in line, are needed")
 
 
 def match_level(
@@ -269,7 +273,11 @@ def bootstrap_homography(
         if keep.all() and best_count >= GOOD_BOOTSTRAP_SHARE * len(coarse_points):
             break  # every tie point agrees with the images: no need to leave any out
     if best is None:
-        raise DegenerateError("tie points: they do not determine M_I (three or more are collinear)")
+        raise NotEnoughMatchesError(
+            f"tie points: no fit of M_I to them finds matches at the coarsest pyramid level (of "
+            f"{len(coarse_points)} interest points); the tie points may be wrong, or the images may not show "
+            "the same ground"
+        )
     M_I = best_M
     if not best.all():
         i = int(np.flatnonzero(~best)[0])

@@ -14,10 +14,11 @@ from dataclasses import dataclass, fields as dataclass_fields, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
+from stereo.config import MatchingConfig
 from stereo.geometry.projection import apply_homography
 from stereo.match.epipolar import ParallaxFields, fields_to_matches, grid_points, match_fields, warp_to_first
 from stereo.match.pyramid import build_pyramid, mask_pyramid, pyramid_depth
-from stereo.match.sgm import SemiGlobal
+from stereo.match.sgm import semi_global_settings
 from stereo.match.slanted import slanted_measure, step_zone, with_backward
 
 
@@ -70,17 +71,18 @@ def _coarse_prediction(seed_uv: np.ndarray, seed_t: np.ndarray, shape: tuple[int
 
 
 def _refined_near_steps(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, mask1: np.ndarray,
-                        image2: np.ndarray, mask2: np.ndarray, H: np.ndarray, semi_global: SemiGlobal, grid_step: int,
+                        image2: np.ndarray, mask2: np.ndarray, H: np.ndarray, matching: MatchingConfig,
                         origin: tuple[int, int]) -> ParallaxFields:
     """``fields`` with the parallax of the grid points in the step ``zone``
     measured again by :func:`stereo.match.slanted.slanted_measure` in the
     first image, and with two planes, in the second image too
-    (:func:`stereo.match.slanted.with_backward`)."""
+    (:func:`stereo.match.slanted.with_backward`), in windows of
+    ``matching.discontinuity_refine_window`` px."""
     valid = fields.reason == 0
-    rows, cols = grid_points(fields.parallax.shape, grid_step, origin)
+    rows, cols = grid_points(fields.parallax.shape, matching.grid_step, origin)
     keep = zone[rows, cols]
     rows, cols = rows[keep], cols[keep]
-    window = semi_global.refine_window
+    window = matching.discontinuity_refine_window
     forward = slanted_measure(image1, valid, image2, mask2.astype(np.float32), H, fields.direction, fields.parallax,
                               rows, cols, window)
     warped, warped_mask = warp_to_first(image2, mask2, H, image1.shape)
@@ -99,25 +101,21 @@ def match_region(
     epipole1: np.ndarray,
     seed_uv: np.ndarray,
     seed_t: np.ndarray,
+    matching: MatchingConfig,
     *,
-    window: int,
-    radius: int,
-    min_score: float,
-    lr_tolerance: float,
-    min_texture: float,
-    grid_step: int,
-    min_size: int,
-    semi_global: SemiGlobal | None = None,
     region: tuple[int, int, int, int] | None = None,
 ) -> DenseMatches:
     """Dense epipolar matches of the grid points of ``region`` = (col0, row0,
-    col1, row1) of the first image (default: all of it).
+    col1, row1) of the first image (default: all of it), on the grid, with
+    the windows and the second choice at discontinuities of ``matching``.
 
     ``seed_uv`` (S, 2) with parallaxes ``seed_t`` (S,) (from the interest-point
     matches, :func:`predicted_parallax`) predict the parallax at the coarsest
     level. The tile is matched with a margin around it so that windows and
     coarse levels see the same context as for the whole image.
     """
+    window, min_size, grid_step = matching.window, matching.pyramid_min_size, matching.grid_step
+    semi_global = semi_global_settings(matching)
     h1, w1 = image1.shape
     c0, r0, c1, r1 = region if region is not None else (0, 0, w1, h1)
     margin = window + 2 * 2 ** pyramid_depth((r1 - r0, c1 - c0), min_size)
@@ -145,16 +143,12 @@ def match_region(
     pyr1, pyr2 = build_pyramid(crop1, levels), build_pyramid(crop2, levels)
     masks1, masks2 = mask_pyramid(cmask1, levels), mask_pyramid(cmask2, levels)
     t0 = _coarse_prediction(seed_uv - [a0, b0], seed_t, pyr1[-1].shape, levels - 1)
-    fields = match_fields(
-        pyr1, masks1, pyr2, masks2, M_tile, e_tile, t0,
-        window=window, radius=radius, coarse_radius=radius, min_score=min_score, lr_tolerance=lr_tolerance,
-        min_texture=min_texture, semi_global=semi_global,
-    )
+    fields = match_fields(pyr1, masks1, pyr2, masks2, M_tile, e_tile, t0, matching)
     refine = semi_global is not None and semi_global.refine_window
     zone = step_zone(fields.parallax, fields.reason == 0, semi_global.refine_window if refine else window)
     if refine:
-        fields = _refined_near_steps(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, semi_global,
-                                     grid_step, (a0, b0))
+        fields = _refined_near_steps(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, matching,
+                                     (a0, b0))
     uv1, uv2, across, score, reason = fields_to_matches(fields, M_I, grid_step, origin=(a0, b0))
     rows, cols = grid_points(fields.parallax.shape, grid_step, (a0, b0))  # fields_to_matches' order
     near_step = zone[rows, cols]

@@ -26,10 +26,15 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
+from stereo.config import MatchingConfig
 from stereo.geometry.projection import apply_homography
 from stereo.match.census import census, hamming_cost
 from stereo.match.correlate import parabola_offset
-from stereo.match.sgm import SemiGlobal, aggregate, discontinuity_zone
+from stereo.match.sgm import SemiGlobal, aggregate, discontinuity_zone, semi_global_settings
+
+# The planes (x, y, w) of homogeneous image positions or steps, w None when
+# they are not homogeneous (:func:`epipolar_lines`).
+XYW = tuple[np.ndarray, np.ndarray, np.ndarray | None]
 
 REJECT_OUTSIDE, REJECT_TEXTURE, REJECT_SCORE, REJECT_LR = 1, 2, 3, 4
 REJECT_REASONS = {
@@ -76,7 +81,8 @@ class _Reference:
         return cls(image, mean, np.sqrt(var), size)
 
 
-def _scores_at(ref: _Reference, target: np.ndarray, target_mask: np.ndarray, H, qu, qv) -> tuple[np.ndarray, np.ndarray]:
+def _scores_at(ref: _Reference, target: np.ndarray, target_mask: np.ndarray, H: np.ndarray | None, qu: np.ndarray,
+               qv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """NCC of every window of ``ref`` with ``target`` sampled at ``H(qu, qv)``."""
     pu, pv = apply_homography(H, qu, qv)
     return _ncc(ref, *_resampled(target, target_mask, pu, pv))
@@ -127,7 +133,8 @@ class _SmallWindowCost:
         return 1.0 - _ncc(self.reference, b, m)[0]
 
 
-def epipolar_lines(H: np.ndarray | None, u: np.ndarray, v: np.ndarray, du: np.ndarray, dv: np.ndarray):
+def epipolar_lines(H: np.ndarray | None, u: np.ndarray, v: np.ndarray, du: np.ndarray, dv: np.ndarray
+                   ) -> tuple[XYW, XYW]:
     """The homogeneous image through ``H`` of ``(u, v) + t (du, dv)`` (arrays
     of one shape) as ``base + t step``, so that each ``t`` costs two
     multiply-adds and a division instead of a homography (``None``: the
@@ -139,7 +146,7 @@ def epipolar_lines(H: np.ndarray | None, u: np.ndarray, v: np.ndarray, du: np.nd
     return base, step
 
 
-def along_lines(base, step, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def along_lines(base: XYW, step: XYW, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pixel positions of ``base + t step`` (:func:`epipolar_lines`)."""
     x, y = base[0] + t * step[0], base[1] + t * step[1]
     if base[2] is None:
@@ -351,7 +358,8 @@ def both_ways(t: np.ndarray, s_back: np.ndarray, consistent: np.ndarray) -> np.n
     return np.where(consistent, 0.5 * (t - s_back), t).astype(np.float32)
 
 
-def warp_to_first(image2: np.ndarray, mask2: np.ndarray, M: np.ndarray, shape: tuple[int, int]):
+def warp_to_first(image2: np.ndarray, mask2: np.ndarray, M: np.ndarray, shape: tuple[int, int]
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """The second image and its mask resampled on the first image's grid
     through ``M`` (first to second): ``W(u) = I2(M u)``."""
     h, w = shape
@@ -398,23 +406,20 @@ def match_fields(
     M_I: np.ndarray,
     epipole1: np.ndarray,
     t_coarse: np.ndarray,
-    window: int,
-    radius: int,
-    coarse_radius: int,
-    min_score: float,
-    lr_tolerance: float,
-    min_texture: float,
-    semi_global: SemiGlobal | None = None,
+    matching: MatchingConfig,
 ) -> ParallaxFields:
     """Coarse-to-fine dense epipolar matching with the left-right check.
 
     ``t_coarse`` is the predicted parallax on the coarsest level's grid (in
-    its pixels), searched over ``+-coarse_radius``; each finer level searches
-    ``+-radius`` around twice the smoothed field of the level above. The
-    window is ``window`` px at level 0 and at least 5 px at coarse levels;
-    at every level, discontinuities get a second choice by ``semi_global``
-    (:func:`search_level`). The parallaxes that pass the left-right check
-    at level 0 are the mean of both searches' (:func:`both_ways`).
+    its pixels), searched over ``+-matching.search_radius``, as is every
+    finer level around twice the smoothed field of the level above. The
+    window is ``matching.window`` px at level 0 and at least 5 px at coarse
+    levels; at every level, discontinuities get a second choice as
+    ``matching.discontinuity_*`` configures it (:func:`search_level`,
+    :func:`stereo.match.sgm.semi_global_settings`). The parallaxes that pass
+    the left-right check at level 0 are the mean of both searches'
+    (:func:`both_ways`); ``matching.min_score``, ``lr_tolerance`` and
+    ``min_texture`` decide the rejections.
 
     The two searches of a level run in two threads where the first image
     has at most :data:`CONCURRENT_MAX_PIXELS`: numpy and OpenCV release the
@@ -423,13 +428,16 @@ def match_fields(
     other (``scripts/bench_match.py``; figures in BENCHMARKS.md).
     """
     with ThreadPoolExecutor(max_workers=2 if pyr1[0].size <= CONCURRENT_MAX_PIXELS else 1) as pool:
-        return _match_fields(pool, pyr1, masks1, pyr2, masks2, M_I, epipole1, t_coarse, window, radius, coarse_radius,
-                             min_score, lr_tolerance, min_texture, semi_global)
+        return _match_fields(pool, pyr1, masks1, pyr2, masks2, M_I, epipole1, t_coarse, matching)
 
 
-def _match_fields(pool, pyr1, masks1, pyr2, masks2, M_I, epipole1, t_coarse, window, radius, coarse_radius, min_score,
-                  lr_tolerance, min_texture, semi_global) -> ParallaxFields:
+def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: list[np.ndarray],
+                  masks2: list[np.ndarray], M_I: np.ndarray, epipole1: np.ndarray, t_coarse: np.ndarray,
+                  matching: MatchingConfig) -> ParallaxFields:
     """:func:`match_fields` with the thread ``pool`` for the two searches."""
+    window, radius, min_score = matching.window, matching.search_radius, matching.min_score
+    lr_tolerance, min_texture = matching.lr_tolerance, matching.min_texture
+    semi_global = semi_global_settings(matching)
     levels = len(pyr1)
     t = t_coarse.astype(np.float32)
     s = -t
@@ -442,13 +450,13 @@ def _match_fields(pool, pyr1, masks1, pyr2, masks2, M_I, epipole1, t_coarse, win
         if level < levels - 1:
             t = upsample_field(t, shape)
             s = upsample_field(s, shape)
-        r = coarse_radius if level == levels - 1 else radius
         win = window if level == 0 else max(5, window - 2 * level)
         mask2 = masks2[level].astype(np.float32)
-        forward = pool.submit(search_level, pyr1[level], pyr2[level], mask2, M, d, t, r, win, min_texture, semi_global)
+        forward = pool.submit(search_level, pyr1[level], pyr2[level], mask2, M, d, t, radius, win, min_texture,
+                              semi_global)
         warped, wmask = warp_to_first(pyr2[level], masks2[level], M, shape)
-        backward = pool.submit(search_level, warped, pyr1[level], masks1[level].astype(np.float32), None, d, s, r, win,
-                               min_texture, semi_global)
+        backward = pool.submit(search_level, warped, pyr1[level], masks1[level].astype(np.float32), None, d, s, radius,
+                               win, min_texture, semi_global)
         t, score, interior, valid, textured = forward.result()
         s, score_b, interior_b, valid_b, textured_b = backward.result()
         if level > 0:
@@ -468,7 +476,8 @@ def _match_fields(pool, pyr1, masks1, pyr2, masks2, M_I, epipole1, t_coarse, win
     return ParallaxFields(parallax=t, across=p, score=score, reason=reason, direction=d, second_parallax=s)
 
 
-def grid_points(shape: tuple[int, int], step: int, origin=(0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+def grid_points(shape: tuple[int, int], step: int, origin: tuple[float, float] = (0.0, 0.0)
+                ) -> tuple[np.ndarray, np.ndarray]:
     """Rows and columns (N,) of the grid points (level-0 pixels ``step // 2
     + k step``) in fields of ``shape`` whose pixel (0, 0) is at level-0
     position ``origin`` (integers), so that tiles share one grid."""
@@ -479,7 +488,8 @@ def grid_points(shape: tuple[int, int], step: int, origin=(0.0, 0.0)) -> tuple[n
     return rows.ravel(), cols.ravel()
 
 
-def fields_to_matches(fields: ParallaxFields, M_I: np.ndarray, step: int, origin=(0.0, 0.0)):
+def fields_to_matches(fields: ParallaxFields, M_I: np.ndarray, step: int, origin: tuple[float, float] = (0.0, 0.0)
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The grid points (:func:`grid_points`) of the first image with their
     matches in the second: ``uv1``, ``uv2`` (N, 2) on the searched epipolar
     lines, ``across`` (N, 2) the matches moved by the offsets across the

@@ -32,7 +32,6 @@ from stereo.match.dense import DenseMatches, match_region, predicted_parallax
 from stereo.match.epipolar import REJECT_OUTSIDE, REJECT_REASONS
 from stereo.match.interest import interest_points
 from stereo.match.pyramid import build_pyramid, mask_pyramid, normalize_radiometry, pyramid_depth, valid_mask
-from stereo.match.sgm import SemiGlobal
 from stereo.timing import Clock
 
 # Dense matches used for the robust re-estimation of Q: a deterministic
@@ -82,20 +81,18 @@ class MatchResult:
     warnings: list = field(default_factory=list)
 
 
-def prepare(image: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """Radiometrically normalised image and its valid mask; a blank image is an error."""
+def prepare(image: np.ndarray, name: str, matching: MatchingConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Radiometrically normalised image and its valid mask; an image smaller
+    than the coarsest pyramid level, or blank, is an error naming ``name``."""
+    height, width = np.shape(image)
+    if min(height, width) < matching.pyramid_min_size:
+        raise InputError(f"{name}: {width} x {height} pixels; the matcher needs at least matching.pyramid_min_size "
+                         f"({matching.pyramid_min_size} px) on the short side")
     mask = valid_mask(image)
     if mask.sum() < 64 or float(np.ptp(np.asarray(image)[mask])) == 0.0:
         raise InputError(f"{name}: the image is blank (no texture to match)")
+    image = np.where(mask, image, 0)  # clipped pixels read as no data, as the zeros do
     return normalize_radiometry(image, mask), mask
-
-
-def semi_global_settings(m: MatchingConfig) -> SemiGlobal | None:
-    """The second choice at discontinuities as configured (None: off)."""
-    if m.discontinuity_window == 0:
-        return None
-    return SemiGlobal(m.discontinuity_window, m.discontinuity_px, m.discontinuity_p1, m.discontinuity_p2,
-                      m.discontinuity_bin_px, m.discontinuity_cost, m.discontinuity_refine_window)
 
 
 def _refit_q(uv1: np.ndarray, uv2: np.ndarray, near_step: np.ndarray, config: Config) -> tuple[np.ndarray, np.ndarray]:
@@ -124,12 +121,14 @@ def match_pair(
     tie2: np.ndarray,
     config: Config | None = None,
     tile: int | None = None,
+    names: tuple[str, str] = ("first image", "second image"),
 ) -> MatchResult:
     """Match two images from four or more rough tie points.
 
     ``image1``, ``image2``: 2-D grey arrays (any depth; 0 = no data);
     ``tie1``, ``tie2``: (N, 2) tie points. ``tile`` (px) runs the dense stage
     on square tiles of the first image of that side instead of all at once.
+    ``names`` name the images in errors (their files, in a run).
     """
     config = config or Config()
     m = config.matching
@@ -138,8 +137,8 @@ def match_pair(
     tie1 = np.asarray(tie1, float)
     tie2 = np.asarray(tie2, float)
     check_tiepoints(tie1, tie2, image1.shape, image2.shape)
-    img1, mask1 = prepare(image1, "first image")
-    img2, mask2 = prepare(image2, "second image")
+    img1, mask1 = prepare(image1, names[0], m)
+    img2, mask2 = prepare(image2, names[1], m)
     levels = pyramid_depth(img1.shape, m.pyramid_min_size)
     pyr1, pyr2 = build_pyramid(img1, levels), build_pyramid(img2, levels)
     masks1, masks2 = mask_pyramid(mask1, levels), mask_pyramid(mask2, levels)
@@ -169,17 +168,10 @@ def match_pair(
     e1, _ = epipoles(Q)
     clock.lap("fundamental")
 
-    seed_t = predicted_parallax(sparse.uv1[inliers], sparse.uv2[inliers], M_I, e1)
-    kwargs = dict(
-        window=m.window, radius=m.search_radius, min_score=m.min_score, lr_tolerance=m.lr_tolerance,
-        min_texture=m.min_texture, grid_step=m.grid_step, min_size=m.pyramid_min_size,
-        semi_global=semi_global_settings(m),
-    )
+    seed_uv = sparse.uv1[inliers]
+    seed_t = predicted_parallax(seed_uv, sparse.uv2[inliers], M_I, e1)
     regions = _tiles(img1.shape, tile)
-    parts = [
-        match_region(img1, mask1, img2, mask2, M_I, e1, sparse.uv1[inliers], seed_t, region=r, **kwargs)
-        for r in regions
-    ]
+    parts = [match_region(img1, mask1, img2, mask2, M_I, e1, seed_uv, seed_t, m, region=r) for r in regions]
     dense = DenseMatches.concatenate(parts)
     clock.lap("dense_matching")
 

@@ -14,6 +14,11 @@ import numpy as np
 from stereo.errors import InputError
 
 
+# The stretch's tail, and the share of pixels at the largest value beyond
+# which they are taken as clipped.
+CLIPPED_SHARE = 0.005
+
+
 def normalize_radiometry(image: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
     """Grey values mapped to about [0, 1] by the 0.5 and 99.5 percentiles of
     the valid pixels, as float32.
@@ -36,8 +41,20 @@ def normalize_radiometry(image: np.ndarray, valid: np.ndarray | None = None) -> 
 
 def valid_mask(image: np.ndarray) -> np.ndarray:
     """Pixels that see something: the contract's renderers write 0 where no
-    terrain is seen, and satellite crops pad with 0."""
-    return np.asarray(image) != 0
+    terrain is seen, and satellite crops pad with 0. Pixels clipped at the
+    image's largest value are no data too when there are more of them than
+    the stretch's upper tail (:func:`normalize_radiometry`): a saturated
+    border or area (65535 around 12-bit data) has no texture, and kept, it
+    would set the stretch by itself and squeeze the texture into a sliver of
+    the range."""
+    image = np.asarray(image)
+    valid = image != 0
+    if valid.any():
+        top = image[valid].max()
+        clipped = valid & (image == top)
+        if np.count_nonzero(clipped) > CLIPPED_SHARE * np.count_nonzero(valid):
+            valid &= ~clipped
+    return valid
 
 
 def pyramid_depth(shape: tuple[int, int], min_size: int) -> int:

@@ -34,6 +34,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from stereo.config import MatchingConfig
+
 _UNREACHABLE = np.float32(1e4)
 
 
@@ -56,6 +58,15 @@ class SemiGlobal:
     bin_above_px: int = 0
     cost: str = "census"
     refine_window: int = 0
+
+
+def semi_global_settings(matching: MatchingConfig) -> SemiGlobal | None:
+    """The second choice at discontinuities as ``matching`` configures it (None: off)."""
+    m = matching
+    if m.discontinuity_window == 0:
+        return None
+    return SemiGlobal(m.discontinuity_window, m.discontinuity_px, m.discontinuity_p1, m.discontinuity_p2,
+                      m.discontinuity_bin_px, m.discontinuity_cost, m.discontinuity_refine_window)
 
 
 def discontinuity_zone(t: np.ndarray, valid: np.ndarray, window: int, jump_px: float) -> np.ndarray:

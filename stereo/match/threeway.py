@@ -50,7 +50,7 @@ from stereo.geometry.resection import camera_from_points, projective_cameras
 from stereo.geometry.transfer import transfer_epipolar
 from stereo.geometry.triangulation import triangulate_many
 from stereo.geometry.trifocal import transfer_point, trifocal_from_cameras
-from stereo.match.pipeline import match_pair
+from stereo.match.pipeline import MatchResult, match_pair
 from stereo.timing import Clock
 
 PAIRS = ("left_right", "left_third", "right_third")
@@ -264,10 +264,11 @@ def near(points: np.ndarray, uv: np.ndarray, step: int, shape: tuple[int, int], 
     return grid[cell(uv)]
 
 
-def _match_named(name: str, image1: np.ndarray, image2: np.ndarray, ties, config: Config):
+def _match_named(name: str, image1: np.ndarray, image2: np.ndarray, ties, config: Config,
+                 names: tuple[str, str]) -> MatchResult:
     """:func:`match_pair`, its errors saying which pair failed."""
     try:
-        return match_pair(image1, image2, *ties, config)
+        return match_pair(image1, image2, *ties, config, names=names)
     except StereoError as exc:
         raise type(exc)(f"{name} matching: {exc}") from None
 
@@ -279,21 +280,22 @@ def match_triplet(
     tiepoints: tuple[np.ndarray, np.ndarray],
     tiepoints_third: tuple[np.ndarray, np.ndarray],
     config: Config | None = None,
+    names: tuple[str, str, str] = ("left image", "right image", "third image"),
 ) -> TripletMatch:
     """Match three images and build checked tracks (see the module docstring).
 
     ``left``, ``right``, ``third``: 2-D grey arrays; ``tiepoints``:
     ``(uv_left, uv_right)``, ``tiepoints_third``: ``(uv_left, uv_third)``,
-    four or more rough tie points each.
+    four or more rough tie points each; ``names`` name the images in errors.
     """
     config = config or Config()
     step = config.matching.grid_step
     seed = config.geometry.seed
     clock = Clock()
     lap, timings = clock.lap, clock.timings
-    m12 = _match_named("left-right", left, right, tiepoints, config)
+    m12 = _match_named("left-right", left, right, tiepoints, config, (names[0], names[1]))
     lap("left_right")
-    m13 = _match_named("left-third", left, third, tiepoints_third, config)
+    m13 = _match_named("left-third", left, third, tiepoints_third, config, (names[0], names[2]))
     lap("left_third")
 
     i12, i13 = join_on_grid(m12.uv1, m13.uv1, step)
@@ -312,7 +314,7 @@ def match_triplet(
     tie_r, tie_t = spread_ties(u2[passed], u3[passed], triple_score[passed], right.shape)
     lap("transfer_check")
 
-    m23 = _match_named("right-third", right, third, (tie_r, tie_t), config)
+    m23 = _match_named("right-third", right, third, (tie_r, tie_t), config, (names[1], names[2]))
     lap("right_third")
 
     checks = check_triples(u3, transferred, field_at(m23.uv1, m23.uv2, step, u2))

@@ -20,8 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.sparse import coo_matrix
+from scipy.sparse import coo_matrix, csr_matrix
 
+from stereo.config import GcpConfig
 from stereo.errors import NotEnoughMatchesError, StereoError
 from stereo.geometry.absolute import absolute_transform_from_gcps
 from stereo.geometry.cameras import cameras_from_fundamental
@@ -43,6 +44,18 @@ HUBER_PX = 1.5
 
 # A GCP is never a blunder below this residual (px), whatever the others are.
 MIN_BLUNDER_PX = 1.0
+
+
+@dataclass(frozen=True)
+class GroundObservations:
+    """The GCP observations in the views of a run: per observation the GCP's
+    ``ids``, surveyed ``xyz`` (metres), ``view`` (index into the run's views)
+    and clicked ``uv`` (px)."""
+
+    ids: np.ndarray
+    xyz: np.ndarray
+    view: np.ndarray
+    uv: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -182,7 +195,7 @@ def _bundle(A: list[np.ndarray], world: np.ndarray, gcp_view: np.ndarray, gcp_uv
         r0 += 2 * len(idx)
     shape = (r0 + V, n_cam + 3 * n_m)
 
-    def jacobian(p: np.ndarray):
+    def jacobian(p: np.ndarray) -> csr_matrix:
         cams = p[:n_cam].reshape(V, 3, 4)
         X = p[n_cam:].reshape(-1, 3)
         rows, cols, vals = [], [], []
@@ -219,7 +232,8 @@ def _bundle(A: list[np.ndarray], world: np.ndarray, gcp_view: np.ndarray, gcp_uv
     return refined, float(np.sqrt(np.mean(np.sum(px**2, axis=1))))
 
 
-def _projection_jacobian(C: np.ndarray, X: np.ndarray, cam_col: int, point_cols: np.ndarray | None):
+def _projection_jacobian(C: np.ndarray, X: np.ndarray, cam_col: int, point_cols: np.ndarray | None
+                         ) -> tuple[np.ndarray, np.ndarray]:
     """Derivatives of the pixels ``project(C, X)`` (N, 2) with respect to
     the 12 entries of ``C`` (row-major, from column ``cam_col``) and, when
     ``point_cols`` (N,) is given, the three coordinates of each ``X`` (from
@@ -245,33 +259,33 @@ def _projection_jacobian(C: np.ndarray, X: np.ndarray, cam_col: int, point_cols:
     return np.concatenate([cols, point], axis=2), np.concatenate([d_cam, d_point], axis=2)
 
 
-def orient(Q: np.ndarray, uv1: np.ndarray, uv2: np.ndarray, gcp_ids: np.ndarray, gcp_xyz: np.ndarray,
-           gcp_view: np.ndarray, gcp_uv: np.ndarray, blunder_factor: float, reject_blunders: bool,
-           seed: int = 0) -> Orientation:
-    """Absolute cameras from ``Q``, the matches and the GCP observations.
+def orient(Q: np.ndarray, uv1: np.ndarray, uv2: np.ndarray, observations: GroundObservations, gcp: GcpConfig,
+           *, seed: int = 0) -> Orientation:
+    """Absolute cameras from ``Q``, the matches ``uv1``, ``uv2`` (M, 2) and the
+    GCP observations (:func:`orient_cameras`).
 
-    ``gcp_view`` is 0 for an observation in the first image, 1 in the second.
-    With ``reject_blunders`` the flagged GCPs are dropped and everything is
-    solved again once.
+    ``observations.view`` is 0 for an observation in the first image, 1 in
+    the second.
     """
     P1, P2 = cameras_from_fundamental(Q)
-    return orient_cameras([P1, P2], [uv1, uv2], gcp_ids, gcp_xyz, gcp_view, gcp_uv, blunder_factor,
-                          reject_blunders, seed)
+    return orient_cameras([P1, P2], [uv1, uv2], observations, gcp, seed=seed)
 
 
-def orient_cameras(cameras: list[np.ndarray], uvs: list[np.ndarray], gcp_ids: np.ndarray, gcp_xyz: np.ndarray,
-                   gcp_view: np.ndarray, gcp_uv: np.ndarray, blunder_factor: float, reject_blunders: bool,
-                   seed: int = 0) -> Orientation:
+def orient_cameras(cameras: list[np.ndarray], uvs: list[np.ndarray], observations: GroundObservations,
+                   gcp: GcpConfig, *, seed: int = 0) -> Orientation:
     """Absolute cameras from ``V >= 2`` projective cameras in one frame, the
     matches and the GCP observations (002 sections 2.5 and 4).
 
     ``cameras``: V (3, 4) arrays (e.g. ``cameras_from_fundamental(Q)`` and a
     third camera resected in their frame); ``uvs``: V (M, 2) arrays of the
     matches' image points, NaN rows where a view does not see a match;
-    ``gcp_view`` (index into ``cameras``) says which image each GCP
-    observation is in, any of them. With ``reject_blunders`` the flagged GCPs
-    are dropped and everything is solved again once.
+    ``observations.view`` (index into ``cameras``) says which image each GCP
+    observation is in, any of them. GCPs are flagged as blunders at
+    ``gcp.blunder_factor`` robust sigmas; with ``gcp.reject_blunders`` the
+    flagged GCPs are dropped and everything is solved again once. ``seed``
+    picks the matches of the bundle adjustment (:data:`BUNDLE_MATCHES`).
     """
+    gcp_ids, gcp_xyz, gcp_view, gcp_uv = observations.ids, observations.xyz, observations.view, observations.uv
     cameras = list(cameras)
     rng = np.random.default_rng(seed)
     n = len(uvs[0])
@@ -291,8 +305,8 @@ def orient_cameras(cameras: list[np.ndarray], uvs: list[np.ndarray], gcp_ids: np
         A, cost = _bundle(A, gcp_xyz[keep], gcp_view[keep], gcp_uv[keep], *picked)
         res_px = _gcp_residuals(A, gcp_xyz, gcp_view, gcp_uv)
         blunders = find_blunders(cameras, gcp_ids[keep], gcp_xyz[keep], gcp_view[keep], gcp_uv[keep],
-                                 blunder_factor)
-        if not (reject_blunders and blunders) or dropped:
+                                 gcp.blunder_factor)
+        if not (gcp.reject_blunders and blunders) or dropped:
             break
         dropped = blunders
         keep = ~np.isin(gcp_ids, blunders)

@@ -4,6 +4,6 @@
 when a figure is drawn); :mod:`stereo.report.html` assembles the page.
 """
 
-from stereo.report.html import write_report
+from stereo.report.html import ReportContent, write_report
 
-__all__ = ["write_report"]
+__all__ = ["ReportContent", "write_report"]

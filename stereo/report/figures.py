@@ -67,6 +67,17 @@ def display_image(image, max_px: int = MAX_DISPLAY_PX) -> np.ndarray:
     return np.clip(np.nan_to_num(out), 0.0, 1.0)
 
 
+def _side_by_side(image1: np.ndarray, image2: np.ndarray, titles: tuple[str, str]):
+    """A figure of the two images side by side: ``(figure, axes, shapes)``."""
+    shapes = (np.shape(image1)[:2], np.shape(image2)[:2])
+    aspect = max(s[0] / s[1] for s in shapes)
+    fig = _figure(12.0, min(9.0, 6.0 * aspect + 1.0))
+    axes = fig.subplots(1, 2)
+    for ax, image, shape, title in zip(axes, (image1, image2), shapes, titles):
+        _show(ax, image, shape, title)
+    return fig, axes, shapes
+
+
 def _show(ax, image, shape: tuple[int, int], title: str) -> None:
     """Draw ``image`` in the pixel coordinates of an image of ``shape``:
     pixel centres at integers, v downwards."""
@@ -90,12 +101,7 @@ def matches_figure(image1, image2, accepted_uv1, accepted_uv2, rejected_uv1, rej
     coloured by reason, as figure 1 of 002. At most ``max_points`` of each
     set are drawn (a seeded random subsample)."""
     rng = np.random.default_rng(seed)
-    shapes = (np.shape(image1)[:2], np.shape(image2)[:2])
-    aspect = max(s[0] / s[1] for s in shapes)
-    fig = _figure(12.0, min(9.0, 6.0 * aspect + 1.0))
-    axes = fig.subplots(1, 2)
-    _show(axes[0], image1, shapes[0], "first image")
-    _show(axes[1], image2, shapes[1], "second image")
+    fig, axes, shapes = _side_by_side(image1, image2, ("first image", "second image"))
     keep = _subsample(len(accepted_uv1), max_points, rng)
     marker = {"s": 3, "linewidths": 0, "rasterized": True}
     label = f"accepted ({len(accepted_uv1):,})"
@@ -165,12 +171,8 @@ def epipolar_figure(image1, image2, Q, M_I, uv1=None, n: int = 8) -> bytes:
     eqs. (10)-(11)), so the figure shows that too. Each pair in its own
     colour.
     """
-    shapes = (np.shape(image1)[:2], np.shape(image2)[:2])
-    aspect = max(s[0] / s[1] for s in shapes)
-    fig = _figure(12.0, min(9.0, 6.0 * aspect + 1.0))
-    axes = fig.subplots(1, 2)
-    _show(axes[0], image1, shapes[0], "first image: lines Q^T u' through u")
-    _show(axes[1], image2, shapes[1], "second image: lines Q u through u' = M_I u")
+    fig, axes, shapes = _side_by_side(image1, image2, ("first image: lines Q^T u' through u",
+                                                       "second image: lines Q u through u' = M_I u"))
     samples = epipolar_samples(np.empty((0, 2)) if uv1 is None else uv1, shapes[0], n)
     u = np.column_stack([samples, np.ones(len(samples))])
     u2 = u @ M_I.T

@@ -1,8 +1,9 @@
 """The self-contained HTML report of a run.
 
-Owns :func:`write_report`: one ``report.html`` with the figures of
-:mod:`stereo.report.figures` embedded as base64 PNG data URIs (no other
-file), the ground control residuals, the counts and the timings.
+Owns :func:`write_report`: one ``report.html`` of a :class:`ReportContent`,
+with the figures of :mod:`stereo.report.figures` embedded as base64 PNG data
+URIs (no other file), the ground control residuals, the counts and the
+timings.
 """
 
 from __future__ import annotations
@@ -11,6 +12,10 @@ import base64
 import html
 import math
 import numbers
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from os import PathLike
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -20,6 +25,10 @@ from stereo.geometry.checks import as_matrix, as_points
 from stereo.io.atomic import atomic_write_text
 from stereo.io.geotiff import GeoGrid
 from stereo.report import figures
+
+if TYPE_CHECKING:
+    from stereo.dem import DemProduct
+    from stereo.match.pipeline import MatchResult
 
 _STYLE = """
 body { font-family: system-ui, sans-serif; margin: 1.5em auto; max-width: 1250px; color: #222; }
@@ -36,7 +45,7 @@ def _img(png: bytes, alt: str) -> str:
     return f'<img src="data:image/png;base64,{base64.b64encode(png).decode("ascii")}" alt="{html.escape(alt)}">'
 
 
-def _format(value, grouping: bool = True) -> str:
+def _format(value: Any, grouping: bool = True) -> str:
     """A table cell: integers with thousands separators when ``grouping``
     (counts, not identifiers), floats to three decimals (coordinates of
     10 km and more to the centimetre), booleans as yes/no."""
@@ -56,7 +65,7 @@ def _format(value, grouping: bool = True) -> str:
     return str(value)
 
 
-def _flatten(mapping, prefix: str = "") -> list[tuple[str, object]]:
+def _flatten(mapping: Mapping[str, Any], prefix: str = "") -> list[tuple[str, object]]:
     """``(dotted key, value)`` rows of a nested mapping."""
     rows = []
     for key, value in mapping.items():
@@ -68,12 +77,12 @@ def _flatten(mapping, prefix: str = "") -> list[tuple[str, object]]:
     return rows
 
 
-def _key_value_table(rows, header: tuple[str, str]) -> str:
+def _key_value_table(rows: Sequence[tuple[str, object]], header: tuple[str, str]) -> str:
     body = "".join(f'<tr><td class="key">{html.escape(k)}</td><td>{html.escape(_format(v))}</td></tr>' for k, v in rows)
     return f"<table><tr><th>{html.escape(header[0])}</th><th>{html.escape(header[1])}</th></tr>{body}</table>"
 
 
-def gcp_table_html(gcp_table) -> str:
+def gcp_table_html(gcp_table: Sequence[Mapping[str, Any]]) -> str:
     """The ground control residuals as a table: one column per key (in
     order of first appearance), rows whose ``blunder`` is true in red."""
     rows = list(gcp_table)
@@ -95,19 +104,19 @@ def gcp_table_html(gcp_table) -> str:
     return f"<table><tr>{head}</tr>{''.join(body)}</table>{note}"
 
 
-def _warnings_html(warnings) -> str:
+def _warnings_html(warnings: Sequence[str]) -> str:
     items = "".join(f"<li>{html.escape(str(w))}</li>" for w in warnings)
     return f'<h2>Warnings</h2><ul class="warnings">{items}</ul>' if items else ""
 
 
-def _image(image, name: str) -> np.ndarray:
+def _image(image: np.ndarray, name: str) -> np.ndarray:
     arr = np.asarray(image)
     if arr.ndim not in (2, 3) or min(arr.shape[:2]) < 1:
         raise InputError(f"write_report: {name}: expected a 2-D image (or H x W x C), got shape {arr.shape}")
     return arr
 
 
-def _timing_rows(timings) -> list[tuple[str, object]]:
+def _timing_rows(timings: Mapping[str, Any]) -> list[tuple[str, object]]:
     rows = _flatten(timings)
     if "total" not in timings:
         stages = [float(v) for k, v in rows if "." not in k and isinstance(v, numbers.Real)]
@@ -115,7 +124,7 @@ def _timing_rows(timings) -> list[tuple[str, object]]:
     return rows
 
 
-def _dem_section(dem, grid: GeoGrid) -> str:
+def _dem_section(dem: np.ndarray, grid: GeoGrid) -> str:
     valid = np.isfinite(dem)
     info = [
         ("size (cells)", f"{grid.width} x {grid.height}"),
@@ -135,15 +144,12 @@ def _dem_section(dem, grid: GeoGrid) -> str:
             "<h3>Height histogram</h3>" + _img(figures.histogram_figure(dem), "histogram of the DEM elevations"))
 
 
-def write_report(path, *, image1, image2, accepted_uv1, accepted_uv2, rejected_uv1, rejected_reason, M_I, Q,
-                 dem, grid: GeoGrid, gcp_table, counts, timings, title: str = "stereo run",
-                 warnings=()) -> None:
-    """Write a self-contained HTML report of a run to ``path``.
+@dataclass(frozen=True)
+class ReportContent:
+    """What a run's ``report.html`` shows (:func:`write_report`).
 
-    Parameters
+    Attributes
     ----------
-    path : path-like
-        The ``report.html`` to write (its folder must exist).
     image1, image2 : (H, W) arrays
         The two images, any range (shown between their 1st and 99th
         percentiles, shrunk to at most 800 px).
@@ -168,31 +174,70 @@ def write_report(path, *, image1, image2, accepted_uv1, accepted_uv2, rejected_u
     warnings : sequence of str
         Notes of the run (e.g. ``MatchResult.warnings``), listed at the top.
     """
-    image1 = _image(image1, "image1")
-    image2 = _image(image2, "image2")
-    uv1 = as_points(accepted_uv1, "accepted_uv1")
-    uv2 = as_points(accepted_uv2, "accepted_uv2")
+
+    image1: np.ndarray
+    image2: np.ndarray
+    accepted_uv1: np.ndarray
+    accepted_uv2: np.ndarray
+    rejected_uv1: np.ndarray
+    rejected_reason: np.ndarray
+    M_I: np.ndarray
+    Q: np.ndarray
+    dem: np.ndarray
+    grid: GeoGrid
+    gcp_table: Sequence[Mapping[str, Any]]
+    counts: Mapping[str, Any]
+    timings: Mapping[str, Any]
+    title: str = "stereo run"
+    warnings: Sequence[str] = ()
+
+    @classmethod
+    def from_run(cls, image1: np.ndarray, image2: np.ndarray, match: MatchResult, dem: DemProduct,
+                 report: Mapping[str, Any], title: str = "stereo run") -> ReportContent:
+        """The content of a run's report: its two images, their matching
+        ``match``, the elevation model ``dem`` and the GCP table, counts and
+        timings of report.json's dict ``report`` (``gcps``, ``counts``,
+        ``timings_s``)."""
+        return cls(image1, image2, match.uv1, match.uv2, match.rejected_uv1, match.rejected_reason, match.M_I, match.Q,
+                   dem.dem, dem.grid, report["gcps"], report["counts"], report["timings_s"], title)
+
+
+def write_report(path: str | PathLike[str], content: ReportContent) -> None:
+    """Write a self-contained HTML report of ``content`` to ``path``, the
+    ``report.html`` to write (its folder must exist).
+
+    Raises :class:`~stereo.errors.InputError` where the content does not
+    fit together (matches of two lengths, a DEM of another shape than its
+    grid, an image that is not 2-D).
+    """
+    c = content
+    image1 = _image(c.image1, "image1")
+    image2 = _image(c.image2, "image2")
+    uv1 = as_points(c.accepted_uv1, "accepted_uv1")
+    uv2 = as_points(c.accepted_uv2, "accepted_uv2")
     if len(uv1) != len(uv2):
         raise InputError(f"write_report: accepted_uv1 and accepted_uv2 differ in length: {len(uv1)} and {len(uv2)}")
-    rejected = as_points(np.asarray(rejected_uv1, dtype=float).reshape(-1, 2), "rejected_uv1")
-    reasons = np.asarray(rejected_reason, dtype=object).reshape(-1)
+    rejected = as_points(np.asarray(c.rejected_uv1, dtype=float).reshape(-1, 2), "rejected_uv1")
+    reasons = np.asarray(c.rejected_reason, dtype=object).reshape(-1)
     if len(reasons) != len(rejected):
         raise InputError(f"write_report: {len(rejected)} rejected points but {len(reasons)} rejected_reason values")
-    M_I = as_matrix(M_I, (3, 3), "M_I")
-    Q = as_matrix(Q, (3, 3), "Q")
-    dem = np.asarray(dem, dtype=np.float64)
+    M_I = as_matrix(c.M_I, (3, 3), "M_I")
+    Q = as_matrix(c.Q, (3, 3), "Q")
+    grid = c.grid
+    dem = np.asarray(c.dem, dtype=np.float64)
     if dem.shape != grid.shape:
         raise InputError(f"write_report: dem shape {dem.shape} does not match the grid (height, width) {grid.shape}")
 
     matches = figures.matches_figure(image1, image2, uv1, uv2, rejected, reasons)
     epipolar = figures.epipolar_figure(image1, image2, Q, M_I, uv1)
+    title = c.title
     parts = [
         "<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
         f"<title>{html.escape(title)}</title><style>{_STYLE}</style></head><body>",
         f"<h1>{html.escape(title)}</h1>",
         (f'<p class="note">stereo {html.escape(__version__)}: {len(uv1):,} accepted matches, '
          f"{len(rejected):,} rejected grid points.</p>"),
-        _warnings_html(warnings),
+        _warnings_html(c.warnings),
         "<h2>Matches</h2>",
         ('<p class="note">Accepted matches in green on both images; grid points of the first image that '
          "found no match, coloured by the reason (as figure 1 of Hartley, Gupta and Chang).</p>"),
@@ -202,9 +247,9 @@ def write_report(path, *, image1, image2, accepted_uv1, accepted_uv2, rejected_u
          "Q u in the second image and Q<sup>T</sup> u' in the first, one colour per pair.</p>"),
         _img(epipolar, "epipolar lines in both images"),
         "<h2>Elevation model</h2>", _dem_section(dem, grid),
-        "<h2>Ground control residuals</h2>", gcp_table_html(gcp_table),
-        "<h2>Counts</h2>", _key_value_table(_flatten(counts), ("count", "value")),
-        "<h2>Timings</h2>", _key_value_table(_timing_rows(timings), ("stage", "seconds")),
+        "<h2>Ground control residuals</h2>", gcp_table_html(c.gcp_table),
+        "<h2>Counts</h2>", _key_value_table(_flatten(c.counts), ("count", "value")),
+        "<h2>Timings</h2>", _key_value_table(_timing_rows(c.timings), ("stage", "seconds")),
         "</body></html>",
     ]
     atomic_write_text(path, "\n".join(parts))

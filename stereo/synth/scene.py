@@ -278,7 +278,8 @@ def render_pair(spec: SynthSpec) -> SyntheticPair:
     tolerance = 0.05 * fine_grid.resolution
     size2 = (spec.size, spec.size)
     step = max(2, spec.size // 64)
-    margin = 0.02 * spec.size
+    # Far enough inside that a tie point's error (and a GCP's noise) keeps it on the image.
+    margin = max(0.02 * spec.size, TIEPOINT_ERROR_PX[1] + 1.0)
     uv_all, X_all = seen_by_all(caster, cameras, size2, spec.view_names, step, tolerance, margin, spec.gsd,
                                 GCP_COUNT + TIEPOINT_COUNT)
     chosen = spread(uv_all, GCP_COUNT + TIEPOINT_COUNT, rng_control)

@@ -220,4 +220,4 @@ def test_cli_batch_prints_the_summary_and_fails_on_a_failed_pair(local_batch):
     assert result.returncode == 1  # qbad failed (earlier; not retried)
     assert "qbad" in result.stdout and "skipped" in result.stdout and "1 failed" in result.stdout
     assert "Traceback" not in result.stderr
-    assert "MB" in cli("batch", "--help").stdout  # the memory a pair needs is stated
+    assert "Memory:" in cli("batch", "--help").stdout  # how the memory a pair needs scales is stated

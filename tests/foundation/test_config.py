@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 from pathlib import Path
 
 import pytest
 import yaml
 
 from stereo import ConfigError, StereoError
-from stereo.config import Config, asdict, load_config
+from stereo.config import Config, DemConfig, GcpConfig, GeometryConfig, MatchingConfig, asdict, load_config
 
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_YAML = ROOT / "configs" / "default.yaml"
@@ -96,3 +97,22 @@ def test_empty_file_gives_defaults(tmp_path):
     path = tmp_path / "empty.yaml"
     path.write_text("# nothing\n")
     assert load_config(path) == Config()
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda: MatchingConfig(window=4), "matching.window: must be an odd integer >= 3, got 4"),
+    (lambda: MatchingConfig(min_score="high"), "matching.min_score: must be a finite number, got 'high'"),
+    (lambda: DemConfig(median_px=4), "dem.median_px: must be one of 0, 3, 5, got 4"),
+    (lambda: GcpConfig(reject_blunders=1), "gcp.reject_blunders: must be true or false, got 1"),
+    (lambda: GeometryConfig(seed=-1), "geometry.seed: must be >= 0, got -1"),
+    (lambda: Config(dem={"median_px": 3}), "dem: must be a DemConfig"),
+])
+def test_sections_refuse_bad_values_however_they_are_made(make, message):
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        make()
+
+
+def test_an_integer_for_a_float_field_becomes_a_float():
+    dem = DemConfig(smooth_sigma=1, resolution=2)
+    assert isinstance(dem.smooth_sigma, float) and isinstance(dem.resolution, float)
+    assert dem == DemConfig(smooth_sigma=1.0, resolution=2.0)

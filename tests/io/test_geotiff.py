@@ -32,7 +32,10 @@ def test_written_tags_are_exactly_the_geotiff_ones(tmp_path):
     tags, compression, tiled = tags_of(path)
     assert tags[33550] == (0.5, 0.5, 0.0)
     assert tags[33922] == (0.0, 0.0, 0.0, 359746.0, 7651923.0, 0.0)
-    assert tags[34735] == (1, 1, 0, 4, 1024, 0, 1, 1, 1025, 0, 1, 1, 3072, 0, 1, 32740, 3076, 0, 1, 9001)
+    name = "WGS 84 / UTM zone 40S|"
+    assert tags[34735] == (1, 1, 0, 6, 1024, 0, 1, 1, 1025, 0, 1, 1, 1026, 34737, len(name), 0,
+                           3072, 0, 1, 32740, 3073, 34737, len(name), len(name), 3076, 0, 1, 9001)
+    assert tags[34737] == name + name
     assert tags[42113] == "nan"
     assert tags[258] == 32 and tags[339] == 3  # float32 samples
     assert compression == tifffile.COMPRESSION.ADOBE_DEFLATE and tiled
@@ -240,10 +243,10 @@ def test_parse_crs_accepts(text, expected):
     "text, message",
     [
         ("WGS84", r"crs: expected 'EPSG:<code>'.* or 'local', got 'WGS84'"),
-        ("epsg:4326", "EPSG:4326 is a geographic"),
-        ("EPSG:4978", "geographic or geocentric"),
-        ("EPSG:32767", "not a projected CRS code"),
-        ("EPSG:900913", "not a projected CRS code"),
+        ("epsg:4326", r"EPSG:4326 \(WGS 84\) is a geographic CRS with axes in degrees"),
+        ("EPSG:4978", "is a geocentric CRS"),
+        ("EPSG:32767", "is not in the EPSG database"),
+        ("EPSG:900913", "cannot be written in a GeoTIFF"),
         (32740, "got 32740"),
         ("EPSG:", "got 'EPSG:'"),
     ],

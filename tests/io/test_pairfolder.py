@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import yaml
@@ -272,7 +274,7 @@ def test_third_rows_are_ignored_when_third_is_not_used_but_checked_when_it_is(tr
     "text, error, message",
     [
         ("crs: WGS84\n", InputError, r"pair.yaml: crs: expected 'EPSG:<code>'.* got 'WGS84'"),
-        ("crs: EPSG:4326\n", InputError, r"pair.yaml: crs: EPSG:4326 is a geographic"),
+        ("crs: EPSG:4326\n", InputError, r"pair.yaml: crs: EPSG:4326 \(WGS 84\) is a geographic"),
         ("crs: 32740\n", InputError, r"pair.yaml: crs: expected .* got 32740"),
         ("dem_resolution: -1\n", InputError,
          r"pair.yaml: dem_resolution: expected a positive number of metres, got -1"),
@@ -334,11 +336,12 @@ def test_bad_views_and_missing_folder(pair, tmp_path):
         ("[1, 2]", r"cameras.json: expected a JSON object"),
     ],
 )
-def test_bad_truth_cameras(pair, content, message):
+def test_bad_truth_cameras_are_left_out_saying_why(pair, content, message):
+    """The truth is optional: a bad truth file does not stop reading the pair, its problem is kept."""
     (pair / "truth").mkdir()
     (pair / "truth" / "cameras.json").write_text(content)
-    with pytest.raises(InputError, match=message):
-        read_pair(pair)
+    read = read_pair(pair)
+    assert read.truth_cameras is None and re.search(message, read.truth_problem)
 
 
 @pytest.mark.parametrize(

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
+from stereo.config import GcpConfig
 from stereo.geometry import project
-from stereo.recon.orientation import _projection_jacobian, orient
+from stereo.recon.orientation import GroundObservations, _projection_jacobian, orient
 from stereo.recon.points import world_points
 from tests.truth import true_fundamental
 
@@ -25,7 +26,7 @@ def scene(scene_factory, noise=0.3, blunder=None, seed=5):
 
 def test_noise_free_orientation_recovers_the_cameras(scene_factory):
     sc, ids, xyz, view, uv = scene(scene_factory, noise=0.0)
-    o = orient(true_fundamental(*sc.P), sc.uv[0], sc.uv[1], ids, xyz, view, uv, 5.0, False)
+    o = orient(true_fundamental(*sc.P), sc.uv[0], sc.uv[1], GroundObservations(ids, xyz, view, uv), GcpConfig())
     assert o.gcp_residual_px.max() < 1e-4
     pts = world_points(o.A1, o.A2, sc.uv[0], sc.uv[1], xyz)
     assert pts.keep.mean() > 0.99  # a random cloud has a few isolated points
@@ -56,7 +57,7 @@ def test_the_bundles_analytic_jacobian_matches_finite_differences(with_points):
 
 def test_bundle_fits_gcps_no_worse_than_the_linear_h(scene_factory):
     sc, ids, xyz, view, uv = scene(scene_factory, noise=0.3)
-    o = orient(true_fundamental(*sc.P), sc.uv[0], sc.uv[1], ids, xyz, view, uv, 5.0, False)
+    o = orient(true_fundamental(*sc.P), sc.uv[0], sc.uv[1], GroundObservations(ids, xyz, view, uv), GcpConfig())
     assert np.sqrt(np.mean(o.gcp_residual_px**2)) <= np.sqrt(np.mean(o.gcp_residual_linear_px**2)) + 1e-6
     assert o.gcp_residual_px.max() < 1.5
     assert not o.blunder_ids
@@ -67,7 +68,8 @@ def test_bundle_fits_gcps_no_worse_than_the_linear_h(scene_factory):
 @pytest.mark.parametrize("reject", [False, True])
 def test_a_blunder_is_flagged_and_can_be_dropped(scene_factory, reject):
     sc, ids, xyz, view, uv = scene(scene_factory, noise=0.3, blunder=3)
-    o = orient(true_fundamental(*sc.P), sc.uv[0], sc.uv[1], ids, xyz, view, uv, 5.0, reject)
+    o = orient(true_fundamental(*sc.P), sc.uv[0], sc.uv[1], GroundObservations(ids, xyz, view, uv),
+               GcpConfig(reject_blunders=reject))
     if reject:
         assert o.dropped_ids == [ids[3]]
         clean = ids != ids[3]
@@ -78,7 +80,7 @@ def test_a_blunder_is_flagged_and_can_be_dropped(scene_factory, reject):
 
 def test_filters_remove_points_behind_and_far_off(scene_factory):
     sc, ids, xyz, view, uv = scene(scene_factory, noise=0.0)
-    o = orient(true_fundamental(*sc.P), sc.uv[0], sc.uv[1], ids, xyz, view, uv, 5.0, False)
+    o = orient(true_fundamental(*sc.P), sc.uv[0], sc.uv[1], GroundObservations(ids, xyz, view, uv), GcpConfig())
     uv1, uv2 = sc.uv[0].copy(), sc.uv[1].copy()
     raised = sc.X[:5] + [0.0, 0.0, 90.0]  # wrong matches: points far above the ground control
     uv2[:5] = project(sc.P[1], raised)

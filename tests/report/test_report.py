@@ -14,7 +14,7 @@ import pytest
 
 from stereo.errors import InputError
 from stereo.io.geotiff import GeoGrid
-from stereo.report import write_report
+from stereo.report import ReportContent, write_report
 from stereo.report.figures import MAX_DISPLAY_PX, clip_line, display_image, epipolar_samples
 
 PNG = "data:image/png;base64,"
@@ -26,8 +26,8 @@ def skew(e):
 
 
 def inputs(size=256, n=5000, n_rejected=800, seed=0, all_nan=False):
-    """A synthetic pair with a compatible (M_I, Q): Q = [e']_x M_I, so that
-    M_I^T Q is skew-symmetric."""
+    """The fields of a :class:`ReportContent` of a synthetic pair with a
+    compatible (M_I, Q): Q = [e']_x M_I, so that M_I^T Q is skew-symmetric."""
     rng = np.random.default_rng(seed)
     v, u = np.mgrid[0:size, 0:size]
     image1 = (np.sin(u / 7.0) * np.cos(v / 5.0) * 900 + rng.normal(0, 90, (size, size))).astype(np.float32)
@@ -103,7 +103,7 @@ def embedded_pngs(text):
 def report(tmp_path_factory):
     """The report of :func:`inputs` (written once for the tests that only read it)."""
     path = tmp_path_factory.mktemp("report") / "report.html"
-    write_report(path, title="stereo run: <pair & co>", **inputs())
+    write_report(path, ReportContent(title="stereo run: <pair & co>", **inputs()))
     return path
 
 
@@ -139,7 +139,7 @@ def test_counts_and_timings_tables(report):
 
 def test_all_nan_dem_says_no_elevation(tmp_path):
     path = tmp_path / "report.html"
-    write_report(path, **inputs(all_nan=True))
+    write_report(path, ReportContent(**inputs(all_nan=True)))
     text = path.read_text(encoding="utf-8")
     parse(text)
     assert "no elevation" in text
@@ -148,10 +148,10 @@ def test_all_nan_dem_says_no_elevation(tmp_path):
 
 def test_zero_rejected_points_and_zero_matches(tmp_path):
     args = inputs(n_rejected=0)
-    write_report(tmp_path / "a.html", **args)
+    write_report(tmp_path / "a.html", ReportContent(**args))
     assert (tmp_path / "a.html").read_text(encoding="utf-8").count(PNG) == 4
     args.update(accepted_uv1=np.empty((0, 2)), accepted_uv2=np.empty((0, 2)), rejected_uv1=[], rejected_reason=[])
-    write_report(tmp_path / "b.html", **args)
+    write_report(tmp_path / "b.html", ReportContent(**args))
     assert (tmp_path / "b.html").read_text(encoding="utf-8").count(PNG) == 4
 
 
@@ -160,7 +160,7 @@ def test_integer_ids_warnings_and_a_one_row_dem(tmp_path):
     grid = GeoGrid(512340.0, 4203420.0, 1.0, 5, 1)
     args.update(gcp_table=[{"id": 1001, "residual_px": 0.5, "blunder": False}], dem=np.arange(5.0)[None] + 2000,
                 grid=grid, warnings=["tie point 3 is 40 px from its epipolar line: <check it>"])
-    write_report(tmp_path / "r.html", **args)
+    write_report(tmp_path / "r.html", ReportContent(**args))
     text = (tmp_path / "r.html").read_text(encoding="utf-8")
     rows = parse(text).rows
     assert ["1001", "0.500", "no"] in [r["cells"] for r in rows]
@@ -172,13 +172,13 @@ def test_integer_ids_warnings_and_a_one_row_dem(tmp_path):
 def test_bad_inputs_are_refused(tmp_path):
     args = inputs()
     with pytest.raises(InputError, match="does not match the grid"):
-        write_report(tmp_path / "r.html", **{**args, "dem": args["dem"][:-1]})
+        write_report(tmp_path / "r.html", ReportContent(**{**args, "dem": args["dem"][:-1]}))
     with pytest.raises(InputError, match="differ in length"):
-        write_report(tmp_path / "r.html", **{**args, "accepted_uv2": args["accepted_uv2"][:-1]})
+        write_report(tmp_path / "r.html", ReportContent(**{**args, "accepted_uv2": args["accepted_uv2"][:-1]}))
     with pytest.raises(InputError, match="rejected_reason"):
-        write_report(tmp_path / "r.html", **{**args, "rejected_reason": args["rejected_reason"][:-1]})
+        write_report(tmp_path / "r.html", ReportContent(**{**args, "rejected_reason": args["rejected_reason"][:-1]}))
     with pytest.raises(InputError, match="image1"):
-        write_report(tmp_path / "r.html", **{**args, "image1": np.zeros(5)})
+        write_report(tmp_path / "r.html", ReportContent(**{**args, "image1": np.zeros(5)}))
     assert not (tmp_path / "r.html").exists()
 
 
@@ -188,7 +188,8 @@ def test_importing_and_writing_never_touch_pyplot(tmp_path):
         "import stereo.report\n"
         "assert not any(m.startswith('matplotlib') for m in sys.modules), 'matplotlib imported at import'\n"
         "from tests.report.test_report import inputs\n"
-        f"stereo.report.write_report({str(tmp_path / 'r.html')!r}, **inputs(size=64, n=200, n_rejected=20))\n"
+        f"stereo.report.write_report({str(tmp_path / 'r.html')!r},\n"
+        "                            stereo.report.ReportContent(**inputs(size=64, n=200, n_rejected=20)))\n"
         "assert 'matplotlib' in sys.modules\n"
         "assert 'matplotlib.pyplot' not in sys.modules, 'pyplot imported'\n"
     )

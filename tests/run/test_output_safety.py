@@ -124,14 +124,14 @@ def test_unwritable_or_full_location_is_found_before_the_work(capsys, tmp_path, 
 
 
 def test_a_full_disk_names_the_file_and_leaves_nothing(capsys, tmp_path, monkeypatch):
-    real_write_text = Path.write_text
+    real_write_bytes = Path.write_bytes
 
     def full_disk(self, *args, **kwargs):
         if self.name == "matches.csv":
             raise OSError(errno.ENOSPC, "No space left on device")
-        return real_write_text(self, *args, **kwargs)
+        return real_write_bytes(self, *args, **kwargs)
 
-    monkeypatch.setattr(Path, "write_text", full_disk)
+    monkeypatch.setattr(Path, "write_bytes", full_disk)
     assert_refused(capsys, ["run", QUICK, "--out", tmp_path / "a" / "out", "--no-report"],
                    ["matches.csv: cannot write (No space left on device)"], tmp_path)
     assert list(tmp_path.iterdir()) == []

@@ -268,3 +268,13 @@ def test_force_replaces_only_a_synthetic_pair_folder(tmp_path, capsys):
         assert main(["synth", str(target), "--size", "64", "--gsd", "20", "--force"]) == 2
         assert message in capsys.readouterr().err
     assert (folder / "truth" / "my.txt").read_text() == "mine" and (tmp_path / "y" / "a.tif").exists()
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_small_steep_scenes_keep_their_tie_points_on_the_images(tmp_path, seed):
+    """A tie point's error must not push it off a small image (the pair folder would be refused)."""
+    folder = tmp_path / "steep"
+    assert main(["synth", str(folder), "--size", "128", "--off-nadir", "55", "--seed", str(seed), "--gsd", "2"]) == 0
+    pair = read_pair(folder)
+    for uv, image in zip(pair.tiepoints, (pair.left, pair.right)):
+        assert image.contains(uv).all()

@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from stereo.config import DemConfig
+from stereo.config import DemConfig, GcpConfig
 from stereo.dem import make_dem
 from stereo.errors import NotEnoughMatchesError
 from stereo.eval import score_dem
@@ -27,7 +27,7 @@ from stereo.match.threeway import (
     transfer_to_third,
 )
 from stereo.recon.gcp_refine import refine_gcp_observations
-from stereo.recon.orientation import orient, orient_cameras
+from stereo.recon.orientation import GroundObservations, orient, orient_cameras
 from stereo.recon.points import world_points_many
 from stereo.run import run_pair
 from stereo.synth import SynthSpec, synthesize
@@ -154,7 +154,7 @@ def test_gcps_seen_only_in_the_third_image_orient_all_three_cameras(scene_factor
     xyz = sc.X[np.concatenate([pair_ids, pair_ids, third_ids])]
     view = np.repeat([0, 1, 2], [4, 4, 6])
     uv = np.concatenate([sc.uv[0][pair_ids], sc.uv[1][pair_ids], sc.uv[2][third_ids]])
-    o = orient_cameras(cams, list(sc.uv), ids, xyz, view, uv, 5.0, False)
+    o = orient_cameras(cams, list(sc.uv), GroundObservations(ids, xyz, view, uv), GcpConfig())
     assert o.gcp_residual_px.max() < 1e-3
     assert len(o.absolute_cameras) == 3 and o.A1 is o.absolute_cameras[0]
     for A, P in zip(o.absolute_cameras, sc.P):
@@ -163,8 +163,8 @@ def test_gcps_seen_only_in_the_third_image_orient_all_three_cameras(scene_factor
     assert np.abs(pts.xyz - sc.X).max() < 1e-3  # metres, UTM-sized coordinates
     two = view < 2
     with pytest.raises(NotEnoughMatchesError):  # the pair alone has 4 GCPs
-        orient(true_fundamental(sc.P[0], sc.P[1]), sc.uv[0], sc.uv[1], ids[two], xyz[two], view[two], uv[two],
-               5.0, False)
+        orient(true_fundamental(sc.P[0], sc.P[1]), sc.uv[0], sc.uv[1],
+               GroundObservations(ids[two], xyz[two], view[two], uv[two]), GcpConfig())
 
 
 def test_points_from_three_rays_are_better_than_from_two(scene_factory):

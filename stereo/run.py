@@ -23,10 +23,17 @@ from stereo import __version__
 from stereo.config import Config, asdict, load_config
 from stereo.dem import LAYER_FILES, DemProduct, make_dem, write_layers
 from stereo.dem.grid import grid_shape
-from stereo.errors import ConfigError, InputError, OutOfMemoryError
+from stereo.errors import (
+    ConfigError,
+    DegenerateError,
+    InputError,
+    NotEnoughMatchesError,
+    OutOfMemoryError,
+    StereoError,
+)
 from stereo.geometry import cameras_from_fundamental
 from stereo.io.atomic import OutputKind, atomic_output_dir, check_output_dir, check_output_space, write_text
-from stereo.io.pairfolder import Pair, read_pair
+from stereo.io.pairfolder import GroundControl, Pair, read_pair
 from stereo.io.ply import write_ply
 from stereo.match.pipeline import MatchResult, match_pair
 from stereo.match.threeway import TripletMatch, match_triplet
@@ -174,9 +181,28 @@ def orient_views(matches: ViewMatches, gcps: GroundObservations, config: Config
         fields = [((index[a], index[b]), m.uv1, m.uv2, m.Q)
                   for (a, b), m in ((name.split("_"), m) for name, m in matches.pairs.items())]
         uv = refine_gcp_observations(gcps.ids, gcps.view, gcps.uv, fields, config.matching.grid_step)
-    orientation = orient_cameras(list(matches.cameras), list(matches.uv), replace(gcps, uv=uv), config.gcp,
-                                 seed=config.geometry.seed)
+    try:
+        orientation = orient_cameras(list(matches.cameras), list(matches.uv), replace(gcps, uv=uv), config.gcp,
+                                     seed=config.geometry.seed)
+    except (DegenerateError, NotEnoughMatchesError) as exc:
+        raise type(exc)(f"{exc}{_blunders_named(gcps, matches.views)}") from None
     return orientation, uv
+
+
+def _blunders_named(gcps: GroundObservations, views: tuple[str, ...]) -> str:
+    """The GCPs that the ground-control check (:func:`~stereo.gcpcheck.check_gcps`,
+    from the clicks alone) calls blunders, as text to add to an orientation
+    that failed; empty when it names none or cannot judge."""
+    from stereo.gcpcheck import check_gcps
+
+    control = GroundControl(gcps.ids, gcps.xyz, np.array(views)[gcps.view], gcps.uv)
+    try:
+        check = check_gcps(control)
+    except StereoError:
+        return ""
+    named = [f"{gid} ({why})" if why else str(gid)
+             for gid, why in zip(check.ids, check.resection_reason) if str(gid) in check.blunders]
+    return f"; stereo check-gcps names blunders: {'; '.join(named)}" if named else ""
 
 
 def triangulate_views(orientation: Orientation, matches: ViewMatches, gcps: GroundObservations,

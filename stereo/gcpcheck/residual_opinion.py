@@ -49,8 +49,8 @@ class ResidualOpinion:
 
 
 def residual_opinion(Q, world_xyz, image_index, uv, point_index, n_points: int,
-                     threshold: float = RESIDUAL_THRESHOLD) -> ResidualOpinion:
-    """Residual of each GCP under ``H`` fitted to all observations (002 section 2.5).
+                     threshold: float = RESIDUAL_THRESHOLD, fit=None) -> ResidualOpinion:
+    """Residual of each GCP under ``H`` fitted to all observations (002 section 2.5), or to those of ``fit``.
 
     Parameters
     ----------
@@ -67,6 +67,9 @@ def residual_opinion(Q, world_xyz, image_index, uv, point_index, n_points: int,
     n_points : int
     threshold : float
         Flag above this many times the median residual.
+    fit : (M,) bool array, optional
+        The observations that fit ``H`` (by default all); every observation
+        gets its residual.
 
     Returns
     -------
@@ -78,7 +81,9 @@ def residual_opinion(Q, world_xyz, image_index, uv, point_index, n_points: int,
         The observations do not determine ``H`` (see ``absolute_transform_from_gcps``).
     """
     cameras = cameras_from_fundamental(Q)
-    H = absolute_transform_from_gcps(cameras, world_xyz, image_index, uv)
+    world_xyz, image_index, uv = np.asarray(world_xyz), np.asarray(image_index), np.asarray(uv)
+    fit = np.ones(len(uv), dtype=bool) if fit is None else np.asarray(fit, dtype=bool)
+    H = absolute_transform_from_gcps(cameras, world_xyz[fit], image_index[fit], uv[fit])
     err = absolute_residuals(cameras, H, world_xyz, image_index, uv)
     residual = np.zeros(n_points)
     np.maximum.at(residual, point_index, err)

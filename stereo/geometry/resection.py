@@ -1,20 +1,24 @@
 """Camera resection: a projective camera from space points and their images.
 
 Owns :func:`camera_from_points` (the robust direct linear transform of a
-camera from six or more points of any projective frame) and
-:func:`projective_cameras` (a realisation of ``Q`` in a frame well
+camera from six or more points of any projective frame),
+:func:`camera_from_gcps` (the plain least-squares direct linear transform
+of a camera from six or more ground control points in world coordinates)
+and :func:`projective_cameras` (a realisation of ``Q`` in a frame well
 conditioned for resecting further cameras in it). The three-view run
-resects its third camera with them (002 section 4).
+resects its third camera with them (002 section 4); ``stereo check-gcps``
+resects each image's camera from the GCPs alone
+(:mod:`stereo.gcpcheck.resection_opinion`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from stereo.errors import DegenerateError, NotEnoughMatchesError
+from stereo.errors import DegenerateError, InputError, NotEnoughMatchesError
 from stereo.geometry.cameras import cameras_from_fundamental
-from stereo.geometry.checks import null_vector
-from stereo.geometry.normalize import apply_transform, normalizing_transform
+from stereo.geometry.checks import as_points, null_vector
+from stereo.geometry.normalize import apply_transform, normalizing_transform, to_homogeneous
 from stereo.geometry.projection import project
 from stereo.robust import robust_sigma
 
@@ -78,6 +82,47 @@ def camera_from_points(X: np.ndarray, uv: np.ndarray, seed: int = 0) -> np.ndarr
         inliers = e <= max(RESECTION_SIGMAS * robust_sigma(e), floor)
         P = null_vector(rows[inliers].reshape(-1, 12), "resection", 11).reshape(3, 4)
     P = np.linalg.inv(Tn) @ P @ G
+    return P / np.linalg.norm(P)
+
+
+def camera_from_gcps(world_xyz, uv) -> np.ndarray:
+    """A camera ``P`` (3, 4) with ``uv ~ P (x, y, z, 1)`` from ground control
+    points ``world_xyz`` (N, 3), ``N >= 6``, and their image points ``uv``
+    (N, 2), by least squares.
+
+    The direct linear transform, as in :func:`camera_from_points` (the camera
+    counterpart of 002 eq. (8): with the scale ``w`` eliminated, each point
+    gives the two equations ``C u = A``, ``C v = B`` of 002 section 2.5,
+    linear in the 12 entries of ``P``; 11 unknowns up to scale from ``2 N``
+    equations), solved once over all the points: ``P`` is the null vector of
+    the stacked system. It is solved in normalised coordinates: world points
+    ``Xn = Tw X`` (the similarity of
+    :func:`~stereo.geometry.normalize.normalizing_transform`, mean distance
+    ``sqrt(3)``: UTM-sized coordinates would leave the system a few digits)
+    and image points ``un = Tn u`` (``sqrt(2)``), so ``P = Tn^-1 Pn Tw``.
+    ``P`` has unit norm.
+
+    Raises
+    ------
+    NotEnoughMatchesError
+        Fewer than 6 points.
+    DegenerateError
+        Points that do not determine ``P`` (coplanar, collinear or coincident).
+    InputError
+        Bad shapes, NaN or infinite values.
+    """
+    X = as_points(world_xyz, "world_xyz", dim=3)
+    uv = as_points(uv, "uv")
+    if len(uv) != len(X):
+        raise InputError(f"world_xyz and uv: expected one row per point in each, got {len(X)} and {len(uv)}")
+    if len(X) < 6:
+        raise NotEnoughMatchesError(f"resection: at least 6 ground control points are needed, got {len(X)}")
+    Tw = normalizing_transform(X)
+    Tn = normalizing_transform(uv)
+    Xn = to_homogeneous(X) @ Tw.T  # (N, 4)
+    rows = _dlt_rows(Xn, apply_transform(Tn, uv))  # (N, 2, 12)
+    Pn = null_vector(rows.reshape(-1, 12), "resection from ground control", 11).reshape(3, 4)
+    P = np.linalg.inv(Tn) @ Pn @ Tw
     return P / np.linalg.norm(P)
 
 

@@ -3,7 +3,8 @@
 The blunders are put into copies of the sample pairs and of the Pleiades pair
 by editing ``gcps.csv``; the expected ids are the ones edited. The figures in
 the comments were measured with the default thresholds (invariant 5, residual
-4 x median).
+4 x median, resection 6 and 6). ``tests/gcpcheck/test_resection.py`` tests
+the resection opinion on its own.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import numpy as np
 import pytest
 
 from stereo.cli.main import main
-from stereo.errors import DegenerateError, InputError
+from stereo.errors import DegenerateError, InputError, NotEnoughMatchesError
 from stereo.gcpcheck import INVARIANT_THRESHOLD, check_gcps, read_run_fundamental
 from stereo.gcpcheck.invariant_opinion import invariant_opinion, six_point_subsets
 from stereo.io.pairfolder import GroundControl, read_pair
@@ -32,8 +33,8 @@ def copy_pair(src: Path, dst: Path) -> Path:
 
 
 def edit_gcps(folder: Path, gcp: str, image: str | None = None, du: float = 0.0, dz: float = 0.0,
-              drop: bool = False) -> None:
-    """Move ``gcp``'s observation in ``image`` by ``du`` pixels in u (or drop it), or its z by ``dz`` metres."""
+              drop: bool = False, dv: float = 0.0) -> None:
+    """Move ``gcp``'s observation in ``image`` by ``du``, ``dv`` pixels (or drop it), or its z by ``dz`` metres."""
     path = folder / "gcps.csv"
     with path.open(newline="") as f:
         rows = list(csv.DictReader(f))
@@ -41,6 +42,7 @@ def edit_gcps(folder: Path, gcp: str, image: str | None = None, du: float = 0.0,
     assert hit, f"{gcp} {image} not in {path}"
     for r in hit:
         r["u"] = f"{float(r['u']) + du:.6f}"
+        r["v"] = f"{float(r['v']) + dv:.6f}"
         r["z"] = f"{float(r['z']) + dz:.4f}"
     if drop:
         rows = [r for r in rows if r not in hit]
@@ -83,25 +85,33 @@ def test_clean_sample_pair_passes(capsys, name):
 def test_quick_is_too_noisy_for_the_invariants_and_says_so(capsys):
     # 0.3 px of noise on 6 px of parallax: image and world sets already differ by
     # an eq. (34) distance of 0.4 (unrelated invariants: 0.77), so no blunder could
-    # reach the threshold; every GCP is "unchecked", the residuals still judge them.
+    # reach the threshold; the invariants leave every GCP unchecked, the resection
+    # (a camera per image, which needs no parallax) judges them all "ok".
     status, out, _ = run(capsys, SAMPLES / "quick")
     assert status == 0
     result = check(SAMPLES / "quick")
-    assert set(result.verdict) == {"unchecked"}
+    assert set(result.verdict) == {"ok"} and result.resection_flags == ()
+    assert np.all(np.isfinite(result.resection_score))
     assert np.all(result.score_ceiling < INVARIANT_THRESHOLD)
     assert np.all(result.distance_without > 0.3)
     assert result.residual_flags == () and np.all(result.residual_px < 1.0)
     assert "no error could raise a score above 5" in out
 
 
-def test_quick_with_a_blunder_cannot_be_checked_exit_2(tmp_path, capsys):
-    # With the blunder the GCPs no longer determine H either, so nothing is checked:
-    # exit 2 (the run would fail there too), not a silent "no blunder".
+def test_quick_with_a_blunder_is_named_by_the_resection(tmp_path, capsys):
+    # The invariants cannot judge quick and with the blunder the GCPs do not
+    # determine H; the resection names G07, and H is fitted without it.
     folder = copy_pair(SAMPLES / "quick", tmp_path / "quick")
     edit_gcps(folder, "G07", "right", du=10.0)
     status, out, err = run(capsys, folder)
-    assert status == 2 and out == ""
-    assert err.count("\n") == 1 and err.startswith("stereo: error: ground control check: no GCP can be checked")
+    assert status == 1 and err == ""
+    assert "result: 1 blunder(s): G07" in out
+    assert "blunder G07: in the right image it is 10." in out
+    assert "do not determine H with G07 (a blunder by the resection opinion" in out
+    assert "need relief" not in out
+    result = check(folder)
+    k = list(result.ids).index("G07")
+    assert result.residual_flag[k] and result.residual_px[k] > 5.0
 
 
 def test_pleiades_pair_passes(shared_data, capsys):
@@ -155,10 +165,12 @@ def test_hills_blunder_across_the_epipolar_line_is_seen_by_the_residuals_only(tm
     moved = pair.gcps.uv.copy()
     moved[(pair.gcps.ids == "G10") & (pair.gcps.image == "right")] += 10.0 * across
     result = check_gcps(GroundControl(pair.gcps.ids, pair.gcps.world_xyz, pair.gcps.image, moved))
-    assert result.blunders == ()
     assert result.invariant_score[k] < 2.0  # measured 1.0
     assert result.residual_flags == ("G10",)
     assert margin(result.residual_score, k) > 3.0  # measured 5.7
+    # The camera resected from the other GCPs sees the whole 10 px.
+    assert result.blunders == ("G10",) and result.resection_flags == ("G10",)
+    assert abs(result.resection_px[k, 1] - 10.0) < 1.5
 
 
 def test_pleiades_gcp_moved_10px_is_singled_out(tmp_path, shared_data, capsys):
@@ -184,9 +196,12 @@ def test_gcp_seen_in_one_image_is_unchecked(tmp_path):
     edit_gcps(folder, "G03", "right", drop=True)
     result = check(folder)
     k = list(result.ids).index("G03")
-    assert result.verdict[k] == "unchecked" and not result.in_right[k]
-    assert math.isnan(result.invariant_score[k])
+    assert not result.in_right[k]
+    assert math.isnan(result.invariant_score[k]) and math.isnan(result.height_score[k])
     assert math.isfinite(result.residual_px[k])  # the residual opinion still sees it
+    # ... and the left image's resection judges it.
+    assert result.verdict[k] == "ok" and math.isfinite(result.resection_score[k, 0])
+    assert math.isnan(result.resection_px[k, 1])
     assert result.blunders == ()
 
 
@@ -247,8 +262,11 @@ def test_out_with_six_gcps_in_both_images_runs_the_residuals_only(tmp_path, caps
     status, text, _ = run(capsys, folder, "--out", out)
     assert status == 0
     assert "invariant check not run: invariant check: at least 7 GCPs seen in both images are needed" in text
+    assert "resection: the right image sees 6 GCPs, 8 are needed" in text
     result = check(folder, Q=read_run_fundamental(out))
-    assert set(result.verdict) == {"unchecked"}
+    # The left image's 12 GCPs are judged by its resection, the right image's by none.
+    assert set(result.verdict) == {"ok"}
+    assert np.all(np.isfinite(result.resection_score[:, 0])) and np.all(np.isnan(result.resection_score[:, 1]))
     assert np.all(np.isfinite(result.residual_px)) and np.all(result.residual_px < 1.0)
 
 
@@ -265,9 +283,14 @@ def test_json_holds_the_figures(tmp_path, capsys):
     assert [g["verdict"] for g in data["gcps"]] == list(result.verdict)
     np.testing.assert_allclose([g["invariant_score"] for g in data["gcps"]], result.invariant_score)
     # The blunder makes the 16th singular value of the absolute transform's system
-    # too large for absolute_transform_from_gcps, which then refuses: residuals null, with the reason.
-    assert all(g["residual_px"] is None for g in data["gcps"])
-    assert "do not determine H" in data["residual_note"]
+    # too large for absolute_transform_from_gcps, which then refuses; the resection
+    # names G07, and the residuals are of H fitted without it.
+    assert data["resection_flags"] == ["G07"] and "right image" in data["reasons"]["G07"]
+    assert data["residual_note"] is None
+    assert any("do not determine H with G07" in n for n in data["notes"])
+    g07 = data["gcps"][list(result.ids).index("G07")]
+    assert g07["resection_flag"] and g07["residual_flag"] and g07["resection_px_right"] > 8.0
+    np.testing.assert_allclose([g["resection_score_left"] for g in data["gcps"]], result.resection_score[:, 0])
 
 
 def test_threshold_option(capsys):
@@ -299,10 +322,13 @@ def test_fewer_than_8_gcp_ids(tmp_path, capsys):
 
 
 def test_too_few_gcps_in_both_images_without_a_run(tmp_path, capsys):
+    # The invariants need 8 in both images; the left image's 12 are still judged by its resection.
     folder = copy_pair(SAMPLES / "hills", tmp_path / "hills")
     for gcp in ("G01", "G02", "G03", "G04", "G05"):
         edit_gcps(folder, gcp, "right", drop=True)
-    assert_one_line_exit_2(capsys, folder, contains="needs at least 8 GCPs seen in both images, got 7")
+    status, out, _ = run(capsys, folder)
+    assert status == 0 and "needs at least 8 GCPs seen in both images, got 7" in out
+    assert "resection: the right image sees 7 GCPs, 8 are needed" in out
 
 
 def test_bad_threshold_and_bad_geometry_json(tmp_path, capsys):
@@ -316,9 +342,12 @@ def test_bad_threshold_and_bad_geometry_json(tmp_path, capsys):
         check_gcps("not a pair")
 
 
-def test_no_check_possible_raises_degenerate_error(tmp_path):
-    folder = copy_pair(SAMPLES / "hills", tmp_path / "hills")
-    for gcp in ("G01", "G02", "G03", "G04", "G05"):
-        edit_gcps(folder, gcp, "right", drop=True)
-    with pytest.raises(DegenerateError, match="no GCP can be checked"):
-        check(folder)
+def test_no_check_possible_raises_degenerate_error():
+    # Four GCPs seen only in the left image, four only in the right: no GCP in
+    # both (invariants, Q), four per image (resection).
+    gcps = read_pair(SAMPLES / "hills").gcps
+    keep = (np.isin(gcps.ids, ["G01", "G02", "G03", "G04"]) & (gcps.image == "left")) | (
+        np.isin(gcps.ids, ["G05", "G06", "G07", "G08"]) & (gcps.image == "right"))
+    sub = GroundControl(gcps.ids[keep], gcps.world_xyz[keep], gcps.image[keep], gcps.uv[keep])
+    with pytest.raises((DegenerateError, NotEnoughMatchesError), match="no GCP can be checked.*resection: resection"):
+        check_gcps(sub)

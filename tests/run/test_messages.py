@@ -135,3 +135,13 @@ def test_a_clipped_border_of_16_bit_images_is_no_data(capsys, pair, tmp_path):
     assert main(["run", str(pair), "--out", str(out), "--no-report", "--quiet"]) == 0
     dem, _ = read_geotiff(out / "dem.tif")
     assert np.isfinite(dem).mean() > 0.5
+
+
+def test_a_run_whose_ground_control_fails_names_the_blunder(capsys, pair, tmp_path):
+    """+30 m on one GCP's z leaves H undetermined; the error names the GCP the ground-control check finds."""
+    rows = [r.split(",") for r in (pair / "gcps.csv").read_text().splitlines()[1:]]
+    write_rows(pair / "gcps.csv", [[*r[:3], float(r[3]) + 30 * (r[0] == "G05"), *r[4:]] for r in rows])
+    line = one_line_error(capsys, "run", pair, "--out", tmp_path / "out", "--no-report")
+    assert "ground control: the points do not determine H" in line
+    assert "stereo check-gcps names blunders: G05 (its z looks wrong: +30" in line
+    assert not (tmp_path / "out").exists()

@@ -22,7 +22,7 @@ import numpy as np
 from stereo import __version__
 from stereo.config import Config, asdict, load_config
 from stereo.dem import LAYER_FILES, DemProduct, make_dem, write_layers
-from stereo.dem.grid import grid_shape
+from stereo.dem.grid import MAX_CELLS, grid_shape
 from stereo.errors import (
     ConfigError,
     DegenerateError,
@@ -251,11 +251,12 @@ def _check_grid_size(xyz: np.ndarray, resolution: float, where: str, key: str | 
     if cells < MIN_DEM_CELLS:
         raise ConfigError(f"{where}: {resolution:g} m gives a DEM of {width} x {height} cells; expected a cell size "
                           f"near the ground sample distance ({gsd:.3g} m)")
-    if free is not None and need > free:
+    if cells > MAX_CELLS or (free is not None and need > free):
         fix = (f"choose a coarser {key} (the ground sample distance is {gsd:.3g} m)" if key
                else "the points spread far beyond the ground control: check the GCPs")
+        room = f"{free / 1e9:.1f} GB are available" if free is not None else "the memory is unknown"
         raise ConfigError(f"{where}: {resolution:g} m gives a DEM of {width} x {height} cells, which needs about "
-                          f"{need / 1e9:.1f} GB, and {free / 1e9:.1f} GB are available; {fix}")
+                          f"{need / 1e9:.1f} GB (at most {MAX_CELLS} cells are made), and {room}; {fix}")
 
 
 def realisation(cameras: tuple[np.ndarray, ...]) -> tuple[tuple[np.ndarray, ...], np.ndarray]:

@@ -145,3 +145,15 @@ def test_a_run_whose_ground_control_fails_names_the_blunder(capsys, pair, tmp_pa
     assert "ground control: the points do not determine H" in line
     assert "stereo check-gcps names blunders: G05 (its z looks wrong: +30" in line
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("command", ["run", "batch", "config"])
+def test_a_config_file_that_is_not_utf8_is_named(capsys, tmp_path, command):
+    config = tmp_path / "cfg.yaml"
+    config.write_bytes(b"matching:\n  window: 9  # caf\xe9\n")
+    args = {"run": ["run", QUICK, "--out", tmp_path / "out"], "batch": ["batch", QUICK, "--out", tmp_path / "out"],
+            "config": ["config"]}[command]
+    line = one_line_error(capsys, *args, "--config", config) if command != "config" else \
+        one_line_error(capsys, "config", config)
+    assert "cfg.yaml: not UTF-8 text (byte 0xe9 at offset" in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cfg.yaml"]

@@ -32,6 +32,11 @@ class NotEnoughMatchesError(StereoError, RuntimeError):
     """Too few correspondences (or too few survive) for the next stage."""
 
 
+class QualityError(StereoError, RuntimeError):
+    """The run's self-assessment says its result is wrong (a ``failed``
+    verdict of :mod:`stereo.quality`); the message names the figure."""
+
+
 class OutOfMemoryError(StereoError, MemoryError):
     """A stage ran out of memory; the message names the stage and what to change."""
 

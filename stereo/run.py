@@ -29,6 +29,7 @@ from stereo.errors import (
     InputError,
     NotEnoughMatchesError,
     OutOfMemoryError,
+    QualityError,
     StereoError,
 )
 from stereo.geometry import cameras_from_fundamental
@@ -40,6 +41,7 @@ from stereo.match.threeway import TripletMatch, match_triplet
 from stereo.recon.gcp_refine import refine_gcp_observations
 from stereo.recon.orientation import GroundObservations, Orientation, ground_sample_distance, orient_cameras
 from stereo.memory import available_memory
+from stereo.quality import FAILED, SUSPECT, Quality, assess_run
 from stereo.recon.points import WorldPoints, world_points, world_points_many
 from stereo.timing import Clock
 
@@ -94,6 +96,11 @@ class RunResult:
     dem: DemProduct
     report: dict
     triplet: TripletMatch | None = None
+
+    @property
+    def verdict(self) -> str:
+        """The run's self-assessment (:mod:`stereo.quality`): ``good``, ``suspect`` or ``failed``."""
+        return self.report["quality"]["verdict"]
 
 
 def effective_config(pair: Pair, config_path: str | Path | None) -> Config:
@@ -404,6 +411,19 @@ def write_reports(folder: Path, pair: Pair, matches: ViewMatches, dem: DemProduc
     write_text(folder / "report.json", json.dumps(report, indent=1))
 
 
+def _say_quality(quality: Quality, pair: Pair, keep_failed: bool, say: Log) -> None:
+    """A ``suspect`` verdict as one warning line; a ``failed`` one as a
+    :class:`~stereo.errors.QualityError` naming its first reason, or with
+    ``keep_failed`` as a warning: a DEM the run knows to be wrong is never
+    written in silence."""
+    if quality.verdict == FAILED and not keep_failed:
+        raise QualityError(f"{pair.folder}: the run fails its self-check: {quality.reasons[0]}; nothing was "
+                           "written (stereo run --keep-failed writes the output anyway)")
+    if quality.verdict in (SUSPECT, FAILED):
+        trust = "do not trust the DEM" if quality.verdict == FAILED else "check the DEM"
+        say(f"warning: the run's self-check says {quality.verdict} ({trust}): {'; '.join(quality.reasons)}")
+
+
 def run_pair(
     pair_folder: str | Path,
     out: str | Path,
@@ -414,6 +434,7 @@ def run_pair(
     write_report_html: bool = True,
     log: Log | None = None,
     on_stage: Callable[[str, float], None] | None = None,
+    keep_failed: bool = False,
 ) -> RunResult:
     """Run the whole pipeline on ``pair_folder`` and write ``out``.
 
@@ -427,17 +448,24 @@ def run_pair(
     bad input, before anything is written, and for an output location that
     is not writable or has too little free space, before the matching;
     ``out`` appears complete or not at all.
+
+    The run assesses itself (:func:`~stereo.quality.assess_run`, report.json's
+    ``quality``): a ``suspect`` verdict is a warning to ``log``; a ``failed``
+    one raises :class:`~stereo.errors.QualityError` naming the figure that
+    failed, before anything is written, unless ``keep_failed`` (then the
+    output is written, with the warning).
     """
     clock = Clock(on_stage)
     try:
-        return _run_pair(pair_folder, out, config_path, views, force, write_report_html, log, clock)
+        return _run_pair(pair_folder, out, config_path, views, force, write_report_html, log, clock, keep_failed)
     except MemoryError:
         stage = next((name for name in STAGES if name not in clock.timings), STAGES[-1])
         raise OutOfMemoryError(f"{pair_folder}: out of memory in the {stage} stage; {_MEMORY_ADVICE[stage]}") from None
 
 
 def _run_pair(pair_folder: str | Path, out: str | Path, config_path: str | Path | None, views: tuple[str, ...] | None,
-              force: bool, write_report_html: bool, log: Log | None, clock: Clock) -> RunResult:
+              force: bool, write_report_html: bool, log: Log | None, clock: Clock,
+              keep_failed: bool = False) -> RunResult:
     """:func:`run_pair`'s stages, timed by ``clock``."""
     say = log or (lambda _msg: None)
     lap, timings = clock.lap, clock.timings
@@ -470,13 +498,16 @@ def _run_pair(pair_folder: str | Path, out: str | Path, config_path: str | Path 
     dem = grid_points(points, matches, orientation, pair, config)
     lap("dem")
 
+    quality = assess_run(matches.pairs, matches.views, gcps, orientation, points, seed=config.geometry.seed)
+    _say_quality(quality, pair, keep_failed, say)
+
     gcp_table = _gcp_table(gcps, matches.views, orientation, used_uv)
     residuals = _residuals(matches, orientation, points)
     report = {
         "stereo_version": __version__, "pair": str(pair.folder), "views": list(matches.views),
         "config": asdict(config), "dem_resolution_m": dem.grid.resolution, "crs_epsg": pair.crs_epsg,
         "counts": _counts(matches, points, dem), "residuals": residuals, "gcps": gcp_table,
-        "warnings": list(matches.warnings), "timings_s": timings,
+        "quality": quality.as_dict(), "warnings": list(matches.warnings), "timings_s": timings,
     }
     with atomic_output_dir(out, force, kind=RUN_OUTPUT, protect=protect) as tmp:
         write_output(tmp, pair, matches, points, dem, _geometry(matches, orientation, gcp_table, residuals))

@@ -53,6 +53,7 @@ from stereo.config import asdict, load_config
 from stereo.errors import InputError, InputFileError
 from stereo.io.atomic import atomic_write_text, sweep_stale_temporaries
 from stereo.io.images import IMAGE_SUFFIXES
+from stereo.quality import VERDICTS
 from stereo.run import RUN_OUTPUT
 
 BATCH_JSON = "batch.json"
@@ -60,7 +61,7 @@ BATCH_CSV = "batch.csv"
 LOCK_FILE = ".batch.lock"
 STATUSES = ("ok", "failed", "skipped", "pending")
 # batch.csv: these columns first, then the figures of the records, flattened, by group.
-_CSV_HEAD = ("name", "status", "reason", "runs", "ran_now", "wall_s", "timings_s.total")
+_CSV_HEAD = ("name", "status", "verdict", "reason", "runs", "ran_now", "wall_s", "timings_s.total")
 _CSV_GROUPS = ("eval", "self_check", "residuals", "counts", "timings_s", None)  # None: the rest
 _CSV_LEFT_OUT = ("traceback", "kind", "pair", "out")
 _REASON_WIDTH = 70  # the summary table cuts longer reasons (batch.json has them whole)
@@ -258,6 +259,17 @@ def _tally(records: Iterable[dict]) -> dict[str, int]:
     return counts
 
 
+def verdict_tally(records: Iterable[dict]) -> dict[str, int]:
+    """How many records have each verdict of :data:`stereo.quality.VERDICTS`
+    (records without one, such as a run that stopped before its self-check,
+    are not counted)."""
+    counts = dict.fromkeys(VERDICTS, 0)
+    for record in records:
+        if record.get("verdict") in counts:
+            counts[record["verdict"]] += 1
+    return counts
+
+
 def _flatten(value, prefix: str = "") -> dict:
     if isinstance(value, dict):
         flat: dict = {}
@@ -290,18 +302,18 @@ def _cell(value, fmt: str) -> str:
 
 def summary_table(records: Sequence[dict]) -> str:
     """The batch as an aligned text table: one line a pair."""
-    header = ("pair", "status", "time s", "points", "complete %", "NMAD m", "reason")
+    header = ("pair", "status", "verdict", "time s", "points", "complete %", "NMAD m", "reason")
     rows = []
     for r in records:
         ev = r.get("eval") or {}
         reason = r.get("reason") or r.get("eval_note") or ""
         if len(reason) > _REASON_WIDTH:
             reason = reason[: _REASON_WIDTH - 3] + "..."
-        rows.append((r["name"], r["status"], _cell(r.get("wall_s"), ".1f"),
+        rows.append((r["name"], r["status"], r.get("verdict") or "-", _cell(r.get("wall_s"), ".1f"),
                      _cell((r.get("counts") or {}).get("points_kept"), "d"),
                      _cell(ev.get("completeness_pct"), ".1f"), _cell(ev.get("nmad_m"), ".3f"), reason))
     widths = [max(len(str(row[j])) for row in (header, *rows)) for j in range(len(header))]
-    lines = ["  ".join(str(c).ljust(w) if j in (0, 1, 6) else str(c).rjust(w)
+    lines = ["  ".join(str(c).ljust(w) if j in (0, 1, 2, 7) else str(c).rjust(w)
                        for j, (c, w) in enumerate(zip(row, widths, strict=True))).rstrip()
              for row in (header, *rows)]
     lines.insert(1, "  ".join("-" * w for w in widths))
@@ -398,7 +410,7 @@ def run_batch(
                   "executor": None, "workers": None}
 
         def save() -> None:
-            document = {**header, "tallies": _tally(records), "pairs": records}
+            document = {**header, "tallies": _tally(records), "verdicts": verdict_tally(records), "pairs": records}
             atomic_write_text(out / BATCH_JSON, json.dumps(document, indent=1) + "\n")
             atomic_write_text(out / BATCH_CSV, records_csv(records))
 

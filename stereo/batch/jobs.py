@@ -27,11 +27,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from stereo.config import asdict
-from stereo.errors import InputFileError, StereoError, first_line
+from stereo.errors import InputFileError, QualityError, StereoError, first_line
 from stereo.eval import RESULT_KEYS, score_dem
 from stereo.geometry.residuals import epipolar_distance
 from stereo.io.pairfolder import read_pair
 from stereo.io.ply import read_ply
+from stereo.quality import FAILED
 from stereo.robust import nmad
 from stereo.run import effective_config, run_pair
 
@@ -189,8 +190,8 @@ def blank_record(job: Job, status: str = "failed", reason: str | None = None, **
     record = {
         "name": job.name, "pair": job.pair, "out": job.out, "status": status, "reason": reason, "traceback": None,
         "kind": job.kind, "started": None, "finished": None, "wall_s": None, "host": None, "pid": None,
-        "peak_rss_mb": None, "config_hash": None, "timings_s": None, "counts": None, "residuals": None,
-        "self_check": None, "eval": None, "eval_note": None,
+        "peak_rss_mb": None, "config_hash": None, "verdict": None, "quality_reasons": None, "timings_s": None,
+        "counts": None, "residuals": None, "self_check": None, "eval": None, "eval_note": None,
     }
     record.update(fields)
     return record
@@ -204,7 +205,10 @@ def run_job(job: Job) -> dict:
     failure that is not a :class:`~stereo.errors.StereoError`, i.e. a bug),
     ``kind``, ``started``, ``finished``, ``wall_s``, ``host``, ``pid``,
     ``peak_rss_mb`` (the worker process's peak resident memory so far: an
-    upper bound for this job), ``config_hash``, ``timings_s``, ``counts``,
+    upper bound for this job), ``config_hash``, ``verdict`` and
+    ``quality_reasons`` (report.json's ``quality``: ``good``, ``suspect``,
+    ``failed`` for a run its self-check failed, None for an output made
+    before the self-check or a run that stopped earlier), ``timings_s``, ``counts``,
     ``residuals`` (of ``report.json``), ``self_check``
     (:func:`self_check`), ``eval`` (the figures of ``stereo eval`` when the
     pair has truth, else None) and ``eval_note`` (why ``eval`` is None).
@@ -219,8 +223,12 @@ def run_job(job: Job) -> dict:
             report = read_report(job.out)
             if report is None:
                 raise InputFileError(f"{job.out}/report.json: missing or unreadable; run the pair again")
+        quality = report.get("quality") or {}
         record.update(status="ok", config_hash=config_hash(report["config"]), timings_s=report.get("timings_s"),
-                      counts=report.get("counts"), residuals=report.get("residuals"))
+                      counts=report.get("counts"), residuals=report.get("residuals"),
+                      verdict=quality.get("verdict"), quality_reasons=quality.get("reasons"))
+    except QualityError as exc:
+        record.update(reason=first_line(exc), verdict=FAILED)
     except StereoError as exc:
         record["reason"] = first_line(exc)
     except Exception as exc:  # noqa: BLE001 -- a bug, not the user's input: keep its traceback in the record

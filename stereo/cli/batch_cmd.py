@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import argparse
 
-from stereo.batch.batch import BATCH_CSV, BATCH_JSON, Progress, run_batch, summary_table
+from stereo.batch.batch import (
+    BATCH_CSV,
+    BATCH_JSON,
+    Progress,
+    run_batch,
+    summary_table,
+    verdict_tally,
+)
 from stereo.cli.progress import Reporter
 
 MEMORY_NOTE = (
@@ -23,7 +30,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "Run every pair folder given (or found one level below a folder) into OUT/<pair name>/, in "
             "parallel: local processes (one per core by default) or a Dask distributed cluster. A failing pair "
             "does not stop the others. OUT/batch.json and OUT/batch.csv record every pair: status (ok, failed "
-            "with the reason, skipped), timings, counts, self-consistency figures and, when the pair has truth, "
+            "with the reason, skipped), the run's verdict on itself (good, suspect, failed), timings, counts, "
+            "self-consistency figures and, when the pair has truth, "
             "the figures of `stereo eval`. Resumable: run again with the same arguments, it does only the pairs "
             "not complete (a complete pair has OUT/<name>/report.json made with the same config). "
             "Exit status 1 when a pair failed. " + MEMORY_NOTE
@@ -78,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
         reporter.close()
     if not args.quiet:
         print(summary_table(result.records))
-        t = result.tallies
-        print(f"{t['ok']} ok, {t['failed']} failed, {t['skipped']} skipped in {result.wall_s:.1f} s "
+        t, v = result.tallies, verdict_tally(result.records)
+        print(f"{t['ok']} ok, {t['failed']} failed, {t['skipped']} skipped ({v['good']} good, {v['suspect']} "
+              f"suspect, {v['failed']} failed by their self-check) in {result.wall_s:.1f} s "
               f"({result.executor}); records in {args.out}/{BATCH_JSON} and {args.out}/{BATCH_CSV}")
     return 1 if result.tallies["failed"] else 0

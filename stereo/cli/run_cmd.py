@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from stereo.cli.progress import Reporter
+from stereo.quality import FAILED, SUSPECT
 from stereo.run import STAGES, run_pair
 
 
@@ -19,7 +20,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "and report.html into OUT (atomically: the folder appears complete or not at all). A folder with "
             "a third image (third.*, tiepoints_third.csv) runs on all three views: match triples checked by "
             "trifocal transfer and by each image in turn as reference, points from every view that sees them, "
-            "and matches_third.csv and matches_right_third.csv besides."
+            "and matches_third.csv and matches_right_third.csv besides. The run checks itself with figures "
+            "that need no truth (report.json's quality: good, suspect or failed): suspect is a warning, "
+            "failed an error unless --keep-failed."
         ),
     )
     parser.add_argument("pair", help="pair folder")
@@ -32,6 +35,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="the views to use: 'left right' (a triplet folder run as a pair) or "
                              "'left right third' (default: the third too when the folder has one)")
     parser.add_argument("--no-report", action="store_true", help="skip report.html (faster)")
+    parser.add_argument("--strict", action="store_true",
+                        help="exit status 1 when the run's self-check calls the result suspect (the output is "
+                             "written)")
+    parser.add_argument("--keep-failed", action="store_true",
+                        help="write the output even when the self-check fails the run (exit status 1); by "
+                             "default a failed run writes nothing and exits with 2")
     noise = parser.add_mutually_exclusive_group()
     noise.add_argument("--quiet", action="store_true", help="print nothing but errors")
     noise.add_argument("--verbose", action="store_true", help="also print counts and residuals")
@@ -53,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         result = run_pair(args.pair, args.out, args.config, views=args.views, force=args.force,
-                          write_report_html=not args.no_report, log=log, on_stage=on_stage)
+                          write_report_html=not args.no_report, log=log, on_stage=on_stage,
+                          keep_failed=args.keep_failed)
     finally:
         reporter.close()
     report = result.report
@@ -64,4 +74,4 @@ def run(args: argparse.Namespace) -> int:
             log(f"  {key}: {value}")
     log(f"wrote {args.out}/dem.tif ({report['counts']['dem_cells_valid']} cells at "
         f"{report['dem_resolution_m']:g} m) in {report['timings_s']['total']:.1f} s")
-    return 0
+    return 1 if result.verdict == FAILED or (args.strict and result.verdict == SUSPECT) else 0

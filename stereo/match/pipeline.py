@@ -63,7 +63,10 @@ class MatchResult:
     ``rejected_uv1`` with ``rejected_reason`` (names from
     :data:`stereo.match.epipolar.REJECT_REASONS`); ``interest`` the level-0
     interest points and ``interest_accepted`` whether each matched;
-    ``counts`` and ``timings`` (s) per stage; ``warnings`` as text.
+    ``counts`` and ``timings`` (s) per stage; ``warnings`` as text;
+    ``across`` (N, 2) the accepted matches as measured, across the epipolar
+    lines too (what ``Q`` was fitted to; ``uv2`` lies on ``Q``'s lines);
+    ``tie1``, ``tie2`` (T, 2) the tie points given.
     """
 
     M_I: np.ndarray
@@ -79,6 +82,9 @@ class MatchResult:
     counts: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
+    across: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+    tie1: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+    tie2: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
 
 
 def prepare(image: np.ndarray, name: str, matching: MatchingConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -222,7 +228,7 @@ def match_pair(
         M_I=M_I, Q=Q, uv1=dense.uv1[ok], uv2=uv2[ok], score=dense.score[ok],
         rejected_uv1=dense.uv1[rejected], rejected_reason=reasons,
         interest=interest, interest_accepted=interest_ok, tiepoints_used=used,
-        counts=counts, timings=clock.timings, warnings=notes,
+        counts=counts, timings=clock.timings, warnings=notes, across=dense.across[ok], tie1=tie1, tie2=tie2,
     )
 
 

@@ -103,6 +103,14 @@ def refine_pairs(uv_left: np.ndarray, uv_right: np.ndarray, match1: np.ndarray, 
     return np.where(ok[:, None], left, uv_left), np.where(ok[:, None], right, uv_right), ok, fit_rms
 
 
+def click_noise(Q: np.ndarray, uv_a: np.ndarray, uv_b: np.ndarray) -> float:
+    """The clicks' noise (px per coordinate) of GCPs clicked at ``uv_a`` and
+    ``uv_b`` (G, 2), from their distances to each other's epipolar lines
+    under ``Q`` (``u_b^T Q u_a = 0``): a click pair off by ``s`` px per
+    coordinate lies ``s sqrt(2)`` px from its line on average (RMS)."""
+    return float(np.sqrt(np.mean(epipolar_distance(Q, uv_a, uv_b) ** 2) / 2.0))
+
+
 def field_weight(click_sigma: float, fit_rms: np.ndarray, usable: np.ndarray) -> np.ndarray:
     """How far (0 to 1) each pair of clicks moves onto the match field:
     ``s_c^2 / (s_c^2 + s_f^2)`` with ``s_c`` the clicks' noise and ``s_f`` the
@@ -128,7 +136,7 @@ def refine_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, match
     if len(li) == 0:
         return uv.copy(), weight
     new_l, new_r, ok, fit_rms = refine_pairs(uv[li], uv[ri], match1, match2)
-    click_sigma = float(np.sqrt(np.mean(epipolar_distance(Q, uv[li], uv[ri]) ** 2) / 2.0))
+    click_sigma = click_noise(Q, uv[li], uv[ri])
     w = field_weight(click_sigma, fit_rms, ok)[:, None]
     out = uv.copy()
     out[li] = uv[li] + w * (new_l - uv[li])
@@ -180,7 +188,7 @@ def refine_gcp_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, f
         uv_a, uv_k, Q = by_pair[(a, k)]
         target = field_at(uv_a, uv_k, step, out[rows_a])
         _, _, ok, fit_rms = refine_pairs(out[rows_a], uv[rows_k], uv_a, uv_k)
-        click = float(np.sqrt(np.mean(epipolar_distance(Q, uv[rows_a], uv[rows_k]) ** 2) / 2.0))
+        click = click_noise(Q, uv[rows_a], uv[rows_k])
         w = field_weight(click, fit_rms, ok & np.all(np.isfinite(target), axis=1))
         out[rows_k] = uv[rows_k] + w[:, None] * (np.nan_to_num(target) - uv[rows_k])
     return out

@@ -38,6 +38,9 @@ th, td { border: 1px solid #ccc; padding: 2px 8px; text-align: right; }
 th { background: #f0f0f0; } td.key { text-align: left; }
 tr.blunder td { color: #b00000; background: #fde8e8; font-weight: bold; }
 img { max-width: 100%; } p.note { color: #555; font-size: 0.9em; } ul.warnings { color: #b05000; }
+div.verdict { padding: 0.6em 1em; border-radius: 4px; margin: 0.8em 0; }
+div.suspect { background: #fff1d6; border: 2px solid #d08000; }
+div.failed { background: #fde8e8; border: 2px solid #b00000; }
 """
 
 
@@ -109,6 +112,18 @@ def _warnings_html(warnings: Sequence[str]) -> str:
     return f'<h2>Warnings</h2><ul class="warnings">{items}</ul>' if items else ""
 
 
+def verdict_banner_html(quality: Mapping[str, Any] | None) -> str:
+    """A coloured banner with report.json's ``quality`` verdict and its
+    reasons, for a ``suspect`` or ``failed`` run; empty for a good one."""
+    if not quality or quality.get("verdict") not in ("suspect", "failed"):
+        return ""
+    verdict = str(quality["verdict"])
+    trust = "do not trust the elevation model" if verdict == "failed" else "check the elevation model"
+    items = "".join(f"<li>{html.escape(str(r))}</li>" for r in quality.get("reasons", ()))
+    return (f'<div class="verdict {verdict}"><strong>Quality: {verdict}</strong> ({trust}; the figures are '
+            f"report.json's quality block)<ul>{items}</ul></div>")
+
+
 def _image(image: np.ndarray, name: str) -> np.ndarray:
     arr = np.asarray(image)
     if arr.ndim not in (2, 3) or min(arr.shape[:2]) < 1:
@@ -173,6 +188,9 @@ class ReportContent:
     title : str
     warnings : sequence of str
         Notes of the run (e.g. ``MatchResult.warnings``), listed at the top.
+    quality : mapping, optional
+        report.json's ``quality`` block (``verdict``, ``reasons``); a
+        ``suspect`` or ``failed`` verdict is a banner above everything.
     """
 
     image1: np.ndarray
@@ -190,6 +208,7 @@ class ReportContent:
     timings: Mapping[str, Any]
     title: str = "stereo run"
     warnings: Sequence[str] = ()
+    quality: Mapping[str, Any] | None = None
 
     @classmethod
     def from_run(cls, image1: np.ndarray, image2: np.ndarray, match: MatchResult, dem: DemProduct,
@@ -197,9 +216,10 @@ class ReportContent:
         """The content of a run's report: its two images, their matching
         ``match``, the elevation model ``dem`` and the GCP table, counts and
         timings of report.json's dict ``report`` (``gcps``, ``counts``,
-        ``timings_s``)."""
+        ``timings_s``, and ``quality`` when present)."""
         return cls(image1, image2, match.uv1, match.uv2, match.rejected_uv1, match.rejected_reason, match.M_I, match.Q,
-                   dem.dem, dem.grid, report["gcps"], report["counts"], report["timings_s"], title)
+                   dem.dem, dem.grid, report["gcps"], report["counts"], report["timings_s"], title,
+                   quality=report.get("quality"))
 
 
 def write_report(path: str | PathLike[str], content: ReportContent) -> None:
@@ -234,7 +254,7 @@ def write_report(path: str | PathLike[str], content: ReportContent) -> None:
     parts = [
         "<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
         f"<title>{html.escape(title)}</title><style>{_STYLE}</style></head><body>",
-        f"<h1>{html.escape(title)}</h1>",
+        f"<h1>{html.escape(title)}</h1>", verdict_banner_html(c.quality),
         (f'<p class="note">stereo {html.escape(__version__)}: {len(uv1):,} accepted matches, '
          f"{len(rejected):,} rejected grid points.</p>"),
         _warnings_html(c.warnings),

@@ -22,7 +22,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=(
             "Render a pair (or triplet) of oblique, rotated, scaled, partly overlapping images of a synthetic "
             "terrain by ray casting, and write it as a pair folder: images, tiepoints.csv (5 rough clicks, "
-            "2-4 px off), gcps.csv (12 ground control points, 0.3 px noise), pair.yaml and truth/ (dem.tif, "
+            "2-4 px off), gcps.csv (12 ground control points, 0.3 px noise by default), pair.yaml and truth/ (dem.tif, "
             "cameras.json, scene.json). The pair is a deterministic function of the options."
         ),
     )
@@ -38,19 +38,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--off-nadir", default=str(_DEFAULTS.off_nadir), metavar="DEG",
                         help=f"off-nadir angle of every view, typically 20-45 (default {_DEFAULTS.off_nadir:g})")
     parser.add_argument("--roll-diff", default=str(_DEFAULTS.roll_diff), metavar="DEG",
-                        help="roll of the right view about its optical axis relative to the left, up to 90 "
+                        help="roll of the right view about its optical axis relative to the left, -180 to 180 "
                              f"(default {_DEFAULTS.roll_diff:g})")
     parser.add_argument("--scale", default=str(_DEFAULTS.scale), metavar="R",
-                        help="right GSD over left GSD (focal length ratio), 1/1.5-1.5 "
+                        help="right GSD over left GSD (focal length ratio), 0.5-2 "
                              f"(default {_DEFAULTS.scale:g})")
     parser.add_argument("--bits", default=str(_DEFAULTS.bits), metavar="{8,16}", help="sample depth (default 8)")
     parser.add_argument("--gsd", default=str(_DEFAULTS.gsd), metavar="M",
                         help=f"ground sample distance at the left image centre, metres (default {_DEFAULTS.gsd:g})")
     parser.add_argument("--base-height", default=str(_DEFAULTS.base_height), metavar="R",
-                        help=f"base-to-height ratio of the left-right pair (default {_DEFAULTS.base_height:g})")
+                        help="base-to-height ratio of the left-right pair, 0.05-1.5 "
+                             f"(default {_DEFAULTS.base_height:g})")
     parser.add_argument("--overlap", default=str(_DEFAULTS.overlap), metavar="F",
                         help="fraction of the finer image (the left one unless --scale < 1) that the other "
                              f"covers, on the mean ground plane (default {_DEFAULTS.overlap:g})")
+    parser.add_argument("--relief", default=None, metavar="M",
+                        help="peak-to-valley height of the terrain over the ground the DEM covers, metres, at most "
+                             "half the flying height (default: the terrain kind's, which grows with --size x --gsd)")
+    parser.add_argument("--gcp-noise", default=str(_DEFAULTS.gcp_noise), metavar="PX",
+                        help=f"noise of the GCP clicks per coordinate, 0-5 px (default {_DEFAULTS.gcp_noise:g})")
+    parser.add_argument("--focal", default=str(_DEFAULTS.focal), metavar="F",
+                        help="left focal length per pixel of image side, 1-20: longer flies higher for the same "
+                             f"GSD, a flatter perspective as from a satellite (default {_DEFAULTS.focal:g})")
     parser.add_argument("--force", action="store_true", help="replace an existing out_dir")
     parser.set_defaults(func=run)
 
@@ -77,6 +86,9 @@ def spec_from_args(args: argparse.Namespace) -> SynthSpec:
         gsd=_number(args.gsd, "--gsd", float),
         base_height=_number(args.base_height, "--base-height", float),
         overlap=_number(args.overlap, "--overlap", float),
+        relief=None if args.relief is None else _number(args.relief, "--relief", float),
+        gcp_noise=_number(args.gcp_noise, "--gcp-noise", float),
+        focal=_number(args.focal, "--focal", float),
     )
 
 

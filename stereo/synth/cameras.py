@@ -84,6 +84,16 @@ def base_to_height(P_a, P_b, z_ref: float) -> float:
     return float(np.linalg.norm(a - b) / (0.5 * (a[2] + b[2]) - z_ref))
 
 
+def flying_height(size: int, gsd: float, off_nadir_deg: float, focal_per_pixel: float = FOCAL_PER_PIXEL) -> float:
+    """Height ``H`` of the rig's cameras above the reference plane, metres:
+    the left view's focal length (``focal_per_pixel`` per pixel of side)
+    times the GSD asked at its image centre, reduced for the obliquity
+    (the centre ray is ``1 / cos(theta)`` long and the ground it meets is
+    tilted to it)."""
+    theta = math.radians(off_nadir_deg)
+    return focal_per_pixel * size * gsd * math.sqrt(math.cos(theta)) * math.cos(theta)
+
+
 def _rotation_taking(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The least rotation taking unit vector ``a`` to unit vector ``b``
     (Rodrigues: ``I + [v]x + [v]x^2 / (1 + a.b)``, ``v = a x b``)."""
@@ -220,7 +230,8 @@ def planar_overlap(P_a, P_b, size: tuple[int, int], z: float, samples: int = 48)
 
 
 def design_rig(rng: np.random.Generator, *, origin, z_ref: float, size: int, views: int, off_nadir_deg: float,
-               roll_diff_deg: float, scale: float, gsd: float, base_height: float, overlap: float) -> Rig:
+               roll_diff_deg: float, scale: float, gsd: float, base_height: float, overlap: float,
+               focal_per_pixel: float = FOCAL_PER_PIXEL) -> Rig:
     """Cameras for ``stereo synth`` (see the module docstring).
 
     The left view has ground sample distance ``gsd`` at its image centre, the
@@ -230,7 +241,9 @@ def design_rig(rng: np.random.Generator, *, origin, z_ref: float, size: int, vie
     (+-1.5 % of the focal length) and principal point offsets (+-4 % of the
     side) are random. ``overlap`` is the fraction of the finer of the left
     and right images (the left one when ``scale >= 1``) that the other covers
-    on the plane ``z_ref``. Raises :class:`ConfigError` when the off-nadir angle is
+    on the plane ``z_ref``. ``focal_per_pixel`` sets the left focal length
+    per pixel of side, hence the flying height (longer: flatter perspective,
+    as from a satellite). Raises :class:`ConfigError` when the off-nadir angle is
     too small for the base-to-height ratio or the overlap cannot be reached.
     """
     theta = math.radians(off_nadir_deg)
@@ -240,9 +253,9 @@ def design_rig(rng: np.random.Generator, *, origin, z_ref: float, size: int, vie
             f"{math.degrees(math.atan(base_height / 2)):.1f} degrees, got {off_nadir_deg}"
         )
     names = ("left", "right", "third")[:views]
-    focal0 = FOCAL_PER_PIXEL * size
+    focal0 = focal_per_pixel * size
     gsds = {"left": gsd, "right": gsd * scale, "third": gsd * math.sqrt(scale)}
-    height = focal0 * gsd * math.sqrt(math.cos(theta)) * math.cos(theta)
+    height = flying_height(size, gsd, off_nadir_deg, focal_per_pixel)
     base = base_height * height
     look = rng.uniform(0.0, 2 * math.pi)
     x_ref = np.array([math.sin(look), -math.cos(look), 0.0])  # right of the left view's look direction

@@ -26,15 +26,23 @@ from pathlib import Path
 
 import numpy as np
 
-from stereo.errors import ConfigError
+from stereo.errors import ConfigError, DegenerateError
 from stereo.io.atomic import OutputKind, atomic_output_dir, check_output_dir
 from stereo.io.geotiff import GeoGrid
 from stereo.io.pairfolder import GroundControl, write_pair
-from stereo.synth.cameras import Rig, base_to_height, design_rig, footprint, ground_sample_distance
+from stereo.synth.cameras import (
+    FOCAL_PER_PIXEL,
+    Rig,
+    base_to_height,
+    design_rig,
+    flying_height,
+    footprint,
+    ground_sample_distance,
+)
 from stereo.synth.control import ground_control, seen_by_all, spread, tie_points
 from stereo.synth.radiometry import expose, random_radiometry
 from stereo.synth.raycast import RayCaster
-from stereo.synth.terrain import KINDS, Terrain, elevation_span, make_terrain
+from stereo.synth.terrain import KINDS, Terrain, elevation_span, make_terrain, scale_relief
 from stereo.synth.texture import Texture, make_texture
 from stereo.synth.visibility import overlap_fraction, pixel_lattice
 
@@ -49,8 +57,24 @@ TIEPOINT_COUNT = 5
 TIEPOINT_ERROR_PX = (2.0, 4.0)
 VIEW_NAMES = ("left", "right", "third")
 # Largest image side: the texture grid, four cells per pixel of ground sample
-# distance across the footprints, must stay within OpenCV's 32767-pixel limit.
+# distance across the footprints, must stay within OpenCV's 32767-pixel limit
+# (checked again once the footprints are known: a large scale ratio, off-nadir
+# angle or relief widens them).
 MAX_SIZE = 2048
+TEXTURE_MAX_CELLS = 32767
+# A relief asked for stays below this fraction of the flying height, so that
+# the terrain stays well below the cameras.
+MAX_RELIEF_OF_HEIGHT = 0.5
+MIN_RELIEF_M = 1.0
+MAX_GCP_NOISE_PX = 5.0
+# The relief asked for is met over the truth DEM's cells within this fraction,
+# by at most RELIEF_ROUNDS rescalings (the cells move with the relief).
+RELIEF_TOLERANCE = 1e-3
+RELIEF_ROUNDS = 8
+# Options added after the first sample pairs: left out of the recorded spec
+# and the command line at their defaults, so that those pairs stay identical.
+_LATER_OPTIONS = {"relief": None, "gcp_noise": GCP_NOISE_PX, "focal": FOCAL_PER_PIXEL}
+FOCAL_RANGE = (1.0, 20.0)
 
 
 @dataclass(frozen=True)
@@ -68,6 +92,9 @@ class SynthSpec:
     gsd: float = 1.0
     base_height: float = 0.5
     overlap: float = 0.7
+    relief: float | None = None
+    gcp_noise: float = GCP_NOISE_PX
+    focal: float = FOCAL_PER_PIXEL
 
     def __post_init__(self) -> None:
         def integer(v) -> bool:
@@ -83,27 +110,49 @@ class SynthSpec:
             ("size", lambda v: integer(v) and 64 <= v <= MAX_SIZE, f"an integer from 64 to {MAX_SIZE}"),
             ("views", lambda v: integer(v) and v in (2, 3), "2 or 3"),
             ("off_nadir", lambda v: number(v) and 10.0 <= v <= 60.0, "10 to 60 degrees"),
-            ("roll_diff", lambda v: number(v) and -90.0 <= v <= 90.0, "-90 to 90 degrees"),
-            ("scale", lambda v: number(v) and 1 / 1.5 <= v <= 1.5, "a ratio from 1/1.5 to 1.5"),
+            ("roll_diff", lambda v: number(v) and -180.0 <= v <= 180.0, "-180 to 180 degrees"),
+            ("scale", lambda v: number(v) and 0.5 <= v <= 2.0, "a ratio from 0.5 to 2"),
             ("bits", lambda v: integer(v) and v in (8, 16), "8 or 16"),
             ("gsd", lambda v: number(v) and 0.05 <= v <= 50.0, "0.05 to 50 metres"),
-            ("base_height", lambda v: number(v) and 0.1 <= v <= 1.5, "0.1 to 1.5"),
-            ("overlap", lambda v: number(v) and 0.3 <= v <= 0.95, "a fraction from 0.3 to 0.95"),
+            ("base_height", lambda v: number(v) and 0.05 <= v <= 1.5, "0.05 to 1.5"),
+            ("overlap", lambda v: number(v) and 0.3 <= v <= 1.0, "a fraction from 0.3 to 1"),
+            ("relief", lambda v: v is None or (number(v) and v >= MIN_RELIEF_M),
+             f"a peak-to-valley height of at least {MIN_RELIEF_M:g} metres"),
+            ("gcp_noise", lambda v: number(v) and 0.0 <= v <= MAX_GCP_NOISE_PX,
+             f"0 to {MAX_GCP_NOISE_PX:g} px"),
+            ("focal", lambda v: number(v) and FOCAL_RANGE[0] <= v <= FOCAL_RANGE[1],
+             f"{FOCAL_RANGE[0]:g} to {FOCAL_RANGE[1]:g} focal lengths per pixel of image side"),
         )
         for name, ok, expected in checks:
             if not ok(getattr(self, name)):
-                raise ConfigError(f"synth: {name}: expected {expected}, got {getattr(self, name)!r}")
+                raise ConfigError(f"synth: --{name.replace('_', '-')}: expected {expected}, "
+                                  f"got {getattr(self, name)!r}")
+        if self.relief is not None:
+            highest = MAX_RELIEF_OF_HEIGHT * flying_height(self.size, self.gsd, self.off_nadir, self.focal)
+            if self.relief > highest:
+                raise ConfigError(
+                    f"synth: --relief: expected at most {highest:.0f} m, {MAX_RELIEF_OF_HEIGHT:g} of the flying "
+                    f"height at this size, GSD, off-nadir angle and focal length (raise --focal), got {self.relief!r}")
 
     @property
     def view_names(self) -> tuple[str, ...]:
         return VIEW_NAMES[: self.views]
 
     def command(self, out: str) -> str:
-        """The ``stereo synth`` command line that makes this pair in ``out``."""
+        """The ``stereo synth`` command line that makes this pair in ``out``
+        (the later options only when they are not at their defaults)."""
+        later = "".join(f" --{name.replace('_', '-')} {getattr(self, name):g}" for name in self.record()
+                        if name in _LATER_OPTIONS)
         return (f"stereo synth {out} --terrain {self.terrain} --seed {self.seed} --size {self.size} "
                 f"--views {self.views} --off-nadir {self.off_nadir:g} --roll-diff {self.roll_diff:g} "
                 f"--scale {self.scale:g} --bits {self.bits} --gsd {self.gsd:g} "
-                f"--base-height {self.base_height:g} --overlap {self.overlap:g}")
+                f"--base-height {self.base_height:g} --overlap {self.overlap:g}{later}")
+
+    def record(self) -> dict:
+        """The spec as ``truth/scene.json`` records it: every option, but the
+        later ones (:data:`_LATER_OPTIONS`) only when not at their defaults."""
+        return {name: value for name, value in asdict(self).items()
+                if name not in _LATER_OPTIONS or value != _LATER_OPTIONS[name]}
 
 
 @dataclass(frozen=True, eq=False)
@@ -213,6 +262,48 @@ def _truth_dem(terrain: Terrain, truth: GeoGrid, cameras: dict, size: int) -> np
     return np.where(inside["left"] & other, dem, np.float32(np.nan))
 
 
+def _check_texture_size(truth: GeoGrid) -> None:
+    """Refuse a scene whose texture grid (four cells per truth cell) would
+    exceed OpenCV's limit, before anything is made."""
+    side = 4 * max(truth.width, truth.height)
+    if side > TEXTURE_MAX_CELLS:
+        raise ConfigError(f"synth: the footprints are too wide: the texture would be {side} cells across, over "
+                          f"OpenCV's {TEXTURE_MAX_CELLS}; lower --size, --scale, --off-nadir or --relief")
+
+
+def seen_relief(terrain: Terrain, truth: GeoGrid, cameras: dict, size: int) -> float:
+    """Peak-to-valley height (m) of the terrain over the truth DEM's cells
+    (the ground a DEM can be made of, :func:`_truth_dem`); NaN when there are none."""
+    dem = _truth_dem(terrain, truth, cameras, size)
+    valid = dem[np.isfinite(dem)]
+    return float(valid.max() - valid.min()) if valid.size else math.nan
+
+
+def with_relief(terrain: Terrain, relief: float, base: float, truth: GeoGrid, cameras: dict, size: int) -> Terrain:
+    """``terrain`` scaled above ``base`` (:func:`~stereo.synth.terrain.scale_relief`)
+    until its peak-to-valley height over the truth DEM's cells is ``relief``
+    within :data:`RELIEF_TOLERANCE`; those cells move with the relief, hence
+    a few rounds."""
+    made, scaled = terrain, terrain
+    factor = 1.0
+    tried: list[tuple[float, float]] = []  # (factor, relief seen): secant steps on the factor
+    for _ in range(RELIEF_ROUNDS):
+        span = seen_relief(scaled, truth, cameras, size)
+        if not math.isfinite(span):
+            raise DegenerateError(f"synth: --relief {relief:g}: no ground is seen by both views; raise --overlap or "
+                                  "--base-height")
+        if not span > 0 or abs(span - relief) <= RELIEF_TOLERANCE * relief:
+            break
+        tried.append((factor, span))
+        if len(tried) == 1 or tried[-1][1] == tried[-2][1]:
+            factor *= relief / span
+        else:
+            (f0, s0), (f1, s1) = tried[-2:]
+            factor = max(f1 + (relief - s1) * (f1 - f0) / (s1 - s0), 0.5 * f1)
+        scaled = scale_relief(made, factor, base)
+    return scaled
+
+
 def _measure(caster: RayCaster, cameras: dict, size: int, tolerance: float) -> dict:
     """Overlap of each other view with the left (``overlap``: the fraction of
     the left image's terrain pixels that the view truly sees;
@@ -247,10 +338,10 @@ def frame_and_rig(spec: SynthSpec) -> tuple[tuple[float, float], float, float, R
     origin = (round(FRAME_ORIGIN[0] + rng_frame.uniform(-1, 1) * FRAME_SPREAD[0]),
               round(FRAME_ORIGIN[1] + rng_frame.uniform(-1, 1) * FRAME_SPREAD[1]))
     base = round(float(rng_frame.uniform(*BASE_ELEVATION_M)), 1)
-    z_ref = base + elevation_span(spec.terrain, spec.size * spec.gsd)[0]
+    z_ref = base + elevation_span(spec.terrain, spec.size * spec.gsd, spec.relief)[0]
     rig = design_rig(rng_cameras, origin=origin, z_ref=z_ref, size=spec.size, views=spec.views,
                      off_nadir_deg=spec.off_nadir, roll_diff_deg=spec.roll_diff, scale=spec.scale, gsd=spec.gsd,
-                     base_height=spec.base_height, overlap=spec.overlap)
+                     base_height=spec.base_height, overlap=spec.overlap, focal_per_pixel=spec.focal)
     return origin, base, z_ref, rig
 
 
@@ -260,10 +351,13 @@ def render_pair(spec: SynthSpec) -> SyntheticPair:
     _, _, rng_terrain, rng_texture, rng_radiometry, rng_noise, rng_control = _streams(spec)
     origin, base, z_ref, rig = frame_and_rig(spec)
     scale_m = spec.size * spec.gsd
-    greatest = elevation_span(spec.terrain, scale_m)[1]
+    greatest = elevation_span(spec.terrain, scale_m, spec.relief)[1]
     cameras = rig.cameras
     truth_grid, fine_grid = _grids(_footprint_bounds(cameras, spec.size, base, base + greatest), spec.gsd)
+    _check_texture_size(truth_grid)
     terrain = make_terrain(spec.terrain, rng_terrain, fine_grid, scale_m, base)
+    if spec.relief is not None:
+        terrain = with_relief(terrain, spec.relief, base, truth_grid, cameras, spec.size)
     caster = RayCaster(terrain.heightfield)
     texture = make_texture(rng_texture, terrain)
     timings = {"scene_s": time.perf_counter() - started}
@@ -283,7 +377,7 @@ def render_pair(spec: SynthSpec) -> SyntheticPair:
     uv_all, X_all = seen_by_all(caster, cameras, size2, spec.view_names, step, tolerance, margin, spec.gsd,
                                 GCP_COUNT + TIEPOINT_COUNT)
     chosen = spread(uv_all, GCP_COUNT + TIEPOINT_COUNT, rng_control)
-    gcps = ground_control(X_all[chosen[:GCP_COUNT]], cameras, spec.view_names, GCP_NOISE_PX, rng_control)
+    gcps = ground_control(X_all[chosen[:GCP_COUNT]], cameras, spec.view_names, spec.gcp_noise, rng_control)
     tie = chosen[GCP_COUNT:]
     tiepoints = tie_points(uv_all[tie], X_all[tie], cameras["right"], TIEPOINT_ERROR_PX, rng_control)
     tiepoints_third = None
@@ -297,7 +391,7 @@ def render_pair(spec: SynthSpec) -> SyntheticPair:
     measured = _measure(caster, cameras, spec.size, tolerance)
     timings["total_s"] = time.perf_counter() - started
     scene = {
-        "spec": asdict(spec),
+        "spec": spec.record(),
         "terrain": spec.terrain,
         "seed": spec.seed,
         "off_nadir_deg": spec.off_nadir,
@@ -316,7 +410,7 @@ def render_pair(spec: SynthSpec) -> SyntheticPair:
         "heightfield_cell_m": fine_grid.resolution,
         "texture_cell_m": texture.grid.resolution,
         "radiometry": {name: radiometry[name].as_dict() for name in spec.view_names},
-        "gcp_noise_px": GCP_NOISE_PX,
+        "gcp_noise_px": spec.gcp_noise,
         "tiepoint_error_px": list(TIEPOINT_ERROR_PX),
         "measured": measured,
     }

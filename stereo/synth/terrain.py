@@ -48,6 +48,12 @@ TALLEST_BUILDING_M = 45.0
 MAX_PITCH = 0.7
 # Shortest wavelength of the relief, metres: finer detail belongs to the texture.
 SHORTEST_RELIEF_WAVELENGTH_M = 6.0
+# A relief asked for (``stereo synth --relief``) is over the ground the images
+# see, a part of the heightfield: the whole heightfield's relief is taken as
+# that over this share before it is made (to aim the cameras and size the
+# grid), and the grid covers rays below this margin times the estimate.
+SEEN_SHARE_OF_RELIEF = 0.7
+RELIEF_BOUND_MARGIN = 1.3
 
 
 def bilinear(array: np.ndarray, col, row) -> np.ndarray:
@@ -266,11 +272,22 @@ def urban(rng: np.random.Generator, grid: GeoGrid, scale: float, base: float) ->
     return Terrain(Heightfield(z.astype(np.float32), grid), cover, patch, "urban", float(z.max() - z.min()))
 
 
-def elevation_span(kind: str, scale: float) -> tuple[float, float]:
+def elevation_span(kind: str, scale: float, relief: float | None = None) -> tuple[float, float]:
     """``(typical, greatest)`` elevation above the base of a terrain of
     ``kind`` and ``scale``, known before it is made: the camera rig is aimed
     at the typical height and the terrain's extent covers every ray that
-    passes below the greatest."""
+    passes below the greatest.
+
+    With ``relief`` (the peak-to-valley height asked over the ground the
+    images see, see :func:`scale_relief`), both are those of the kind's own
+    relief scaled to it, the whole heightfield's relief taken as
+    ``relief / SEEN_SHARE_OF_RELIEF`` and the greatest raised by
+    ``RELIEF_BOUND_MARGIN``.
+    """
+    if relief is not None:
+        typical, greatest = elevation_span(kind, scale)
+        factor = relief / (SEEN_SHARE_OF_RELIEF * greatest)
+        return typical * factor, greatest * factor * RELIEF_BOUND_MARGIN
     if kind == "hills":
         return 0.5 * HILLS_RELIEF * scale, HILLS_RELIEF * scale
     if kind == "mountain":
@@ -305,3 +322,13 @@ def make_terrain(kind: str, rng: np.random.Generator, grid: GeoGrid, scale: floa
     # their low mantissa bits are zero, so the truth DEM compresses well.
     z = np.round(terrain.heightfield.z * np.float32(QUANTUM_INV)) / np.float32(QUANTUM_INV)
     return dataclasses.replace(terrain, heightfield=Heightfield(z.astype(np.float32), grid))
+
+
+def scale_relief(terrain: Terrain, factor: float, base: float) -> Terrain:
+    """``terrain`` with its elevations above ``base`` multiplied by
+    ``factor`` (buildings, cliffs and ridges alike), on the same grid and
+    quantum (:data:`QUANTUM_INV`); the land cover is kept as made."""
+    z = np.float32(base) + (terrain.heightfield.z - np.float32(base)) * np.float32(factor)
+    z = (np.round(z * np.float32(QUANTUM_INV)) / np.float32(QUANTUM_INV)).astype(np.float32)
+    return dataclasses.replace(terrain, heightfield=Heightfield(z, terrain.heightfield.grid),
+                               relief=float(z.max() - z.min()))

@@ -210,9 +210,41 @@ def test_pixels_that_see_no_terrain_are_zero(hills):
 
 def test_bad_specs_are_config_errors():
     for bad in (dict(terrain="desert"), dict(views=4), dict(bits=12), dict(size=10), dict(off_nadir=80.0),
-                dict(scale=2.0), dict(roll_diff=120.0)):
+                dict(scale=2.5), dict(scale=0.4), dict(roll_diff=200.0), dict(base_height=0.01), dict(relief=0.5),
+                dict(relief=float("nan")), dict(gcp_noise=-0.1), dict(gcp_noise=6.0), dict(focal=0.5)):
         with pytest.raises(ConfigError):
             SynthSpec(**bad)
+    # A relief above half the flying height is refused, naming the way out.
+    with pytest.raises(ConfigError, match="--relief: expected at most 206 m.*raise --focal"):
+        SynthSpec(size=256, relief=300.0)
+    SynthSpec(size=256, relief=300.0, focal=4.0)
+
+
+def test_later_options_at_their_defaults_leave_the_record_and_command_as_before():
+    """The sample pairs stay byte-identical: ``--relief``, ``--gcp-noise`` and
+    ``--focal`` at their defaults add nothing to scene.json's spec or the command."""
+    old_keys = ["terrain", "seed", "size", "views", "off_nadir", "roll_diff", "scale", "bits", "gsd", "base_height",
+                "overlap"]
+    assert list(SynthSpec().record()) == old_keys
+    assert "--relief" not in SynthSpec().command("x") and "--gcp-noise" not in SynthSpec().command("x")
+    spec = SynthSpec(relief=400.0, gcp_noise=1.0, focal=5.0)
+    assert spec.record()["relief"] == 400.0 and spec.record()["gcp_noise"] == 1.0
+    assert spec.command("x").endswith(" --relief 400 --gcp-noise 1 --focal 5")
+    assert SynthSpec(**json.loads(json.dumps(spec.record()))) == spec
+
+
+def test_relief_sets_the_truth_dems_peak_to_valley():
+    """``--relief 400``: the truth DEM (the ground the images see) spans 400 m
+    from valley to peak; the rest of the scene follows (GCPs on the surface)."""
+    pair = render_pair(SynthSpec(terrain="mountain", size=128, gsd=4.0, relief=400.0, focal=6.0, seed=3,
+                                 roll_diff=180.0, gcp_noise=1.0))
+    span = float(np.nanmax(pair.truth_dem) - np.nanmin(pair.truth_dem))
+    assert span == pytest.approx(400.0, rel=0.02)
+    X = pair.gcps.world_xyz
+    np.testing.assert_allclose(X[:, 2], pair.terrain.heightfield.sample(X[:, 0], X[:, 1]), atol=0.005)
+    r = pair.gcps.uv - np.concatenate([project(pair.cameras[v], X[pair.gcps.image == v]) for v in ("left", "right")])
+    assert 0.7 < np.sqrt(np.mean(r**2)) < 1.3  # 1 px of click noise per coordinate
+    assert pair.scene["spec"]["relief"] == 400.0 and pair.scene["gcp_noise_px"] == 1.0
 
 
 def test_cli_end_to_end(tmp_path, capsys):
@@ -238,7 +270,10 @@ def test_cli_end_to_end(tmp_path, capsys):
     (["--views", "4"], "views"),
     (["--size", "abc"], "--size"),
     (["--terrain", "desert"], "terrain"),
-    (["--off-nadir", "5"], "off_nadir"),
+    (["--off-nadir", "5"], "--off-nadir"),
+    (["--relief", "-3"], "--relief"),
+    (["--relief", "high"], "--relief"),
+    (["--gcp-noise", "9"], "--gcp-noise"),
 ])
 def test_cli_bad_arguments_exit_2_with_one_line(tmp_path, capsys, args, message):
     assert main(["synth", str(tmp_path / "x"), *args]) == 2

@@ -1,0 +1,66 @@
+"""The CI slice of the corpus of ``scripts/bench_corpus.py``: three small
+scenes (hills, mountain, urban) rendered by ``stereo synth``, run through
+``stereo batch`` and scored by ``stereo eval``, each held to the figures
+measured when the slice was made, within a margin."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
+sys.path.insert(0, str(SCRIPTS))
+import bench_corpus
+
+# Per scene of bench_corpus.SLICE: the height NMAD in parallax pixels and the
+# completeness (%) measured when the slice was made (`python
+# scripts/bench_corpus.py --slice`). The runs are deterministic functions of
+# the scenes and the code, so the margins only leave room for platform
+# differences (OpenCV, BLAS) and for changes that trade a little of one
+# figure for the other: a scene fails the test when its NMAD grows by more
+# than NMAD_MARGIN (a fraction) or its completeness drops by more than
+# COMPLETENESS_MARGIN points. A change that improves them should lower these.
+MEASURED = {"h901": (0.188, 90.6), "m902": (0.781, 78.9), "u903": (0.190, 87.5)}
+NMAD_MARGIN = 0.25
+COMPLETENESS_MARGIN = 5.0
+
+
+@pytest.fixture(scope="module")
+def rows(tmp_path_factory):
+    base = tmp_path_factory.mktemp("corpus")
+    pairs = bench_corpus.make_corpus(base / "scenes", bench_corpus.SLICE, workers=2)
+    return {row.name: row for row in bench_corpus.run_corpus(pairs, bench_corpus.SLICE, base / "runs", workers=2)}
+
+
+def test_slice_is_small_and_covers_every_terrain():
+    assert {d.terrain for d in bench_corpus.SLICE} == {"hills", "mountain", "urban"}
+    assert all(256 <= d.size <= 384 for d in bench_corpus.SLICE)
+    assert set(MEASURED) == {d.name for d in bench_corpus.SLICE}
+
+
+@pytest.mark.parametrize("name", sorted(MEASURED))
+def test_slice_scene_holds_its_figures(rows, name):
+    row = rows[name]
+    ours = row.figures("ours")
+    assert ours is not None, f"{name} failed: {row.ours.get('reason') or row.ours.get('eval_note')}"
+    nmad_px, completeness = MEASURED[name]
+    assert ours["nmad_px"] <= nmad_px * (1 + NMAD_MARGIN), ours
+    assert ours["completeness"] >= completeness - COMPLETENESS_MARGIN, ours
+    # The baseline ran beside it (its figures are the bench's to report, not a test's).
+    assert row.opencv["status"] in ("ok", "failed") and row.opencv["wall_s"] is not None
+    assert row.parallax_px > 5.0
+
+
+def test_corpus_draws_span_the_axes_of_the_issue():
+    draws = bench_corpus.CORPUS
+    assert len(draws) >= 30 and len({d.name for d in draws}) == len(draws)
+    assert {d.terrain for d in draws} == {"hills", "mountain", "urban"} and {d.bits for d in draws} == {8, 16}
+    for axis, lo, hi in (("off_nadir", 10, 45), ("roll_diff", 0, 180), ("scale", 0.6, 1.6),
+                         ("base_height", 0.08, 0.8), ("gcp_noise", 0.1, 1.0), ("size", 512, 768),
+                         ("parallax_px", 10, 400)):
+        values = [abs(getattr(d, axis)) if axis == "roll_diff" else getattr(d, axis) for d in draws]
+        assert min(values) == lo and max(values) == hi, axis
+    for draw in draws[:3]:
+        assert bench_corpus.scene_spec(draw).relief > 0

@@ -28,23 +28,35 @@ over the others. Two figures per GCP:
 - **height score**, for a GCP seen in both images: with its surveyed ``x,
   y``, the ``z`` whose projections through the two leave-one-out cameras best
   fit both its image positions (the reprojection error, weighted by the
-  residuals' covariances, minimised by Gauss-Newton from the surveyed ``z``:
-  the two-ray reconstruction of 002 section 2.4, "Computation of 3-D
-  Points", with ``x, y`` given), against its surveyed ``z``, over the spread
-  of that difference. Given ``x, y``, each image alone fixes ``z`` by the
-  relief displacement, so both images measure it, not only their parallax
-  (as they would if the whole point were triangulated): the
-  height is the more precise, and a wrong ``z`` is named as such rather than
-  as two image positions that disagree.
+  residuals' covariances, minimised by Gauss-Newton from the linear solution
+  of the projection equations in ``z``: the two-ray reconstruction of 002
+  section 2.4, "Computation of 3-D Points", with ``x, y`` given), against
+  its surveyed ``z``, over the spread of that difference. Given ``x, y``,
+  each image alone fixes ``z`` by the relief displacement, so both images
+  measure it, not only their parallax (as they would if the whole point were
+  triangulated): the height is the more precise, and a wrong ``z`` is named
+  as such rather than as two image positions that disagree. The spread is
+  that of the height the images give, with the covariances ``I + h`` where
+  that height puts the point, not at the surveyed point (the survey is taken
+  as exact, the images and cameras are what is uncertain). This matters
+  for a wrong ``z``: its surveyed point lies outside the other GCPs' heights
+  by the size of the blunder, where the cameras extrapolate and ``h`` grows
+  without bound, so a spread taken there grows with the blunder and a large
+  enough one scores less than a small one; the images see the point among
+  the others, where the cameras are known as well as for any sound GCP, so
+  the score grows with the blunder. (The image score keeps the spread at
+  the surveyed point: that is where it predicts.)
 
 A blunder still enters the cameras that judge the other GCPs and raises
 their residuals, by more than its own where the cameras are weakly
-determined; so, as in the invariant check, while some GCP's score exceeds
-the threshold one is set aside (from both images: a wrong world point is
-wrong in each): of those above the threshold, the one without which the
-other GCPs agree best (the smallest scale). The others are judged again
-without it, and each GCP set aside is judged by the cameras of those
-remaining.
+determined; so, as in the invariant check, while some GCP's image score or
+height score exceeds its threshold one is set aside (from both images: a
+wrong world point is wrong in each): of those above a threshold, the one
+without which the other GCPs agree best (the smallest scale). The height
+score takes part because a wrong ``z`` may keep its image scores low (the
+cameras extrapolate at its surveyed point) while it bends the cameras of
+all the others. The others are judged again without it, and each GCP set
+aside is judged by the cameras of those remaining.
 
 :data:`RESECTION_THRESHOLD` and :data:`HEIGHT_THRESHOLD` are chosen by
 ``scripts/bench_gcp_blunders.py`` on synthetic pairs of ``stereo synth``
@@ -77,8 +89,8 @@ HEIGHT_THRESHOLD = 7.0
 # GCPs are set aside only while as many remain.
 MIN_RESECTION_GCPS = 8
 
-# Gauss-Newton steps of the height (the projections are nearly linear in z
-# over a blunder's size, so a few suffice).
+# Gauss-Newton steps of the height (from the linear solution in z, which is
+# near the height the images give whatever the surveyed z, so a few suffice).
 HEIGHT_STEPS = 5
 
 
@@ -136,9 +148,16 @@ class _Judge:
     """The camera that judges one GCP in one image (normalised frames) and the figures it gives."""
 
     P: np.ndarray  # (3, 4), normalised world to normalised image
-    cov: np.ndarray  # (2, 2), covariance of the residual over sigma^2: I + h
+    inverse: np.ndarray  # (12, 12), the pseudo-inverse of J^T J of P's points: P's covariance over sigma^2
+    cov: np.ndarray  # (2, 2), covariance of the residual over sigma^2: I + h, at the surveyed point
     residual: np.ndarray  # (2,), normalised image units
     white: np.ndarray  # (2,), residual whitened by cov
+
+    def at(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The projection ``(2,)`` of the normalised point ``x`` (3,), its Jacobian in ``z`` ``(2,)`` and
+        the covariance over sigma^2 ``(2, 2)`` of an observation of it minus the projection: ``I + h``."""
+        pred, J_p, J_z = _predict(self.P, to_homogeneous(x[None]))
+        return pred[0], J_z[0], np.eye(2) + J_p[0] @ self.inverse @ J_p[0].T
 
 
 def _predict(P: np.ndarray, Xh: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -156,9 +175,13 @@ def _camera(Xn: np.ndarray, un: np.ndarray, fit: np.ndarray) -> tuple[np.ndarray
     """The camera of the points ``fit`` and the pseudo-inverse of ``J^T J`` (12, 12) in its 11 free directions."""
     P = camera_from_gcps(Xn[fit], un[fit])
     _, J_fit, _ = _predict(P, to_homogeneous(Xn[fit]))
-    evals, evecs = np.linalg.eigh(np.einsum("nij,nik->jk", J_fit, J_fit))  # (12, 12)
-    # The smallest eigenvalue is P's scale (J_fit P = 0); the camera's covariance lives in the other 11.
-    return P, (evecs[:, 1:] / evals[1:]) @ evecs[:, 1:].T
+    # From the singular vectors of J itself (not the eigenvectors of J^T J, which round off to negative
+    # eigenvalues when a camera bent by a blunder is poorly conditioned): the smallest is P's scale
+    # (J_fit P = 0); the camera's covariance lives in the other 11.
+    _, s, vt = np.linalg.svd(J_fit.reshape(-1, 12), full_matrices=False)
+    if not s[10] > 1e-12 * s[0]:
+        raise DegenerateError("the GCPs do not determine the camera's covariance")
+    return P, (vt[:11].T / s[:11] ** 2) @ vt[:11]
 
 
 def _judge(Xn: np.ndarray, un: np.ndarray, fit, k: int, cache: dict) -> _Judge:
@@ -171,8 +194,10 @@ def _judge(Xn: np.ndarray, un: np.ndarray, fit, k: int, cache: dict) -> _Judge:
     pred, J_k, _ = _predict(P, to_homogeneous(Xn[k : k + 1]))
     cov = np.eye(2) + J_k[0] @ inverse @ J_k[0].T
     residual = un[k] - pred[0]
+    if not (np.all(np.isfinite(cov)) and np.all(np.isfinite(residual))):
+        raise DegenerateError("the camera of the other GCPs does not project this one")
     white = np.linalg.solve(np.linalg.cholesky(cov), residual)
-    return _Judge(P, cov, residual, white)
+    return _Judge(P, inverse, cov, residual, white)
 
 
 def _loo(Xn: np.ndarray, un: np.ndarray, rows, cache: dict) -> dict:
@@ -187,10 +212,11 @@ def _loo(Xn: np.ndarray, un: np.ndarray, rows, cache: dict) -> dict:
     return judges
 
 
-def _images_opinion(Xn: np.ndarray, un: dict, px: dict, threshold: float):
+def _images_opinion(Xn: np.ndarray, un: dict, px: dict, threshold: float, height_threshold: float):
     """Judges, scores and scales of the GCPs of the images ``un`` (view ->
     normalised (K, 2) array, NaN where unseen; ``px`` view -> normalised units
-    per pixel), setting GCPs aside while some score is above ``threshold``.
+    per pixel), setting GCPs aside while some image score is above
+    ``threshold`` or some height score above ``height_threshold``.
 
     A GCP's scale is :func:`~stereo.robust.robust_sigma` of the whitened
     leave-one-out residuals, in pixels, of the other GCPs in both images, with
@@ -200,7 +226,10 @@ def _images_opinion(Xn: np.ndarray, un: dict, px: dict, threshold: float):
     pixels, is taken alike in the two): an image's redundancy alone (two
     equations a GCP, 11 unknowns) leaves a median-based scale too loose.
 
-    While some GCP scores above the threshold, the one of those whose
+    While some GCP scores above a threshold (an image score or the height
+    score: a wrong elevation may leave its image scores low, the cameras
+    extrapolating at its surveyed point, yet it bends the cameras of all the
+    others), the one of those whose
     absence leaves the others' residuals the smallest scale is set aside from
     both images (a wrong world point is wrong in each, and the cameras that
     include a blunder misjudge the others, those that share its leverage,
@@ -229,9 +258,12 @@ def _images_opinion(Xn: np.ndarray, un: dict, px: dict, threshold: float):
                     score[(k, v)] = float(np.linalg.norm(judges[v][k].white) / px[v] / sigma[k])
         if not score:
             raise DegenerateError("the GCPs do not determine a camera without one or two of them")
-        # Of the GCPs above the threshold, the one without which the others agree best (the smallest
+        # Of the GCPs above a threshold, the one without which the others agree best (the smallest
         # scale): a blunder drags the cameras of the others, so their residuals may exceed its own.
-        above = sorted({k for (k, _), value in score.items() if value > threshold}, key=sigma.get)
+        above = {k for (k, _), value in score.items() if value > threshold}
+        above |= {k for k, (z, sd, _) in _heights(Xn, un, px, judges, sigma).items()
+                  if abs(Xn[k, 2] - z) / sd > height_threshold}
+        above = sorted(above, key=sigma.get)
         if above:
             k = above[0]
             holding = [v for v in un if k in accepted[v]]
@@ -254,22 +286,65 @@ def _images_opinion(Xn: np.ndarray, un: dict, px: dict, threshold: float):
 def _height(Xn: np.ndarray, un: np.ndarray, judges, sigmas) -> tuple[float, float, float]:
     """The normalised ``z`` that best fits both images with ``x, y`` fixed, its
     standard deviation, and the whitened residual left (4 equations, 1
-    unknown: its norm over the scale)."""
+    unknown: its norm over the scale, the larger of its norms with the
+    covariances at the height found and at the surveyed point).
+
+    It starts from the ``z`` that solves the four projection equations
+    linearly (``u (p3 . X) = p1 . X``, ``v (p3 . X) = p2 . X`` of each image:
+    linear in ``z`` given ``x, y``), not from the surveyed ``z``: that may be
+    any distance off, even beyond a camera, where the projections are far
+    from linear in ``z``. Each Gauss-Newton step weights the residuals by
+    their covariance ``I + h`` at the current height, and the standard
+    deviation is taken at the height found: the spread of a height the images
+    give is that of the cameras where the images put the point, not where
+    the survey does. A wrong ``z`` far outside the other GCPs' heights has the
+    cameras extrapolate at the surveyed point, not at the point the images
+    see, so its spread stays that of a sound GCP there, and the larger the
+    blunder the larger its score.
+    """
     x = Xn.copy()
-    weights = [np.linalg.inv(j.cov) / s**2 for j, s in zip(judges, sigmas)]
+    base = np.array([x[0], x[1], 0.0, 1.0])
+    a = np.array([u[i] * j.P[2, 2] - j.P[i, 2] for j, u in zip(judges, un) for i in range(2)])
+    b = np.array([j.P[i] @ base - u[i] * (j.P[2] @ base) for j, u in zip(judges, un) for i in range(2)])
+    if a @ a > 0:
+        x[2] = (a @ b) / (a @ a)
+
+    def normal_equations(x):
+        normal, rhs, left = 0.0, 0.0, 0.0
+        for j, s, u in zip(judges, sigmas, un):
+            pred, J_z, cov = j.at(x)
+            W = np.linalg.inv(cov) / s**2
+            r = u - pred
+            normal += J_z @ W @ J_z
+            rhs += J_z @ W @ r
+            left += r @ W @ r
+        return normal, rhs, left
+
     for _ in range(HEIGHT_STEPS):
-        normal, rhs = 0.0, 0.0
-        for j, W, u in zip(judges, weights, un):
-            pred, _, J_z = _predict(j.P, to_homogeneous(x[None]))
-            r = u - pred[0]
-            normal += J_z[0] @ W @ J_z[0]
-            rhs += J_z[0] @ W @ r
+        normal, rhs, _ = normal_equations(x)
         x[2] += rhs / normal
-    left = 0.0
-    for j, W, u in zip(judges, weights, un):
-        r = u - _predict(j.P, to_homogeneous(x[None]))[0][0]
-        left += r @ W @ r
-    return float(x[2]), float(normal**-0.5), float(np.sqrt(left))
+    normal, _, left = normal_equations(x)
+    # What is left is judged by the cameras at the surveyed point too, and the larger taken: a wrong
+    # image position may put the height found far outside the others' heights, where the cameras
+    # extrapolate and would whiten away the disagreement it leaves.
+    at_survey = sum(r @ np.linalg.solve(j.cov * s**2, r)
+                    for j, s, u in zip(judges, sigmas, un) for r in [u - j.at(x)[0]])
+    return float(x[2]), float(normal**-0.5), float(np.sqrt(max(left, at_survey)))
+
+
+def _heights(Xn: np.ndarray, un: dict, px: dict, judges: dict, sigma: dict) -> dict:
+    """``k -> (z, sd, left)`` of :func:`_height` for each GCP judged in both images (``un``, ``px``,
+    ``judges``: view -> as in :func:`_images_opinion`; ``sigma``: ``k`` -> pixels)."""
+    if len(un) != 2:
+        return {}
+    v0, v1 = sorted(un)
+    heights = {}
+    for k in sorted(set(judges[v0]) & set(judges[v1]) & set(sigma)):
+        z, sd, left = _height(Xn[k], (un[v0][k], un[v1][k]), (judges[v0][k], judges[v1][k]),
+                              (sigma[k] * px[v0], sigma[k] * px[v1]))
+        if np.isfinite(z) and np.isfinite(sd) and sd > 0:
+            heights[k] = (z, sd, left)
+    return heights
 
 
 def resection_opinion(uv, world_xyz, ids, threshold: float = RESECTION_THRESHOLD,
@@ -335,7 +410,7 @@ def resection_opinion(uv, world_xyz, ids, threshold: float = RESECTION_THRESHOLD
         error = NotEnoughMatchesError if all("GCPs, " in f for f in failures) else DegenerateError
         raise error("resection check: " + "; ".join(failures))
     notes.extend(f"resection: {f}; that image is not judged" for f in failures)
-    judges, scores, sigma, aside = _images_opinion(Xn, un, px, threshold)
+    judges, scores, sigma, aside = _images_opinion(Xn, un, px, threshold, height_threshold)
     for v in un:
         set_aside[aside[v], v] = True
         for k, j in judges[v].items():
@@ -351,13 +426,10 @@ def resection_opinion(uv, world_xyz, ids, threshold: float = RESECTION_THRESHOLD
     height_error = np.full(k_all, np.nan)
     height_score = np.full(k_all, np.nan)
     height_left = np.full(k_all, np.nan)
-    for k in range(k_all):
-        if len(un) == 2 and k in judges[0] and k in judges[1] and k in sigma:
-            z, sd, left = _height(Xn[k], (un[0][k], un[1][k]), (judges[0][k], judges[1][k]),
-                                  (sigma[k] * px[0], sigma[k] * px[1]))
-            height_error[k] = (Xn[k, 2] - z) / Tw[0, 0]
-            height_score[k] = abs(Xn[k, 2] - z) / sd
-            height_left[k] = left
+    for k, (z, sd, left) in _heights(Xn, un, px, judges, sigma).items():
+        height_error[k] = (Xn[k, 2] - z) / Tw[0, 0]
+        height_score[k] = abs(Xn[k, 2] - z) / sd
+        height_left[k] = left
 
     flagged = np.any(score > threshold, axis=1) | (height_score > height_threshold)
     reason = np.full(k_all, "", dtype=object)

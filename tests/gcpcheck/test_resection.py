@@ -3,7 +3,8 @@
 The GCP sets are the exact world points of ``sample_pairs/hills`` (a 1024 px
 ``stereo synth`` hills pair, 12 GCPs) projected through its true cameras
 (``truth/cameras.json``) with Gaussian click noise of 0.3 px from a seed per
-test; no image is read or matched.
+test; no image is read or matched. The blunders of every size are put into
+each sample pair's own ``gcps.csv`` observations, as read (no matching).
 """
 
 from __future__ import annotations
@@ -118,6 +119,81 @@ def test_30m_z_blunder_is_named_by_its_height(truth, gcp):
     assert abs(op.height_error_m[gcp] - BLUNDER_M) < 2.0
     assert op.height_score[gcp] > 2 * op.height_threshold
     assert op.reason[gcp].startswith("its z looks wrong: +")
+
+
+# A blunder of any size on each sample pair's own gcps.csv (12 GCPs, click noise of 0.3 px), read
+# without its images: a larger error must never hide better. A z blunder far outside the other
+# GCPs' heights (beyond the cameras, for the largest) is where the leave-one-out cameras extrapolate
+# at the surveyed point; the height the images give is still where they see the point, and its
+# spread is taken there.
+PAIRS = ("quick", "hills", "urban")
+IMAGE_SIZES_PX = (10.0, 30.0, 100.0, 1000.0)
+Z_SIZES_M = (30.0, 100.0, 300.0, 3000.0)
+
+
+@pytest.fixture(scope="module")
+def sample_gcps():
+    """``name -> (ids, world (K, 3), uv (K, 2, 2))`` of each sample pair's gcps.csv."""
+    return {name: read_pair(SAMPLES / name, views=VIEWS).gcps.by_point(VIEWS) for name in PAIRS}
+
+
+def _cases(sizes, kinds):
+    """One case per pair, size and kind (``kinds[s % len(kinds)]`` for the size ``sizes[s]``), each on
+    another GCP (spread over all twelve)."""
+    cases = []
+    for p, name in enumerate(PAIRS):
+        for s, size in enumerate(sizes):
+            for kind in kinds[s % len(kinds)]:
+                n = len(cases)
+                cases.append(pytest.param(name, (5 * n + p) % 12, size, kind, id=f"{name}-{size:g}-{kind}"))
+    return cases
+
+
+@pytest.mark.parametrize("name, gcp, size, axis",
+                         _cases(IMAGE_SIZES_PX, [("u+", "v-"), ("u-", "v+")]))
+def test_image_blunder_of_any_size_is_flagged_and_named(sample_gcps, name, gcp, size, axis):
+    ids, world, uv = sample_gcps[name]
+    view = gcp % 2
+    uv = uv.copy()
+    uv[gcp, view, "uv".index(axis[0])] += size if axis[1] == "+" else -size
+    op = resection_opinion(uv, world, ids)
+    assert list(ids[op.flagged]) == [ids[gcp]]
+    assert abs(op.residual_px[gcp, view] - size) < 2.0
+    assert f"in the {VIEWS[view]} image it is" in op.reason[gcp]
+
+
+@pytest.mark.parametrize("name, gcp, size, sign", _cases(Z_SIZES_M, [("+", "-")]))
+def test_z_blunder_of_any_size_is_flagged_and_named_by_its_height(sample_gcps, name, gcp, size, sign):
+    ids, world, uv = sample_gcps[name]
+    wrong = world.copy()
+    wrong[gcp, 2] += size if sign == "+" else -size
+    op = resection_opinion(uv, wrong, ids)
+    assert list(ids[op.flagged]) == [ids[gcp]]
+    assert abs(abs(op.height_error_m[gcp]) - size) < 2.0
+    assert op.reason[gcp].startswith(f"its z looks wrong: {sign}")
+
+
+def test_a_larger_z_blunder_scores_higher(sample_gcps):
+    # The spread of the height is that of the cameras where the images put the point, so it does not
+    # grow with the blunder: the score grows about in proportion.
+    ids, world, uv = sample_gcps["quick"]
+    scores = []
+    for size in Z_SIZES_M:
+        wrong = world.copy()
+        wrong[4, 2] += size
+        scores.append(resection_opinion(uv, wrong, ids).height_score[4])
+    assert all(b > 2 * a for a, b in zip(scores, scores[1:]))
+
+
+def test_check_gcps_names_a_300m_z_blunder(sample_gcps, tmp_path, capsys):
+    # The case of the report: a wrong elevation ten times the one the thresholds were chosen on.
+    folder = copy_pair(SAMPLES / "quick", tmp_path / "quick")
+    edit_gcps(folder, "G05", dz=300.0)
+    status = main(["check-gcps", str(folder)])
+    out = capsys.readouterr().out
+    assert status == 1
+    assert "result: 1 blunder(s): G05" in out.splitlines()[-1]
+    assert "its z looks wrong: +300." in out
 
 
 def test_two_blunders_are_both_named(truth):

@@ -471,6 +471,7 @@ def _run_pair(pair_folder: str | Path, out: str | Path, config_path: str | Path 
     lap, timings = clock.lap, clock.timings
     protect = (pair_folder, *([config_path] if config_path is not None else []))
     out = check_output_dir(out, force, kind=RUN_OUTPUT, protect=protect)
+    check_output_space(out)  # writable, before the images are read; the space they need once they are
     pair = read_pair(pair_folder, views=views, max_pixels=load_config(config_path).io.max_pixels)
     config = effective_config(pair, config_path)
     pairs_of_views = 1 if pair.third is None else 3

@@ -434,15 +434,22 @@ def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, error=None
 def write_layers(out_dir, product: DemProduct) -> dict[str, Path]:
     """Write the four layers of ``product`` into the folder ``out_dir``.
 
-    ``dem.tif`` (float32, NaN no data), ``dem_count.tif`` (int32),
+    ``dem.tif`` (float32, NaN no data), ``dem_count.tif`` (int32, -1 no data),
     ``dem_error.tif`` (float32, NaN no data) and ``dem_filled.tif`` (uint8,
-    1 = filled), all on ``product.grid``. Returns ``{layer: path}``.
+    1 = filled, 0 = measured, 255 no data), all on ``product.grid``, each band
+    described with its unit. The count and filled layers have no data where
+    the DEM has none, so that "no point in a cell the DEM covers" and "outside
+    the DEM" differ. Returns ``{layer: path}``.
     """
     out_dir = Path(out_dir)
+    outside = ~np.isfinite(product.dem)
     layers = {
-        "dem": product.dem.astype(np.float32),
-        "count": product.count.astype(np.int32),
-        "error": product.error.astype(np.float32),
-        "filled": product.filled.astype(np.uint8),
+        "dem": (product.dem.astype(np.float32), np.nan, "elevation", "metre"),
+        "count": (np.where(outside, -1, product.count).astype(np.int32), -1, "points in the cell", None),
+        "error": (product.error.astype(np.float32), np.nan, "median gap between the rays of the cell's points",
+                  "metre"),
+        "filled": (np.where(outside, 255, product.filled).astype(np.uint8), 255,
+                   "1: filled by interpolation, 0: measured", None),
     }
-    return {name: write_geotiff(out_dir / LAYER_FILES[name], array, product.grid) for name, array in layers.items()}
+    return {name: write_geotiff(out_dir / LAYER_FILES[name], array, product.grid, nodata, description=text, unit=unit)
+            for name, (array, nodata, text, unit) in layers.items()}

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from xml.sax.saxutils import escape
 
 import numpy as np
 import tifffile
@@ -37,6 +38,7 @@ GEO_KEY_DIRECTORY = 34735
 GEO_DOUBLE_PARAMS = 34736
 GEO_ASCII_PARAMS = 34737
 GDAL_NODATA = 42113
+GDAL_METADATA = 42112
 
 # GeoKeys and their values (GeoTIFF 1.0 sections 6.2 and 6.3).
 GT_MODEL_TYPE = 1024
@@ -234,7 +236,16 @@ def _nodata_text(nodata, dtype: np.dtype) -> str | None:
     return str(int(value))
 
 
-def write_geotiff(path, array, grid: GeoGrid, nodata=math.nan, *, compression: str | None = "deflate") -> Path:
+def _band_metadata(description: str | None, unit: str | None) -> str | None:
+    """GDAL's metadata XML (TIFFTAG 42112) giving band 1 its description and unit, as GDAL writes them."""
+    items = [f'<Item name="{name}" sample="0" role="{role}">{escape(value)}</Item>'
+             for name, role, value in (("DESCRIPTION", "description", description), ("UNITTYPE", "unittype", unit))
+             if value]
+    return f"<GDALMetadata>{''.join(items)}</GDALMetadata>" if items else None
+
+
+def write_geotiff(path, array, grid: GeoGrid, nodata=math.nan, *, compression: str | None = "deflate",
+                  description: str | None = None, unit: str | None = None) -> Path:
     """Write a single-band north-up GeoTIFF.
 
     Parameters
@@ -252,6 +263,8 @@ def write_geotiff(path, array, grid: GeoGrid, nodata=math.nan, *, compression: s
     compression : "deflate", "lzw" or None
         Tiles of 256x256 cells, with the horizontal (integer) or floating
         point predictor when compressed; GDAL reads all of these.
+    description, unit : str or None
+        The band's description and unit ("metre"), which GDAL and QGIS show.
     """
     path = Path(path)
     arr = _storage_array(array)
@@ -272,6 +285,9 @@ def write_geotiff(path, array, grid: GeoGrid, nodata=math.nan, *, compression: s
     nodata_text = _nodata_text(nodata, arr.dtype)
     if nodata_text is not None:
         extratags.append((GDAL_NODATA, "s", 0, nodata_text, True))
+    band = _band_metadata(description, unit)
+    if band is not None:
+        extratags.append((GDAL_METADATA, "s", 0, band, True))
     codec = {"deflate": "zlib", "lzw": "lzw", None: None}[compression]
     try:
         tifffile.imwrite(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import tifffile
 import pytest
 
 from stereo.config import DemConfig
@@ -468,8 +469,20 @@ def test_layers_decode_to_the_same_grid(tmp_path):
                        error=np.abs(xyz[:, 2] - 2150.0) / 100, epsg=32633)
     paths = write_layers(tmp_path, product)
     assert sorted(p.name for p in paths.values()) == ["dem.tif", "dem_count.tif", "dem_error.tif", "dem_filled.tif"]
+    outside = ~np.isfinite(product.dem)
+    assert outside.any() and (~outside).any()
+    nodata = {"dem": np.nan, "count": -1, "error": np.nan, "filled": 255}
+    units = {"dem": "metre", "count": None, "error": "metre", "filled": None}
     for name, dtype in (("dem", np.float32), ("count", np.int32), ("error", np.float32), ("filled", np.uint8)):
         array, grid = read_geotiff(paths[name])
         assert grid == product.grid
         assert array.dtype == dtype
-        assert np.array_equal(array, getattr(product, name), equal_nan=True)
+        expected = np.where(outside, nodata[name], getattr(product, name)) if name in ("count", "filled") \
+            else getattr(product, name)
+        assert np.array_equal(array, expected, equal_nan=True)
+        with tifffile.TiffFile(paths[name]) as tif:
+            tags = tif.pages[0].tags
+            band = tags["GDAL_METADATA"].value
+            assert '<Item name="DESCRIPTION" sample="0" role="description">' in band
+            assert ('role="unittype">metre</Item>' in band) == (units[name] == "metre")
+            assert tags["GDAL_NODATA"].value.strip("\x00") == ("nan" if name in ("dem", "error") else str(nodata[name]))

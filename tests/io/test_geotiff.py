@@ -275,3 +275,18 @@ def test_shared_reference_dsm(shared_data, folder, grid):
     np.testing.assert_allclose(row, np.round(row), atol=1e-6)
     heights = dsm[np.round(row).astype(int), np.round(col).astype(int)]
     np.testing.assert_allclose(heights, gcps["z"], atol=1e-3)
+
+
+def test_gdal_reads_the_band_description_unit_nodata_and_crs(tmp_path):
+    """What a GIS user sees, through GDAL (rasterio), where it is installed."""
+    rasterio = pytest.importorskip("rasterio")
+    grid = GeoGrid(500000.0, 4200000.0, 2.0, 5, 4, 32633)
+    path = write_geotiff(tmp_path / "dem.tif", np.arange(20, dtype=np.float32).reshape(4, 5), grid,
+                         description="elevation", unit="metre")
+    counts = write_geotiff(tmp_path / "count.tif", np.full((4, 5), -1, np.int32), grid, -1)
+    with rasterio.open(path) as ds:
+        assert ds.descriptions == ("elevation",) and ds.units == ("metre",)
+        assert ds.crs.to_epsg() == 32633 and np.isnan(ds.nodata)
+        assert ds.transform.c == 500000.0 and ds.transform.f == 4200000.0 and ds.transform.a == 2.0
+    with rasterio.open(counts) as ds:
+        assert ds.nodata == -1 and ds.descriptions == (None,)

@@ -29,7 +29,9 @@ class Reporter:
 
     def bar(self, total: int, desc: str, unit: str) -> tqdm | None:
         if self.progress is None and not self.quiet and sys.stderr.isatty():
-            self.progress = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False)
+            # No rate or ETA: the stages (and pairs) of a job take very different times.
+            self.progress = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False,
+                                 bar_format="{desc}: {n_fmt}/{total_fmt} {unit}s |{bar}| {elapsed}{postfix}")
         return self.progress
 
     def advance(self, done: int, total: int, desc: str, unit: str, postfix: str) -> bool:

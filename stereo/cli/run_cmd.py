@@ -16,11 +16,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=(
             "Read a pair folder (left and right images, tie points, ground control), match the images "
             "hierarchically along epipolar lines, reconstruct the scene, place it on the ground with the GCPs "
-            "and write dem.tif with its quality layers, points.ply, matches.csv, geometry.json, report.json "
-            "and report.html into OUT (atomically: the folder appears complete or not at all). A folder with "
-            "a third image (third.*, tiepoints_third.csv) runs on all three views: match triples checked by "
-            "trifocal transfer and by each image in turn as reference, points from every view that sees them, "
-            "and matches_third.csv and matches_right_third.csv besides. The run checks itself with figures "
+            "and write dem.tif with its quality layers, points.ply, points.laz, matches.csv, geometry.json, "
+            "report.json and report.html into OUT (atomically: the folder appears complete or not at all). A "
+            "folder with a third image (third.*, tiepoints_third.csv) runs on all three views: match triples "
+            "checked by trifocal transfer and by each image in turn as reference, points from every view that "
+            "sees them, and matches_third.csv and matches_right_third.csv besides. The run checks itself with figures "
             "that need no truth (report.json's quality: good, suspect or failed): suspect is a warning, "
             "failed an error unless --keep-failed."
         ),
@@ -52,10 +52,14 @@ def run(args: argparse.Namespace) -> int:
     reporter = Reporter(args.quiet)
     bar = reporter.bar(len(stages), "stereo run", "stage")
     log = reporter.say
+    if bar is not None:
+        bar.set_postfix_str(stages[0])
 
     def on_stage(name: str, seconds: float) -> None:
+        # The bar names the stage now running: the one after the stage that just ended.
         if bar is not None:
-            bar.set_postfix_str(name)
+            later = stages[stages.index(name) + 1:] if name in stages else []
+            bar.set_postfix_str(later[0] if later else "done")
             bar.update(1)
         elif args.verbose:
             log(f"{name}: {seconds:.2f} s")

@@ -31,6 +31,10 @@ ACCEPTED_COLOUR = "#2ca02c"
 REJECTED_COLOURS = ("#d62728", "#ff7f0e", "#e377c2", "#8c1c13", "#bcbd22", "#ff9896")
 LINE_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf")
 
+# Cells without an elevation on the shaded-relief map: a colour that no
+# terrain colour is near.
+NO_DATA_COLOUR = "#d62dc8"
+
 
 def _figure(width_in: float, height_in: float):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -203,7 +207,7 @@ def relief_figure(dem, grid: GeoGrid) -> bytes:
     """The DEM as shaded relief (hillshade, sun from the north-west at 45
     degrees, soft-light blended with a terrain colour map over the 2nd-98th
     elevation percentiles), axes in easting and northing, a colour bar in
-    metres. NaN cells are transparent (grey). Large grids are decimated to
+    metres. NaN cells show :data:`NO_DATA_COLOUR`. Large grids are decimated to
     at most :data:`MAX_DISPLAY_PX` cells a side."""
     from matplotlib import colormaps
     from matplotlib.cm import ScalarMappable
@@ -237,8 +241,9 @@ def relief_figure(dem, grid: GeoGrid) -> bytes:
     ax.set_xlabel("easting (m)")
     ax.set_ylabel("northing (m)")
     ax.ticklabel_format(useOffset=False, style="plain")
-    ax.tick_params(labelsize=7)
-    ax.set_facecolor("#f0f0f0")
+    ax.tick_params(labelsize=9)
+    # Cells without an elevation in a colour no terrain has (the terrain map's top is nearly white).
+    ax.set_facecolor(NO_DATA_COLOUR)
     fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=ax, label="elevation (m)", shrink=0.85)
     return _png(fig)
 

@@ -44,7 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     parser.add_argument("pair", help="pair folder (its gcps.csv; a third image is ignored)")
-    parser.add_argument("--out", metavar="RUN_OUT", help="output folder of `stereo run`: use Q of its geometry.json")
+    parser.add_argument("--run", "--out", dest="run", metavar="RUN_OUT",
+                        help="output folder of `stereo run`: use Q of its geometry.json (--out is the old name "
+                             "of this option, kept for one release)")
     parser.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     parser.add_argument("--threshold", metavar="X", type=float, default=INVARIANT_THRESHOLD,
                         help=f"invariant score above which a GCP is a blunder (default {INVARIANT_THRESHOLD:g})")
@@ -106,7 +108,7 @@ def format_report(check: GcpCheck, pair: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     pair = read_pair(args.pair, views=("left", "right"))
-    Q = read_run_fundamental(args.out) if args.out else None
+    Q = read_run_fundamental(args.run) if args.run else None
     check = check_gcps(pair, Q=Q, threshold=args.threshold, resection_threshold=args.resection_threshold,
                        height_threshold=args.height_threshold)
     print(format_report(check, args.pair))

@@ -243,7 +243,7 @@ def write_geometry(out: Path, Q) -> Path:
 def test_out_uses_the_runs_q(tmp_path, capsys):
     truth = read_pair(SAMPLES / "hills").truth_cameras
     out = write_geometry(tmp_path / "run", true_fundamental(truth["left"], truth["right"]))
-    status, text, _ = run(capsys, SAMPLES / "hills", "--out", out)
+    status, text, _ = run(capsys, SAMPLES / "hills", "--run", out)
     assert status == 0 and "the run's Q" in text
     assert np.allclose(read_run_fundamental(out), true_fundamental(truth["left"], truth["right"]))
     folder = copy_pair(SAMPLES / "hills", tmp_path / "hills")
@@ -333,7 +333,7 @@ def test_too_few_gcps_in_both_images_without_a_run(tmp_path, capsys):
 
 def test_bad_threshold_and_bad_geometry_json(tmp_path, capsys):
     assert_one_line_exit_2(capsys, SAMPLES / "quick", "--threshold", "1", contains="threshold: expected a number")
-    assert_one_line_exit_2(capsys, SAMPLES / "quick", "--out", tmp_path, contains="geometry.json: file not found")
+    assert_one_line_exit_2(capsys, SAMPLES / "quick", "--run", tmp_path, contains="geometry.json: file not found")
     out = write_geometry(tmp_path / "run", [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     assert_one_line_exit_2(capsys, SAMPLES / "quick", "--out", out, contains="Q: expected a 3x3 matrix")
     with pytest.raises(InputError):

@@ -34,6 +34,8 @@ from stereo.errors import (
 )
 from stereo.geometry import cameras_from_fundamental
 from stereo.io.atomic import OutputKind, atomic_output_dir, check_output_dir, check_output_space, write_text
+from stereo.io.crs import crs_wkt
+from stereo.io.las import intensity_from_grey, write_las
 from stereo.io.pairfolder import GroundControl, Pair, read_pair
 from stereo.io.ply import write_ply
 from stereo.match.pipeline import MatchResult, match_pair
@@ -54,8 +56,8 @@ STAGES = ("read", "match", "orientation", "triangulation", "dem", "write", "repo
 RUN_OUTPUT = OutputKind(
     what="a `stereo run` output", maker="`stereo run`", marker="report.json",
     marker_keys=("stereo_version", "config"),
-    names=(*LAYER_FILES.values(), "points.ply", "matches.csv", "matches_third.csv", "matches_right_third.csv",
-           "geometry.json", "report.json", "report.html", "eval.json"),
+    names=(*LAYER_FILES.values(), "points.ply", "points.laz", "matches.csv", "matches_third.csv",
+           "matches_right_third.csv", "geometry.json", "report.json", "report.html", "eval.json"),
 )
 # What to change when a stage runs out of memory.
 _MEMORY_ADVICE = {
@@ -379,15 +381,34 @@ _MATCH_FILES = {
 }
 
 
+def point_intensity(pair: Pair, matches: ViewMatches, kept: np.ndarray) -> np.ndarray:
+    """``(K,)`` uint16 LAS intensities of the points ``kept`` selects: the
+    grey value of the first view that sees each point (the left image's,
+    unless a three-view point is not seen there) at its pixel."""
+    seen = matches.seen[:, kept]
+    first = np.argmax(seen, axis=0)  # (K,) index of the first view that sees the point
+    out = np.zeros(len(first), dtype=np.uint16)
+    for view, (image, uv) in enumerate(zip(pair.images, matches.uv)):
+        here = first == view
+        out[here] = intensity_from_grey(image.grey_at(uv[kept][here]), image.bits)
+    return out
+
+
 def write_output(folder: Path, pair: Pair, matches: ViewMatches, points: WorldPoints, dem: DemProduct,
                  geometry: dict) -> None:
     """The contract's files but the reports into ``folder``: the DEM's layers,
-    points.ply, the matches of every pair and geometry.json."""
+    points.ply (grey as colour), points.laz (the same fields, grey as
+    intensity, the CRS), the matches of every pair and geometry.json."""
     kept = points.keep
     extra = {} if matches.triplet is None else {"views": matches.seen[:, kept].sum(axis=0).astype(np.float32)}
+    fields = {"score": matches.score[kept].astype(np.float32),
+              "ray_error": points.ray_error[kept].astype(np.float32), **extra}
+    intensity = point_intensity(pair, matches, kept)
     write_layers(folder, dem)
-    write_ply(folder / "points.ply", points.xyz[kept], score=matches.score[kept].astype(np.float32),
-              ray_error=points.ray_error[kept].astype(np.float32), **extra)
+    grey = (intensity >> 8).astype(np.uint8)  # 8 bits, replicated as red, green, blue
+    write_ply(folder / "points.ply", points.xyz[kept], rgb=np.column_stack([grey, grey, grey]), **fields)
+    write_las(folder / "points.laz", points.xyz[kept], intensity=intensity, extra=fields,
+              crs_wkt=crs_wkt(pair.crs_epsg))
     for name, match in matches.pairs.items():
         _write_matches(folder / _MATCH_FILES[name][0], match, _MATCH_FILES[name][1])
     write_text(folder / "geometry.json", json.dumps(geometry, indent=1))

@@ -1,10 +1,11 @@
-"""Files in and out: images, GeoTIFF grids, pair folders, PLY point clouds
-and all-or-nothing output folders (one module each)."""
+"""Files in and out: images, GeoTIFF grids, pair folders, PLY and LAS/LAZ
+point clouds and all-or-nothing output folders (one module each)."""
 
 from stereo.io.atomic import atomic_output_dir, atomic_write_bytes, atomic_write_text, check_output_dir
 from stereo.io.geotiff import GeoGrid, parse_crs, read_geotiff, write_geotiff
 from stereo.io.images import Image, read_image, write_image
 from stereo.io.pairfolder import GroundControl, Pair, read_pair, write_pair
+from stereo.io.las import write_las
 from stereo.io.ply import read_ply, write_ply
 
 __all__ = [
@@ -23,6 +24,7 @@ __all__ = [
     "read_ply",
     "write_geotiff",
     "write_image",
+    "write_las",
     "write_pair",
     "write_ply",
 ]

@@ -3,9 +3,10 @@
 Owns the ``crs`` key of ``pair.yaml`` (:func:`parse_crs`: an EPSG code of a
 projected CRS in metres, validated with pyproj, or ``local``), the optional
 ``gcp_crs`` key (:func:`parse_gcp_crs`, :func:`gcps_to_working`: GCPs given
-in another CRS and converted on reading), and the checks that GCP
-coordinates and a DEM's extent fit the working CRS
-(:func:`check_gcp_coordinates`, :func:`check_extent`).
+in another CRS and converted on reading), :func:`crs_wkt` (the CRS as WKT
+for the LAS point cloud), and the checks that GCP coordinates and a DEM's
+extent fit the working CRS (:func:`check_gcp_coordinates`,
+:func:`check_extent`).
 
 What each check can and cannot catch:
 
@@ -52,6 +53,7 @@ from pathlib import Path
 
 import numpy as np
 import pyproj
+from pyproj.enums import WktVersion
 from pyproj.exceptions import CRSError, ProjError
 
 from stereo.errors import InputError
@@ -234,6 +236,15 @@ def working_crs(epsg: int) -> WorkingCrs:
 def crs_name(epsg: int) -> str:
     """The EPSG database's name of an accepted projected CRS."""
     return working_crs(epsg).name
+
+
+def crs_wkt(epsg: int | None) -> str | None:
+    """The OGC WKT (version 1, GDAL's dialect, which LAS readers such as
+    PDAL and LAStools take) of an accepted code; ``None`` for a local frame."""
+    if epsg is None:
+        return None
+    working_crs(epsg)
+    return pyproj.CRS.from_epsg(int(epsg)).to_wkt(WktVersion.WKT1_GDAL)
 
 
 def parse_gcp_crs(text, source: str = "gcp_crs") -> pyproj.CRS | None:

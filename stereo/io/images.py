@@ -76,6 +76,18 @@ class Image:
             & (uv[:, 1] >= -0.5) & (uv[:, 1] <= self.height - 0.5)
         )
 
+    def grey_at(self, uv) -> np.ndarray:
+        """``(N,)`` float32 grey values of the pixels holding the ``(N, 2)``
+        points ``uv`` (the nearest pixel centre); NaN for points that are
+        NaN or off the image (:meth:`contains`)."""
+        uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+        on = np.all(np.isfinite(uv), axis=1) & self.contains(uv)
+        out = np.full(len(uv), np.nan, dtype=np.float32)
+        col = np.clip(np.rint(uv[on, 0]).astype(int), 0, self.width - 1)
+        row = np.clip(np.rint(uv[on, 1]).astype(int), 0, self.height - 1)
+        out[on] = self.data[row, col]
+        return out
+
 
 def _grey(samples: np.ndarray) -> np.ndarray:
     """``(H, W)`` float32 from ``(H, W)`` grey or ``(H, W, 3)`` RGB samples."""

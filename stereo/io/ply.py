@@ -1,10 +1,12 @@
 """Point clouds as binary little-endian PLY files (``points.ply``).
 
 Owns the PLY layout of the output folder: one ``vertex`` element with
-``double x, y, z`` and one ``float`` property per extra scalar field (e.g.
-``score``). Coordinates are float64 because UTM values need it: a northing of
-7.65e6 m in float32 (24-bit mantissa) is quantised to 0.5 m, as coarse as the
-DEM cells. Written in one block from a structured numpy array.
+``double x, y, z``, one ``float`` property per extra scalar field (e.g.
+``score``) and, when given, ``uchar red, green, blue`` last (a colour, or a
+grey value replicated: the intensity of :mod:`stereo.io.las` in 8 bits).
+Coordinates are float64 because UTM values need it: a northing of 7.65e6 m
+in float32 (24-bit mantissa) is quantised to 0.5 m, as coarse as the DEM
+cells. Written in one block from a structured numpy array.
 """
 
 from __future__ import annotations
@@ -24,9 +26,27 @@ _PLY_TYPES = {
     "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
 }
 _ENDIAN = {"binary_little_endian": "<", "binary_big_endian": ">"}
+_TYPE_NAMES = {"<f8": "double", "<f4": "float", "u1": "uchar"}
+_RGB = ("red", "green", "blue")
 
 
-def write_ply(path, xyz, **scalar_fields) -> Path:
+def float_fields(caller: str, fields: dict, n: int, reserved: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """``fields`` as ``(n,)`` float32 arrays, checked: each name an
+    identifier not in ``reserved``, each array of shape ``(n,)``. Raises
+    :class:`InputError` prefixed with ``caller``."""
+    columns = {}
+    for name, values in fields.items():
+        if not _NAME.match(name) or name in reserved:
+            raise InputError(f"{caller}: {name!r} is not a usable property name (an identifier other than "
+                             f"{', '.join(reserved)})")
+        col = np.asarray(values, dtype=np.float32)
+        if col.shape != (n,):
+            raise InputError(f"{caller}: {name}: expected shape ({n},), got {col.shape}")
+        columns[name] = col
+    return columns
+
+
+def write_ply(path, xyz, *, rgb=None, **scalar_fields) -> Path:
     """Write points as a binary little-endian PLY.
 
     Parameters
@@ -38,28 +58,30 @@ def write_ply(path, xyz, **scalar_fields) -> Path:
     **scalar_fields : (N,) arrays
         Extra per-point properties (``score=...``), stored as float32 under
         their keyword names.
+    rgb : (N, 3) uint8 array, optional
+        Colours, stored as ``uchar red, green, blue`` after the other
+        properties.
     """
     path = Path(path)
     pts = np.asarray(xyz, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise InputError(f"write_ply: xyz: expected an (N, 3) array, got shape {pts.shape}")
-    fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
-    columns = {}
-    for name, values in scalar_fields.items():
-        if not _NAME.match(name) or name in ("x", "y", "z"):
-            raise InputError(f"write_ply: {name!r} is not a usable property name (an identifier other than x, y, z)")
-        col = np.asarray(values, dtype=np.float32)
-        if col.shape != (len(pts),):
-            raise InputError(f"write_ply: {name}: expected shape ({len(pts)},), got {col.shape}")
-        columns[name] = col
-        fields.append((name, "<f4"))
+    columns = float_fields("write_ply", scalar_fields, len(pts), reserved=("x", "y", "z", *_RGB))
+    fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8"), *((name, "<f4") for name in columns)]
+    if rgb is not None:
+        colour = np.asarray(rgb)
+        if colour.shape != (len(pts), 3) or colour.dtype != np.uint8:
+            raise InputError(f"write_ply: rgb: expected a ({len(pts)}, 3) uint8 array, got {colour.dtype} "
+                             f"{colour.shape}")
+        columns.update(zip(_RGB, colour.T))
+        fields += [(name, "u1") for name in _RGB]
     records = np.empty(len(pts), dtype=fields)
     records["x"], records["y"], records["z"] = pts.T
     for name, col in columns.items():
         records[name] = col
     header = ["ply", "format binary_little_endian 1.0", "comment written by stereo",
               f"element vertex {len(pts)}"]
-    header += [f"property {'double' if dt == '<f8' else 'float'} {name}" for name, dt in fields]
+    header += [f"property {_TYPE_NAMES[dt]} {name}" for name, dt in fields]
     header.append("end_header")
     try:
         with open(path, "wb") as fh:

@@ -47,6 +47,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+# Units of report.json's figures, by the ending of their keys.
+_UNITS = {"_px": "px", "_m": "m", "_s": "s", "_pct": "%"}
+
+
+def figure_lines(figures: dict, prefix: str = "") -> list[str]:
+    """``figures`` (nested) as ``name: value unit`` lines: numbers rounded to
+    four significant digits, the unit from the key's ending, lists joined."""
+    lines = []
+    for key, value in figures.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            lines += figure_lines(value, name + ".")
+            continue
+        end = next((e for e in _UNITS if key.endswith(e)), "")
+        if isinstance(value, float):
+            text = f"{value:.4g}"
+        elif isinstance(value, list):
+            text = ", ".join(map(str, value)) or "none"
+        else:
+            text = str(value)
+        lines.append(f"{name.removesuffix(end)}: {text} {_UNITS.get(end, '')}".rstrip())
+    return lines
+
+
 def run(args: argparse.Namespace) -> int:
     stages = [s for s in STAGES if not (args.no_report and s == "report")]
     reporter = Reporter(args.quiet)
@@ -72,10 +96,9 @@ def run(args: argparse.Namespace) -> int:
         reporter.close()
     report = result.report
     if args.verbose:
-        for key, value in report["counts"].items():
-            log(f"  {key}: {value}")
-        for key, value in report["residuals"].items():
-            log(f"  {key}: {value}")
+        for section in ("counts", "residuals"):
+            for line in figure_lines(report[section]):
+                log(f"  {line}")
     log(f"wrote {args.out}/dem.tif ({report['counts']['dem_cells_valid']} cells at "
         f"{report['dem_resolution_m']:g} m) in {report['timings_s']['total']:.1f} s")
     return 1 if result.verdict == FAILED or (args.strict and result.verdict == SUSPECT) else 0

@@ -63,3 +63,12 @@ def test_a_closed_pipe_stops_quietly(monkeypatch):
         os.dup2(saved, 1)
         os.close(saved)
         os.close(write_end)
+
+
+def test_verbose_figures_are_rounded_with_units():
+    from stereo.cli.run_cmd import figure_lines
+
+    lines = figure_lines({"gcp_rms_px": 0.26912345, "gcp_rms_m": 0.5930012929649086, "rejected": {"low_score": 20},
+                          "blunder_ids": [], "dropped_ids": ["G05"], "completeness_pct": 97.954})
+    assert lines == ["gcp_rms: 0.2691 px", "gcp_rms: 0.593 m", "rejected.low_score: 20", "blunder_ids: none",
+                     "dropped_ids: G05", "completeness: 97.95 %"]

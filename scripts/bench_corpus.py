@@ -32,7 +32,7 @@ pipeline the failure, or completeness, NMAD in metres and in parallax pixels
 and seconds per megapixel of the left image), then a summary; the table goes
 to this script's section of ``BENCHMARKS.md``.
 
-Run: ``python scripts/bench_corpus.py --corpus DIR [--workers N] [--slice] [--no-write] [--md PATH]``
+Run: ``python scripts/bench_corpus.py --corpus DIR [--workers N] [--slice] [--no-baseline] [--no-write] [--md PATH]``
 """
 
 from __future__ import annotations
@@ -390,9 +390,10 @@ def _verdict(out: Path) -> str | None:
     return quality.get("verdict") if isinstance(quality, dict) else None
 
 
-def run_corpus(pairs: dict[str, Path], draws, work, workers: int = 1) -> list[Row]:
+def run_corpus(pairs: dict[str, Path], draws, work, workers: int = 1, baseline: bool = True) -> list[Row]:
     """Run every pair through ``stereo batch`` and the OpenCV baseline (both
-    afresh, in ``work``) and gather one :class:`Row` per scene."""
+    afresh, in ``work``; not the baseline unless ``baseline``) and gather one
+    :class:`Row` per scene."""
     work = Path(work)
     if work.exists():
         shutil.rmtree(work)
@@ -406,10 +407,13 @@ def run_corpus(pairs: dict[str, Path], draws, work, workers: int = 1) -> list[Ro
     print(f"stereo batch: {result.wall_s:.0f} s, {result.tallies}")
     records = {r["name"]: r for r in result.records}
     started = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
-        baselines = dict(zip(pairs, pool.map(_baseline, [(str(p), str(work / "opencv" / n))
-                                                          for n, p in pairs.items()]), strict=True))
-    print(f"OpenCV baseline: {time.perf_counter() - started:.0f} s")
+    if not baseline:
+        baselines = {n: {"status": "not run", "reason": "not run (--no-baseline)", "wall_s": None} for n in pairs}
+    else:
+        with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+            baselines = dict(zip(pairs, pool.map(_baseline, [(str(p), str(work / "opencv" / n))
+                                                              for n, p in pairs.items()]), strict=True))
+        print(f"OpenCV baseline: {time.perf_counter() - started:.0f} s")
     rows = []
     for draw in draws:
         if draw.name not in pairs:
@@ -501,6 +505,7 @@ def main() -> None:
     parser.add_argument("--corpus", required=True, help="folder of the rendered scenes (kept between runs)")
     parser.add_argument("--workers", type=int, default=2, help="processes for rendering and running (default 2)")
     parser.add_argument("--slice", action="store_true", help="only the small CI slice")
+    parser.add_argument("--no-baseline", action="store_true", help="skip the OpenCV baseline (its columns read 'not run')")
     benchmarks_md.add_arguments(parser)
     args = parser.parse_args()
     start = time.perf_counter()
@@ -508,7 +513,7 @@ def main() -> None:
     corpus = Path(args.corpus)
     pairs = make_corpus(corpus, draws, args.workers)
     rendered = time.perf_counter() - start
-    rows = run_corpus(pairs, draws, corpus / "_runs", args.workers)
+    rows = run_corpus(pairs, draws, corpus / "_runs", args.workers, baseline=not args.no_baseline)
     print_table(HEADER, table_rows(rows))
     s = summary(rows)
     print()

@@ -15,7 +15,9 @@ below:
 * ``Q``'s stability: ``Q`` refitted on two random halves of the dense
   matches as measured (:attr:`MatchResult.across`), the two fits compared
   over the overlap (:func:`q_halves_distance`);
-* the share of the triangulated points that survive the filters.
+* the share of the triangulated points that survive the filters;
+* the heights' scatter between neighbouring points, in parallax pixels
+  (:func:`roughness_px`), the precision of the matches along the lines.
 
 With three views every test runs on each pair of views, the worst pair
 counting. The thresholds are the constants below; ``scripts/bench_corpus.py``
@@ -31,6 +33,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from stereo.errors import DegenerateError
 from stereo.geometry.fundamental import fundamental_from_matches
@@ -40,6 +43,7 @@ from stereo.match.pipeline import MatchResult
 from stereo.recon.gcp_refine import click_noise
 from stereo.recon.orientation import GroundObservations, Orientation
 from stereo.recon.points import WorldPoints
+from stereo.robust import nmad
 
 GOOD, SUSPECT, FAILED = "good", "suspect", "failed"
 VERDICTS = (GOOD, SUSPECT, FAILED)
@@ -105,6 +109,29 @@ Q_MIN_MATCHES = 32
 # them (all but occlusions and outliers); ground control that warps the
 # model pushes many out of the height range, a wrong geometry makes the rays miss.
 POINTS_KEPT_SUSPECT = 0.8
+
+
+# The heights' scatter between neighbouring points, in parallax pixels
+# (:func:`roughness_px`: a point's height minus the mean of its
+# ROUGHNESS_NEIGHBOURS nearest neighbours', robustly, times the parallax that
+# a metre of height makes in the first image, :func:`parallax_per_metre`).
+# It is the matcher's precision along the epipolar lines as the heights see
+# it, scaled so that scenes of any GSD and base compare: a correlation
+# matcher on texture it follows is good to a small fraction of a pixel, and
+# a smooth surface (relief, roofs) barely adds to it, since the neighbours
+# are a few grid steps apart. The DEM's error is larger than this scatter
+# (neighbours share their window's errors, and the slopes' foreshortening
+# errors), so a scatter of a third of a pixel goes with a DEM whose NMAD
+# nears a whole parallax pixel: matches that only roughly agree
+# (foreshortened slopes, weak texture, a search at its limit).
+# scripts/bench_corpus.py decides the threshold, as every one here.
+ROUGHNESS_SUSPECT_PX = 0.35
+# The neighbours of a point, and how many points are scored at most (evenly
+# strided); the parallax per metre is the median over at most
+# PARALLAX_SAMPLE points.
+ROUGHNESS_NEIGHBOURS = 8
+ROUGHNESS_MAX_POINTS = 50_000
+PARALLAX_SAMPLE = 5000
 
 
 @dataclass(frozen=True)
@@ -190,6 +217,36 @@ def gcp_click_noise(gcps: GroundObservations, views: tuple[str, ...], pairs: Map
         squares += click_noise(match.Q, gcps.uv[rows_a], gcps.uv[rows_b]) ** 2 * len(both)
         n += len(both)
     return math.sqrt(squares / n) if n else None
+
+
+def parallax_per_metre(A_ray: np.ndarray, A_seen: np.ndarray, xyz: np.ndarray) -> np.ndarray:
+    """Pixels (N,) that the world points ``xyz`` (N, 3) move in the image of
+    camera ``A_seen`` when they rise one metre along the rays of camera
+    ``A_ray``: the parallax a metre of height makes, from the cameras alone
+    (``A_ray`` the second view's camera and ``A_seen`` the first's gives it
+    in the first image's pixels)."""
+    centre = np.linalg.svd(A_ray)[2][-1]
+    if abs(centre[3]) < 1e-12:  # a camera at infinity: its rays are parallel
+        direction = np.broadcast_to(centre[:3], xyz.shape)
+    else:
+        direction = xyz - centre[:3] / centre[3]
+    up = xyz + direction / direction[:, 2:3]  # one metre higher on the ray
+    ends = [np.column_stack([X, np.ones(len(X))]) @ A_seen.T for X in (xyz, up)]
+    return np.linalg.norm(ends[1][:, :2] / ends[1][:, 2:] - ends[0][:, :2] / ends[0][:, 2:], axis=1)
+
+
+def roughness_px(xyz: np.ndarray, px_per_m: float) -> float | None:
+    """The heights' scatter between neighbouring points in parallax pixels:
+    the NMAD of each point's height minus the mean height of its
+    :data:`ROUGHNESS_NEIGHBOURS` nearest neighbours in (x, y), over at most
+    :data:`ROUGHNESS_MAX_POINTS` of the points ``xyz`` (N, 3), times
+    ``px_per_m`` (:func:`parallax_per_metre`). None for too few points."""
+    xyz = np.asarray(xyz, dtype=float)
+    if len(xyz) <= ROUGHNESS_NEIGHBOURS:
+        return None
+    probe = xyz[:: max(1, len(xyz) // ROUGHNESS_MAX_POINTS)]
+    _, idx = cKDTree(xyz[:, :2]).query(probe[:, :2], k=ROUGHNESS_NEIGHBOURS + 1)  # the nearest: the point itself
+    return nmad(probe[:, 2] - xyz[idx[:, 1:], 2].mean(axis=1)) * px_per_m
 
 
 def _label(name: str, many: bool) -> str:
@@ -279,6 +336,14 @@ def assess_run(pairs: Mapping[str, MatchResult], views: tuple[str, ...], gcps: G
     figures.update(tiepoint_median_px=tie_worst, matched_share=share_worst, left_right_rejected_share=lr_worst,
                    q_halves_rms_px=q_worst)
 
+    xyz = points.xyz[points.keep]  # the parallax in the first image's pixels, as the heights' scatter
+    sample = xyz[:: max(1, len(xyz) // PARALLAX_SAMPLE)]
+    ppm = float(np.median(parallax_per_metre(orientation.A2, orientation.A1, sample))) if len(sample) else None
+    figures["parallax_px_per_m"] = ppm
+    figures["roughness_px"] = None if ppm is None else roughness_px(xyz, ppm)
+    if figures["roughness_px"] is not None and figures["roughness_px"] > ROUGHNESS_SUSPECT_PX:
+        flag(SUSPECT, f"neighbouring points' heights scatter by {figures['roughness_px']:.2f} parallax px (NMAD): "
+                      "the matches agree only roughly, and the DEM's error is larger still")
     kept = float(np.mean(points.keep)) if len(points.keep) else None
     figures["points_kept_share"] = kept
     if kept is not None and kept < POINTS_KEPT_SUSPECT:

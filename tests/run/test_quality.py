@@ -19,12 +19,16 @@ from stereo.quality import (
     FAILED,
     GOOD,
     Q_HALVES_SUSPECT_PX,
+    ROUGHNESS_NEIGHBOURS,
+    ROUGHNESS_SUSPECT_PX,
     SUSPECT,
     TIEPOINT_FAILED_PX,
     Quality,
     assess_run,
     matched_shares,
+    parallax_per_metre,
     q_halves_distance,
+    roughness_px,
 )
 from stereo.run import ground_observations, run_pair
 
@@ -150,6 +154,42 @@ def test_a_q_the_matches_do_not_pin_down_is_unstable(quick):
     assert q_halves_distance(few, seed=0) > Q_HALVES_SUSPECT_PX
     q = assess(quick, {"left_right": few})
     assert q.verdict in (SUSPECT, FAILED) and any("halves" in r or "half of the matches" in r for r in q.reasons)
+
+
+def test_the_parallax_of_a_metre_is_base_over_height_per_gsd():
+    # Two nadir cameras 1000 m up, 300 m apart, focal 2000 px: a GSD of 0.5 m
+    # and a base-to-height ratio of 0.3, so 0.6 px of parallax per metre.
+    K = np.array([[2000.0, 0, 500], [0, -2000.0, 500], [0, 0, 1]])
+    down = np.diag([1.0, 1.0, -1.0])  # looking down the z axis
+
+    def camera(x):
+        return K @ down @ np.hstack([np.eye(3), -np.array([[x], [0.0], [1000.0]])])
+
+    ground = np.array([[150.0, 0.0, 0.0], [100.0, 50.0, 0.0]])
+    got = parallax_per_metre(camera(300.0), camera(0.0), ground)
+    assert got == pytest.approx(0.6, rel=0.01)
+
+
+def noisy_points(quick, sigma_px: float, seed: int = 0):
+    """The quick run's points with their heights scattered by ``sigma_px``
+    parallax pixels more (normal): the roughness figure of a matcher of that
+    precision (the run's own is far smaller)."""
+    ppm = np.median(parallax_per_metre(quick.orientation.A2, quick.orientation.A1, quick.points.xyz[quick.points.keep]))
+    xyz = quick.points.xyz.copy()
+    # h minus the mean of k neighbours has the variance (1 + 1/k) sigma^2.
+    sigma_m = sigma_px / ppm / np.sqrt(1.0 + 1.0 / ROUGHNESS_NEIGHBOURS)
+    xyz[:, 2] += np.random.default_rng(seed).normal(0.0, sigma_m, len(xyz))
+    return replace(quick.points, xyz=xyz)
+
+
+def test_heights_that_scatter_by_more_than_the_threshold_are_suspect(quick):
+    for factor, expected in ((0.7, GOOD), (1.4, SUSPECT)):
+        q = assess(replace(quick, points=noisy_points(quick, factor * ROUGHNESS_SUSPECT_PX)))
+        assert q.figures["roughness_px"] == pytest.approx(factor * ROUGHNESS_SUSPECT_PX, rel=0.15)
+        assert q.verdict == expected
+        assert any("heights scatter" in r for r in q.reasons) == (expected == SUSPECT)
+    assert quick.report["quality"]["figures"]["roughness_px"] < ROUGHNESS_SUSPECT_PX / 3
+    assert roughness_px(np.zeros((ROUGHNESS_NEIGHBOURS, 3)), 1.0) is None
 
 
 def test_matched_shares_read_the_counts():

@@ -51,6 +51,18 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
+# The figures drawn over photographs (and the shaded relief) are stored as
+# JPEG: PNG keeps every grain of the images losslessly, which is most of a
+# report's size; line art (the histogram) stays PNG.
+JPEG_QUALITY = 85
+
+
+def _jpeg(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="jpeg", dpi=DPI, pil_kwargs={"quality": JPEG_QUALITY})
+    return buf.getvalue()
+
+
 def display_image(image, max_px: int = MAX_DISPLAY_PX) -> np.ndarray:
     """``image`` scaled to ``[0, 1]`` between its 1st and 99th percentiles
     and shrunk (area averaging) so that its longest side is at most
@@ -120,7 +132,7 @@ def matches_figure(image1, image2, accepted_uv1, accepted_uv2, rejected_uv1, rej
                         label=f"{name.replace('_', ' ')} ({int((reasons == name).sum()):,})", **marker)
     for ax in axes:
         ax.legend(loc="upper right", fontsize=7, markerscale=3, framealpha=0.8)
-    return _png(fig)
+    return _jpeg(fig)
 
 
 def clip_line(line, width: int, height: int) -> tuple[np.ndarray, np.ndarray] | None:
@@ -190,7 +202,7 @@ def epipolar_figure(image1, image2, Q, M_I, uv1=None, n: int = 8) -> bytes:
                 ax.plot([seg[0][0], seg[1][0]], [seg[0][1], seg[1][1]], color=colour, linewidth=1.2)
             if abs(point[2]) > 1e-12:
                 ax.plot(point[0] / point[2], point[1] / point[2], "+", color=colour, markersize=10, markeredgewidth=2)
-    return _png(fig)
+    return _jpeg(fig)
 
 
 def _nearest_filled(dem: np.ndarray) -> np.ndarray:
@@ -245,7 +257,7 @@ def relief_figure(dem, grid: GeoGrid) -> bytes:
     # Cells without an elevation in a colour no terrain has (the terrain map's top is nearly white).
     ax.set_facecolor(NO_DATA_COLOUR)
     fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=ax, label="elevation (m)", shrink=0.85)
-    return _png(fig)
+    return _jpeg(fig)
 
 
 def histogram_figure(dem) -> bytes:

@@ -44,8 +44,11 @@ div.failed { background: #fde8e8; border: 2px solid #b00000; }
 """
 
 
-def _img(png: bytes, alt: str) -> str:
-    return f'<img src="data:image/png;base64,{base64.b64encode(png).decode("ascii")}" alt="{html.escape(alt)}">'
+def _img(data: bytes, alt: str) -> str:
+    """``data`` (PNG or JPEG bytes) as an inline image."""
+    kind = "jpeg" if data[:2] == b"\xff\xd8" else "png"
+    return (f'<img src="data:image/{kind};base64,{base64.b64encode(data).decode("ascii")}" '
+            f'alt="{html.escape(alt)}">')
 
 
 def _format(value: Any, grouping: bool = True) -> str:
@@ -159,6 +162,29 @@ def _dem_section(dem: np.ndarray, grid: GeoGrid) -> str:
             "<h3>Height histogram</h3>" + _img(figures.histogram_figure(dem), "histogram of the DEM elevations"))
 
 
+def summary_html(c: ReportContent, dem: np.ndarray) -> str:
+    """The figures a reader wants first: the verdict, how much of the DEM is
+    measured, filled or empty, the GCP residuals and the run's time."""
+    rows: list[tuple[str, object]] = []
+    if c.quality:
+        rows.append(("self-check verdict", c.quality.get("verdict", "")))
+    cells = dem.size
+    filled = int(c.counts.get("dem_cells_filled", 0)) if isinstance(c.counts, Mapping) else 0
+    valid = int(np.count_nonzero(np.isfinite(dem)))
+    if cells:
+        rows += [("DEM cells measured", f"{100 * (valid - filled) / cells:.1f} %"),
+                 ("DEM cells filled", f"{100 * filled / cells:.1f} %"),
+                 ("DEM cells empty", f"{100 * (cells - valid) / cells:.1f} %")]
+    for key, unit in (("residual_px", "px"), ("residual_m", "m")):
+        values = [float(row[key]) for row in c.gcp_table if key in row]
+        if values:
+            rows.append((f"GCP RMS residual ({unit})", f"{math.sqrt(sum(v * v for v in values) / len(values)):.3f}"))
+    rows.append(("accepted matches", f"{len(np.asarray(c.accepted_uv1)):,}"))
+    if isinstance(c.timings, Mapping) and "total" in c.timings:
+        rows.append(("total time (s)", f"{float(c.timings['total']):.1f}"))
+    return "<h2>Summary</h2>" + _key_value_table(rows, ("figure", "value"))
+
+
 @dataclass(frozen=True)
 class ReportContent:
     """What a run's ``report.html`` shows (:func:`write_report`).
@@ -254,7 +280,7 @@ def write_report(path: str | PathLike[str], content: ReportContent) -> None:
     parts = [
         "<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
         f"<title>{html.escape(title)}</title><style>{_STYLE}</style></head><body>",
-        f"<h1>{html.escape(title)}</h1>", verdict_banner_html(c.quality),
+        f"<h1>{html.escape(title)}</h1>", verdict_banner_html(c.quality), summary_html(c, dem),
         (f'<p class="note">stereo {html.escape(__version__)}: {len(uv1):,} accepted matches, '
          f"{len(rejected):,} rejected grid points.</p>"),
         _warnings_html(c.warnings),

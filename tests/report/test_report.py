@@ -17,8 +17,8 @@ from stereo.io.geotiff import GeoGrid
 from stereo.report import ReportContent, write_report
 from stereo.report.figures import MAX_DISPLAY_PX, clip_line, display_image, epipolar_samples
 
-PNG = "data:image/png;base64,"
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+IMAGE = re.compile(r"data:image/(png|jpeg);base64,")
+MAGIC = {"png": b"\x89PNG\r\n\x1a\n", "jpeg": b"\xff\xd8\xff"}
 
 
 def skew(e):
@@ -95,8 +95,10 @@ def parse(text):
     return parser
 
 
-def embedded_pngs(text):
-    return [base64.b64decode(b) for b in re.findall(r"data:image/png;base64,([A-Za-z0-9+/=]+)", text)]
+def embedded_images(text):
+    """``(kind, bytes)`` of each inline image."""
+    return [(kind, base64.b64decode(b)) for kind, b in re.findall(r"data:image/(png|jpeg);base64,([A-Za-z0-9+/=]+)",
+                                                                   text)]
 
 
 @pytest.fixture(scope="module")
@@ -112,8 +114,11 @@ def test_report_is_one_html_file_with_four_embedded_figures(report):
     text = report.read_text(encoding="utf-8")
     assert text.startswith("<!DOCTYPE html>") and text.rstrip().endswith("</html>")
     parse(text)
-    assert text.count(PNG) == 4
-    assert all(png.startswith(PNG_MAGIC) for png in embedded_pngs(text))
+    assert len(IMAGE.findall(text)) == 4
+    images = embedded_images(text)
+    assert all(data.startswith(MAGIC[kind]) for kind, data in images)
+    assert [kind for kind, _ in images] == ["jpeg", "jpeg", "jpeg", "png"]  # photographs as JPEG, the histogram PNG
+    assert "<h2>Summary</h2>" in text and text.index("<h2>Summary</h2>") < text.index("<h2>Matches</h2>")
     assert "<title>stereo run: &lt;pair &amp; co&gt;</title>" in text
     assert "src=\"http" not in text and "<link" not in text and "<script" not in text  # nothing external
 
@@ -143,16 +148,16 @@ def test_all_nan_dem_says_no_elevation(tmp_path):
     text = path.read_text(encoding="utf-8")
     parse(text)
     assert "no elevation" in text
-    assert text.count(PNG) == 2  # matches and epipolar lines, no relief or histogram
+    assert len(IMAGE.findall(text)) == 2  # matches and epipolar lines, no relief or histogram
 
 
 def test_zero_rejected_points_and_zero_matches(tmp_path):
     args = inputs(n_rejected=0)
     write_report(tmp_path / "a.html", ReportContent(**args))
-    assert (tmp_path / "a.html").read_text(encoding="utf-8").count(PNG) == 4
+    assert len(IMAGE.findall((tmp_path / "a.html").read_text(encoding="utf-8"))) == 4
     args.update(accepted_uv1=np.empty((0, 2)), accepted_uv2=np.empty((0, 2)), rejected_uv1=[], rejected_reason=[])
     write_report(tmp_path / "b.html", ReportContent(**args))
-    assert (tmp_path / "b.html").read_text(encoding="utf-8").count(PNG) == 4
+    assert len(IMAGE.findall((tmp_path / "b.html").read_text(encoding="utf-8"))) == 4
 
 
 def test_integer_ids_warnings_and_a_one_row_dem(tmp_path):
@@ -165,7 +170,7 @@ def test_integer_ids_warnings_and_a_one_row_dem(tmp_path):
     rows = parse(text).rows
     assert ["1001", "0.500", "no"] in [r["cells"] for r in rows]
     assert "tie point 3 is 40 px from its epipolar line: &lt;check it&gt;" in text
-    assert text.count(PNG) == 4  # a one-row DEM is drawn unshaded
+    assert len(IMAGE.findall(text)) == 4  # a one-row DEM is drawn unshaded
     assert "local metric frame" in text
 
 

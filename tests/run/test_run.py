@@ -176,3 +176,9 @@ def test_interrupted_run_leaves_no_output(tmp_path, monkeypatch):
         run_pair(QUICK, out, write_report_html=False)
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_report_is_a_few_hundred_kilobytes(quick_run):
+    """Photographs as JPEG: the page stays small enough to mail and open at once."""
+    out, _ = quick_run
+    assert (out / "report.html").stat().st_size < 1_000_000

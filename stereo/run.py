@@ -32,7 +32,7 @@ from stereo.errors import (
     QualityError,
     StereoError,
 )
-from stereo.geometry import cameras_from_fundamental
+from stereo.geometry import cameras_from_fundamental, project
 from stereo.io.atomic import OutputKind, atomic_output_dir, check_output_dir, check_output_space, write_text
 from stereo.io.crs import crs_wkt
 from stereo.io.las import intensity_from_grey, write_las
@@ -281,18 +281,25 @@ def realisation(cameras: tuple[np.ndarray, ...]) -> tuple[tuple[np.ndarray, ...]
 
 
 def _gcp_table(gcps: GroundObservations, views: tuple[str, ...], o: Orientation, used_uv: np.ndarray) -> list[dict]:
+    """report.json's GCP rows: where each observation was clicked (``u``,
+    ``v``), its residual under the refined cameras (length, in px and m, and
+    the vector ``du, dv`` from the observation used to the projection), the
+    linear fit's residual, how far it moved onto the matches, and its flags."""
     shift = np.linalg.norm(used_uv - gcps.uv, axis=1)
     names = np.array(views)[gcps.view]
+    projected = np.stack([project(A, gcps.xyz) for A in o.absolute_cameras])[gcps.view, np.arange(len(gcps.view))]
+    vector = projected - used_uv
     flagged = {str(b) for b in (*o.blunder_ids, *o.dropped_ids)}
     dropped = {str(b) for b in o.dropped_ids}
     return [
         {
-            "id": str(i), "image": str(n), "residual_px": round(float(p), 3), "residual_m": round(float(m), 3),
-            "linear_residual_px": round(float(lp), 3), "moved_to_matches_px": round(float(sh), 3),
-            "blunder": str(i) in flagged, "dropped": str(i) in dropped,
+            "id": str(i), "image": str(n), "u": round(float(uv[0]), 2), "v": round(float(uv[1]), 2),
+            "residual_px": round(float(p), 3), "du_px": round(float(d[0]), 3), "dv_px": round(float(d[1]), 3),
+            "residual_m": round(float(m), 3), "linear_residual_px": round(float(lp), 3),
+            "moved_to_matches_px": round(float(sh), 3), "blunder": str(i) in flagged, "dropped": str(i) in dropped,
         }
-        for i, n, p, m, lp, sh in zip(gcps.ids, names, o.gcp_residual_px, o.gcp_residual_m, o.gcp_residual_linear_px,
-                                      shift)
+        for i, n, uv, p, d, m, lp, sh in zip(gcps.ids, names, gcps.uv, o.gcp_residual_px, vector, o.gcp_residual_m,
+                                             o.gcp_residual_linear_px, shift)
     ]
 
 

@@ -29,6 +29,7 @@ MAX_DRAWN_POINTS = 3000  # per point set; a random subsample beyond
 ACCEPTED_COLOUR = "#2ca02c"
 # Rejection reasons in shades of red and orange, in order of first use.
 REJECTED_COLOURS = ("#d62728", "#ff7f0e", "#e377c2", "#8c1c13", "#bcbd22", "#ff9896")
+GCP_COLOUR = "#00d5ff"  # bright on grey images, apart from the blunders' red
 LINE_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf")
 
 # Cells without an elevation on the shaded-relief map: a colour that no
@@ -213,6 +214,29 @@ def _nearest_filled(dem: np.ndarray) -> np.ndarray:
         return dem
     idx = ndimage.distance_transform_edt(empty, return_distances=False, return_indices=True)
     return dem[tuple(idx)]
+
+
+def gcp_figure(image1, image2, gcp_table, names=("left", "right")) -> bytes:
+    """Where the GCPs were clicked in both images, with their residual vectors
+    (from the observation to its projection by the refined cameras) drawn
+    enlarged by one factor, stated in the titles, so that the longest spans
+    about a tenth of the image; blunders in red. Rows of a third image are
+    not drawn."""
+    rows = [r for r in gcp_table if all(k in r for k in ("image", "u", "v", "du_px", "dv_px"))]
+    longest = max((math.hypot(r["du_px"], r["dv_px"]) for r in rows), default=0.0)
+    width = max(np.shape(image1)[1], np.shape(image2)[1])
+    factor = max(1.0, 0.1 * width / longest) if longest > 0 else 1.0
+    titles = tuple(f"{name} image: GCP residuals x {factor:.3g}" for name in names)
+    fig, axes, _ = _side_by_side(image1, image2, titles)
+    for ax, name in zip(axes, names):
+        for r in (r for r in rows if r["image"] == name):
+            colour = REJECTED_COLOURS[0] if r.get("blunder") else GCP_COLOUR
+            ax.plot(r["u"], r["v"], "o", color=colour, markersize=4)
+            ax.annotate("", xy=(r["u"] + factor * r["du_px"], r["v"] + factor * r["dv_px"]), xytext=(r["u"], r["v"]),
+                        arrowprops={"arrowstyle": "->", "color": colour, "linewidth": 1.5})
+            ax.annotate(str(r["id"]), (r["u"], r["v"]), xytext=(4, 4), textcoords="offset points", fontsize=8,
+                        color=colour)
+    return _jpeg(fig)
 
 
 def relief_figure(dem, grid: GeoGrid) -> bytes:

@@ -162,6 +162,13 @@ def _dem_section(dem: np.ndarray, grid: GeoGrid) -> str:
             "<h3>Height histogram</h3>" + _img(figures.histogram_figure(dem), "histogram of the DEM elevations"))
 
 
+def _gcp_map(image1: np.ndarray, image2: np.ndarray, gcp_table: Sequence[Mapping[str, Any]]) -> str:
+    """The GCPs on both images with their residual vectors, when the table has their positions."""
+    if not any("du_px" in row for row in gcp_table):
+        return ""
+    return _img(figures.gcp_figure(image1, image2, gcp_table), "GCP positions and residual vectors")
+
+
 def summary_html(c: ReportContent, dem: np.ndarray) -> str:
     """The figures a reader wants first: the verdict, how much of the DEM is
     measured, filled or empty, the GCP residuals and the run's time."""
@@ -293,7 +300,7 @@ def write_report(path: str | PathLike[str], content: ReportContent) -> None:
          "Q u in the second image and Q<sup>T</sup> u' in the first, one colour per pair.</p>"),
         _img(epipolar, "epipolar lines in both images"),
         "<h2>Elevation model</h2>", _dem_section(dem, grid),
-        "<h2>Ground control residuals</h2>", gcp_table_html(c.gcp_table),
+        "<h2>Ground control residuals</h2>", _gcp_map(image1, image2, c.gcp_table), gcp_table_html(c.gcp_table),
         "<h2>Counts</h2>", _key_value_table(_flatten(c.counts), ("count", "value")),
         "<h2>Timings</h2>", _key_value_table(_timing_rows(c.timings), ("stage", "seconds")),
         "</body></html>",

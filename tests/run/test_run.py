@@ -182,3 +182,13 @@ def test_the_report_is_a_few_hundred_kilobytes(quick_run):
     """Photographs as JPEG: the page stays small enough to mail and open at once."""
     out, _ = quick_run
     assert (out / "report.html").stat().st_size < 1_000_000
+
+
+def test_gcp_rows_give_their_residual_vectors_and_the_report_maps_them(quick_run):
+    out, _ = quick_run
+    rows = json.loads((out / "report.json").read_text())["gcps"]
+    assert len(rows) == 24
+    for r in rows:
+        assert abs(np.hypot(r["du_px"], r["dv_px"]) - r["residual_px"]) < 2e-3
+    text = (out / "report.html").read_text(encoding="utf-8")
+    assert 'alt="GCP positions and residual vectors"' in text

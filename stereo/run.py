@@ -33,7 +33,14 @@ from stereo.errors import (
     StereoError,
 )
 from stereo.geometry import cameras_from_fundamental, project
-from stereo.io.atomic import OutputKind, atomic_output_dir, check_output_dir, check_output_space, write_text
+from stereo.io.atomic import (
+    OutputKind,
+    atomic_output_dir,
+    check_free_space,
+    check_output_dir,
+    check_output_writable,
+    write_text,
+)
 from stereo.io.crs import crs_wkt
 from stereo.io.las import intensity_from_grey, write_las
 from stereo.io.pairfolder import GroundControl, Pair, read_pair
@@ -106,10 +113,13 @@ class RunResult:
 
 
 def effective_config(pair: Pair, config_path: str | Path | None) -> Config:
-    """The config file (or the defaults) with the pair's ``pair.yaml`` overrides
-    on top. The ``io`` section applies before the pair is read, so pair.yaml
-    may not set it."""
-    config = load_config(config_path)
+    """The config file (or the defaults) with the pair's ``pair.yaml`` overrides on top."""
+    return with_pair_overrides(load_config(config_path), pair)
+
+
+def with_pair_overrides(config: Config, pair: Pair) -> Config:
+    """``config`` with the pair's ``pair.yaml`` overrides on top. The ``io``
+    section applies before the pair is read, so pair.yaml may not set it."""
     if pair.config_overrides:
         source = str(Path(pair.folder) / "pair.yaml")
         early = [key for key in pair.config_overrides if key.partition(".")[0] == "io"]
@@ -499,11 +509,12 @@ def _run_pair(pair_folder: str | Path, out: str | Path, config_path: str | Path 
     lap, timings = clock.lap, clock.timings
     protect = (pair_folder, *([config_path] if config_path is not None else []))
     out = check_output_dir(out, force, kind=RUN_OUTPUT, protect=protect)
-    check_output_space(out)  # writable, before the images are read; the space they need once they are
-    pair = read_pair(pair_folder, views=views, max_pixels=load_config(config_path).io.max_pixels)
-    config = effective_config(pair, config_path)
+    check_output_writable(out)  # before the images are read; the space they need once they are
+    base = load_config(config_path)
+    pair = read_pair(pair_folder, views=views, max_pixels=base.io.max_pixels)
+    config = with_pair_overrides(base, pair)
     pairs_of_views = 1 if pair.third is None else 3
-    check_output_space(out, _OUTPUT_BYTES_FIXED + _OUTPUT_BYTES_PER_PIXEL * pairs_of_views * pair.left.data.size)
+    check_free_space(out, _OUTPUT_BYTES_FIXED + _OUTPUT_BYTES_PER_PIXEL * pairs_of_views * pair.left.data.size)
     if pair.truth_problem is not None:
         say(f"warning: {pair.truth_problem}; the run does not use it (stereo eval does)")
     lap("read")

@@ -3,8 +3,8 @@
 Owns :class:`OutputKind` (what a folder made by one of the program's
 commands looks like, so that ``--force`` replaces only such a folder),
 :func:`check_output_dir` (the early check of ``--out``: may it be written or
-replaced), :func:`check_output_space` (writability and free space, before any
-work), :func:`sweep_stale_temporaries` (the temporaries of killed runs),
+replaced), :func:`check_output_writable` and :func:`check_free_space` (before
+any work), :func:`sweep_stale_temporaries` (the temporaries of killed runs),
 :func:`atomic_output_dir` (build a folder under a temporary sibling name,
 rename it into place on success) and :func:`atomic_write_bytes` /
 :func:`atomic_write_text` / :func:`write_text` (whole files, a failure naming
@@ -136,22 +136,34 @@ def _nearest_existing(path: Path) -> Path:
     return path
 
 
-def check_output_space(out, need_bytes: int = 0) -> None:
+def _output_parent(out: Path) -> Path:
+    """The nearest existing ancestor of ``out``'s parent, which must be a folder."""
+    where = _nearest_existing(out.parent)
+    if not where.is_dir():
+        raise InputFileError(f"{out}: cannot create the output folder ({where} is not a folder)")
+    return where
+
+
+def check_output_writable(out) -> None:
     """Raise :class:`InputFileError` unless a folder can be made beside ``out``
-    (``out``'s missing parents count as made) on a disk with ``need_bytes`` free.
+    (``out``'s missing parents count as made).
 
     A probe folder is created and removed in the nearest existing ancestor,
     so permissions, read-only file systems and a file where a folder should
     be are all found before any work.
     """
     out = _absolute(out)
-    where = _nearest_existing(out.parent)
-    if not where.is_dir():
-        raise InputFileError(f"{out}: cannot create the output folder ({where} is not a folder)")
+    where = _output_parent(out)
     try:
         _sibling(where / "probe", "tmp", make_dir=True).rmdir()
     except OSError as exc:
         raise InputFileError(f"{out}: cannot write in {where} ({exc.strerror or exc})") from None
+
+
+def check_free_space(out, need_bytes: int) -> None:
+    """Raise :class:`InputFileError` unless the disk ``out`` goes on has ``need_bytes`` free."""
+    out = _absolute(out)
+    where = _output_parent(out)
     free = shutil.disk_usage(where).free
     if free < need_bytes:
         raise InputFileError(f"{out}: the output needs about {need_bytes / 1e6:.0f} MB and {where} has "

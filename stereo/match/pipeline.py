@@ -97,7 +97,6 @@ def prepare(image: np.ndarray, name: str, matching: MatchingConfig) -> tuple[np.
     mask = valid_mask(image)
     if mask.sum() < 64 or float(np.ptp(np.asarray(image)[mask])) == 0.0:
         raise InputError(f"{name}: the image is blank (no texture to match)")
-    image = np.where(mask, image, 0)  # clipped pixels read as no data, as the zeros do
     return normalize_radiometry(image, mask), mask
 
 

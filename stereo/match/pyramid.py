@@ -25,7 +25,8 @@ def normalize_radiometry(image: np.ndarray, valid: np.ndarray | None = None) -> 
 
     Correlation is invariant to gain and offset, but 16-bit (or 12-bit) data
     must be brought to one range so that thresholds on texture mean the same
-    for every input.
+    for every input. Pixels outside ``valid`` (clipped ones, see
+    :func:`valid_mask`) take the value a zero, no data, takes.
     """
     image = np.asarray(image, dtype=np.float32)
     if image.ndim != 2:
@@ -36,7 +37,10 @@ def normalize_radiometry(image: np.ndarray, valid: np.ndarray | None = None) -> 
     lo, hi = np.percentile(values, [0.5, 99.5])
     if not hi > lo:
         hi = lo + 1.0
-    return (image - np.float32(lo)) / np.float32(hi - lo)
+    out = (image - np.float32(lo)) / np.float32(hi - lo)
+    if valid is not None:
+        out[~valid] = (np.float32(0.0) - np.float32(lo)) / np.float32(hi - lo)
+    return out
 
 
 def valid_mask(image: np.ndarray) -> np.ndarray:

@@ -19,7 +19,8 @@ from stereo.io.atomic import (
     atomic_write_bytes,
     atomic_write_text,
     check_output_dir,
-    check_output_space,
+    check_free_space,
+    check_output_writable,
     sweep_stale_temporaries,
     write_text,
 )
@@ -212,15 +213,16 @@ def test_temporaries_of_killed_runs_are_swept_and_nothing_else(tmp_path):
 
 
 def test_output_space_is_checked_before_any_work(tmp_path, monkeypatch):
-    check_output_space(tmp_path / "new" / "deeper" / "out", 1000)
+    check_output_writable(tmp_path / "new" / "deeper" / "out")
+    check_free_space(tmp_path / "new" / "deeper" / "out", 1000)
     assert siblings(tmp_path) == []
     (tmp_path / "file").write_text("x")
     with pytest.raises(InputFileError, match=r"out: cannot create the output folder \(.*file is not a folder\)"):
-        check_output_space(tmp_path / "file" / "out")
+        check_output_writable(tmp_path / "file" / "out")
     five_mb_free = shutil._ntuple_diskusage(10**9, 10**9 - 5 * 10**6, 5 * 10**6)
     monkeypatch.setattr("shutil.disk_usage", lambda _path: five_mb_free)
     with pytest.raises(InputFileError, match=r"out: the output needs about 20 MB and .* has 5 MB free"):
-        check_output_space(tmp_path / "out", 20 * 10**6)
+        check_free_space(tmp_path / "out", 20 * 10**6)
     assert siblings(tmp_path) == ["file"]
 
 

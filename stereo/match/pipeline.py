@@ -11,7 +11,6 @@ lines.
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,16 +20,11 @@ from stereo.errors import InputError, NotEnoughMatchesError
 from stereo.geometry.fundamental import epipoles, fundamental_from_matches, fundamental_from_matches_robust
 from stereo.geometry.homography import homography_from_matches_compatible
 from stereo.geometry.residuals import epipolar_distance, onto_epipolar_lines
-from stereo.match.bootstrap import (
-    TiePointWarning,
-    bootstrap_homography,
-    check_tiepoints,
-    hierarchical_match,
-    level_half,
-)
+from stereo.match.bootstrap import check_tiepoints
 from stereo.match.dense import DenseMatches, match_region, predicted_parallax
 from stereo.match.epipolar import REJECT_OUTSIDE, REJECT_REASONS
 from stereo.match.interest import interest_points
+from stereo.match.sparse import sparse_stage
 from stereo.match.pyramid import build_pyramid, mask_pyramid, normalize_radiometry, pyramid_depth, valid_mask
 from stereo.timing import Clock
 
@@ -156,22 +150,11 @@ def match_pair(
     ]
     clock.lap("interest_points")
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", TiePointWarning)
-        M_I, used = bootstrap_homography(
-            tie1, tie2, pyr1, pyr2, masks2, points[-1], level_half(half, levels - 1), m.min_score
-        )
-    notes += [str(w.message) for w in caught]
-    sparse, M_I = hierarchical_match(pyr1, pyr2, masks2, points, M_I, half, m.min_score)
-    clock.lap("unconstrained_matching")
-
-    g = config.geometry
-    Q, inliers = fundamental_from_matches_robust(
-        sparse.uv1, sparse.uv2, g.ransac_threshold_px, g.ransac_confidence, g.ransac_max_iters, g.seed
-    )
-    M_I = homography_from_matches_compatible(sparse.uv1[inliers], sparse.uv2[inliers], Q)
+    sparse = sparse_stage(pyr1, masks1, pyr2, masks2, points, tie1, tie2, config)
+    notes += sparse.notes
+    Q, M_I, inliers, used = sparse.Q, sparse.M_I, sparse.inliers, sparse.tiepoints_used
     e1, _ = epipoles(Q)
-    clock.lap("fundamental")
+    clock.lap("sparse_matching")
 
     seed_uv = sparse.uv1[inliers]
     seed_t = predicted_parallax(seed_uv, sparse.uv2[inliers], M_I, e1)
@@ -218,6 +201,7 @@ def match_pair(
         "interest_points_level0": int(len(interest)),
         "unconstrained_matches": int(len(sparse.uv1)),
         "q_inliers_sparse": int(inliers.sum()),
+        "sparse_source": sparse.source,
         "grid_points": int(len(dense.uv1)),
         "accepted": int(ok.sum()),
         "rejected": {name: int(np.count_nonzero(reasons == name)) for name in REJECT_REASONS.values()},

@@ -154,17 +154,17 @@ def test_the_sparse_stage_measures_its_matches_at_full_resolution(monkeypatch):
     level 0. Stopped at level 1 they err by 0.17 px (median) here instead of
     0.07 px; on ``urban`` (under 300 of them) that ``Q`` bent the dense
     search enough to cost 0.09 m of height NMAD."""
-    import stereo.match.pipeline as pipeline
+    import stereo.match.sparse as stage
 
     sparse = []
-    real = pipeline.hierarchical_match
+    real = stage.hierarchical_match
 
     def spy(*args, **kwargs):
         result = real(*args, **kwargs)
         sparse.append(result[0])
         return result
 
-    monkeypatch.setattr(pipeline, "hierarchical_match", spy)
+    monkeypatch.setattr(stage, "hierarchical_match", spy)
     pair = make_pair(256, 30.0, 1.0, seed=2)
     match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2)
     err = pair.true_match_error(sparse[0].uv1, sparse[0].uv2)

@@ -208,7 +208,8 @@ def test_a_different_scene_is_a_one_line_error(capsys, tmp_path):
     tifffile.imwrite(pair / "right.tif", tifffile.imread(URBAN / "right.tif")[: right.shape[0], : right.shape[1]])
     assert main(["run", str(pair), "--out", str(tmp_path / "out"), "--no-report"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "matching: only" in err[0]
+    assert len(err) == 1 and "sparse matching: " in err[0] and "px from their lines" in err[0]
+    assert "may not overlap or show the same ground" in err[0]
     assert not (tmp_path / "out").exists()
 
 

@@ -1,0 +1,151 @@
+"""The sparse stage: matches spread over the overlap that fix the first ``Q``
+and ``M_I`` (002 sections 2.1 and 2.2), and the checks that it did.
+
+Owns the choice between the two ways in. The first is 002's: ``M_I`` from the
+user's tie points, then unconstrained hierarchical correlation of interest
+points through it (:mod:`stereo.match.bootstrap`). Where that cannot
+bootstrap (an error, fewer than :data:`MIN_SPARSE_INLIERS` matches agreeing
+on ``Q``, or a ``Q`` that puts the tie points far from their lines: large
+parallax ranges, rotations and scales that a small 2-D search around the tie
+points' ``M_I`` does not reach), the second, SIFT features
+(:mod:`stereo.match.features`), is tried, and the one whose ``Q`` the tie
+points agree with better is kept. Either way the tie points are the check:
+a ``Q`` that puts them far from their lines is an error naming the figures,
+since a wrong first ``Q`` makes every later stage wrong.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from stereo.config import Config
+from stereo.errors import DegenerateError, NotEnoughMatchesError, StereoError, first_line
+from stereo.geometry.fundamental import fundamental_from_matches_robust
+from stereo.geometry.homography import homography_from_matches_compatible
+from stereo.geometry.residuals import epipolar_distance
+from stereo.match.bootstrap import TiePointWarning, bootstrap_homography, hierarchical_match, level_half
+from stereo.match.features import feature_matches
+
+# Fewer matches than this agreeing on the correlation's Q: too few to trust
+# that Q over a scene of much relief (the failing scenes of
+# scripts/bench_corpus.py had 8-20; the sound ones 60 and more), so SIFT is
+# tried as well.
+MIN_SPARSE_INLIERS = 50
+
+# Tie points are rough (a few px, the contract says); under a sound Q their
+# median distance to their epipolar lines stays within a few px and none is
+# far. Beyond either bound the other way in is tried, and a Q that still
+# puts them there is refused.
+TIE_MEDIAN_PX = 6.0
+TIE_MAX_PX = 15.0
+
+
+@dataclass(frozen=True)
+class SparseStage:
+    """The sparse stage's answer: matches ``uv1``, ``uv2`` (N, 2) with
+    ``inliers`` (N,) of ``Q``; ``M_I`` compatible with ``Q``; the tie
+    points used for ``M_I`` (``tiepoints_used``) and their distances to
+    their lines under ``Q`` (``tie_px``); ``source`` ``"correlation"`` or
+    ``"sift"``; ``notes`` for the report; ``counts`` of both ways."""
+
+    uv1: np.ndarray
+    uv2: np.ndarray
+    inliers: np.ndarray
+    Q: np.ndarray
+    M_I: np.ndarray
+    tiepoints_used: np.ndarray
+    tie_px: np.ndarray
+    source: str
+    notes: list = field(default_factory=list)
+    counts: dict = field(default_factory=dict)
+
+
+def _tie_figure(tie_px: np.ndarray, used: np.ndarray) -> tuple[float, float]:
+    """Median and largest distance (px) of the used tie points to their lines."""
+    d = tie_px[used] if used.any() else tie_px
+    return float(np.median(d)), float(np.max(d))
+
+
+def _agrees(tie_px: np.ndarray, used: np.ndarray) -> bool:
+    median, largest = _tie_figure(tie_px, used)
+    return median <= TIE_MEDIAN_PX and largest <= TIE_MAX_PX
+
+
+def _fit(uv1: np.ndarray, uv2: np.ndarray, tie1: np.ndarray, tie2: np.ndarray, used: np.ndarray, config: Config,
+         source: str, notes: list) -> SparseStage:
+    """``Q`` by robust estimation from ``uv1``, ``uv2``, ``M_I`` compatible with it (002 eq. (11))."""
+    g = config.geometry
+    Q, inliers = fundamental_from_matches_robust(uv1, uv2, g.ransac_threshold_px, g.ransac_confidence,
+                                                 g.ransac_max_iters, g.seed)
+    M_I = homography_from_matches_compatible(uv1[inliers], uv2[inliers], Q)
+    return SparseStage(uv1, uv2, inliers, Q, M_I, used, epipolar_distance(Q, tie1, tie2), source, notes)
+
+
+def _by_correlation(pyr1, pyr2, masks2, points, tie1, tie2, config: Config) -> SparseStage:
+    m = config.matching
+    half = m.window // 2
+    levels = len(pyr1)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", TiePointWarning)
+        M_I, used = bootstrap_homography(tie1, tie2, pyr1, pyr2, masks2, points[-1], level_half(half, levels - 1),
+                                         m.min_score)
+    notes = [str(w.message) for w in caught]
+    sparse, _ = hierarchical_match(pyr1, pyr2, masks2, points, M_I, half, m.min_score)
+    return _fit(sparse.uv1, sparse.uv2, tie1, tie2, used, config, "correlation", notes)
+
+
+def _by_features(pyr1, masks1, pyr2, masks2, tie1, tie2, config: Config) -> SparseStage:
+    found = feature_matches(pyr1, masks1, pyr2, masks2)
+    if len(found.uv1) < 8:
+        raise NotEnoughMatchesError(f"{len(found.uv1)} SIFT matches pass the ratio test, need 8")
+    return _fit(found.uv1, found.uv2, tie1, tie2, np.ones(len(tie1), bool), config, "sift", [])
+
+
+def _summary(stage: SparseStage) -> str:
+    median, largest = _tie_figure(stage.tie_px, stage.tiepoints_used)
+    return (f"{len(stage.uv1)} matches, {int(stage.inliers.sum())} agree on Q, which puts the tie points "
+            f"{median:.1f} px (median) to {largest:.1f} px from their lines")
+
+
+def sparse_stage(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: list[np.ndarray], masks2: list[np.ndarray],
+                 points: list[np.ndarray], tie1: np.ndarray, tie2: np.ndarray, config: Config) -> SparseStage:
+    """The first ``Q`` and ``M_I`` of a pair (module docstring): by
+    correlation from the tie points, else by SIFT features; ``points[l]``
+    the interest points of pyramid level ``l``. Raises
+    :class:`~stereo.errors.NotEnoughMatchesError` naming both ways' figures
+    when neither gives a ``Q`` that the tie points agree with."""
+    failures = []
+    candidates = []
+    try:
+        first = _by_correlation(pyr1, pyr2, masks2, points, tie1, tie2, config)
+    except (NotEnoughMatchesError, DegenerateError) as exc:
+        failures.append(f"correlation through the tie points' M_I: {first_line(exc)}")
+    else:
+        if first.inliers.sum() >= MIN_SPARSE_INLIERS and _agrees(first.tie_px, first.tiepoints_used):
+            return _counted(first, None)
+        candidates.append(first)
+        failures.append(f"correlation through the tie points' M_I: {_summary(first)}")
+    try:
+        second = _by_features(pyr1, masks1, pyr2, masks2, tie1, tie2, config)
+    except StereoError as exc:
+        failures.append(f"SIFT features: {first_line(exc)}")
+    else:
+        candidates.append(second)
+        failures.append(f"SIFT features: {_summary(second)}")
+    sound = [c for c in candidates if _agrees(c.tie_px, c.tiepoints_used)]
+    if not sound:
+        raise NotEnoughMatchesError("sparse matching: " + "; ".join(failures) + "; the tie points may be wrong, or "
+                                    "the images may not overlap or show the same ground")
+    best = max(sound, key=lambda c: int(c.inliers.sum()))
+    return _counted(best, f"sparse matching: {failures[0]}; used {best.source} ({_summary(best)})")
+
+
+def _counted(stage: SparseStage, note: str | None) -> SparseStage:
+    notes = list(stage.notes) + ([note] if note else [])
+    counts = {"sparse_source": stage.source, "sparse_matches": int(len(stage.uv1)),
+              "sparse_inliers": int(stage.inliers.sum())}
+    return SparseStage(stage.uv1, stage.uv2, stage.inliers, stage.Q, stage.M_I, stage.tiepoints_used, stage.tie_px,
+                       stage.source, notes, counts)

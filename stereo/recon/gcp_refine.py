@@ -46,6 +46,14 @@ MIN_NEIGHBOURS = 12
 MAX_NEIGHBOURS = 400
 MAX_RADIUS_PX = 12.0
 
+# A pair of clicks that would move farther than this many times the clicks'
+# noise (per coordinate, times sqrt 2 for the pair) keeps its clicks: the
+# matched surface there is not the one clicked (a wall's top against the
+# street at its foot, an occlusion), and moving a sound GCP onto it costs the
+# orientation metres of height at low base-to-height ratios (u305 of
+# scripts/bench_corpus.py: a GCP moved 3.4 px tilted the DEM by 5 m).
+MAX_MOVE_SIGMAS = 4.0
+
 # The match field is never trusted to better than this (px).
 FIELD_FLOOR_PX = 0.05
 
@@ -111,14 +119,24 @@ def click_noise(Q: np.ndarray, uv_a: np.ndarray, uv_b: np.ndarray) -> float:
     return float(np.sqrt(np.mean(epipolar_distance(Q, uv_a, uv_b) ** 2) / 2.0))
 
 
-def field_weight(click_sigma: float, fit_rms: np.ndarray, usable: np.ndarray) -> np.ndarray:
+def field_weight(click_sigma: float, fit_rms: np.ndarray, usable: np.ndarray, move_px: np.ndarray | None = None
+                 ) -> np.ndarray:
     """How far (0 to 1) each pair of clicks moves onto the match field:
     ``s_c^2 / (s_c^2 + s_f^2)`` with ``s_c`` the clicks' noise and ``s_f`` the
     field's (``fit_rms``, at least :data:`FIELD_FLOOR_PX`); 0 where the field
-    is not ``usable`` or the weight is under :data:`MIN_FIELD_WEIGHT`."""
+    is not ``usable``, the weight is under :data:`MIN_FIELD_WEIGHT`, or the
+    move onto the field (``move_px``, the larger of the two images') exceeds
+    :data:`MAX_MOVE_SIGMAS` times what the clicks' noise explains."""
     field_sigma = np.maximum(fit_rms, FIELD_FLOOR_PX)
     w = click_sigma**2 / (click_sigma**2 + field_sigma**2)
+    if move_px is not None:
+        usable = usable & (move_px <= MAX_MOVE_SIGMAS * np.sqrt(2.0 * click_sigma**2 + field_sigma**2))
     return np.where(usable & (w >= MIN_FIELD_WEIGHT), w, 0.0)
+
+
+def _move(a: np.ndarray, b: np.ndarray, new_a: np.ndarray, new_b: np.ndarray) -> np.ndarray:
+    """The larger of the two moves (px) of each pair onto the field."""
+    return np.maximum(np.linalg.norm(new_a - a, axis=1), np.linalg.norm(new_b - b, axis=1))
 
 
 def refine_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, match1: np.ndarray,
@@ -137,7 +155,7 @@ def refine_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, match
         return uv.copy(), weight
     new_l, new_r, ok, fit_rms = refine_pairs(uv[li], uv[ri], match1, match2)
     click_sigma = click_noise(Q, uv[li], uv[ri])
-    w = field_weight(click_sigma, fit_rms, ok)[:, None]
+    w = field_weight(click_sigma, fit_rms, ok, _move(uv[li], uv[ri], new_l, new_r))[:, None]
     out = uv.copy()
     out[li] = uv[li] + w * (new_l - uv[li])
     out[ri] = uv[ri] + w * (new_r - uv[ri])
@@ -189,6 +207,8 @@ def refine_gcp_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, f
         target = field_at(uv_a, uv_k, step, out[rows_a])
         _, _, ok, fit_rms = refine_pairs(out[rows_a], uv[rows_k], uv_a, uv_k)
         click = click_noise(Q, uv[rows_a], uv[rows_k])
-        w = field_weight(click, fit_rms, ok & np.all(np.isfinite(target), axis=1))
+        finite = np.all(np.isfinite(target), axis=1)
+        move = np.where(finite, np.linalg.norm(np.nan_to_num(target) - uv[rows_k], axis=1), np.inf)
+        w = field_weight(click, fit_rms, ok & finite, move)
         out[rows_k] = uv[rows_k] + w[:, None] * (np.nan_to_num(target) - uv[rows_k])
     return out

@@ -82,6 +82,21 @@ def test_a_discontinuity_keeps_the_clicks():
     assert weight.max() == 0.0 and np.array_equal(out, uv)  # not even a little: the field is off by 15 px there
 
 
+def test_a_gcp_off_the_matched_surface_keeps_its_clicks():
+    """A smooth field that is 8 px off at one GCP (the clicks on a wall's top,
+    the matches on the street): moving it onto the field would cost the
+    orientation metres of height, so that GCP keeps its clicks; the others move."""
+    g = np.stack(np.meshgrid(np.arange(0, 500, 2.0), np.arange(0, 500, 2.0)), -1).reshape(-1, 2)
+    ids, view, uv, truth = clicks(0.3)
+    bump = 8.0 * np.exp(-np.sum((g - truth[0]) ** 2, axis=1) / (2 * 12.0**2))
+    m2 = rectified_field(g) + np.column_stack([bump, 0 * bump])
+    out, weight = refine_observations(ids, view, uv, g, m2, Q_RECTIFIED)
+    assert weight[0] == weight[12] == 0.0
+    np.testing.assert_array_equal(out[[0, 12]], uv[[0, 12]])
+    far = np.linalg.norm(truth[1:12] - truth[0], axis=1) > 40.0
+    assert far.sum() >= 9 and weight[1:12][far].min() > 0.5
+
+
 def test_the_field_weight_is_the_noises_ratio_down_to_its_threshold():
     """``s_c^2 / (s_c^2 + s_f^2)``, the field's noise floored; under
     MIN_FIELD_WEIGHT (a fit residual of more than 3 s_c) no weight at all."""

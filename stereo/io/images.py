@@ -8,14 +8,20 @@ grey by the ITU-R BT.601 luminance ``0.299 R + 0.587 G + 0.114 B`` (the
 weights of OpenCV's ``cvtColor``); an alpha channel is ignored.
 
 TIFFs are read with tifffile (codecs from imagecodecs), PNG and JPEG with
-OpenCV's decoder; JPEG EXIF orientation is not applied, so pixel coordinates
-are those of the stored raster. An image's size is read from its header
-(:func:`image_shape`) and checked against a limit before it is decoded, so
-a header that claims a huge raster is refused without allocating it.
+OpenCV's decoder. A JPEG's EXIF orientation tag is applied (OpenCV does it
+for every flag but ``IMREAD_UNCHANGED``, so JPEGs are decoded with
+``IMREAD_ANYDEPTH | IMREAD_ANYCOLOR``), so that pixel coordinates in tie
+points and GCPs are those of the image as viewers display it, where a user
+clicks them; PNG and TIFF keep their stored raster. An image's size is read
+from its header (:func:`image_shape`, which reads the same EXIF tag, so that
+the two agree) and checked against a limit before it is decoded, so a header
+that claims a huge raster is refused without allocating it.
 """
 
 from __future__ import annotations
 
+import io
+import logging
 import struct
 from dataclasses import dataclass
 from pathlib import Path
@@ -138,8 +144,11 @@ def _read_cv(path: Path) -> np.ndarray:
         raw = np.frombuffer(path.read_bytes(), dtype=np.uint8)
     except OSError as exc:
         raise InputFileError(f"{path}: cannot read ({exc.strerror or exc}); {_EXPECTED}") from None
+    # For a JPEG (no alpha to lose) IMREAD_ANYCOLOR keeps grey or colour and, unlike IMREAD_UNCHANGED,
+    # applies the EXIF orientation; a PNG is read as stored, alpha and all.
+    flags = cv2.IMREAD_UNCHANGED if path.suffix.lower() == ".png" else cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR
     try:
-        samples = cv2.imdecode(raw, cv2.IMREAD_UNCHANGED) if raw.size else None
+        samples = cv2.imdecode(raw, flags) if raw.size else None
     except cv2.error:
         samples = None
     if samples is None:
@@ -165,9 +174,40 @@ def _png_shape(head: bytes) -> tuple[int, int] | None:
     return height, width
 
 
+# EXIF orientations whose display swaps rows and columns (5: transpose, 6: rotate 90 degrees clockwise,
+# 7: transverse, 8: rotate 90 degrees anticlockwise); 1-4 keep the shape.
+_TRANSPOSING = frozenset({5, 6, 7, 8})
+_EXIF_HEADER = b"Exif\x00\x00"
+_ORIENTATION_TAG = 274
+
+
+def _exif_orientation(payload: bytes) -> int:
+    """The orientation tag (1-8) of an APP1 segment's payload, 1 when it has none.
+
+    The payload after ``Exif\\0\\0`` is a TIFF structure whose first IFD
+    holds the tag; tifffile reads it (and logs that the IFD has no image
+    data, which is expected here, so its logger is muted meanwhile).
+    """
+    if not payload.startswith(_EXIF_HEADER):
+        return 1
+    log = logging.getLogger("tifffile")
+    muted, log.disabled = log.disabled, True
+    try:
+        with tifffile.TiffFile(io.BytesIO(payload[len(_EXIF_HEADER):])) as tif:
+            tag = tif.pages.first.tags.get(_ORIENTATION_TAG)
+            value = int(tag.value) if tag is not None else 1
+    except Exception:  # a broken EXIF block: OpenCV ignores it too
+        value = 1
+    finally:
+        log.disabled = muted
+    return value
+
+
 def _jpeg_shape(path: Path) -> tuple[int, int] | None:
-    """``(height, width)`` from the first start-of-frame segment (which comes
-    before the first scan, so no entropy-coded data is crossed)."""
+    """``(height, width)`` as displayed: from the first start-of-frame segment
+    (which comes before the first scan, so no entropy-coded data is crossed),
+    swapped when an EXIF orientation before it transposes the image."""
+    orientation = 1
     with open(path, "rb") as fh:
         if fh.read(2) != b"\xff\xd8":
             return None
@@ -186,8 +226,15 @@ def _jpeg_shape(path: Path) -> tuple[int, int] | None:
                 return None
             if marker[0] in _JPEG_SOF:
                 frame = fh.read(5)
-                return tuple(struct.unpack(">HH", frame[1:5])) if len(frame) == 5 else None
-            fh.seek(struct.unpack(">H", length)[0] - 2, 1)
+                if len(frame) < 5:
+                    return None
+                height, width = struct.unpack(">HH", frame[1:5])
+                return (width, height) if orientation in _TRANSPOSING else (height, width)
+            size = struct.unpack(">H", length)[0] - 2
+            if marker[0] == 0xE1 and orientation == 1:  # APP1, where EXIF lives
+                orientation = _exif_orientation(fh.read(size))
+            else:
+                fh.seek(size, 1)
 
 
 def image_shape(path) -> tuple[int, int]:

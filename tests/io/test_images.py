@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 import pytest
 import tifffile
 
 from stereo.errors import InputError, InputFileError
-from stereo.io.images import LUMINANCE, Image, read_image, write_image
+from stereo.io.images import LUMINANCE, Image, image_shape, read_image, write_image
 
 SHAPE = (21, 34)
 
@@ -53,6 +55,57 @@ def test_jpeg_round_trip_is_close(tmp_path):
     assert np.abs(image.data - smooth).mean() < 2.0
     rgb = read_image(write_image(tmp_path / "rgb.jpeg", np.dstack([smooth] * 3)))
     assert np.abs(rgb.data - smooth).mean() < 2.5
+
+
+def exif_app1(orientation: int, byteorder: str) -> bytes:
+    """An APP1 segment holding an EXIF block, as cameras write it: a TIFF
+    header and one IFD with Make and Orientation (written by hand, so that
+    the test needs no imaging library besides the project's)."""
+    head = b"MM\x00*" if byteorder == ">" else b"II*\x00"
+    ifd = struct.pack(byteorder + "H", 2)
+    ifd += struct.pack(byteorder + "HHI4s", 0x010F, 2, 4, b"cam\x00")  # Make, ASCII, inline
+    ifd += struct.pack(byteorder + "HHIHH", 0x0112, 3, 1, orientation, 0)  # Orientation, SHORT
+    payload = b"Exif\x00\x00" + head + struct.pack(byteorder + "I", 8) + ifd + struct.pack(byteorder + "I", 0)
+    return b"\xff\xe1" + struct.pack(">H", len(payload) + 2) + payload
+
+
+# What a viewer shows for each EXIF orientation, from the stored raster ``a`` (rows, columns), after the
+# EXIF 2.3 definitions (tag 274): 2 mirrors left-right, 3 turns 180 degrees, 4 mirrors top-bottom, 5 is the
+# transpose, 6 turns 90 degrees clockwise, 7 is the transverse, 8 turns 90 degrees anticlockwise.
+DISPLAYED = {1: lambda a: a, 2: lambda a: a[:, ::-1], 3: lambda a: a[::-1, ::-1], 4: lambda a: a[::-1],
+             5: lambda a: a.T, 6: lambda a: np.rot90(a, -1), 7: lambda a: a[::-1, ::-1].T,
+             8: lambda a: np.rot90(a, 1)}
+
+
+@pytest.mark.parametrize("byteorder", ["<", ">"])
+@pytest.mark.parametrize("orientation", sorted(DISPLAYED))
+def test_jpeg_exif_orientation_is_applied(tmp_path, capsys, orientation, byteorder):
+    stored = write_image(tmp_path / "stored.jpg", samples(8, True, seed=orientation))
+    raster = read_image(stored).data  # no EXIF: the stored raster
+    data = stored.read_bytes()
+    tagged = tmp_path / "tagged.jpg"
+    tagged.write_bytes(data[:2] + exif_app1(orientation, byteorder) + data[2:])
+    image = read_image(tagged)
+    np.testing.assert_array_equal(image.data, DISPLAYED[orientation](raster))
+    assert image_shape(tagged) == image.shape == DISPLAYED[orientation](raster).shape
+    # A mark at stored pixel (row 2, column 5) is where a user sees it, e.g. turned clockwise for 6.
+    mark = np.zeros(SHAPE)
+    mark[2, 5] = 1
+    shown = np.argwhere(DISPLAYED[orientation](mark))[0]
+    assert image.data[tuple(shown)] == raster[2, 5]
+    assert capsys.readouterr().err == ""  # tifffile's complaint about an IFD without image data stays muted
+
+
+def test_png_keeps_its_stored_raster_and_broken_exif_is_ignored(tmp_path):
+    s = samples(8, False)
+    image = read_image(write_image(tmp_path / "p.png", s))
+    np.testing.assert_array_equal(image.data, s)
+    stored = write_image(tmp_path / "stored.jpg", s)
+    data = stored.read_bytes()
+    payload = b"Exif\x00\x00II*\x00" + struct.pack("<I", 4096)  # the first IFD past the end of the block
+    broken = b"\xff\xe1" + struct.pack(">H", len(payload) + 2) + payload
+    (tmp_path / "broken.jpg").write_bytes(data[:2] + broken + data[2:])
+    assert image_shape(tmp_path / "broken.jpg") == read_image(tmp_path / "broken.jpg").shape == SHAPE
 
 
 @pytest.mark.parametrize(

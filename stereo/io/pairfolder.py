@@ -322,31 +322,82 @@ def _check_spread(path: Path, lines: np.ndarray, uv: np.ndarray, name: str) -> N
                          f"{MIN_TIEPOINTS} spread over the overlap, three of them not in line, are needed")
 
 
-def _read_gcps(path: Path, images: dict[str, Image], ignored: tuple[str, ...], epsg: int | None = None,
-               gcp_crs=None) -> GroundControl:
-    """Ground control from ``gcps.csv``; rows naming an ``ignored`` view (a
-    third image present in the folder but not used) are dropped. With a
-    ``gcp_crs`` (a pyproj CRS) the coordinates are converted to EPSG:``epsg``
-    first; then they are checked against that CRS
-    (:func:`stereo.io.crs.check_gcp_coordinates`)."""
+@dataclass(frozen=True, eq=False)
+class GcpTable:
+    """GCP observations as read from a file, before any check: one row per
+    (point, image), with the line of the file each row came from.
+
+    The readers of :mod:`stereo.io.gcp_formats` (OpenDroneMap, Ames Stereo
+    Pipeline) give this table too, so that :func:`check_gcp_table` names the
+    user's own file and line in every message.
+
+    Attributes
+    ----------
+    path : Path
+        The file, named in messages.
+    lines : (M,) int array
+        The 1-based line of each row.
+    ids, image : (M,) str arrays
+        Point id; view name (``'left'``, ``'right'``, ``'third'``) or, before
+        checking, whatever the file said.
+    world_xyz : (M, 3) float array
+        In the file's CRS (converted by :func:`check_gcp_table` with ``gcp_crs``).
+    uv : (M, 2) float array
+        Pixels, the convention of the ``stereo`` package.
+    """
+
+    path: Path
+    lines: np.ndarray
+    ids: np.ndarray
+    image: np.ndarray
+    world_xyz: np.ndarray
+    uv: np.ndarray
+
+    def select(self, keep: np.ndarray) -> GcpTable:
+        """The rows flagged in ``keep`` (M,) bool."""
+        return GcpTable(self.path, self.lines[keep], self.ids[keep], self.image[keep], self.world_xyz[keep],
+                        self.uv[keep])
+
+
+def read_gcp_table(path) -> GcpTable:
+    """The rows of a ``gcps.csv`` (header ``id,x,y,z,image,u,v``), every
+    number checked; the image names are checked by :func:`check_gcp_table`."""
+    path = Path(path)
     lines, cells = _read_table(path, GCP_COLUMNS, "ground control points")
     ids, image = cells[:, 0], cells[:, 4]
     if (ids == "").any():
         raise InputError(f"{path}: line {lines[int(np.argmax(ids == ''))]}, column id: expected a point id, got ''")
+    values = _numbers(path, lines, cells, GCP_COLUMNS, ("x", "y", "z", "u", "v"))
+    return GcpTable(path, lines, ids, image, values[:, :3], values[:, 3:])
+
+
+_NO_THIRD = f"the folder has no third image (third.<ext>, ext one of {_IMAGE_NAMES})"
+
+
+def check_gcp_table(table: GcpTable, images: Mapping[str, Image], ignored: tuple[str, ...] = (),
+                    epsg: int | None = None, gcp_crs=None, no_third: str = _NO_THIRD) -> GroundControl:
+    """Ground control from a :class:`GcpTable`, after every check.
+
+    Rows naming an ``ignored`` view (a third image present in the folder but
+    not used) are dropped; a row naming a view that is neither in ``images``
+    nor ignored is refused (``no_third`` says why for ``'third'``). With a
+    ``gcp_crs`` (a pyproj CRS) the coordinates are converted to
+    EPSG:``epsg`` first; then each id must have one x, y, z and one row per
+    image, every observation must lie on its image, at least
+    :data:`MIN_GCP_IDS` ids in two images or more, and the coordinates must
+    fit the CRS (:func:`stereo.io.crs.check_gcp_coordinates`).
+    """
+    path, lines, ids, image = table.path, table.lines, table.ids, table.image
     known = np.isin(image, list(images) + list(ignored))
     if not known.all():
         i = int(np.argmax(~known))
         if image[i] == "third":
-            raise InputError(
-                f"{path}: line {lines[i]}, column image: 'third' but the folder has no third image "
-                f"(third.<ext>, ext one of {_IMAGE_NAMES})"
-            )
+            raise InputError(f"{path}: line {lines[i]}, column image: 'third' but {no_third}")
         names = " or ".join(repr(n) for n in images)
         raise InputError(f"{path}: line {lines[i]}, column image: expected {names}, got {str(image[i])!r}")
-    values = _numbers(path, lines, cells, GCP_COLUMNS, ("x", "y", "z", "u", "v"))
     keep = ~np.isin(image, list(ignored))
-    lines, ids, image, values = lines[keep], ids[keep], image[keep], values[keep]
-    xyz, uv = values[:, :3], values[:, 3:]
+    lines, ids, image = lines[keep], ids[keep], image[keep]
+    xyz, uv = table.world_xyz[keep], table.uv[keep]
     if gcp_crs is not None:
         xyz = gcps_to_working(xyz, gcp_crs, epsg, path, lines)
 
@@ -378,6 +429,12 @@ def _read_gcps(path: Path, images: dict[str, Image], ignored: tuple[str, ...], e
                          "images or more (a camera of its own for each view is fitted to them)")
     check_gcp_coordinates(path, lines, ids, xyz, image, uv, epsg)
     return GroundControl(ids, xyz, image, uv)
+
+
+def _read_gcps(path: Path, images: dict[str, Image], ignored: tuple[str, ...], epsg: int | None = None,
+               gcp_crs=None) -> GroundControl:
+    """Ground control from ``gcps.csv`` (:func:`read_gcp_table`, then :func:`check_gcp_table`)."""
+    return check_gcp_table(read_gcp_table(path), images, ignored, epsg, gcp_crs)
 
 
 def _xyz(p: np.ndarray) -> str:
@@ -529,6 +586,17 @@ def _write_csv(path: Path, header: tuple[str, ...], columns: list[np.ndarray]) -
     path.write_text("\n".join([",".join(header), *rows]) + "\n", encoding="utf-8")
 
 
+def write_gcps(path, gcps: GroundControl) -> None:
+    """Write ``gcps.csv``: world metres with ``%.4f`` (a tenth of a millimetre),
+    pixels with ``%.6f``, ids as given (see :func:`write_pair`)."""
+    px = functools.partial(np.char.mod, "%.6f")
+    metres = functools.partial(np.char.mod, "%.4f")
+    xyz, uv = gcps.world_xyz, gcps.uv
+    _write_csv(Path(path), GCP_COLUMNS,
+               [gcps.ids, metres(xyz[:, 0]), metres(xyz[:, 1]), metres(xyz[:, 2]), gcps.image,
+                px(uv[:, 0]), px(uv[:, 1])])
+
+
 def _write_image_of(path: Path, image, bits: int) -> None:
     if isinstance(image, Image):
         write_image(path, image.data, image.bits)
@@ -620,14 +688,10 @@ def _write_folder(folder: Path, views, images, bits, pairs, pairs_third, gcps, y
     for name, image in zip(views, images):
         _write_image_of(folder / f"{name}.tif", image, bits)
     px = functools.partial(np.char.mod, "%.6f")
-    metres = functools.partial(np.char.mod, "%.4f")
     _write_csv(folder / "tiepoints.csv", TIEPOINT_COLUMNS, [px(c) for c in pairs.T])
     if pairs_third is not None:
         _write_csv(folder / "tiepoints_third.csv", TIEPOINT_THIRD_COLUMNS, [px(c) for c in pairs_third.T])
-    xyz, uv = gcps.world_xyz, gcps.uv
-    _write_csv(folder / "gcps.csv", GCP_COLUMNS,
-               [gcps.ids, metres(xyz[:, 0]), metres(xyz[:, 1]), metres(xyz[:, 2]), gcps.image,
-                px(uv[:, 0]), px(uv[:, 1])])
+    write_gcps(folder / "gcps.csv", gcps)
     if yaml_text is not None:
         (folder / "pair.yaml").write_text(yaml_text, encoding="utf-8")
     if truth_dem is not None or cameras is not None:

@@ -22,7 +22,7 @@ from stereo.memory import keep_freed_memory
 # for the top-level help): importing the batch engine and the tuner's SciPy
 # statistics with the rest would lengthen the start of every `stereo run`.
 SUBCOMMANDS = {"run": "run_cmd", "config": "config_cmd", "synth": "synth_cmd", "eval": "eval_cmd",
-               "check-gcps": "checkgcps_cmd", "batch": "batch_cmd", "tune": "tune_cmd"}
+               "check-gcps": "checkgcps_cmd", "batch": "batch_cmd", "tune": "tune_cmd", "pair": "pair_cmd"}
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:

@@ -301,6 +301,14 @@ def _read_tiepoints(path: Path, columns: tuple[str, ...], images: tuple[Image, I
     return pairs
 
 
+def read_tiepoints(path, left: Image, other: Image, other_name: str = "right") -> tuple[np.ndarray, np.ndarray]:
+    """``(uv_left, uv_other)`` of a ``tiepoints.csv`` (``other_name``
+    ``'right'``) or ``tiepoints_third.csv`` (``'third'``) anywhere, with
+    every check of :func:`read_pair` against the two images."""
+    columns = TIEPOINT_COLUMNS if other_name == "right" else TIEPOINT_THIRD_COLUMNS
+    return _read_tiepoints(Path(path), columns, (left, other), ("left", other_name))
+
+
 # Tie points closer than this (px) are the same point.
 SAME_POINT_PX = 0.5
 

@@ -10,6 +10,7 @@ import tifffile
 
 from stereo.errors import InputError, InputFileError
 from stereo.io.images import LUMINANCE, Image, image_shape, read_image, write_image
+from tests.jpeg_exif import exif_app1
 
 SHAPE = (21, 34)
 
@@ -55,18 +56,6 @@ def test_jpeg_round_trip_is_close(tmp_path):
     assert np.abs(image.data - smooth).mean() < 2.0
     rgb = read_image(write_image(tmp_path / "rgb.jpeg", np.dstack([smooth] * 3)))
     assert np.abs(rgb.data - smooth).mean() < 2.5
-
-
-def exif_app1(orientation: int, byteorder: str) -> bytes:
-    """An APP1 segment holding an EXIF block, as cameras write it: a TIFF
-    header and one IFD with Make and Orientation (written by hand, so that
-    the test needs no imaging library besides the project's)."""
-    head = b"MM\x00*" if byteorder == ">" else b"II*\x00"
-    ifd = struct.pack(byteorder + "H", 2)
-    ifd += struct.pack(byteorder + "HHI4s", 0x010F, 2, 4, b"cam\x00")  # Make, ASCII, inline
-    ifd += struct.pack(byteorder + "HHIHH", 0x0112, 3, 1, orientation, 0)  # Orientation, SHORT
-    payload = b"Exif\x00\x00" + head + struct.pack(byteorder + "I", 8) + ifd + struct.pack(byteorder + "I", 0)
-    return b"\xff\xe1" + struct.pack(">H", len(payload) + 2) + payload
 
 
 # What a viewer shows for each EXIF orientation, from the stored raster ``a`` (rows, columns), after the

@@ -1,5 +1,7 @@
-"""Files in and out: images, GeoTIFF grids, pair folders, PLY and LAS/LAZ
-point clouds and all-or-nothing output folders (one module each)."""
+"""Files in and out: images, GeoTIFF grids, pair folders (and their assembly
+from the user's own files, ``pair_init``), other programs' GCP files
+(``gcp_formats``), PLY and LAS/LAZ point clouds and all-or-nothing output
+folders (one module each)."""
 
 from stereo.io.atomic import atomic_output_dir, atomic_write_bytes, atomic_write_text, check_output_dir
 from stereo.io.geotiff import GeoGrid, parse_crs, read_geotiff, write_geotiff

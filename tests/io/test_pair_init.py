@@ -77,8 +77,9 @@ def odm_text(truth, header: str, *, named: bool = True, sep: str = " ", crs: str
     return "\n".join(rows) + "\n"
 
 
-def asp_text(truth, sep: str = " ", other_image: bool = False) -> str:
-    """``truth`` as an ASP .gcp: one line per GCP, latitude and longitude from pyproj, height above the ellipsoid."""
+def asp_text(truth, sep: str = " ", other_image: bool = False, third: str | None = None) -> str:
+    """``truth`` as an ASP .gcp: one line per GCP, latitude and longitude from pyproj, height above the ellipsoid
+    (with ``third``, the right image's observations once more under that image name)."""
     lonlath = to_lonlat(truth.world_xyz, "EPSG:4979")
     lines = ["# id lat lon height sigmas, then image col row sigmas"]
     for point in dict.fromkeys(truth.ids.tolist()):
@@ -86,7 +87,9 @@ def asp_text(truth, sep: str = " ", other_image: bool = False) -> str:
         lon, lat, h = lonlath[rows[0]]
         words = [point.removeprefix("G"), f"{lat:.10f}", f"{lon:.10f}", f"{h:.4f}", "0.5", "0.5", "1.0"]
         for r in rows:
-            words += [NAMES[str(truth.image[r])], f"{truth.uv[r, 0]:.6f}", f"{truth.uv[r, 1]:.6f}", "1", "1"]
+            names = [NAMES[str(truth.image[r])]] + ([third] if third and truth.image[r] == "right" else [])
+            for name in names:
+                words += [name, f"{truth.uv[r, 0]:.6f}", f"{truth.uv[r, 1]:.6f}", "1", "1"]
         if other_image:
             words += ["/elsewhere/ortho.tif", "10", "20", "1", "1"]
         lines.append(sep.join(words))
@@ -297,3 +300,18 @@ def test_exif_rotated_jpeg_and_asp_run_end_to_end(tmp_path, truth):
     assert scores["completeness_pct"] >= 85.0
     assert scores["nmad_m"] <= 1.5
     assert abs(scores["bias_m"]) <= 1.5
+
+
+def test_asp_rows_of_three_images_make_a_triplet_folder(src, tmp_path, truth, capsys):
+    """A third image (here the right one under a third name) gets the rows that name it."""
+    shutil.copyfile(src / NAMES["right"], src / "IMG_0003.tif")
+    (src / "points.gcp").write_text(asp_text(truth, third="IMG_0003.tif"))
+    code, _, stderr = init(src, tmp_path / "pair", src / "points.gcp", "--gcp-format", "asp", "--crs", f"EPSG:{EPSG}",
+                           "--third", str(src / "IMG_0003.tif"), capsys=capsys)
+    assert code == 0, stderr
+    got = read_gcp_table(tmp_path / "pair" / "gcps.csv")
+    third, right = got.select(got.image == "third"), got.select(got.image == "right")
+    assert len(third.ids) == len(right.ids) == np.count_nonzero(truth.image == "right")
+    np.testing.assert_array_equal(third.ids, right.ids)
+    np.testing.assert_allclose(third.uv, right.uv, atol=UV_TOLERANCE_PX)
+    assert os.path.samefile(tmp_path / "pair" / "third.tif", src / "IMG_0003.tif")

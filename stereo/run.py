@@ -179,7 +179,7 @@ def match_views(pair: Pair, config: Config) -> ViewMatches:
     names = tuple(str(image.path) if image.path is not None else f"{view} image"
                   for view, image in zip(pair.views, pair.images))
     if pair.third is None:
-        m = match_pair(pair.left.data, pair.right.data, *pair.tiepoints, config, names=names)
+        m = match_pair(pair.left.data, pair.right.data, *(pair.tiepoints or (None, None)), config, names=names)
         return ViewMatches(pair.views, {"left_right": m}, cameras_from_fundamental(m.Q), (m.uv1, m.uv2), m.score,
                            np.ones(len(m.score), bool), dict(m.counts), list(m.warnings), dict(m.timings))
     t = match_triplet(pair.left.data, pair.right.data, pair.third.data, pair.tiepoints, pair.tiepoints_third,

@@ -113,8 +113,9 @@ class GroundControl:
 class Pair:
     """A pair (or triplet) folder, read and checked.
 
-    ``tiepoints`` is ``(uv_left, uv_right)``, two ``(N, 2)`` arrays;
-    ``tiepoints_third`` is ``(uv_left, uv_third)`` or None. ``truth_cameras``
+    ``tiepoints`` is ``(uv_left, uv_right)``, two ``(N, 2)`` arrays, or
+    None without ``tiepoints.csv``; ``tiepoints_third`` is ``(uv_left,
+    uv_third)`` or None (no third image, or no ``tiepoints_third.csv``). ``truth_cameras``
     maps view names to ``3x4`` arrays (from ``truth/cameras.json``, else the
     near-truth ``truth/cameras_fit.json`` of real data; ``truth_cameras_path``
     says which). ``config_overrides`` holds the keys of ``pair.yaml`` other
@@ -128,7 +129,7 @@ class Pair:
     left: Image
     right: Image
     third: Image | None
-    tiepoints: tuple[np.ndarray, np.ndarray]
+    tiepoints: tuple[np.ndarray, np.ndarray] | None
     tiepoints_third: tuple[np.ndarray, np.ndarray] | None
     gcps: GroundControl
     crs_epsg: int | None
@@ -299,6 +300,15 @@ def _read_tiepoints(path: Path, columns: tuple[str, ...], images: tuple[Image, I
         _check_inside(path, lines, uv, image, name, "tie point")
         _check_spread(path, lines, uv, name)
     return pairs
+
+
+def _optional_tiepoints(path: Path, columns: tuple[str, ...], images: tuple[Image, Image],
+                        names: tuple[str, str]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The tie points of ``path``, or None when the file is absent (the
+    matcher then finds them, :func:`stereo.match.sparse.automatic_tiepoints`)."""
+    if not path.exists():
+        return None
+    return _read_tiepoints(path, columns, images, names)
 
 
 def read_tiepoints(path, left: Image, other: Image, other_name: str = "right") -> tuple[np.ndarray, np.ndarray]:
@@ -525,16 +535,16 @@ def read_pair(folder, views=None, max_pixels: int | None = None) -> Pair:
     folder = Path(folder)
     if not folder.is_dir():
         raise InputFileError(f"{folder}: pair folder not found; expected a folder with left.*, right.*, "
-                             "tiepoints.csv and gcps.csv")
+                             "gcps.csv (and tiepoints.csv, or tie points are found)")
     paths = _find_images(folder)
     chosen = _resolve_views(folder, views, paths["third"])
     images = {name: read_image(paths[name], max_pixels) for name in chosen}
-    tiepoints = _read_tiepoints(folder / "tiepoints.csv", TIEPOINT_COLUMNS,
-                                (images["left"], images["right"]), ("left", "right"))
+    tiepoints = _optional_tiepoints(folder / "tiepoints.csv", TIEPOINT_COLUMNS, (images["left"], images["right"]),
+                                    ("left", "right"))
     tiepoints_third = None
     if "third" in chosen:
-        tiepoints_third = _read_tiepoints(folder / "tiepoints_third.csv", TIEPOINT_THIRD_COLUMNS,
-                                          (images["left"], images["third"]), ("left", "third"))
+        tiepoints_third = _optional_tiepoints(folder / "tiepoints_third.csv", TIEPOINT_THIRD_COLUMNS,
+                                              (images["left"], images["third"]), ("left", "third"))
     ignored = ("third",) if paths["third"] is not None and "third" not in chosen else ()
     epsg, resolution, overrides, gcp_crs = _read_pair_yaml(folder / "pair.yaml")
     gcps = _read_gcps(folder / "gcps.csv", images, ignored, epsg, gcp_crs[1] if gcp_crs else None)

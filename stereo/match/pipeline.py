@@ -24,7 +24,7 @@ from stereo.match.bootstrap import check_tiepoints
 from stereo.match.dense import DenseMatches, match_region, predicted_parallax
 from stereo.match.epipolar import REJECT_OUTSIDE, REJECT_REASONS
 from stereo.match.interest import interest_points
-from stereo.match.sparse import sparse_stage
+from stereo.match.sparse import automatic_tiepoints, sparse_stage
 from stereo.match.pyramid import build_pyramid, mask_pyramid, normalize_radiometry, pyramid_depth, valid_mask
 from stereo.timing import Clock
 
@@ -60,7 +60,7 @@ class MatchResult:
     ``counts`` and ``timings`` (s) per stage; ``warnings`` as text;
     ``across`` (N, 2) the accepted matches as measured, across the epipolar
     lines too (what ``Q`` was fitted to; ``uv2`` lies on ``Q``'s lines);
-    ``tie1``, ``tie2`` (T, 2) the tie points given.
+    ``tie1``, ``tie2`` (T, 2) the tie points given (or found, when none were).
     """
 
     M_I: np.ndarray
@@ -116,8 +116,8 @@ def _refit_q(uv1: np.ndarray, uv2: np.ndarray, near_step: np.ndarray, config: Co
 def match_pair(
     image1: np.ndarray,
     image2: np.ndarray,
-    tie1: np.ndarray,
-    tie2: np.ndarray,
+    tie1: np.ndarray | None,
+    tie2: np.ndarray | None,
     config: Config | None = None,
     tile: int | None = None,
     names: tuple[str, str] = ("first image", "second image"),
@@ -125,7 +125,8 @@ def match_pair(
     """Match two images from four or more rough tie points.
 
     ``image1``, ``image2``: 2-D grey arrays (any depth; 0 = no data);
-    ``tie1``, ``tie2``: (N, 2) tie points. ``tile`` (px) runs the dense stage
+    ``tie1``, ``tie2``: (N, 2) tie points, or None for tie points found by
+    SIFT (:func:`~stereo.match.sparse.automatic_tiepoints`). ``tile`` (px) runs the dense stage
     on square tiles of the first image of that side instead of all at once.
     ``names`` name the images in errors (their files, in a run).
     """
@@ -133,9 +134,10 @@ def match_pair(
     m = config.matching
     clock = Clock()
     notes: list[str] = []
-    tie1 = np.asarray(tie1, float)
-    tie2 = np.asarray(tie2, float)
-    check_tiepoints(tie1, tie2, image1.shape, image2.shape)
+    if tie1 is not None:
+        tie1 = np.asarray(tie1, float)
+        tie2 = np.asarray(tie2, float)
+        check_tiepoints(tie1, tie2, image1.shape, image2.shape)
     img1, mask1 = prepare(image1, names[0], m)
     img2, mask2 = prepare(image2, names[1], m)
     levels = pyramid_depth(img1.shape, m.pyramid_min_size)
@@ -150,7 +152,11 @@ def match_pair(
     ]
     clock.lap("interest_points")
 
-    sparse = sparse_stage(pyr1, masks1, pyr2, masks2, points, tie1, tie2, config)
+    features = None
+    if tie1 is None:
+        tie1, tie2, features, note = automatic_tiepoints(pyr1, masks1, pyr2, masks2, config)
+        notes.append(note)
+    sparse = sparse_stage(pyr1, masks1, pyr2, masks2, points, tie1, tie2, config, features)
     notes += sparse.notes
     Q, M_I, inliers, used = sparse.Q, sparse.M_I, sparse.inliers, sparse.tiepoints_used
     e1, _ = epipoles(Q)

@@ -12,6 +12,11 @@ points' ``M_I`` does not reach), the second, SIFT features
 points agree with better is kept. Either way the tie points are the check:
 a ``Q`` that puts them far from their lines is an error naming the figures,
 since a wrong first ``Q`` makes every later stage wrong.
+
+Where a pair comes without tie points, :func:`automatic_tiepoints` finds
+them: SIFT matches that agree on a robust ``Q``, one per cell of a coarse
+grid over their spread, so that 002's bootstrap from tie points runs as it
+does from clicked ones.
 """
 
 from __future__ import annotations
@@ -27,7 +32,8 @@ from stereo.geometry.fundamental import fundamental_from_matches_robust
 from stereo.geometry.homography import homography_from_matches_compatible
 from stereo.geometry.residuals import epipolar_distance
 from stereo.match.bootstrap import TiePointWarning, bootstrap_homography, hierarchical_match, level_half
-from stereo.match.features import feature_matches
+from stereo.geometry.checks import in_line
+from stereo.match.features import FeatureMatches, feature_matches
 
 # Fewer matches than this agreeing on the correlation's Q: too few to trust
 # that Q over a scene of much relief (the failing scenes of
@@ -41,6 +47,16 @@ MIN_SPARSE_INLIERS = 50
 # puts them there is refused.
 TIE_MEDIAN_PX = 6.0
 TIE_MAX_PX = 15.0
+
+# Automatic tie points: one per cell of this many cells a side over the
+# spread of the SIFT matches that agree on Q (the surest in each), so that
+# they span the overlap as a person's clicks would.
+AUTO_TIE_CELLS = 3
+
+# Fewer SIFT matches than this agreeing on Q is no evidence that the images
+# show the same ground: a dozen chance matches between different scenes can
+# agree on some Q, while even the 256 px sample pair has hundreds.
+MIN_AUTO_MATCHES = 30
 
 
 @dataclass(frozen=True)
@@ -97,8 +113,9 @@ def _by_correlation(pyr1, pyr2, masks2, points, tie1, tie2, config: Config) -> S
     return _fit(sparse.uv1, sparse.uv2, tie1, tie2, used, config, "correlation", notes)
 
 
-def _by_features(pyr1, masks1, pyr2, masks2, tie1, tie2, config: Config) -> SparseStage:
-    found = feature_matches(pyr1, masks1, pyr2, masks2)
+def _by_features(pyr1, masks1, pyr2, masks2, tie1, tie2, config: Config,
+                 found: FeatureMatches | None = None) -> SparseStage:
+    found = found if found is not None else feature_matches(pyr1, masks1, pyr2, masks2)
     if len(found.uv1) < 8:
         raise NotEnoughMatchesError(f"{len(found.uv1)} SIFT matches pass the ratio test, need 8")
     return _fit(found.uv1, found.uv2, tie1, tie2, np.ones(len(tie1), bool), config, "sift", [])
@@ -111,10 +128,12 @@ def _summary(stage: SparseStage) -> str:
 
 
 def sparse_stage(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: list[np.ndarray], masks2: list[np.ndarray],
-                 points: list[np.ndarray], tie1: np.ndarray, tie2: np.ndarray, config: Config) -> SparseStage:
+                 points: list[np.ndarray], tie1: np.ndarray, tie2: np.ndarray, config: Config,
+                 features: FeatureMatches | None = None) -> SparseStage:
     """The first ``Q`` and ``M_I`` of a pair (module docstring): by
-    correlation from the tie points, else by SIFT features; ``points[l]``
-    the interest points of pyramid level ``l``. Raises
+    correlation from the tie points, else by SIFT features (``features``
+    when they were found already); ``points[l]`` the interest points of
+    pyramid level ``l``. Raises
     :class:`~stereo.errors.NotEnoughMatchesError` naming both ways' figures
     when neither gives a ``Q`` that the tie points agree with."""
     failures = []
@@ -129,7 +148,7 @@ def sparse_stage(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: list[np
         candidates.append(first)
         failures.append(f"correlation through the tie points' M_I: {_summary(first)}")
     try:
-        second = _by_features(pyr1, masks1, pyr2, masks2, tie1, tie2, config)
+        second = _by_features(pyr1, masks1, pyr2, masks2, tie1, tie2, config, features)
     except StereoError as exc:
         failures.append(f"SIFT features: {first_line(exc)}")
     else:
@@ -149,3 +168,35 @@ def _counted(stage: SparseStage, note: str | None) -> SparseStage:
               "sparse_inliers": int(stage.inliers.sum())}
     return SparseStage(stage.uv1, stage.uv2, stage.inliers, stage.Q, stage.M_I, stage.tiepoints_used, stage.tie_px,
                        stage.source, notes, counts)
+
+
+def automatic_tiepoints(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: list[np.ndarray],
+                        masks2: list[np.ndarray], config: Config
+                        ) -> tuple[np.ndarray, np.ndarray, FeatureMatches, str]:
+    """Tie points for a pair that has none (module docstring): ``tie1``,
+    ``tie2`` (T, 2), the SIFT matches they came from and a note for the
+    report. Raises :class:`~stereo.errors.NotEnoughMatchesError` when SIFT
+    cannot find four spread matches that agree on ``Q``."""
+    found = feature_matches(pyr1, masks1, pyr2, masks2)
+    advice = "; click 4 or more tie points into tiepoints.csv"
+    try:
+        stage = _by_features(pyr1, masks1, pyr2, masks2, np.zeros((1, 2)), np.zeros((1, 2)), config, found)
+    except StereoError as exc:
+        raise NotEnoughMatchesError(f"tie points: none given, and SIFT found none: {first_line(exc)}{advice}") from None
+    uv1, uv2 = stage.uv1[stage.inliers], stage.uv2[stage.inliers]
+    if len(uv1) < MIN_AUTO_MATCHES:
+        raise NotEnoughMatchesError(f"tie points: none given, and only {len(uv1)} of {len(found.uv1)} SIFT matches "
+                                    f"agree on Q, need {MIN_AUTO_MATCHES}: the images may not show the same "
+                                    f"ground{advice}")
+    ratio = found.ratio[stage.inliers]
+    lo, hi = uv1.min(axis=0), uv1.max(axis=0)
+    cell = np.minimum((AUTO_TIE_CELLS * (uv1 - lo) / np.maximum(hi - lo, 1e-9)).astype(int), AUTO_TIE_CELLS - 1)
+    key = cell[:, 1] * AUTO_TIE_CELLS + cell[:, 0]
+    order = np.lexsort((ratio, key))
+    first = order[np.r_[True, key[order][1:] != key[order][:-1]]]
+    if len(first) < 4 or in_line(uv1[first]) or in_line(uv2[first]):
+        raise NotEnoughMatchesError(f"tie points: none given, and the {len(uv1)} SIFT matches that agree on Q do not "
+                                    f"spread over the overlap{advice}")
+    note = (f"tie points: none given; {len(first)} found among {len(uv1)} SIFT matches that agree on Q "
+            f"(of {len(found.uv1)})")
+    return uv1[first], uv2[first], found, note

@@ -268,7 +268,7 @@ def _match_named(name: str, image1: np.ndarray, image2: np.ndarray, ties, config
                  names: tuple[str, str]) -> MatchResult:
     """:func:`match_pair`, its errors saying which pair failed."""
     try:
-        return match_pair(image1, image2, *ties, config, names=names)
+        return match_pair(image1, image2, *(ties or (None, None)), config, names=names)
     except StereoError as exc:
         raise type(exc)(f"{name} matching: {exc}") from None
 
@@ -277,8 +277,8 @@ def match_triplet(
     left: np.ndarray,
     right: np.ndarray,
     third: np.ndarray,
-    tiepoints: tuple[np.ndarray, np.ndarray],
-    tiepoints_third: tuple[np.ndarray, np.ndarray],
+    tiepoints: tuple[np.ndarray, np.ndarray] | None,
+    tiepoints_third: tuple[np.ndarray, np.ndarray] | None,
     config: Config | None = None,
     names: tuple[str, str, str] = ("left image", "right image", "third image"),
 ) -> TripletMatch:
@@ -286,7 +286,8 @@ def match_triplet(
 
     ``left``, ``right``, ``third``: 2-D grey arrays; ``tiepoints``:
     ``(uv_left, uv_right)``, ``tiepoints_third``: ``(uv_left, uv_third)``,
-    four or more rough tie points each; ``names`` name the images in errors.
+    four or more rough tie points each, or None for tie points found by SIFT;
+    ``names`` name the images in errors.
     """
     config = config or Config()
     step = config.matching.grid_step

@@ -213,17 +213,18 @@ def test_empty_tiepoints_file(pair):
         read_pair(pair)
 
 
-@pytest.mark.parametrize("name", ["tiepoints.csv", "gcps.csv"])
-def test_missing_csv(pair, name):
-    (pair / name).unlink()
-    with pytest.raises(InputFileError, match=rf"{name}: file not found; expected .* with header"):
+def test_missing_gcps(pair):
+    (pair / "gcps.csv").unlink()
+    with pytest.raises(InputFileError, match=r"gcps.csv: file not found; expected .* with header"):
         read_pair(pair)
 
 
-def test_missing_third_tiepoints(triplet):
+def test_missing_tiepoints_are_left_to_the_matcher(pair, triplet):
+    (pair / "tiepoints.csv").unlink()
+    assert read_pair(pair).tiepoints is None
     (triplet / "tiepoints_third.csv").unlink()
-    with pytest.raises(InputFileError, match="tiepoints_third.csv: file not found.*u_left,v_left,u_third,v_third"):
-        read_pair(triplet)
+    read = read_pair(triplet)
+    assert read.tiepoints_third is None and len(read.tiepoints[0]) >= 4
 
 
 @pytest.mark.parametrize(

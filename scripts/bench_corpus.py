@@ -103,6 +103,8 @@ class Draw:
 
 D = Draw
 # terrain, seed, size, parallax range px, off-nadir, roll difference, scale, B/H, bits, GCP noise px, GSD m.
+# h111 asked 120 px at B/H 0.1 and m205 300 px at 0.5 m GSD: reliefs (600 m, 214 m) that leave no ground both
+# views see at these angles, which stereo synth refuses; they ask 60 px and 1 m GSD instead.
 CORPUS = (
     D("hills", 101, 512, 10, 15, 0, 1.0, 0.3, 8, 0.3, 1.0),
     D("hills", 102, 640, 30, 30, 45, 1.2, 0.5, 16, 0.5, 0.5),
@@ -114,12 +116,12 @@ CORPUS = (
     D("hills", 108, 512, 400, 45, -150, 1.1, 0.8, 16, 0.5, 1.0),
     D("hills", 109, 640, 20, 10, 10, 0.9, 0.08, 8, 0.7, 0.5),
     D("hills", 110, 768, 80, 30, 170, 1.6, 0.2, 8, 0.3, 0.3),
-    D("hills", 111, 768, 120, 20, -30, 0.6, 0.1, 16, 0.2, 0.5),
+    D("hills", 111, 768, 60, 20, -30, 0.6, 0.1, 16, 0.2, 0.5),
     D("mountain", 201, 512, 40, 25, 30, 1.2, 0.4, 8, 0.3, 1.0),
     D("mountain", 202, 640, 100, 40, 90, 1.5, 0.5, 16, 0.3, 0.4),
     D("mountain", 203, 768, 150, 40, 0, 1.0, 0.5, 8, 0.3, 0.4),
     D("mountain", 204, 512, 200, 25, 90, 1.0, 0.6, 8, 0.5, 1.0),
-    D("mountain", 205, 640, 300, 30, -120, 0.8, 0.7, 8, 1.0, 0.5),
+    D("mountain", 205, 640, 300, 30, -120, 0.8, 0.7, 8, 1.0, 1.0),
     D("mountain", 206, 768, 400, 35, 180, 1.2, 0.8, 16, 0.3, 0.5),
     D("mountain", 207, 768, 250, 45, 60, 1.4, 0.3, 8, 0.1, 0.3),
     D("mountain", 208, 512, 60, 15, -45, 0.7, 0.12, 16, 0.3, 1.0),

@@ -42,6 +42,29 @@ class DenseMatches:
         return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclass_fields(cls)))
 
 
+# The coarsest level's search covers the seeds' parallax as their neighbours
+# predict it (leave-one-out) to this percentile of its error, in that level's
+# pixels plus one, at least matching.search_radius and at most
+# MAX_COARSE_RADIUS: over mountains the seeds' parallax varies by hundreds of
+# pixels and a fixed radius misses the steep parts, while a much wider 1-D
+# search at the coarsest level finds false peaks.
+COARSE_PERCENTILE = 99.0
+MAX_COARSE_RADIUS = 12
+SEED_NEIGHBOURS = 7  # as _coarse_prediction spreads them
+
+
+def coarse_search_radius(seed_uv: np.ndarray, seed_t: np.ndarray, level: int, matching: MatchingConfig) -> int:
+    """The coarsest level's search radius (that level's px) from how well the
+    seeds ``seed_uv`` (S, 2) with parallaxes ``seed_t`` (S,) predict each
+    other (see :data:`COARSE_PERCENTILE`)."""
+    if len(seed_t) <= SEED_NEIGHBOURS:
+        return matching.search_radius
+    _, idx = cKDTree(seed_uv).query(seed_uv, k=SEED_NEIGHBOURS + 1)
+    error = np.abs(np.median(seed_t[idx[:, 1:]], axis=1) - seed_t)
+    reach = np.percentile(error, COARSE_PERCENTILE) / 2.0**level
+    return int(np.clip(np.ceil(reach) + 1, matching.search_radius, MAX_COARSE_RADIUS))
+
+
 def _translation(du: float, dv: float) -> np.ndarray:
     return np.array([[1.0, 0.0, du], [0.0, 1.0, dv], [0.0, 0.0, 1.0]])
 
@@ -104,6 +127,7 @@ def match_region(
     matching: MatchingConfig,
     *,
     region: tuple[int, int, int, int] | None = None,
+    coarse_radius: int | None = None,
 ) -> DenseMatches:
     """Dense epipolar matches of the grid points of ``region`` = (col0, row0,
     col1, row1) of the first image (default: all of it), on the grid, with
@@ -111,8 +135,10 @@ def match_region(
 
     ``seed_uv`` (S, 2) with parallaxes ``seed_t`` (S,) (from the interest-point
     matches, :func:`predicted_parallax`) predict the parallax at the coarsest
-    level. The tile is matched with a margin around it so that windows and
-    coarse levels see the same context as for the whole image.
+    level, searched over ``+-coarse_radius`` px of that level (default
+    ``matching.search_radius``; :func:`coarse_search_radius`). The tile is
+    matched with a margin around it so that windows and coarse levels see the
+    same context as for the whole image.
     """
     window, min_size, grid_step = matching.window, matching.pyramid_min_size, matching.grid_step
     semi_global = semi_global_settings(matching)
@@ -143,7 +169,7 @@ def match_region(
     pyr1, pyr2 = build_pyramid(crop1, levels), build_pyramid(crop2, levels)
     masks1, masks2 = mask_pyramid(cmask1, levels), mask_pyramid(cmask2, levels)
     t0 = _coarse_prediction(seed_uv - [a0, b0], seed_t, pyr1[-1].shape, levels - 1)
-    fields = match_fields(pyr1, masks1, pyr2, masks2, M_tile, e_tile, t0, matching)
+    fields = match_fields(pyr1, masks1, pyr2, masks2, M_tile, e_tile, t0, matching, coarse_radius)
     refine = semi_global is not None and semi_global.refine_window
     zone = step_zone(fields.parallax, fields.reason == 0, semi_global.refine_window if refine else window)
     if refine:

@@ -407,12 +407,15 @@ def match_fields(
     epipole1: np.ndarray,
     t_coarse: np.ndarray,
     matching: MatchingConfig,
+    coarse_radius: int | None = None,
 ) -> ParallaxFields:
     """Coarse-to-fine dense epipolar matching with the left-right check.
 
     ``t_coarse`` is the predicted parallax on the coarsest level's grid (in
-    its pixels), searched over ``+-matching.search_radius``, as is every
-    finer level around twice the smoothed field of the level above. The
+    its pixels), searched over ``+-coarse_radius`` (default
+    ``matching.search_radius``), every finer level over
+    ``+-matching.search_radius`` around twice the smoothed field of the level
+    above. The
     window is ``matching.window`` px at level 0 and at least 5 px at coarse
     levels; at every level, discontinuities get a second choice as
     ``matching.discontinuity_*`` configures it (:func:`search_level`,
@@ -428,14 +431,15 @@ def match_fields(
     other (``scripts/bench_match.py``; figures in BENCHMARKS.md).
     """
     with ThreadPoolExecutor(max_workers=2 if pyr1[0].size <= CONCURRENT_MAX_PIXELS else 1) as pool:
-        return _match_fields(pool, pyr1, masks1, pyr2, masks2, M_I, epipole1, t_coarse, matching)
+        return _match_fields(pool, pyr1, masks1, pyr2, masks2, M_I, epipole1, t_coarse, matching,
+                             coarse_radius or matching.search_radius)
 
 
 def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: list[np.ndarray],
                   masks2: list[np.ndarray], M_I: np.ndarray, epipole1: np.ndarray, t_coarse: np.ndarray,
-                  matching: MatchingConfig) -> ParallaxFields:
+                  matching: MatchingConfig, coarse_radius: int) -> ParallaxFields:
     """:func:`match_fields` with the thread ``pool`` for the two searches."""
-    window, radius, min_score = matching.window, matching.search_radius, matching.min_score
+    window, min_score = matching.window, matching.min_score
     lr_tolerance, min_texture = matching.lr_tolerance, matching.min_texture
     semi_global = semi_global_settings(matching)
     levels = len(pyr1)
@@ -451,6 +455,7 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
             t = upsample_field(t, shape)
             s = upsample_field(s, shape)
         win = window if level == 0 else max(5, window - 2 * level)
+        radius = coarse_radius if level == levels - 1 else matching.search_radius
         mask2 = masks2[level].astype(np.float32)
         forward = pool.submit(search_level, pyr1[level], pyr2[level], mask2, M, d, t, radius, win, min_texture,
                               semi_global)

@@ -21,7 +21,7 @@ from stereo.geometry.fundamental import epipoles, fundamental_from_matches, fund
 from stereo.geometry.homography import homography_from_matches_compatible
 from stereo.geometry.residuals import epipolar_distance, onto_epipolar_lines
 from stereo.match.bootstrap import check_tiepoints
-from stereo.match.dense import DenseMatches, match_region, predicted_parallax
+from stereo.match.dense import DenseMatches, coarse_search_radius, match_region, predicted_parallax
 from stereo.match.epipolar import REJECT_OUTSIDE, REJECT_REASONS
 from stereo.match.interest import interest_points
 from stereo.match.sparse import automatic_tiepoints, sparse_stage
@@ -165,7 +165,9 @@ def match_pair(
     seed_uv = sparse.uv1[inliers]
     seed_t = predicted_parallax(seed_uv, sparse.uv2[inliers], M_I, e1)
     regions = _tiles(img1.shape, tile)
-    parts = [match_region(img1, mask1, img2, mask2, M_I, e1, seed_uv, seed_t, m, region=r) for r in regions]
+    coarse = coarse_search_radius(seed_uv, seed_t, levels - 1, m)
+    parts = [match_region(img1, mask1, img2, mask2, M_I, e1, seed_uv, seed_t, m, region=r, coarse_radius=coarse)
+             for r in regions]
     dense = DenseMatches.concatenate(parts)
     clock.lap("dense_matching")
 
@@ -208,6 +210,7 @@ def match_pair(
         "unconstrained_matches": int(len(sparse.uv1)),
         "q_inliers_sparse": int(inliers.sum()),
         "sparse_source": sparse.source,
+        "dense_coarse_radius_px": int(coarse * 2 ** (levels - 1)),
         "grid_points": int(len(dense.uv1)),
         "accepted": int(ok.sum()),
         "rejected": {name: int(np.count_nonzero(reasons == name)) for name in REJECT_REASONS.values()},

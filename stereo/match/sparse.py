@@ -3,15 +3,19 @@ and ``M_I`` (002 sections 2.1 and 2.2), and the checks that it did.
 
 Owns the choice between the two ways in. The first is 002's: ``M_I`` from the
 user's tie points, then unconstrained hierarchical correlation of interest
-points through it (:mod:`stereo.match.bootstrap`). Where that cannot
-bootstrap (an error, fewer than :data:`MIN_SPARSE_INLIERS` matches agreeing
-on ``Q``, or a ``Q`` that puts the tie points far from their lines: large
-parallax ranges, rotations and scales that a small 2-D search around the tie
-points' ``M_I`` does not reach), the second, SIFT features
-(:mod:`stereo.match.features`), is tried, and the one whose ``Q`` the tie
-points agree with better is kept. Either way the tie points are the check:
-a ``Q`` that puts them far from their lines is an error naming the figures,
-since a wrong first ``Q`` makes every later stage wrong.
+points through it (:mod:`stereo.match.bootstrap`). Unless that gives
+:data:`STRONG_SPARSE_INLIERS` matches agreeing on ``Q``, the second, SIFT
+features (:mod:`stereo.match.features`), is matched too: a few hundred
+correlation matches can agree on a ``Q`` that is right where they are and
+pixels wrong elsewhere (large parallax ranges, rotations and scales, which a
+small 2-D search around the tie points' ``M_I`` reaches only in part), and
+the tie points alone do not show it. When each way's ``Q`` explains the
+other's matches, ``Q`` is fitted to both sets; otherwise the way whose ``Q``
+explains more of the other's matches is kept. The tie points are the check
+of either way: a ``Q`` that puts them far from their lines is not used, and
+when no way gives another, the error names the figures, since a wrong first
+``Q`` makes every later stage wrong. Figures of the corpus scenes that
+decided this: ``scripts/bench_corpus.py``, BENCHMARKS.md.
 
 Where a pair comes without tie points, :func:`automatic_tiepoints` finds
 them: SIFT matches that agree on a robust ``Q``, one per cell of a coarse
@@ -40,6 +44,15 @@ from stereo.match.features import FeatureMatches, feature_matches
 # scripts/bench_corpus.py had 8-20; the sound ones 60 and more), so SIFT is
 # tried as well.
 MIN_SPARSE_INLIERS = 50
+
+# A correlation bootstrap with this many matches agreeing on Q is trusted
+# without SIFT's opinion (the sample pair hills has thousands; the corpus
+# scenes whose correlation Q was pixels wrong had at most a few hundred).
+STRONG_SPARSE_INLIERS = 1000
+
+# Each way's Q explains the other's matches when this share of them lies
+# within the RANSAC threshold of its lines; then the two sets are one.
+EXPLAINED_SHARE = 0.95
 
 # Tie points are rough (a few px, the contract says); under a sound Q their
 # median distance to their epipolar lines stays within a few px and none is
@@ -136,30 +149,55 @@ def sparse_stage(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: list[np
     pyramid level ``l``. Raises
     :class:`~stereo.errors.NotEnoughMatchesError` naming both ways' figures
     when neither gives a ``Q`` that the tie points agree with."""
-    failures = []
-    candidates = []
+    figures = []
+    first = second = None
     try:
         first = _by_correlation(pyr1, pyr2, masks2, points, tie1, tie2, config)
     except (NotEnoughMatchesError, DegenerateError) as exc:
-        failures.append(f"correlation through the tie points' M_I: {first_line(exc)}")
+        figures.append(f"correlation through the tie points' M_I: {first_line(exc)}")
     else:
-        if first.inliers.sum() >= MIN_SPARSE_INLIERS and _agrees(first.tie_px, first.tiepoints_used):
+        figures.append(f"correlation through the tie points' M_I: {_summary(first)}")
+        if first.inliers.sum() >= STRONG_SPARSE_INLIERS and _agrees(first.tie_px, first.tiepoints_used):
             return _counted(first, None)
-        candidates.append(first)
-        failures.append(f"correlation through the tie points' M_I: {_summary(first)}")
     try:
         second = _by_features(pyr1, masks1, pyr2, masks2, tie1, tie2, config, features)
     except StereoError as exc:
-        failures.append(f"SIFT features: {first_line(exc)}")
+        figures.append(f"SIFT features: {first_line(exc)}")
     else:
-        candidates.append(second)
-        failures.append(f"SIFT features: {_summary(second)}")
-    sound = [c for c in candidates if _agrees(c.tie_px, c.tiepoints_used)]
+        figures.append(f"SIFT features: {_summary(second)}")
+    sound = [c for c in (first, second) if c is not None and _agrees(c.tie_px, c.tiepoints_used)]
     if not sound:
-        raise NotEnoughMatchesError("sparse matching: " + "; ".join(failures) + "; the tie points may be wrong, or "
+        raise NotEnoughMatchesError("sparse matching: " + "; ".join(figures) + "; the tie points may be wrong, or "
                                     "the images may not overlap or show the same ground")
-    best = max(sound, key=lambda c: int(c.inliers.sum()))
-    return _counted(best, f"sparse matching: {failures[0]}; used {best.source} ({_summary(best)})")
+    if len(sound) == 1:
+        best = sound[0]
+    else:
+        best = _joined(first, second, tie1, tie2, config)
+    bootstrapped = any(c is first for c in sound) and first.inliers.sum() >= MIN_SPARSE_INLIERS
+    if bootstrapped and best.source != "sift":
+        return _counted(best, None)
+    return _counted(best, f"sparse matching: {figures[0]}; used {best.source} ({_summary(best)})")
+
+
+def _explained(Q: np.ndarray, stage: SparseStage, threshold: float) -> float:
+    """Share of ``stage``'s inlier matches within ``threshold`` px of ``Q``'s lines."""
+    return float(np.mean(epipolar_distance(Q, stage.uv1[stage.inliers], stage.uv2[stage.inliers]) <= threshold))
+
+
+def _joined(first: SparseStage, second: SparseStage, tie1: np.ndarray, tie2: np.ndarray, config: Config
+            ) -> SparseStage:
+    """Of two sound answers (correlation ``first``, SIFT ``second``): ``Q``
+    fitted to both sets of matches where each way's ``Q`` explains the
+    other's, else the one that explains more of the other's."""
+    t = config.geometry.ransac_threshold_px
+    by_first, by_second = _explained(first.Q, second, t), _explained(second.Q, first, t)
+    if min(by_first, by_second) >= EXPLAINED_SHARE:
+        both = _fit(np.vstack([first.uv1[first.inliers], second.uv1[second.inliers]]),
+                    np.vstack([first.uv2[first.inliers], second.uv2[second.inliers]]), tie1, tie2,
+                    first.tiepoints_used, config, "correlation+sift", first.notes)
+        if _agrees(both.tie_px, both.tiepoints_used):
+            return both
+    return second if by_second >= by_first else first
 
 
 def _counted(stage: SparseStage, note: str | None) -> SparseStage:

@@ -9,6 +9,7 @@ import pytest
 
 import stereo.match.sparse as sparse
 from stereo import NotEnoughMatchesError
+from stereo.config import Config
 from stereo.geometry.residuals import epipolar_distance
 from stereo.match.features import feature_level, feature_matches
 from stereo.match.pipeline import match_pair
@@ -57,14 +58,15 @@ def test_sift_searches_the_finest_level_within_its_pixel_budget():
     assert feature_level(pyramid, max_pixels=10) == 2
 
 
-def test_a_sound_correlation_bootstrap_does_not_run_sift(monkeypatch):
+def test_a_strong_correlation_bootstrap_does_not_run_sift(monkeypatch):
     def refuse(*_args, **_kwargs):
-        raise AssertionError("SIFT ran although correlation bootstrapped")
+        raise AssertionError("SIFT ran although correlation bootstrapped strongly")
 
     monkeypatch.setattr(sparse, "feature_matches", refuse)
+    monkeypatch.setattr(sparse, "STRONG_SPARSE_INLIERS", 100)  # this small pair has a few hundred
     pair = make_pair(256, 30.0, 1.0, seed=2)
     result = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2)
-    assert result.counts["sparse_source"] == "correlation"
+    assert result.counts["sparse_source"] == "correlation" and result.counts["q_inliers_sparse"] >= 100
     assert not any("sparse matching" in w for w in result.warnings)
 
 
@@ -92,3 +94,54 @@ def test_a_q_the_tie_points_disagree_with_is_refused_with_both_figures():
     assert message.startswith("sparse matching: correlation through the tie points' M_I: ")
     assert "SIFT features: " in message and "px from their lines" in message
     assert "the tie points may be wrong" in message
+
+
+def _camera_matches(n, seed, region=None):
+    """Exact matches (0.1 px noise) of points on rough ground seen by two oblique cameras."""
+    rng = np.random.default_rng(seed)
+    X = np.column_stack([rng.uniform(-100, 100, n), rng.uniform(-100, 100, n), rng.uniform(0, 40, n)])
+    if region is not None:
+        X = X[(X[:, 0] < region) & (X[:, 1] < region)]
+    K = np.array([[800.0, 0, 256], [0, 800.0, 256], [0, 0, 1]])
+
+    def camera(yaw, tilt, centre):
+        cz, sz, ct, st = np.cos(yaw), np.sin(yaw), np.cos(tilt), np.sin(tilt)
+        R = np.array([[1, 0, 0], [0, ct, -st], [0, st, ct]]) @ np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+        R = np.diag([1.0, -1.0, -1.0]) @ R  # looking down
+        return K @ np.column_stack([R, -R @ centre])
+
+    P1, P2 = camera(0.0, 0.2, np.array([0.0, -60.0, 500.0])), camera(1.2, -0.1, np.array([150.0, 40.0, 520.0]))
+    Xh = np.column_stack([X, np.ones(len(X))])
+    uv = [(Xh @ P.T)[:, :2] / (Xh @ P.T)[:, 2:] + rng.normal(0, 0.1, (len(X), 2)) for P in (P1, P2)]
+    return uv[0], uv[1], P1, P2
+
+
+def _stage(uv1, uv2, source):
+    ties = np.arange(0, len(uv1), max(1, len(uv1) // 5))[:5]
+    return sparse._fit(uv1, uv2, uv1[ties], uv2[ties], np.ones(len(ties), bool), Config(), source, [])
+
+
+def test_two_ways_that_explain_each_other_are_fitted_together():
+    a1, a2, _, _ = _camera_matches(300, 0)
+    b1, b2, _, _ = _camera_matches(600, 1)
+    first, second = _stage(a1, a2, "correlation"), _stage(b1, b2, "sift")
+    joined = sparse._joined(first, second, a1[:5], a2[:5], Config())
+    assert joined.source == "correlation+sift"
+    assert joined.inliers.sum() > 0.95 * (first.inliers.sum() + second.inliers.sum())
+
+
+def test_of_two_ways_the_one_whose_q_explains_the_others_matches_is_kept():
+    """Correlation matches of one corner only, all 0.8 px off across their lines
+    the same way (a Q right there and wrong elsewhere): SIFT's Q, from matches
+    all over, explains more of them than theirs explains of SIFT's."""
+    a1, a2, P1, P2 = _camera_matches(9000, 2, region=-40.0)  # more matches than SIFT's
+    b1, b2, _, _ = _camera_matches(600, 3)
+    from stereo.geometry.cameras import fundamental_from_cameras
+
+    Q = fundamental_from_cameras(P1, P2)
+    line = np.column_stack([a1, np.ones(len(a1))]) @ Q.T
+    normal = line[:, :2] / np.linalg.norm(line[:, :2], axis=1, keepdims=True)
+    first = _stage(a1, a2 + 0.8 * normal, "correlation")
+    second = _stage(b1, b2, "sift")
+    chosen = sparse._joined(first, second, b1[:5], b2[:5], Config())
+    assert chosen is second

@@ -31,6 +31,14 @@ MIN_OBSERVATIONS = 8
 _RANK15_TOL = 1e-8
 _GAP_MAX = 0.25
 
+# Ground control whose spread off its best plane is at least this share of
+# its spread in it has relief enough for H (the slab test above): when such
+# points still leave the system undetermined, the cameras (Q) or some of the
+# points are wrong, and the message says so. Corpus scene m204 of
+# scripts/bench_corpus.py: the OpenCV baseline's Q left H undetermined by
+# GCPs of relief ratio 0.39, which the true Q determines.
+CLEAR_RELIEF = 0.05
+
 
 def _as_indices(image_index, m: int, n_cams: int) -> np.ndarray:
     idx = np.asarray(image_index)
@@ -119,12 +127,18 @@ def _image_transforms(uv: np.ndarray, idx: np.ndarray, n_cams: int) -> list[np.n
 
 def _degeneracy_message(X: np.ndarray, sv: np.ndarray) -> str:
     spread = np.linalg.svd(X - X.mean(axis=0), compute_uv=False)
+    relief = spread[2] / spread[0]
+    figures = (f"(the normalised linear system has singular values s15/s1 = {sv[14] / sv[0]:.2e}, "
+               f"s16/s15 = {sv[15] / max(sv[14], 1e-300):.2f}; H needs s15 clear of 0 and s16 well below s15)")
+    if relief >= CLEAR_RELIEF:
+        return (f"ground control: the points do not determine H {figures}, although they have relief (their "
+                f"spread off the best-fitting plane is {relief:.2f} of their spread in it): they do not fit one "
+                "H with the cameras of Q, so Q is wrong (check the matches and the tie points) or some GCPs "
+                "are (coordinates or clicks)")
     return (
-        "ground control: the points do not determine H (the normalised linear system has singular values "
-        f"s15/s1 = {sv[14] / sv[0]:.2e}, s16/s15 = {sv[15] / max(sv[14], 1e-300):.2f}; H needs s15 clear of 0 "
-        "and s16 well below s15): the ground control points are (nearly) coplanar (their spread off the "
-        f"best-fitting plane is {spread[2] / spread[0]:.2e} of their spread in it) or otherwise in a "
-        "degenerate configuration; they need relief (points at clearly different elevations) and spread "
+        f"ground control: the points do not determine H {figures}: the ground control points are (nearly) "
+        f"coplanar (their spread off the best-fitting plane is {relief:.2e} of their spread in it) or otherwise "
+        "in a degenerate configuration; they need relief (points at clearly different elevations) and spread "
         "over the area"
     )
 

@@ -128,6 +128,20 @@ def test_coplanar_gcps_are_degenerate(scene_factory, noise, relief):
         absolute_transform_from_gcps(cams, *observations(scene.X, scene.noisy))
 
 
+def test_gcps_with_relief_that_fit_no_h_blame_q(scene_factory):
+    """Ground control with clear relief under cameras of a wrong Q: the
+    message says Q (or GCPs) are wrong, not that the points are coplanar."""
+    scene = scene_factory(n=20, seed=4, noise=0.3, offset=UTM)
+    cams, _ = realised(scene)
+    rng = np.random.default_rng(1)
+    wrong = [cams[0], cams[1] + 0.05 * np.linalg.norm(cams[1]) * rng.normal(size=(3, 4))]
+    with pytest.raises(DegenerateError) as caught:
+        absolute_transform_from_gcps(wrong, *observations(scene.X, scene.noisy))
+    message = str(caught.value)
+    assert "do not determine H" in message and "although they have relief" in message
+    assert "Q is wrong" in message and "coplanar" not in message
+
+
 @pytest.mark.parametrize("slab, accepted", [(0.1, False), (5.0, True)])
 def test_gcps_in_a_thin_slab_over_hilly_terrain(scene_factory, slab, accepted):
     """Ground control within ``slab`` metres of a plane, terrain 30 m high, 0.3 px noise.

@@ -10,7 +10,23 @@ alone (the project does not depend on GDAL):
   cell ``(0, 0)`` is ``(x_min, y_max)`` (PixelIsArea), row 0 the northern edge;
 * GeoKeyDirectoryTag (34735): header ``1, 1, 0, N`` then ``N`` entries
   ``(key, location, count, value)`` sorted by key;
-* GDAL_NODATA (42113) as ASCII (``"nan"``).
+* GDAL_NODATA (42113) as ASCII (``"nan"``), GDAL_METADATA (42112) with the
+  band's description and unit.
+
+The layout is a Cloud-Optimized GeoTIFF's, as GDAL's COG driver writes it:
+tiles of 256 x 256 cells; internal overviews (each half the size of the one
+before, down to one tile; NaN-aware area averages of a float layer, every
+other cell of an integer one, as ``gdaladdo`` does with ``average`` and
+``nearest``) as reduced-resolution IFDs (NewSubfileType 1) chained after the
+full-resolution one; all IFDs at the start of the file, then the tiles, the
+smallest overview's first and the full resolution's last, so that a reader
+fetching the header over HTTP gets every IFD in one range and a viewer
+reads one overview's tiles in one. tifffile encodes every level and writes
+every IFD (:func:`_write_levels`); GDAL's optional "ghost" header of
+structural metadata is not written (the COG validators do not require it).
+tifffile adds XResolution, YResolution and ResolutionUnit (1, unitless) to
+every page, which GDAL reports as metadata of no meaning for a map;
+:class:`_GeoTiffWriter` leaves them out.
 
 A cell centre ``(col, row)`` lies at ``x = x_min + (col + 0.5) res``,
 ``y = y_max - (row + 0.5) res``; fractional ``(col, row)`` follow the image
@@ -19,11 +35,13 @@ convention of the package, ``(0, 0)`` the centre of the top-left cell.
 
 from __future__ import annotations
 
+import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import escape
 
+import cv2
 import numpy as np
 import tifffile
 
@@ -58,6 +76,9 @@ LOCAL_CITATION = "local metric frame"
 
 _WRITE_DTYPES = (np.uint8, np.uint16, np.int32, np.float32)
 _TILE = 256
+TILE_OFFSETS = 324
+# What tifffile writes on every page and a GeoTIFF has no use for.
+_RESOLUTION_TAGS = frozenset((282, 283, 296))  # XResolution, YResolution, ResolutionUnit
 
 
 @dataclass(frozen=True)
@@ -244,6 +265,73 @@ def _band_metadata(description: str | None, unit: str | None) -> str | None:
     return f"<GDALMetadata>{''.join(items)}</GDALMetadata>" if items else None
 
 
+class _GeoTiffWriter(tifffile.TiffWriter):
+    """tifffile's writer without the resolution tags (see the module
+    docstring): it adds them through ``_addtag``, which this drops them from.
+    Should a later tifffile add them otherwise, they are written again (GDAL
+    then reports them; ``tests/io/test_geotiff.py`` checks they are gone)."""
+
+    def _addtag(self, tags, code, *args):
+        if code not in _RESOLUTION_TAGS:
+            super()._addtag(tags, code, *args)
+
+
+def overview_levels(array: np.ndarray) -> list[np.ndarray]:
+    """``array`` and its overviews: each level half the one before (sides
+    rounded up, as ``gdaladdo``), until one fits in a tile. A float level
+    is the area average of the valid (finite) cells below it, NaN where
+    none is (OpenCV's area resize of the values and of the valid mask); an
+    integer level takes every other cell (nearest), so counts and flags
+    keep their meaning."""
+    levels = [array]
+    while max(levels[-1].shape) > _TILE:
+        a = levels[-1]
+        if np.issubdtype(a.dtype, np.floating):
+            size = ((a.shape[1] + 1) // 2, (a.shape[0] + 1) // 2)
+            valid = np.isfinite(a)
+            total = cv2.resize(np.where(valid, a, 0).astype(np.float32), size, interpolation=cv2.INTER_AREA)
+            weight = cv2.resize(valid.astype(np.float32), size, interpolation=cv2.INTER_AREA)
+            levels.append(np.divide(total, weight, out=np.full(total.shape, np.nan, np.float32), where=weight > 0))
+        else:
+            levels.append(np.ascontiguousarray(a[::2, ::2]))
+    return levels
+
+
+def _encoded_tiles(level: np.ndarray, options: dict) -> list[bytes]:
+    """The tiles of ``level`` as tifffile encodes them with ``options`` (in
+    memory), row by row."""
+    buffer = io.BytesIO()
+    with _GeoTiffWriter(buffer) as tif:
+        tif.write(level, metadata=None, **options)
+    data = buffer.getbuffer()
+    with tifffile.TiffFile(io.BytesIO(data)) as tif:
+        page = tif.pages[0]
+        return [bytes(data[o:o + n]) for o, n in zip(page.dataoffsets, page.databytecounts)]
+
+
+def _write_levels(path: Path, levels: list[np.ndarray], options: dict, main_tags: list, overview_tags: list) -> None:
+    """Write ``levels`` (full resolution first) in the COG layout of the
+    module docstring: tifffile writes every IFD with its tiles' byte counts
+    and no data, the tiles follow (the smallest level's first) and each
+    IFD's TileOffsets are set through tifffile (same count, in place)."""
+    tiles = [_encoded_tiles(level, options) for level in levels]
+    size = sum(len(t) for level in tiles for t in level)
+    with _GeoTiffWriter(path, bigtiff=size > 2**32 - 2**26) as tif:
+        for k, (level, encoded) in enumerate(zip(levels, tiles)):
+            tif.write(iter([(b"", len(t)) for t in encoded]), shape=level.shape, dtype=level.dtype,
+                      subfiletype=1 if k else 0, software="stereo" if k == 0 else False, metadata=None,
+                      extratags=overview_tags if k else main_tags, **options)
+    offsets = [None] * len(levels)
+    with open(path, "ab") as fh:
+        for k in reversed(range(len(levels))):
+            start = fh.tell()
+            offsets[k] = np.cumsum([start] + [len(t) for t in tiles[k][:-1]]).tolist()
+            fh.write(b"".join(tiles[k]))
+    with tifffile.TiffFile(path, mode="r+") as tif:
+        for page, values in zip(tif.pages, offsets):
+            page.tags[TILE_OFFSETS].overwrite(values)
+
+
 def write_geotiff(path, array, grid: GeoGrid, nodata=math.nan, *, compression: str | None = "deflate",
                   description: str | None = None, unit: str | None = None) -> Path:
     """Write a single-band north-up GeoTIFF.
@@ -258,11 +346,13 @@ def write_geotiff(path, array, grid: GeoGrid, nodata=math.nan, *, compression: s
     grid : GeoGrid
         Georeferencing; ``grid.shape`` must equal ``array.shape``.
     nodata : float or None
-        Written as GDAL_NODATA (``"nan"`` by default). For integer layers a
-        NaN nodata is omitted (no integer can hold it); ``None`` omits it.
+        Written as GDAL_NODATA (``"nan"`` by default); a float layer's NaN
+        cells are stored as a numeric nodata. For integer layers a NaN
+        nodata is omitted (no integer can hold it); ``None`` omits it.
     compression : "deflate", "lzw" or None
         Tiles of 256x256 cells, with the horizontal (integer) or floating
-        point predictor when compressed; GDAL reads all of these.
+        point predictor when compressed; GDAL reads all of these. Every
+        level (the overviews too) is compressed alike.
     description, unit : str or None
         The band's description and unit ("metre"), which GDAL and QGIS show.
     """
@@ -289,12 +379,19 @@ def write_geotiff(path, array, grid: GeoGrid, nodata=math.nan, *, compression: s
     if band is not None:
         extratags.append((GDAL_METADATA, "s", 0, band, True))
     codec = {"deflate": "zlib", "lzw": "lzw", None: None}[compression]
+    options = {"photometric": "minisblack", "compression": codec, "predictor": codec is not None,
+               "tile": (_TILE, _TILE)}
+    overview_tags = [tag for tag in extratags if tag[0] == GDAL_NODATA]
+    # A float layer's NaN and nodata cells are both no data: left out of the
+    # overviews' averages and stored as the nodata value.
+    number = nodata_text is not None and np.issubdtype(arr.dtype, np.floating) and not math.isnan(float(nodata))
+    if number:
+        arr = np.where(arr == np.float32(nodata), np.nan, arr).astype(arr.dtype)
+    levels = overview_levels(np.ascontiguousarray(arr))
+    if number:
+        levels = [np.where(np.isnan(level), np.float32(nodata), level).astype(arr.dtype) for level in levels]
     try:
-        tifffile.imwrite(
-            path, np.ascontiguousarray(arr), photometric="minisblack", compression=codec,
-            predictor=codec is not None, tile=(_TILE, _TILE), metadata=None, software="stereo",
-            extratags=extratags,
-        )
+        _write_levels(path, levels, options, extratags, overview_tags)
     except OSError as exc:
         raise InputFileError(f"{path}: cannot write GeoTIFF ({exc.strerror or exc})") from None
     return path

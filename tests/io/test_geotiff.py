@@ -277,16 +277,83 @@ def test_shared_reference_dsm(shared_data, folder, grid):
     np.testing.assert_allclose(heights, gcps["z"], atol=1e-3)
 
 
-def test_gdal_reads_the_band_description_unit_nodata_and_crs(tmp_path):
+def test_gdal_reads_the_band_description_unit_nodata_crs_and_overviews(tmp_path):
     """What a GIS user sees, through GDAL (rasterio), where it is installed."""
     rasterio = pytest.importorskip("rasterio")
-    grid = GeoGrid(500000.0, 4200000.0, 2.0, 5, 4, 32633)
-    path = write_geotiff(tmp_path / "dem.tif", np.arange(20, dtype=np.float32).reshape(4, 5), grid,
-                         description="elevation", unit="metre")
-    counts = write_geotiff(tmp_path / "count.tif", np.full((4, 5), -1, np.int32), grid, -1)
+    grid = GeoGrid(500000.0, 4200000.0, 2.0, 600, 530, 32633)
+    a = np.arange(grid.height * grid.width, dtype=np.float32).reshape(grid.shape) / 100
+    a[:40, :60] = np.nan
+    path = write_geotiff(tmp_path / "dem.tif", a, grid, description="elevation", unit="metre")
+    counts = write_geotiff(tmp_path / "count.tif", np.full(grid.shape, -1, np.int32), grid, -1)
+    numeric = write_geotiff(tmp_path / "n.tif", a, grid, nodata=-9999.0)
     with rasterio.open(path) as ds:
         assert ds.descriptions == ("elevation",) and ds.units == ("metre",)
         assert ds.crs.to_epsg() == 32633 and np.isnan(ds.nodata)
         assert ds.transform.c == 500000.0 and ds.transform.f == 4200000.0 and ds.transform.a == 2.0
+        assert ds.overviews(1) == [2, 4] and ds.block_shapes == [(256, 256)]
+        assert "TIFFTAG_RESOLUTIONUNIT" not in ds.tags() and "TIFFTAG_XRESOLUTION" not in ds.tags()
+        np.testing.assert_array_equal(ds.read(1), a)
+        # GDAL reads the first overview as the 2 x 2 block means of the valid cells.
+        half = ds.read(1, out_shape=(265, 300))
+        blocks = a.reshape(265, 2, 300, 2).transpose(0, 2, 1, 3).reshape(265, 300, 4)
+        np.testing.assert_allclose(half[20:], blocks[20:].mean(axis=2), rtol=1e-6)
+        assert np.isnan(half[:20, :30]).all()
     with rasterio.open(counts) as ds:
-        assert ds.nodata == -1 and ds.descriptions == (None,)
+        assert ds.nodata == -1 and ds.descriptions == (None,) and ds.overviews(1) == [2, 4]
+    with rasterio.open(numeric) as ds:
+        assert ds.nodata == -9999.0
+        assert np.count_nonzero(ds.read(1) == -9999.0) == 40 * 60
+        assert np.count_nonzero(ds.read(1, out_shape=(265, 300)) == -9999.0) == 20 * 30
+
+def test_cloud_optimized_layout(tmp_path):
+    """Tiled, overviews as reduced-resolution IFDs after the full one, every
+    IFD before the tiles, the smallest level's tiles first (the layout GDAL's
+    COG driver writes and its validator checks), and no resolution tags."""
+    grid = GeoGrid(500000.0, 4200000.0, 2.0, 613, 565, 32633)
+    cols, rows = np.meshgrid(np.arange(grid.width), np.arange(grid.height))
+    a = (2000 + 0.1 * cols - 0.2 * rows).astype(np.float32)  # a plane
+    a[:100, :50] = np.nan
+    path = write_geotiff(tmp_path / "dem.tif", a, grid, description="elevation", unit="metre")
+    with tifffile.TiffFile(path) as tif:
+        pages = list(tif.pages)
+        assert [p.shape for p in pages] == [(565, 613), (283, 307), (142, 154)]
+        assert [p.subfiletype for p in pages] == [0, 1, 1] and all(p.is_tiled for p in pages)
+        assert all(p.tilewidth == p.tilelength == 256 for p in pages)
+        ifds = [p.offset for p in pages]
+        first_data = [min(p.dataoffsets) for p in pages]
+        assert ifds[0] == 8 and ifds == sorted(ifds) and max(ifds) < min(first_data)
+        assert first_data == sorted(first_data, reverse=True)  # smallest level first, full resolution last
+        for p in pages:
+            assert not {282, 283, 296} & set(p.tags.keys())
+        assert {33550, 33922, 34735, 42112, 42113} <= set(pages[0].tags.keys())
+        assert set(pages[1].tags.keys()) & {33550, 33922, 34735, 42112} == set()
+        assert pages[1].tags[42113].value == "nan"
+        np.testing.assert_array_equal(pages[0].asarray(), a)
+        half = pages[1].asarray()
+    # The overview's cell (i, j) covers 613 / 307 x 565 / 283 full cells (the georeferencing a reader gives
+    # it): the area mean of a plane is the plane at its centre, in full-resolution cells.
+    j, i = np.meshgrid(np.arange(307), np.arange(283))
+    centre_col, centre_row = (j + 0.5) * 613 / 307 - 0.5, (i + 0.5) * 565 / 283 - 0.5
+    np.testing.assert_allclose(half[51:, 26:], (2000 + 0.1 * centre_col - 0.2 * centre_row)[51:, 26:], atol=2e-3)
+    assert np.isnan(half[:49, :24]).all()
+    back, got = read_geotiff(path)
+    assert got == grid and np.array_equal(back, a, equal_nan=True)
+
+
+def test_numeric_nodata_stays_out_of_the_overviews(tmp_path):
+    grid = GeoGrid(0.0, 1000.0, 1.0, 520, 300, None)
+    a = np.full(grid.shape, 10.0, np.float32)
+    a[:, :260] = np.nan
+    path = write_geotiff(tmp_path / "n.tif", a, grid, nodata=-9999.0)
+    with tifffile.TiffFile(path) as tif:
+        full, half = tif.pages[0].asarray(), tif.pages[1].asarray()
+    assert np.count_nonzero(full == -9999.0) == 300 * 260 and np.all(full[:, 260:] == 10.0)
+    assert set(np.unique(half)) == {-9999.0, 10.0}
+    back, _ = read_geotiff(path)
+    assert np.array_equal(back, a, equal_nan=True)
+
+
+def test_small_grid_has_no_overview(tmp_path):
+    path = write_geotiff(tmp_path / "d.tif", dem(), GRID)
+    with tifffile.TiffFile(path) as tif:
+        assert len(tif.pages) == 1 and tif.pages[0].is_tiled

@@ -88,13 +88,25 @@ def _as_grid_array(dem, name: str) -> np.ndarray:
     return arr
 
 
+def _disc(side: int) -> np.ndarray:
+    """A ``side`` x ``side`` uint8 disc: the cells whose centre lies within
+    ``side / 2`` of the square's centre. Symmetric under every flip and
+    quarter turn; OpenCV's elliptic element (``MORPH_ELLIPSE``) is not, and
+    ends in one-cell tips at its top and bottom that poke into one-cell gaps
+    between points, leaving them empty along the footprint's edge."""
+    offset = np.arange(side) - (side - 1) / 2
+    return (np.hypot(*np.meshgrid(offset, offset)) <= side / 2).astype(np.uint8)
+
+
 def _wide_empty(empty: np.ndarray, side: int) -> np.ndarray:
-    """The cells of ``empty`` that lie in some ``side`` x ``side`` square of
-    empty cells, the grid's exterior counting as empty: the morphological
-    opening of ``empty`` by that square (OpenCV erosion then dilation with
-    mirrored anchors, on a copy padded by ``side`` so that squares reaching
-    out of the grid count)."""
-    kernel = np.ones((side, side), np.uint8)
+    """The cells of ``empty`` that lie in some disc of ``side`` cells across
+    (:func:`_disc`) of empty cells, the grid's exterior counting as empty:
+    the morphological opening of ``empty`` by that disc (OpenCV erosion then
+    dilation with mirrored anchors, on a copy padded by ``side`` so that
+    discs reaching out of the grid count). A disc, not a square, so that
+    what stays empty does not depend on how a hole is turned: a square
+    opening leaves axis-aligned corners and stairs in a rotated hole."""
+    kernel = _disc(side)
     anchor = side // 2
     padded = cv2.copyMakeBorder(empty.astype(np.uint8), side, side, side, side, cv2.BORDER_CONSTANT, value=1)
     fits = cv2.erode(padded, kernel, anchor=(anchor, anchor), borderType=cv2.BORDER_CONSTANT, borderValue=1)
@@ -176,16 +188,17 @@ def _harmonic_fill(values: np.ndarray, unknown: np.ndarray) -> np.ndarray:
 def fill_holes(dem, max_px: int, nearest_px: int = 0, step: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Fill the gaps of ``dem`` that are at most ``max_px`` cells wide.
 
-    An empty (NaN) cell stays empty when it lies in a square of
-    ``(max_px + 1) x (max_px + 1)`` empty cells, the grid's exterior counting
-    as empty (the morphological opening of the empty cells by that square):
-    wide holes and the outside of the data's footprint, which always hold
-    such squares, stay NaN; every other empty cell is filled. So a hole is
-    filled exactly when its narrowest extent is at most ``max_px`` cells
-    (strips and rectangles of any length; a round hole up to about 1.4
-    ``max_px`` across), and so are the gaps between points sparser than the
-    cells, which all connect to the outside and would never be filled by a
-    rule on enclosed holes. Indentations of the footprint (and notches at the
+    An empty (NaN) cell stays empty when it lies in a disc of ``max_px + 1``
+    cells across of empty cells, the grid's exterior counting as empty (the
+    morphological opening of the empty cells by that disc): wide holes and
+    the outside of the data's footprint, which always hold such discs, stay
+    NaN; every other empty cell is filled. So a hole is filled exactly when
+    no such disc fits in it (strips up to ``max_px`` cells wide of any
+    length, round holes up to ``max_px`` across), the corners of a wider
+    hole are rounded off whichever way it is turned (a square would leave
+    axis-aligned corners in a rotated hole). The gaps between points sparser
+    than the cells are filled too: they all connect to the outside and would
+    never be filled by a rule on enclosed holes. Indentations of the footprint (and notches at the
     grid edge) narrower than ``max_px + 1`` cells are filled too, with a zero
     normal gradient where they open onto the wide region; no value leaves
     the range of its neighbours (the maximum principle), but there the error

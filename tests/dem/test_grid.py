@@ -214,10 +214,15 @@ def test_small_holes_are_filled_exactly_on_a_plane_and_large_ones_left():
     dem[holes | big] = np.nan
     filled, mask = fill_holes(dem, 5)
     assert filled.dtype == np.float32
-    assert np.array_equal(mask, holes)
+    assert np.array_equal(mask & ~big, holes)
     assert np.max(np.abs(filled[holes] - truth[holes])) < 0.05
-    assert np.all(np.isnan(filled[big]))
-    assert np.array_equal(filled[~holes], dem[~holes], equal_nan=True)
+    # The big hole keeps its inside; only its corners, where no disc of 6 cells fits, are filled (with a
+    # zero normal gradient towards the hole, so within a few cells' rise of the plane).
+    assert np.max(np.abs(filled[mask & big] - truth[mask & big])) < 0.2
+    rows, cols = np.nonzero(mask & big)
+    assert len(rows) and np.all(np.minimum(np.minimum(rows - 20, 39 - rows) + np.minimum(cols - 45, 64 - cols), 9) < 4)
+    assert np.all(np.isnan(filled[big & ~mask])) and (big & ~mask).sum() > 0.95 * big.sum()
+    assert np.array_equal(filled[~mask], dem[~mask], equal_nan=True)
 
 
 @pytest.mark.parametrize(("max_px", "filled_sizes", "kept_sizes"), [(5, (1, 3, 5), (7, 9)), (3, (1, 2, 3), (5, 7))])
@@ -232,8 +237,11 @@ def test_hole_width_threshold(max_px, filled_sizes, kept_sizes):
     filled, mask = fill_holes(dem, max_px)
     for size in filled_sizes:
         assert mask[sizes[size]].all(), size
-    for size in kept_sizes:
-        assert not mask[sizes[size]].any() and np.isnan(filled[sizes[size]]).all(), size
+    for size in kept_sizes:  # a disc fits: the inside stays empty, at most the corners are filled
+        rows, cols = sizes[size]
+        inside = (slice(rows.start + 1, rows.stop - 1), slice(cols.start + 1, cols.stop - 1))
+        assert not mask[inside].any() and np.isnan(filled[inside]).all(), size
+        assert mask[sizes[size]].sum() <= 4 * 3, size
 
 
 def test_wide_regions_at_the_border_stay_nan_and_narrow_notches_are_filled():
@@ -244,8 +252,9 @@ def test_wide_regions_at_the_border_stay_nan_and_narrow_notches_are_filled():
     dem[0, 10:12] = np.nan          # a notch in the northern edge
     dem[10, 10] = np.nan            # enclosed
     filled, mask = fill_holes(dem, 5)
-    assert np.argwhere(mask).tolist() == [[0, 10], [0, 11], [10, 10]]
-    assert np.isnan(filled[:, 24:]).all() and np.isnan(filled[25:, :2]).all()
+    # The corner's inner cell (25, 1) is the one no disc of 6 cells reaches from the exterior.
+    assert np.argwhere(mask).tolist() == [[0, 10], [0, 11], [10, 10], [25, 1]]
+    assert np.isnan(filled[:, 24:]).all() and np.isnan(filled[26:, :2]).all() and np.isnan(filled[25, 0])
     assert abs(filled[10, 10] - truth[10, 10]) < 1e-4  # the solver stops at a relative residual of 1e-4
     # The notch opens onto the exterior: a zero-gradient edge, so it is off by
     # about the slope times its depth, and never outside its neighbours' range.
@@ -264,10 +273,12 @@ def test_gaps_between_sparse_points_are_filled_inside_the_footprint_only():
     assert np.isfinite(filled[radius <= 37]).all()  # the outermost points lie within 3 cells of the disc's edge
     err = np.abs(filled - truth)
     # Exact between data; the zero-gradient edge of the footprint costs up to
-    # slope x distance there (0.06 x 1 m) and fades within a few cells.
+    # slope x distance there (0.06 x 1 m, a disc reaching the cells between the
+    # outermost points a little less than a square would: up to 1.5 m) and fades
+    # within a few cells.
     assert np.max(err[radius <= 20]) < 1e-4  # the solver stops at a relative residual of 1e-4
     assert np.max(err[radius <= 30]) < 1e-3
-    assert np.nanmax(err) < 0.06
+    assert np.nanmax(err) < 0.09
     assert not mask[radius > 40 + 5 * math.sqrt(2)].any()  # at most max_px beyond the footprint
     assert np.nanmin(filled) >= np.nanmin(dem) and np.nanmax(filled) <= np.nanmax(dem)
     assert np.array_equal(mask, np.isnan(dem) & np.isfinite(filled))
@@ -451,12 +462,14 @@ def test_make_dem_grids_fills_and_counts():
     assert product.grid.shape == (60, 60) and product.grid.epsg == 32633
     expect = np.zeros((60, 60), np.uint8)
     expect[10:13, 10:13] = 1
+    corners = (np.array([30, 30, 49, 49]), np.array([30, 49, 30, 49]))
+    expect[corners] = 1  # the corner cells of the large hole, which no disc of 6 cells reaches
     assert np.array_equal(product.filled, expect)
-    assert product.cells_filled == 9
-    assert product.cells_valid == 60 * 60 - 400
+    assert product.cells_filled == 9 + 4
+    assert product.cells_valid == 60 * 60 - 400 + 4
     truth = plane(*product.grid.cell_centres())
     assert np.max(np.abs(product.dem[10:13, 10:13] - truth[10:13, 10:13])) < 0.05
-    assert np.isnan(product.dem[30:50, 30:50]).all()
+    assert np.isnan(product.dem[30:50, 30:50]).sum() == 400 - 4
     assert product.count.sum() == len(xyz) and (product.count[10:13, 10:13] == 0).all()
     assert np.isnan(product.error[10:13, 10:13]).all()
     assert np.nanmax(np.abs(product.error - 0.25)) == 0.0
@@ -486,3 +499,23 @@ def test_layers_decode_to_the_same_grid(tmp_path):
             assert '<Item name="DESCRIPTION" sample="0" role="description">' in band
             assert ('role="unittype">metre</Item>' in band) == (units[name] == "metre")
             assert tags["GDAL_NODATA"].value.strip("\x00") == ("nan" if name in ("dem", "error") else str(nodata[name]))
+
+
+@pytest.mark.parametrize("angle", [0, 15, 30, 45, 60])
+def test_a_turned_hole_loses_only_its_corners_whichever_way_it_is_turned(angle):
+    """A 44 x 28 cell rectangular hole (wider than max_px), turned by ``angle``:
+    what the disc opening fills is its four corners, rounded, about as much at
+    every angle; a square opening filled nothing at 0 degrees and 144 cells,
+    along axis-aligned stairs, from 30 degrees on."""
+    n, a, b = 120, 44, 28
+    rows, cols = np.mgrid[0:n, 0:n].astype(float)
+    truth = 100 + 0.05 * cols + 0.02 * rows
+    c, s = math.cos(math.radians(angle)), math.sin(math.radians(angle))
+    along, across = c * (cols - n / 2) + s * (rows - n / 2), -s * (cols - n / 2) + c * (rows - n / 2)
+    hole = (np.abs(along) <= a / 2) & (np.abs(across) <= b / 2)
+    filled, mask = fill_holes(np.where(hole, np.nan, truth), 12)
+    assert not (mask & ~hole).any() and 25 <= mask.sum() <= 50
+    # Every filled cell lies near a corner of the rectangle, none along the middle of a side.
+    corner_distance = np.hypot(a / 2 - np.abs(along), b / 2 - np.abs(across))
+    assert corner_distance[mask].max() < 7.0  # the disc's radius (6.5 cells) and half a cell
+    assert np.isnan(filled[hole & ~mask]).all()

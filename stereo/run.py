@@ -13,6 +13,7 @@ sees them; the outputs gain the third view's matches and camera.
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -41,7 +42,7 @@ from stereo.io.atomic import (
     check_output_writable,
     write_text,
 )
-from stereo.io.crs import crs_wkt
+from stereo.io.crs import check_extent, crs_wkt, output_crs, reproject_xy
 from stereo.io.las import intensity_from_grey, write_las
 from stereo.io.pairfolder import GroundControl, Pair, read_pair
 from stereo.io.ply import write_ply
@@ -239,24 +240,36 @@ def triangulate_views(orientation: Orientation, matches: ViewMatches, gcps: Grou
 
 
 def grid_points(points: WorldPoints, matches: ViewMatches, orientation: Orientation, pair: Pair,
-                config: Config) -> DemProduct:
+                config: Config, epsg: int | None = None, resolution_source: str | None = None) -> DemProduct:
     """The elevation grid of the kept points (the reliable ones first), at the
     config's resolution, else pair.yaml's, else the median ground sample
-    distance of the first camera over (a sample of) the points."""
+    distance of the first camera over (a sample of) the points.
+
+    ``epsg``: the output CRS (``stereo run --crs``), when not the pair's:
+    the points are reprojected to it (:func:`~stereo.io.crs.reproject_xy`)
+    before they are gridded, so the cells are square in that CRS.
+    ``resolution_source`` names where ``dem.resolution`` came from in the
+    messages (``--resolution``), when not the config."""
     kept = points.keep
     xyz = points.xyz[kept]
     gsd = float(np.median(ground_sample_distance(orientation.A1, xyz[:: max(1, len(xyz) // 5000)])))
     if config.dem.resolution is not None:
-        resolution, key, where = config.dem.resolution, "dem.resolution", "dem.resolution"
+        key = resolution_source or "dem.resolution"
+        resolution, where = config.dem.resolution, key
     elif pair.dem_resolution is not None:
         resolution, key = pair.dem_resolution, "dem_resolution"
         where = f"{Path(pair.folder) / 'pair.yaml'}: dem_resolution"
     else:
         resolution, key, where = gsd, None, "the ground sample distance"
     pair.check_dem_extent(xyz)
+    if epsg is not None and epsg != pair.crs_epsg:
+        xyz = reproject_xy(xyz, pair.crs_epsg, epsg)
+        check_extent((*xyz[:, :2].min(axis=0), *xyz[:, :2].max(axis=0)), epsg, "--crs", "the DEM's points")
+    else:
+        epsg = pair.crs_epsg
     _check_grid_size(xyz, resolution, where, key, gsd)
     return make_dem(xyz, resolution, config.dem, error=points.ray_error[kept], reliable=matches.reliable[kept],
-                    epsg=pair.crs_epsg)
+                    epsg=epsg)
 
 
 def _check_grid_size(xyz: np.ndarray, resolution: float, where: str, key: str | None, gsd: float) -> None:
@@ -412,20 +425,24 @@ def point_intensity(pair: Pair, matches: ViewMatches, kept: np.ndarray) -> np.nd
 
 
 def write_output(folder: Path, pair: Pair, matches: ViewMatches, points: WorldPoints, dem: DemProduct,
-                 geometry: dict) -> None:
-    """The contract's files but the reports into ``folder``: the DEM's layers,
-    points.ply (grey as colour), points.laz (the same fields, grey as
-    intensity, the CRS), the matches of every pair and geometry.json."""
+                 geometry: dict, nodata: float = math.nan) -> None:
+    """The contract's files but the reports into ``folder``: the DEM's layers
+    (``nodata`` marking the DEM's empty cells), points.ply (grey as colour),
+    points.laz (the same fields, grey as intensity, the CRS), the matches of
+    every pair and geometry.json. The points are written in the DEM's CRS
+    (reprojected from the pair's when ``stereo run --crs`` chose another)."""
     kept = points.keep
+    xyz = points.xyz[kept]
+    if dem.grid.epsg != pair.crs_epsg:
+        xyz = reproject_xy(xyz, pair.crs_epsg, dem.grid.epsg)
     extra = {} if matches.triplet is None else {"views": matches.seen[:, kept].sum(axis=0).astype(np.float32)}
     fields = {"score": matches.score[kept].astype(np.float32),
               "ray_error": points.ray_error[kept].astype(np.float32), **extra}
     intensity = point_intensity(pair, matches, kept)
-    write_layers(folder, dem)
+    write_layers(folder, dem, nodata=nodata)
     grey = (intensity >> 8).astype(np.uint8)  # 8 bits, replicated as red, green, blue
-    write_ply(folder / "points.ply", points.xyz[kept], rgb=np.column_stack([grey, grey, grey]), **fields)
-    write_las(folder / "points.laz", points.xyz[kept], intensity=intensity, extra=fields,
-              crs_wkt=crs_wkt(pair.crs_epsg))
+    write_ply(folder / "points.ply", xyz, rgb=np.column_stack([grey, grey, grey]), **fields)
+    write_las(folder / "points.laz", xyz, intensity=intensity, extra=fields, crs_wkt=crs_wkt(dem.grid.epsg))
     for name, match in matches.pairs.items():
         _write_matches(folder / _MATCH_FILES[name][0], match, _MATCH_FILES[name][1])
     write_text(folder / "geometry.json", json.dumps(geometry, indent=1))
@@ -473,6 +490,9 @@ def run_pair(
     log: Log | None = None,
     on_stage: Callable[[str, float], None] | None = None,
     keep_failed: bool = False,
+    resolution: float | None = None,
+    crs: str | None = None,
+    nodata: float = math.nan,
 ) -> RunResult:
     """Run the whole pipeline on ``pair_folder`` and write ``out``.
 
@@ -492,18 +512,53 @@ def run_pair(
     one raises :class:`~stereo.errors.QualityError` naming the figure that
     failed, before anything is written, unless ``keep_failed`` (then the
     output is written, with the warning).
+
+    The command line's options of the outputs: ``resolution`` (metres) is
+    the DEM's cell size over the config's and pair.yaml's (it becomes the
+    run's ``dem.resolution``); ``crs`` (``"EPSG:<code>"``) the CRS of the
+    DEM and the point clouds, the points reprojected to it before they are
+    gridded, while the ground control, the orientation and geometry.json
+    stay in the pair's CRS; ``nodata`` the value of the DEM's empty cells
+    (NaN by default).
     """
     clock = Clock(on_stage)
+    options = OutputOptions.checked(resolution, crs, nodata)
     try:
-        return _run_pair(pair_folder, out, config_path, views, force, write_report_html, log, clock, keep_failed)
+        return _run_pair(pair_folder, out, config_path, views, force, write_report_html, log, clock, keep_failed,
+                         options)
     except MemoryError:
         stage = next((name for name in STAGES if name not in clock.timings), STAGES[-1])
         raise OutOfMemoryError(f"{pair_folder}: out of memory in the {stage} stage; {_MEMORY_ADVICE[stage]}") from None
 
 
+@dataclass(frozen=True)
+class OutputOptions:
+    """``stereo run``'s options of the outputs (see :func:`run_pair`):
+    ``resolution`` (metres or None), ``epsg`` (the output CRS's code, None:
+    the pair's) and ``nodata`` (the DEM's empty cells)."""
+
+    resolution: float | None = None
+    epsg: int | None = None
+    nodata: float = math.nan
+
+    @classmethod
+    def checked(cls, resolution, crs, nodata) -> OutputOptions:
+        """The options of the command line's values, each checked; a bad one
+        is a :class:`~stereo.errors.ConfigError` naming its flag."""
+        if resolution is not None and (isinstance(resolution, bool) or not isinstance(resolution, (int, float))
+                                       or not (math.isfinite(resolution) and resolution > 0)):
+            raise ConfigError(f"--resolution: expected a cell size in metres > 0, got {resolution!r}")
+        if isinstance(nodata, bool) or not isinstance(nodata, (int, float)) or math.isinf(nodata) \
+                or (math.isfinite(nodata) and float(np.float32(nodata)) != nodata):
+            raise ConfigError(f"--nodata: expected NaN or a number a float32 holds exactly (e.g. -9999), "
+                              f"got {nodata!r}")
+        epsg = output_crs(crs, "--crs") if crs is not None else None
+        return cls(None if resolution is None else float(resolution), epsg, float(nodata))
+
+
 def _run_pair(pair_folder: str | Path, out: str | Path, config_path: str | Path | None, views: tuple[str, ...] | None,
               force: bool, write_report_html: bool, log: Log | None, clock: Clock,
-              keep_failed: bool = False) -> RunResult:
+              keep_failed: bool = False, options: OutputOptions = OutputOptions()) -> RunResult:
     """:func:`run_pair`'s stages, timed by ``clock``."""
     say = log or (lambda _msg: None)
     lap, timings = clock.lap, clock.timings
@@ -513,6 +568,11 @@ def _run_pair(pair_folder: str | Path, out: str | Path, config_path: str | Path 
     base = load_config(config_path)
     pair = read_pair(pair_folder, views=views, max_pixels=base.io.max_pixels)
     config = with_pair_overrides(base, pair)
+    if options.resolution is not None:
+        config = config.replace({"dem.resolution": options.resolution}, source="--resolution")
+    if options.epsg is not None and pair.crs_epsg is None:
+        raise InputError(f"--crs EPSG:{options.epsg}: {Path(pair.folder) / 'pair.yaml'} sets no crs, so the pair "
+                         "is in a local frame, which cannot be reprojected; expected a pair with crs: EPSG:<code>")
     pairs_of_views = 1 if pair.third is None else 3
     check_free_space(out, _OUTPUT_BYTES_FIXED + _OUTPUT_BYTES_PER_PIXEL * pairs_of_views * pair.left.data.size)
     if pair.truth_problem is not None:
@@ -535,8 +595,12 @@ def _run_pair(pair_folder: str | Path, out: str | Path, config_path: str | Path 
     points = triangulate_views(orientation, matches, gcps, pair)
     lap("triangulation")
 
-    dem = grid_points(points, matches, orientation, pair, config)
+    dem = grid_points(points, matches, orientation, pair, config, options.epsg,
+                      "--resolution" if options.resolution is not None else None)
     lap("dem")
+    if math.isfinite(options.nodata) and np.any(dem.dem == options.nodata):
+        say(f"warning: {int(np.count_nonzero(dem.dem == options.nodata))} DEM cells equal the nodata value "
+            f"{options.nodata:g} and will read as no data; choose another --nodata")
 
     quality = assess_run(matches.pairs, matches.views, gcps, orientation, points, seed=config.geometry.seed)
     _say_quality(quality, pair, keep_failed, say)
@@ -545,12 +609,14 @@ def _run_pair(pair_folder: str | Path, out: str | Path, config_path: str | Path 
     residuals = _residuals(matches, orientation, points)
     report = {
         "stereo_version": __version__, "pair": str(pair.folder), "views": list(matches.views),
-        "config": asdict(config), "dem_resolution_m": dem.grid.resolution, "crs_epsg": pair.crs_epsg,
+        "config": asdict(config), "dem_resolution_m": dem.grid.resolution, "crs_epsg": dem.grid.epsg,
+        "working_crs_epsg": pair.crs_epsg, "dem_nodata": options.nodata if math.isfinite(options.nodata) else None,
         "counts": _counts(matches, points, dem), "residuals": residuals, "gcps": gcp_table,
         "quality": quality.as_dict(), "warnings": list(matches.warnings), "timings_s": timings,
     }
     with atomic_output_dir(out, force, kind=RUN_OUTPUT, protect=protect) as tmp:
-        write_output(tmp, pair, matches, points, dem, _geometry(matches, orientation, gcp_table, residuals))
+        write_output(tmp, pair, matches, points, dem, _geometry(matches, orientation, gcp_table, residuals),
+                     options.nodata)
         lap("write")
         write_reports(tmp, pair, matches, dem, report, write_report_html, lap)
     return RunResult(pair, config, matches.first, orientation, points, dem, report, matches.triplet)

@@ -27,7 +27,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("pair", help="pair folder")
     parser.add_argument("--out", required=True, help="output folder (must not exist, unless --force)")
-    parser.add_argument("--config", help="config YAML over the defaults (see configs/default.yaml)")
+    parser.add_argument("--config", help="config YAML over the defaults (`stereo config --defaults` prints them)")
+    parser.add_argument("--resolution", type=float, metavar="M",
+                        help="DEM cell size in metres, over the config's dem.resolution and pair.yaml's "
+                             "dem_resolution (default: those, else the ground sample distance)")
+    parser.add_argument("--crs", metavar="EPSG:CODE",
+                        help="CRS of the DEM and the point clouds, a projected CRS in metres: the points are "
+                             "reprojected to it before gridding; the GCPs, the orientation and geometry.json stay "
+                             "in the pair's CRS (default: the pair's crs)")
+    parser.add_argument("--nodata", type=float, default=float("nan"), metavar="V",
+                        help="value of the DEM's empty cells, e.g. -9999 (default: NaN)")
     parser.add_argument("--force", action="store_true",
                         help="replace an earlier output of stereo run (never the pair folder, one of its "
                              "ancestors, the current folder or a folder holding other files)")
@@ -91,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = run_pair(args.pair, args.out, args.config, views=args.views, force=args.force,
                           write_report_html=not args.no_report, log=log, on_stage=on_stage,
-                          keep_failed=args.keep_failed)
+                          keep_failed=args.keep_failed, resolution=args.resolution, crs=args.crs, nodata=args.nodata)
     finally:
         reporter.close()
     report = result.report

@@ -444,10 +444,11 @@ def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, error=None
     )
 
 
-def write_layers(out_dir, product: DemProduct) -> dict[str, Path]:
+def write_layers(out_dir, product: DemProduct, nodata: float = math.nan) -> dict[str, Path]:
     """Write the four layers of ``product`` into the folder ``out_dir``.
 
-    ``dem.tif`` (float32, NaN no data), ``dem_count.tif`` (int32, -1 no data),
+    ``dem.tif`` (float32, ``nodata`` no data: NaN, or a number such as
+    -9999 for the readers that want one), ``dem_count.tif`` (int32, -1 no data),
     ``dem_error.tif`` (float32, NaN no data) and ``dem_filled.tif`` (uint8,
     1 = filled, 0 = measured, 255 no data), all on ``product.grid``, each band
     described with its unit. The count and filled layers have no data where
@@ -457,7 +458,7 @@ def write_layers(out_dir, product: DemProduct) -> dict[str, Path]:
     out_dir = Path(out_dir)
     outside = ~np.isfinite(product.dem)
     layers = {
-        "dem": (product.dem.astype(np.float32), np.nan, "elevation", "metre"),
+        "dem": (product.dem.astype(np.float32), nodata, "elevation", "metre"),
         "count": (np.where(outside, -1, product.count).astype(np.int32), -1, "points in the cell", None),
         "error": (product.error.astype(np.float32), np.nan, "median gap between the rays of the cell's points",
                   "metre"),

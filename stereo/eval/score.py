@@ -1,7 +1,8 @@
 """Scoring an output DEM against a pair's truth or a reference DSM.
 
 Owns :func:`resample_to_grid` (bilinear resampling from one north-up grid
-onto another through their georeferencing), :func:`visible_cells` (the
+onto another through their georeferencing, reprojecting the cell centres
+when their CRSs differ, as after ``stereo run --crs``), :func:`visible_cells` (the
 truth cells that both cameras see), :func:`epipolar_rms` (the RMS symmetric
 epipolar distance of a ``Q`` over true correspondences) and
 :func:`score_dem`, which puts them together for ``stereo eval`` and for the
@@ -31,6 +32,7 @@ import numpy as np
 from stereo.errors import InputError, InputFileError
 from stereo.eval.metrics import STAT_KEYS, dem_error_stats
 from stereo.geometry.residuals import epipolar_distance
+from stereo.io.crs import reproject_xy
 from stereo.io.geotiff import GeoGrid, read_geotiff
 from stereo.io.pairfolder import read_pair
 from stereo.io.run_geometry import read_run_fundamental
@@ -65,6 +67,8 @@ def resample_to_grid(array: np.ndarray, source: GeoGrid, target: GeoGrid) -> np.
     array = np.asarray(array, dtype=float)
     if array.shape != source.shape:
         raise InputError(f"resample_to_grid: array shape {array.shape} does not match its grid {source.shape}")
+    if source.epsg is not None and target.epsg is not None and source.epsg != target.epsg:
+        return _reprojected(array, source, target)
     x, _ = target.colrow_to_xy(np.arange(target.width), 0.0)
     _, y = target.colrow_to_xy(0.0, np.arange(target.height))
     col, _ = source.xy_to_colrow(x, source.y_max)
@@ -87,6 +91,27 @@ def resample_to_grid(array: np.ndarray, source: GeoGrid, target: GeoGrid) -> np.
     d = np.where((fc > 0) & (fr > 0), array[r1[:, None], c1[None, :]], 0.0)
     value = (a * (1 - fc) + b * fc) * (1 - fr) + (c * (1 - fc) + d * fc) * fr
     return np.where(r_in[:, None] & c_in[None, :], value, np.nan)
+
+
+def _reprojected(array: np.ndarray, source: GeoGrid, target: GeoGrid) -> np.ndarray:
+    """:func:`resample_to_grid` across CRSs: the target's cell centres
+    reprojected to the source's CRS (:func:`~stereo.io.crs.reproject_xy`),
+    then bilinear with the same rule (NaN where a neighbour of weight is)."""
+    X, Y = target.cell_centres()
+    xyz = reproject_xy(np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)]), target.epsg, source.epsg)
+    col, row = source.xy_to_colrow(xyz[:, 0], xyz[:, 1])
+    h, w = source.shape
+    inside = (col >= 0) & (col <= w - 1) & (row >= 0) & (row <= h - 1)
+    c0 = np.clip(np.floor(col), 0, w - 1).astype(np.intp)
+    r0 = np.clip(np.floor(row), 0, h - 1).astype(np.intp)
+    fc, fr = np.clip(col - c0, 0.0, 1.0), np.clip(row - r0, 0.0, 1.0)
+    c1, r1 = np.minimum(c0 + 1, w - 1), np.minimum(r0 + 1, h - 1)
+    a = array[r0, c0]
+    b = np.where(fc > 0, array[r0, c1], 0.0)
+    c = np.where(fr > 0, array[r1, c0], 0.0)
+    d = np.where((fc > 0) & (fr > 0), array[r1, c1], 0.0)
+    value = (a * (1 - fc) + b * fc) * (1 - fr) + (c * (1 - fc) + d * fc) * fr
+    return np.where(inside, value, np.nan).reshape(target.shape)
 
 
 def visible_cells(dem: np.ndarray, grid: GeoGrid, cameras: dict, sizes: dict, views=("left", "right")) -> np.ndarray:
@@ -194,9 +219,6 @@ def score_dem(pair_folder, out_folder, ref=None, cells=None) -> dict:
         raise InputError(f"{pair.folder}: nothing to score against: expected truth/dem.tif or truth/ref_dsm.tif "
                          "in the pair, or --ref FILE")
     ref_z, ref_grid = read_geotiff(reference)
-    if dem_grid.epsg is not None and ref_grid.epsg is not None and dem_grid.epsg != ref_grid.epsg:
-        raise InputError(f"{out / 'dem.tif'}: CRS EPSG:{dem_grid.epsg} differs from the reference's "
-                         f"EPSG:{ref_grid.epsg} ({reference})")
     sizes = {name: (img.width, img.height) for name, img in zip(pair.views, pair.images, strict=True)}
     cameras = pair.truth_cameras
     if mode == "truth":

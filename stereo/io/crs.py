@@ -3,8 +3,9 @@
 Owns the ``crs`` key of ``pair.yaml`` (:func:`parse_crs`: an EPSG code of a
 projected CRS in metres, validated with pyproj, or ``local``), the optional
 ``gcp_crs`` key (:func:`parse_gcp_crs`, :func:`gcps_to_working`: GCPs given
-in another CRS and converted on reading), :func:`crs_wkt` (the CRS as WKT
-for the LAS point cloud), and the checks that GCP coordinates and a DEM's
+in another CRS and converted on reading), ``stereo run --crs``
+(:func:`output_crs`, :func:`reproject_xy`: the outputs in another CRS than
+the pair's), :func:`crs_wkt` (the CRS as WKT for the LAS point cloud), and the checks that GCP coordinates and a DEM's
 extent fit the working CRS (:func:`check_gcp_coordinates`,
 :func:`check_extent`).
 
@@ -245,6 +246,43 @@ def crs_wkt(epsg: int | None) -> str | None:
         return None
     working_crs(epsg)
     return pyproj.CRS.from_epsg(int(epsg)).to_wkt(WktVersion.WKT1_GDAL)
+
+
+def output_crs(text, source: str = "--crs") -> int:
+    """The EPSG code of an output CRS given as ``"EPSG:<code>"`` (what
+    :func:`parse_crs` accepts, but not ``local``: a local frame is no CRS to
+    reproject to)."""
+    expected = _EXPECTED.removesuffix(" or 'local'")
+    try:
+        code = parse_crs(text, source)
+    except InputError as exc:
+        raise InputError(str(exc).replace(_EXPECTED, expected)) from None
+    if code is None:
+        raise InputError(f"{source}: {expected}, got {text!r}")
+    return code
+
+
+def reproject_xy(xyz: np.ndarray, source: int, target: int) -> np.ndarray:
+    """World points ``xyz`` (N, 3) from EPSG:``source`` to EPSG:``target``
+    (two accepted codes): x, y through pyproj (easting first), z kept, since
+    the heights are those of the ground control, whatever their vertical
+    reference, and a horizontal change of CRS leaves them as they are.
+    Raises :class:`InputError` when a point cannot be converted."""
+    if source == target:
+        return np.asarray(xyz, dtype=float).copy()
+    transformer = pyproj.Transformer.from_crs(pyproj.CRS.from_epsg(source), pyproj.CRS.from_epsg(target),
+                                              always_xy=True)
+    xyz = np.asarray(xyz, dtype=float)
+    with np.errstate(invalid="ignore", over="ignore"):
+        x, y = transformer.transform(xyz[:, 0], xyz[:, 1], errcheck=False)
+    out = np.column_stack([x, y, xyz[:, 2]])
+    bad = ~np.isfinite(out).all(axis=1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise InputError(f"--crs: the point ({xyz[i, 0]:.1f}, {xyz[i, 1]:.1f}) of {working_crs(source).label()} "
+                         f"cannot be converted to {working_crs(target).label()}; expected a CRS that covers the "
+                         "survey")
+    return out
 
 
 def parse_gcp_crs(text, source: str = "gcp_crs") -> pyproj.CRS | None:

@@ -5,13 +5,17 @@ its range, checked in the section's ``__post_init__``), loading from YAML with
 a one-line error naming the file and the dotted key, and merging overrides (a
 config file, then a pair's ``pair.yaml``). Each stage takes its section.
 ``configs/default.yaml`` mirrors the defaults here, key for key, with comments;
-a test keeps the two equal.
+a test keeps the two equal. The package ships the same file as
+``stereo/data/default.yaml`` (:func:`default_config_text`, what ``stereo
+config --defaults`` prints: an installed package has no ``configs/``); a
+test keeps the two copies identical.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from importlib import resources
 import re
 import types
 import typing
@@ -166,6 +170,11 @@ class Config:
 def asdict(config: Config) -> dict[str, Any]:
     """The config as a nested plain dict (YAML-ready)."""
     return dataclasses.asdict(config)
+
+
+def default_config_text() -> str:
+    """The commented default config file, as the package ships it."""
+    return resources.files("stereo").joinpath("data", "default.yaml").read_text(encoding="utf-8")
 
 
 def load_config(path: str | Path | None = None) -> Config:

@@ -161,17 +161,22 @@ def remove_stale_temporaries(out: Path, names: Iterable[str]) -> None:
         sweep_stale_temporaries(out / name, RUN_OUTPUT)
 
 
-def plan_job(job: Job, previous: dict | None, batch_hash: str, retry_failed: bool) -> Job | dict:
+def plan_job(job: Job, previous: dict | None, batch_hash: str, retry_failed: bool, force: bool = False) -> Job | dict:
     """What ``job`` (a :data:`~stereo.batch.jobs.RUN` job) needs, by the
     resume rules of this module: the job to submit (a run, a forced run, or a
     collection of a complete output), or the record to keep without running.
 
     ``previous`` is the pair's record in the earlier ``batch.json`` (or
-    None), ``batch_hash`` the fingerprint of the ``--config`` file.
+    None), ``batch_hash`` the fingerprint of the ``--config`` file. With
+    ``force`` every pair runs again, replacing an earlier output of `stereo
+    run` (never a folder that is not one).
     """
     expected = expected_hash(job.pair, job.config)
     state = output_state(job.out, expected)
     earlier_same_config = previous is not None and previous.get("batch_config_hash") == batch_hash
+    if force and state != FOREIGN:
+        return Job(job.name, job.pair, job.out, job.config, kind=RUN, force=state != ABSENT,
+                   report_html=job.report_html)
     if state == COMPLETE:
         if previous is not None and previous.get("status") in ("ok", "skipped") and \
                 previous.get("config_hash") == expected:
@@ -336,7 +341,7 @@ def read_batch_json(path: Path) -> dict[str, dict]:
 
 
 def _plan_batch(folders: Sequence[Path], out: Path, config_path: str | None, previous: dict, batch_hash: str,
-                retry_failed: bool, report_html: bool) -> tuple[list[dict], list[Job], list[int]]:
+                retry_failed: bool, report_html: bool, force: bool = False) -> tuple[list[dict], list[Job], list[int]]:
     """``(records, jobs, slots)``: a record for every pair (``pending`` for
     those to run), the jobs to submit and the slot of each job's record."""
     records: list[dict] = []
@@ -346,7 +351,7 @@ def _plan_batch(folders: Sequence[Path], out: Path, config_path: str | None, pre
         job = Job(folder.name, str(folder.resolve()), str((out / folder.name).resolve()), config_path,
                   report_html=report_html)
         prior = previous.get(folder.name)
-        planned = plan_job(job, prior, batch_hash, retry_failed)
+        planned = plan_job(job, prior, batch_hash, retry_failed, force)
         if isinstance(planned, Job):
             slots.append(len(records))
             jobs.append(planned)
@@ -368,6 +373,7 @@ def run_batch(
     timeout_s: float = CONNECT_TIMEOUT_S,
     on_progress: Callable[[Progress], None] | None = None,
     on_start: Callable[[str, int], None] | None = None,
+    force: bool = False,
 ) -> BatchResult:
     """Run every pair of ``pairs`` (see :func:`find_pairs`) into
     ``<out>/<pair name>/``, resuming an earlier batch in ``out``.
@@ -378,7 +384,7 @@ def run_batch(
     :class:`Progress` at the start and after every pair. A failing pair does
     not stop the others; bad arguments (no pair, a bad config, a scheduler
     that does not answer) raise a :class:`~stereo.errors.StereoError` before
-    any pair runs.
+    any pair runs. ``force`` runs every pair again (:func:`plan_job`).
     """
     out = Path(out)
     pairs = list(pairs)
@@ -400,7 +406,7 @@ def run_batch(
         previous = read_batch_json(out / BATCH_JSON)
         remove_stale_temporaries(out, (f.name for f in folders))
         records, jobs, slots = _plan_batch(folders, out, config_path, previous, batch_hash, retry_failed,
-                                           report_html)
+                                           report_html, force)
         # Folders that hold a pair's files but are not pair folders fail, saying why, instead of vanishing.
         records += [blank_record(Job(p.name, str(p.resolve()), str((out / p.name).resolve()), config_path),
                                  reason=why, ran_now=False, runs=0, batch_config_hash=batch_hash)

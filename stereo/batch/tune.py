@@ -357,10 +357,11 @@ def _pair_overrides_warnings(folders: Sequence[Path], keys: Iterable[str]) -> li
 
 
 def _run_trials(work: Sequence[tuple[Trial, Sequence[Path]]], out: Path, executor, progress: Progress,
-                notify: Callable[[Progress], None]) -> None:
+                notify: Callable[[Progress], None], force: bool = False) -> None:
     """Run each trial of ``work`` on its pairs (those it has no record of),
     into ``<out>/trials/<trial>/<pair>/``, adding the records to the trials;
-    an output already complete is collected, not run again."""
+    an output already complete is collected, not run again (with ``force``
+    it is run again and replaced)."""
     jobs: list[Job] = []
     owners: list[tuple[Trial, str]] = []
     for trial, trial_pairs in work:
@@ -370,7 +371,7 @@ def _run_trials(work: Sequence[tuple[Trial, Sequence[Path]]], out: Path, executo
                 continue
             job = Job(f"{trial.id}/{folder.name}", str(folder.resolve()), str((trial_dir / folder.name).resolve()),
                       str((trial_dir / "config.yaml").resolve()), report_html=False)
-            planned = plan_job(job, None, "", retry_failed=True)
+            planned = plan_job(job, None, "", retry_failed=True, force=force)
             if isinstance(planned, Job):
                 jobs.append(planned)
                 owners.append((trial, folder.name))
@@ -409,6 +410,7 @@ def run_tune(
     timeout_s: float = CONNECT_TIMEOUT_S,
     on_start: Callable[[str, str, int], None] | None = None,
     on_progress: Callable[[Progress], None] | None = None,
+    force: bool = False,
 ) -> TuneResult:
     """Search ``space`` (a space file) over ``pairs``, writing into ``out``.
 
@@ -418,7 +420,7 @@ def run_tune(
     the method and the number of runs planned; ``on_progress`` a
     :class:`~stereo.batch.batch.Progress` over the runs. Trial outputs
     already complete in ``out`` (from an interrupted tuning run) are reused,
-    not run again. Bad arguments raise a
+    not run again, unless ``force``. Bad arguments raise a
     :class:`~stereo.errors.StereoError` before any run.
     """
     out = Path(out)
@@ -470,7 +472,8 @@ def run_tune(
             for k, count in enumerate(rungs):
                 # The base runs on every pair at once; the candidates on the rung's pairs.
                 work = [(t, folders) for t in trials if t.id == BASE and k == 0]
-                _run_trials([*work, *((t, folders[:count]) for t in candidates)], out, executor, progress, notify)
+                _run_trials([*work, *((t, folders[:count]) for t in candidates)], out, executor, progress, notify,
+                            force)
                 if k + 1 < len(rungs):
                     score_trials(candidates, names[:count], objective)
                     candidates = sorted(candidates, key=_sort_key(objective))[: _keep(len(indices), k + 1)]

@@ -12,7 +12,8 @@ from stereo.batch.batch import (
     summary_table,
     verdict_tally,
 )
-from stereo.cli.progress import Reporter
+from stereo.cli.flags import add_force_flag, add_noise_flags
+from stereo.cli.progress import Reporter, verbose_log
 
 MEMORY_NOTE = (
     "Memory: a worker runs one pair at a time, and a pair's peak grows roughly in proportion to its image area "
@@ -39,7 +40,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("pairs", nargs="+", help="pair folders, or folders of pair folders")
     parser.add_argument("--out", required=True, help="batch folder (created; an earlier batch in it is resumed)")
-    parser.add_argument("--config", help="config YAML over the defaults for every pair (see configs/default.yaml)")
+    parser.add_argument("--config", help="config YAML over the defaults for every pair (`stereo config --defaults` "
+                                         "prints them)")
     parser.add_argument("--workers", type=int, metavar="N",
                         help="pairs at once: local processes, or LocalCluster workers (default: the cores); "
                              "a scheduler address brings its own workers")
@@ -48,7 +50,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "(needs the extra: pip install 'stereo[dist]')")
     parser.add_argument("--retry-failed", action="store_true", help="run again the pairs that failed before")
     parser.add_argument("--no-report", action="store_true", help="skip report.html in every output (faster)")
-    parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    add_force_flag(parser, "the outputs of earlier runs: run every pair again, complete ones too (never a folder "
+                           "that is not a `stereo run` output)")
+    add_noise_flags(parser, "each pair's output folder, verdict and scores as it ends")
     parser.set_defaults(func=run)
 
 
@@ -77,11 +81,15 @@ def run(args: argparse.Namespace) -> int:
             else:
                 detail = ""
             say(f"[{p.done}/{p.total}] {r['name']} {r['status']}{detail}")
+            scores = r.get("eval") or {}
+            verbose_log().info(f"  {r['name']}: {r['out']}, verdict {r.get('verdict') or 'none'}"
+                               + (f", NMAD {scores['nmad_m']:.3f} m, completeness {scores['completeness_pct']:.1f} %"
+                                  if scores.get("nmad_m") is not None else ""))
 
     try:
         result = run_batch(args.pairs, args.out, args.config, workers=args.workers, scheduler=args.scheduler,
                            retry_failed=args.retry_failed, report_html=not args.no_report,
-                           on_start=on_start, on_progress=on_progress)
+                           on_start=on_start, on_progress=on_progress, force=args.force)
     finally:
         reporter.close()
     if not args.quiet:

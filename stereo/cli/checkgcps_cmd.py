@@ -12,6 +12,9 @@ import argparse
 import json
 import math
 
+from stereo.cli.flags import add_force_flag, add_noise_flags, check_json_target
+from stereo.cli.progress import Reporter, verbose_log
+from stereo.errors import ConfigError
 from stereo.gcpcheck import (
     HEIGHT_THRESHOLD,
     INVARIANT_THRESHOLD,
@@ -44,10 +47,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     parser.add_argument("pair", help="pair folder (its gcps.csv; a third image is ignored)")
-    parser.add_argument("--run", "--out", dest="run", metavar="RUN_OUT",
-                        help="output folder of `stereo run`: use Q of its geometry.json (--out is the old name "
-                             "of this option, kept for one release)")
+    parser.add_argument("--run", metavar="RUN_OUT", help="output folder of `stereo run`: use Q of its geometry.json")
+    parser.add_argument("--out", dest="old_run", metavar="RUN_OUT",
+                        help="deprecated name of --run (--out is an output folder everywhere else)")
     parser.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    add_force_flag(parser, "a --json FILE that is not an earlier `stereo check-gcps --json` output")
+    add_noise_flags(parser, "the thresholds and where Q comes from (--quiet: the exit status alone tells)")
     parser.add_argument("--threshold", metavar="X", type=float, default=INVARIANT_THRESHOLD,
                         help=f"invariant score above which a GCP is a blunder (default {INVARIANT_THRESHOLD:g})")
     parser.add_argument("--resection-threshold", metavar="X", type=float, default=RESECTION_THRESHOLD,
@@ -107,11 +112,24 @@ def format_report(check: GcpCheck, pair: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.old_run is not None:
+        if args.run is not None:
+            raise ConfigError("check-gcps: --out is the old name of --run; give only --run")
+        Reporter(args.quiet).say(f"warning: check-gcps --out is deprecated (it names the run folder read); "
+                                 f"use --run {args.old_run}")
+        args.run = args.old_run
     pair = read_pair(args.pair, views=("left", "right"))
     Q = read_run_fundamental(args.run) if args.run else None
+    log = verbose_log()
+    log.info(f"Q: {'geometry.json of ' + str(args.run) if Q is not None else 'from the GCPs'}; thresholds: "
+             f"invariant {args.threshold:g}, resection {args.resection_threshold:g}, height {args.height_threshold:g}")
     check = check_gcps(pair, Q=Q, threshold=args.threshold, resection_threshold=args.resection_threshold,
                        height_threshold=args.height_threshold)
-    print(format_report(check, args.pair))
+    figures = {"pair": str(args.pair), **check.to_dict()}
     if args.json:
-        atomic_write_text(args.json, json.dumps({"pair": str(args.pair), **check.to_dict()}, indent=1) + "\n")
+        check_json_target(args.json, figures, args.force, "stereo check-gcps")
+    if not args.quiet:
+        print(format_report(check, args.pair))
+    if args.json:
+        atomic_write_text(args.json, json.dumps(figures, indent=1) + "\n")
     return EXIT_BLUNDERS if check.blunders else EXIT_CLEAN

@@ -1,4 +1,4 @@
-"""``stereo eval <pair> <out>``: score an output DEM against the pair's truth."""
+"""``stereo eval <pair> <run>``: score an output DEM against the pair's truth."""
 
 from __future__ import annotations
 
@@ -6,8 +6,13 @@ import argparse
 import json
 import math
 
+from pathlib import Path
+
+from stereo.cli.flags import add_force_flag, add_noise_flags, check_json_target
+from stereo.cli.progress import verbose_log
 from stereo.eval.score import RESULT_KEYS, score_dem
 from stereo.io.atomic import atomic_write_text
+from stereo.io.geotiff import read_geotiff
 
 _ROWS = (
     ("cells_scored", "cells scored", "{:d}", ""),
@@ -35,10 +40,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     parser.add_argument("pair", help="pair folder")
-    parser.add_argument("out", help="output folder of `stereo run` (with dem.tif)")
+    parser.add_argument("out", metavar="RUN", help="output folder of `stereo run` (with dem.tif), read")
     parser.add_argument("--ref", metavar="FILE",
                         help="reference DSM GeoTIFF (default: truth/dem.tif, else truth/ref_dsm.tif)")
     parser.add_argument("--json", metavar="FILE", help="also write the figures as a flat JSON object")
+    add_force_flag(parser, "a --json FILE that is not an earlier `stereo eval --json` output")
+    add_noise_flags(parser, "the DEM's and the reference's grids and how many cells have a value")
     parser.set_defaults(func=run)
 
 
@@ -60,8 +67,20 @@ def _plain(value):
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.json:
+        check_json_target(args.json, RESULT_KEYS, args.force, "stereo eval")
     result = score_dem(args.pair, args.out, ref=args.ref)
-    print(format_table(result))
+    _, dem_grid = read_geotiff(Path(args.out) / "dem.tif")
+    _, ref_grid = read_geotiff(result["reference"])
+    log = verbose_log()
+    for name, grid in (("DEM", dem_grid), ("reference", ref_grid)):
+        log.info(f"{name}: {grid.width} x {grid.height} cells of {grid.resolution:g} m, "
+                 f"{f'EPSG:{grid.epsg}' if grid.epsg else 'local frame'}")
+    if dem_grid.epsg and ref_grid.epsg and dem_grid.epsg != ref_grid.epsg:
+        log.info(f"the reference's cell centres reprojected to EPSG:{dem_grid.epsg}")
+    log.info(f"{result['cells_with_value']} of {result['cells_scored']} scored cells have a DEM value")
+    if not args.quiet:
+        print(format_table(result))
     if args.json:
         figures = {key: _plain(result[key]) for key in RESULT_KEYS}
         atomic_write_text(args.json, json.dumps(figures, indent=1) + "\n")

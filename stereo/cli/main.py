@@ -2,8 +2,9 @@
 
 Owns the top-level parser, the registry of subcommands (each a module of this
 package exposing ``register(subparsers)`` which sets ``func`` on its parser),
-and the rule that a :class:`~stereo.errors.StereoError` becomes one line on
-stderr and exit status 2, never a traceback.
+the rule that a :class:`~stereo.errors.StereoError` becomes one line on
+stderr and exit status 2, never a traceback, and the logging of ``--quiet``
+and ``--verbose`` (:func:`~stereo.cli.progress.configure_logging`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import sys
 from collections.abc import Sequence
 
 from stereo import __version__
+from stereo.cli.progress import configure_logging
 from stereo.errors import StereoError
 from stereo.memory import keep_freed_memory
 
@@ -51,6 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not hasattr(args, "func"):
         parser.print_help(sys.stderr)
         return 2
+    configure_logging(getattr(args, "quiet", False), getattr(args, "verbose", False))
     try:
         return int(args.func(args) or 0)
     except StereoError as exc:

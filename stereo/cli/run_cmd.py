@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from stereo.cli.progress import Reporter
+from stereo.cli.flags import add_noise_flags
+from stereo.cli.progress import Reporter, verbose_log
 from stereo.quality import FAILED, SUSPECT
 from stereo.run import STAGES, run_pair
 
@@ -50,9 +51,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--keep-failed", action="store_true",
                         help="write the output even when the self-check fails the run (exit status 1); by "
                              "default a failed run writes nothing and exits with 2")
-    noise = parser.add_mutually_exclusive_group()
-    noise.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    noise.add_argument("--verbose", action="store_true", help="also print counts and residuals")
+    add_noise_flags(parser, "each stage's time, the counts and the residuals")
     parser.set_defaults(func=run)
 
 
@@ -94,8 +93,8 @@ def run(args: argparse.Namespace) -> int:
             later = stages[stages.index(name) + 1:] if name in stages else []
             bar.set_postfix_str(later[0] if later else "done")
             bar.update(1)
-        elif args.verbose:
-            log(f"{name}: {seconds:.2f} s")
+        else:
+            verbose_log().info(f"{name}: {seconds:.2f} s")
 
     try:
         result = run_pair(args.pair, args.out, args.config, views=args.views, force=args.force,
@@ -104,10 +103,9 @@ def run(args: argparse.Namespace) -> int:
     finally:
         reporter.close()
     report = result.report
-    if args.verbose:
-        for section in ("counts", "residuals"):
-            for line in figure_lines(report[section]):
-                log(f"  {line}")
+    for section in ("counts", "residuals"):
+        for line in figure_lines(report[section]):
+            verbose_log().info(f"  {line}")
     log(f"wrote {args.out}/dem.tif ({report['counts']['dem_cells_valid']} cells at "
         f"{report['dem_resolution_m']:g} m) in {report['timings_s']['total']:.1f} s")
     return 1 if result.verdict == FAILED or (args.strict and result.verdict == SUSPECT) else 0

@@ -1,4 +1,4 @@
-"""``stereo synth <out_dir>``: render a synthetic oblique stereo pair with exact truth.
+"""``stereo synth --out <dir>``: render a synthetic oblique stereo pair with exact truth.
 
 Values are parsed here rather than by argparse so that a bad one is reported
 in one line (exit status 2) like every other input error.
@@ -7,7 +7,10 @@ in one line (exit status 2) like every other input error.
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
+from stereo.cli.flags import add_force_flag, add_noise_flags
+from stereo.cli.progress import Reporter, verbose_log
 from stereo.errors import ConfigError
 from stereo.synth.scene import SynthSpec, synthesize
 from stereo.synth.terrain import KINDS
@@ -26,7 +29,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "cameras.json, scene.json). The pair is a deterministic function of the options."
         ),
     )
-    parser.add_argument("out_dir", help="pair folder to write (must not exist, unless --force)")
+    parser.add_argument("--out", metavar="DIR", help="pair folder to write (must not exist, unless --force)")
+    parser.add_argument("out_dir", nargs="?", metavar="OUT_DIR", help="the same as --out (deprecated: use --out)")
     parser.add_argument("--terrain", default=_DEFAULTS.terrain, metavar="{" + ",".join(KINDS) + "}",
                         help="hills: smooth relief; mountain: steep ridges and a cliff; urban: buildings "
                              f"(default {_DEFAULTS.terrain})")
@@ -60,7 +64,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--focal", default=str(_DEFAULTS.focal), metavar="F",
                         help="left focal length per pixel of image side, 1-20: longer flies higher for the same "
                              f"GSD, a flatter perspective as from a satellite (default {_DEFAULTS.focal:g})")
-    parser.add_argument("--force", action="store_true", help="replace an existing out_dir")
+    add_force_flag(parser, "an earlier `stereo synth` pair folder at --out")
+    add_noise_flags(parser, "the whole specification and the files written")
     parser.set_defaults(func=run)
 
 
@@ -92,11 +97,30 @@ def spec_from_args(args: argparse.Namespace) -> SynthSpec:
     )
 
 
+def out_folder(args: argparse.Namespace, say) -> str:
+    """The pair folder of ``--out`` or of the deprecated positional OUT_DIR (with a warning)."""
+    if args.out is not None and args.out_dir is not None:
+        raise ConfigError(f"synth: give the pair folder once, as --out (got --out {args.out} and {args.out_dir})")
+    if args.out is None and args.out_dir is None:
+        raise ConfigError("synth: expected the pair folder to write, as --out DIR")
+    if args.out_dir is not None:
+        say(f"warning: the positional OUT_DIR is deprecated; use --out {args.out_dir}")
+    return args.out if args.out is not None else args.out_dir
+
+
 def run(args: argparse.Namespace) -> int:
+    reporter = Reporter(args.quiet)
+    say = reporter.say
     spec = spec_from_args(args)
-    pair = synthesize(args.out_dir, spec, force=args.force, command=spec.command(args.out_dir))
+    out = out_folder(args, say)
+    pair = synthesize(out, spec, force=args.force, command=spec.command(out))
     measured = pair.scene["measured"]
-    print(f"wrote {args.out_dir}: {spec.terrain}, {spec.size} px, {spec.views} views, seed {spec.seed}, "
+    verbose = verbose_log()
+    verbose.info("specification: " + ", ".join(f"{k} {v}" for k, v in vars(spec).items()))
+    verbose.info("files: " + ", ".join(sorted(str(p.relative_to(out)) for p in Path(out).rglob("*") if p.is_file())))
+    if args.quiet:
+        return 0
+    print(f"wrote {out}: {spec.terrain}, {spec.size} px, {spec.views} views, seed {spec.seed}, "
           f"{spec.bits}-bit")
     for name, value in measured["overlap"].items():
         print(f"  overlap, left ground seen in {name}: {100 * value:.1f} %")

@@ -7,7 +7,8 @@ import argparse
 from stereo.batch.batch import Progress
 from stereo.batch.tune import OBJECTIVES, SEARCHES, leaderboard_table, run_tune
 from stereo.cli.batch_cmd import MEMORY_NOTE
-from stereo.cli.progress import Reporter
+from stereo.cli.flags import add_force_flag, add_noise_flags
+from stereo.cli.progress import Reporter, verbose_log
 
 DEFAULT_BUDGET = 100
 
@@ -45,7 +46,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "a scheduler address brings its own workers")
     parser.add_argument("--scheduler", metavar="ADDRESS",
                         help="run on Dask: a scheduler address (tcp://host:8786), or `local` for a LocalCluster")
-    parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    add_force_flag(parser, "the trials' earlier outputs in OUT: run every trial again instead of reusing them")
+    add_noise_flags(parser, "every run as it ends, even under the progress bar")
     parser.set_defaults(func=run)
 
 
@@ -61,14 +63,19 @@ def run(args: argparse.Namespace) -> int:
             return
         shown = reporter.advance(p.done, p.total, "stereo tune", "run",
                                  f"ok {p.ok + p.skipped}, failed {p.failed}, running {p.running}")
-        if not shown and p.record is not None:
+        if p.record is not None:
             r = p.record
-            say(f"[{p.done}/{p.total}] {r['name']} {r['status']}" + (f": {r['reason']}" if r["reason"] else ""))
+            line = f"[{p.done}/{p.total}] {r['name']} {r['status']}" + (f": {r['reason']}" if r["reason"] else "")
+            if not shown:
+                say(line)
+            else:
+                verbose_log().info(line)
 
     try:
         result = run_tune(args.pairs, args.space, args.out, config=args.config, budget=args.budget,
                           search=args.search, objective=args.objective, workers=args.workers,
-                          scheduler=args.scheduler, seed=args.seed, on_start=on_start, on_progress=on_progress)
+                          scheduler=args.scheduler, seed=args.seed, on_start=on_start, on_progress=on_progress,
+                          force=args.force)
     finally:
         reporter.close()
     for warning in result.warnings:

@@ -17,8 +17,9 @@ import numpy as np
 import pytest
 
 from stereo.batch import find_pairs, open_executor, run_batch
-from stereo.batch.batch import BATCH_CSV, BATCH_JSON
+from stereo.batch.batch import BATCH_CSV, BATCH_JSON, plan_job
 from stereo.batch.executor import LocalExecutor
+from stereo.batch.jobs import COLLECT, RUN, Job
 from stereo.errors import ConfigError, InputError
 from stereo.io.geotiff import read_geotiff
 
@@ -122,6 +123,24 @@ def test_a_changed_config_reruns_and_an_unbatched_output_is_collected(local_batc
     report = json.loads((tmp_path / "out" / "qa" / "report.json").read_text())
     assert report["config"]["dem"]["fill_max_px"] == 3
     assert not list((tmp_path / "out").glob(".qa.*"))  # no temporary left beside it
+
+
+def test_force_runs_a_complete_pair_again_but_never_replaces_a_foreign_folder(local_batch, tmp_path):
+    pairs, out, _ = local_batch
+    shutil.copytree(out / "qa", tmp_path / "qa")  # a complete output of the same config
+
+    def job(where):
+        return Job("qa", str(pairs / "qa"), str(tmp_path / where), None, report_html=False)
+
+    assert plan_job(job("qa"), None, "", retry_failed=False).kind == COLLECT
+    forced = plan_job(job("qa"), None, "", retry_failed=False, force=True)
+    assert forced.kind == RUN and forced.force
+    fresh = plan_job(job("new"), None, "", retry_failed=False, force=True)
+    assert fresh.kind == RUN and not fresh.force
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "notes" / "mine.txt").write_text("not a run")
+    refused = plan_job(job("notes"), None, "", retry_failed=False, force=True)
+    assert isinstance(refused, dict) and "is not a `stereo run` output" in refused["reason"]
 
 
 def test_dask_local_cluster_runs_the_batch(tmp_path):

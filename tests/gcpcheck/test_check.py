@@ -253,13 +253,34 @@ def test_out_uses_the_runs_q(tmp_path, capsys):
     assert margin(result.invariant_score, list(result.ids).index("G07")) > 4.0
 
 
+def test_out_is_a_deprecated_name_of_run_and_quiet_verbose_json(tmp_path, capsys):
+    truth = read_pair(SAMPLES / "hills").truth_cameras
+    out = write_geometry(tmp_path / "run", true_fundamental(truth["left"], truth["right"]))
+    status, text, err = run(capsys, SAMPLES / "hills", "--run", out)
+    old_status, old_text, old_err = run(capsys, SAMPLES / "hills", "--out", out)
+    assert (old_status, old_text) == (status, text) == (0, text) and err == ""
+    assert old_err == f"stereo: warning: check-gcps --out is deprecated (it names the run folder read); use --run {out}\n"
+    status, _, err = run(capsys, SAMPLES / "hills", "--out", out, "--run", out)
+    assert status == 2 and "give only --run" in err
+    figures = tmp_path / "gcps.json"
+    status, text, err = run(capsys, SAMPLES / "hills", "--json", figures, "--quiet")
+    assert (status, text, err) == (0, "", "") and json.loads(figures.read_text())["blunders"] == []
+    status, text, err = run(capsys, SAMPLES / "hills", "--json", figures, "--verbose")  # its own file: replaced
+    assert status == 0 and "result: no blunder" in text and "stereo: Q: from the GCPs; thresholds:" in err
+    other = tmp_path / "other.json"
+    other.write_text("[]")
+    status, _, err = run(capsys, SAMPLES / "hills", "--json", other)
+    assert status == 2 and "not an earlier `stereo check-gcps --json` output" in err and other.read_text() == "[]"
+    assert run(capsys, SAMPLES / "hills", "--json", other, "--force")[0] == 0 and "gcps" in json.loads(other.read_text())
+
+
 def test_out_with_six_gcps_in_both_images_runs_the_residuals_only(tmp_path, capsys):
     truth = read_pair(SAMPLES / "hills").truth_cameras
     out = write_geometry(tmp_path / "run", true_fundamental(truth["left"], truth["right"]))
     folder = copy_pair(SAMPLES / "hills", tmp_path / "hills")
     for gcp in ("G01", "G02", "G03", "G04", "G05", "G06"):
         edit_gcps(folder, gcp, "right", drop=True)
-    status, text, _ = run(capsys, folder, "--out", out)
+    status, text, _ = run(capsys, folder, "--run", out)
     assert status == 0
     assert "invariant check not run: invariant check: at least 7 GCPs seen in both images are needed" in text
     assert "resection: the right image sees 6 GCPs, 8 are needed" in text
@@ -335,7 +356,7 @@ def test_bad_threshold_and_bad_geometry_json(tmp_path, capsys):
     assert_one_line_exit_2(capsys, SAMPLES / "quick", "--threshold", "1", contains="threshold: expected a number")
     assert_one_line_exit_2(capsys, SAMPLES / "quick", "--run", tmp_path, contains="geometry.json: file not found")
     out = write_geometry(tmp_path / "run", [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-    assert_one_line_exit_2(capsys, SAMPLES / "quick", "--out", out, contains="Q: expected a 3x3 matrix")
+    assert_one_line_exit_2(capsys, SAMPLES / "quick", "--run", out, contains="Q: expected a 3x3 matrix")
     with pytest.raises(InputError):
         check_gcps(read_pair(SAMPLES / "quick").gcps, threshold=0.5)
     with pytest.raises(InputError):

@@ -259,7 +259,8 @@ def test_out_is_a_deprecated_name_of_run_and_quiet_verbose_json(tmp_path, capsys
     status, text, err = run(capsys, SAMPLES / "hills", "--run", out)
     old_status, old_text, old_err = run(capsys, SAMPLES / "hills", "--out", out)
     assert (old_status, old_text) == (status, text) == (0, text) and err == ""
-    assert old_err == f"stereo: warning: check-gcps --out is deprecated (it names the run folder read); use --run {out}\n"
+    assert old_err == ("stereo: warning: check-gcps --out is deprecated (it names the run folder read); "
+                       f"use --run {out}\n")
     status, _, err = run(capsys, SAMPLES / "hills", "--out", out, "--run", out)
     assert status == 2 and "give only --run" in err
     figures = tmp_path / "gcps.json"
@@ -271,7 +272,8 @@ def test_out_is_a_deprecated_name_of_run_and_quiet_verbose_json(tmp_path, capsys
     other.write_text("[]")
     status, _, err = run(capsys, SAMPLES / "hills", "--json", other)
     assert status == 2 and "not an earlier `stereo check-gcps --json` output" in err and other.read_text() == "[]"
-    assert run(capsys, SAMPLES / "hills", "--json", other, "--force")[0] == 0 and "gcps" in json.loads(other.read_text())
+    assert run(capsys, SAMPLES / "hills", "--json", other, "--force")[0] == 0
+    assert "gcps" in json.loads(other.read_text())
 
 
 def test_out_with_six_gcps_in_both_images_runs_the_residuals_only(tmp_path, capsys):

@@ -39,27 +39,29 @@ def laea_run(tmp_path_factory):
     config.write_text("dem:\n  resolution: 3.0\n")
     out = base / "laea"
     result = cli("run", QUICK, "--out", out, "--config", config, "--resolution", 1.5, "--crs", f"EPSG:{LAEA}",
-                 "--nodata", -9999, "--no-report")
+                 "--nodata", -9999, "--no-report", "--verbose")
     assert result.returncode == 0, result.stderr
-    return out
+    return out, result.stderr
 
 
 def test_the_dem_is_in_the_chosen_crs_cell_size_and_nodata(laea_run):
-    dem, grid = read_geotiff(laea_run / "dem.tif")
+    out, _ = laea_run
+    dem, grid = read_geotiff(out / "dem.tif")
     assert grid.epsg == LAEA and grid.resolution == 1.5  # --resolution over the config and pair.yaml
-    with tifffile.TiffFile(laea_run / "dem.tif") as tif:
+    with tifffile.TiffFile(out / "dem.tif") as tif:
         raw = tif.pages[0].asarray()
         assert tif.pages[0].tags["GDAL_NODATA"].value.strip("\0") == "-9999.0"
         assert tif.pages[1].tags["GDAL_NODATA"].value.strip("\0") == "-9999.0"
     assert np.array_equal(raw == -9999.0, np.isnan(dem)) and np.isnan(dem).any() and not np.isnan(raw).any()
-    report = json.loads((laea_run / "report.json").read_text())
+    report = json.loads((out / "report.json").read_text())
     assert (report["crs_epsg"], report["working_crs_epsg"], report["dem_nodata"]) == (LAEA, 32633, -9999.0)
     assert report["config"]["dem"]["resolution"] == 1.5 and report["dem_resolution_m"] == 1.5
 
 
 def test_the_reprojected_dem_matches_the_truth(laea_run):
     """Each DEM cell centre, taken back to UTM 33N with pyproj, against the truth DEM there (bilinear)."""
-    dem, grid = read_geotiff(laea_run / "dem.tif")
+    out, _ = laea_run
+    dem, grid = read_geotiff(out / "dem.tif")
     truth, truth_grid = read_geotiff(QUICK / "truth" / "dem.tif")
     X, Y = grid.cell_centres()
     valid = np.isfinite(dem)
@@ -72,27 +74,38 @@ def test_the_reprojected_dem_matches_the_truth(laea_run):
     assert stats["count"] > 0.8 * valid.sum()
     assert stats["nmad_m"] < 0.5 and abs(stats["bias_m"]) < 0.2
     # stereo eval reprojects the truth's cells the other way and agrees.
-    scored = score_dem(QUICK, laea_run)
+    scored = score_dem(QUICK, out)
     assert scored["nmad_m"] < 0.5 and scored["completeness_pct"] > 85
     assert abs(scored["nmad_m"] - stats["nmad_m"]) < 0.05
 
 
 def test_points_follow_the_dem_and_the_orientation_stays_in_the_pairs_crs(laea_run):
-    _, grid = read_geotiff(laea_run / "dem.tif")
-    las = laspy.read(laea_run / "points.laz")
+    out, _ = laea_run
+    _, grid = read_geotiff(out / "dem.tif")
+    las = laspy.read(out / "points.laz")
     # WKT 1 has no axis order, EPSG:3035 is northing first: pyproj names the code at a lower confidence.
     assert las.header.parse_crs().to_epsg(min_confidence=20) == LAEA
-    ply = read_ply(laea_run / "points.ply")
+    ply = read_ply(out / "points.ply")
     for x, y in ((las.x, las.y), (ply["x"], ply["y"])):
         assert grid.x_min <= x.min() and x.max() <= grid.x_max and grid.y_min <= y.min() and y.max() <= grid.y_max
     # geometry.json's cameras map the GCPs' UTM coordinates onto their clicks.
-    cameras = json.loads((laea_run / "geometry.json").read_text())["absolute_cameras"]
+    cameras = json.loads((out / "geometry.json").read_text())["absolute_cameras"]
     gcps = np.genfromtxt(QUICK / "gcps.csv", delimiter=",", names=True, dtype=None, encoding="utf-8")
     left = gcps["image"] == "left"
     xyz = np.column_stack([gcps["x"], gcps["y"], gcps["z"]])[left]
     residual = np.linalg.norm(project(np.array(cameras["left"]), xyz) - np.column_stack([gcps["u"], gcps["v"]])[left],
                               axis=1)
     assert np.median(residual) < 1.0
+
+
+def test_verbose_prints_the_stages_and_figures_with_units(laea_run):
+    _, err = laea_run
+    lines = err.splitlines()
+    assert all(line.startswith("stereo: ") for line in lines)
+    stages = [line.split()[1] for line in lines if line.endswith(" s") and line.count(":") == 2]
+    assert stages[:5] == ["read:", "match:", "orientation:", "triangulation:", "dem:"]
+    assert any(line.startswith("stereo:   gcp_rms: ") and line.endswith(" m") for line in lines)
+    assert lines[-1].startswith("stereo: wrote ") and "at 1.5 m" in lines[-1]
 
 
 @pytest.mark.parametrize(("args", "message"), [

@@ -449,7 +449,8 @@ def _georeference(tags, path: Path) -> tuple[float, float, float]:
 
 
 def read_geotiff(path, *, nodata_to_nan: bool = True) -> tuple[np.ndarray, GeoGrid]:
-    """Read a single-band north-up GeoTIFF as ``(array, GeoGrid)``.
+    """Read a single-band north-up GeoTIFF as ``(array, GeoGrid)``: the
+    full-resolution image (the first IFD; overviews are not read).
 
     A PixelIsPoint file (GTRasterTypeGeoKey = 2: the tiepoint names a cell
     centre) is shifted half a cell to the corner convention, as GDAL does.

@@ -4,6 +4,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 stereo() { python -m stereo "$@"; }
-stereo synth sample_pairs/hills --terrain hills --seed 1 --size 1024 --off-nadir 30 --roll-diff 40 --scale 1.2 --force
-stereo synth sample_pairs/quick --terrain hills --seed 2 --size 256 --gsd 2 --force
-stereo synth sample_pairs/urban --terrain urban --seed 3 --size 512 --force
+stereo synth --out sample_pairs/hills --terrain hills --seed 1 --size 1024 --off-nadir 30 --roll-diff 40 --scale 1.2 --force
+stereo synth --out sample_pairs/quick --terrain hills --seed 2 --size 256 --gsd 2 --force
+stereo synth --out sample_pairs/urban --terrain urban --seed 3 --size 512 --force

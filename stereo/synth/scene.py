@@ -143,7 +143,7 @@ class SynthSpec:
         (the later options only when they are not at their defaults)."""
         later = "".join(f" --{name.replace('_', '-')} {getattr(self, name):g}" for name in self.record()
                         if name in _LATER_OPTIONS)
-        return (f"stereo synth {out} --terrain {self.terrain} --seed {self.seed} --size {self.size} "
+        return (f"stereo synth --out {out} --terrain {self.terrain} --seed {self.seed} --size {self.size} "
                 f"--views {self.views} --off-nadir {self.off_nadir:g} --roll-diff {self.roll_diff:g} "
                 f"--scale {self.scale:g} --bits {self.bits} --gsd {self.gsd:g} "
                 f"--base-height {self.base_height:g} --overlap {self.overlap:g}{later}")

@@ -48,7 +48,7 @@ def test_sample_pair_is_made_by_its_recorded_command(name):
     assert scene["command"] == spec.command(f"sample_pairs/{name}")
     script = (ROOT / "scripts" / "make_sample_pairs.sh").read_text()
     readme = (SAMPLES / "README.md").read_text()
-    line = re.search(rf"stereo synth sample_pairs/{name} [^\n`]*", readme).group(0)
+    line = re.search(rf"stereo synth --out sample_pairs/{name} [^\n`]*", readme).group(0)
     assert line in script
     cameras = json.loads((SAMPLES / name / "truth" / "cameras.json").read_text())
     rig = frame_and_rig(spec)[3]

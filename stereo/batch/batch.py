@@ -26,10 +26,11 @@ import contextlib
 import csv
 import io
 import json
+import math
 import os
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from stereo import __version__
@@ -43,8 +44,8 @@ from stereo.batch.jobs import (
     RUN,
     Job,
     blank_record,
-    config_hash,
     expected_hash,
+    output_fingerprint,
     output_state,
     run_job,
     utc_now,
@@ -54,7 +55,7 @@ from stereo.errors import InputError, InputFileError
 from stereo.io.atomic import atomic_write_text, sweep_stale_temporaries
 from stereo.io.images import IMAGE_SUFFIXES
 from stereo.quality import VERDICTS
-from stereo.run import RUN_OUTPUT
+from stereo.run import RUN_OUTPUT, OutputOptions
 
 BATCH_JSON = "batch.json"
 BATCH_CSV = "batch.csv"
@@ -171,25 +172,23 @@ def plan_job(job: Job, previous: dict | None, batch_hash: str, retry_failed: boo
     ``force`` every pair runs again, replacing an earlier output of `stereo
     run` (never a folder that is not one).
     """
-    expected = expected_hash(job.pair, job.config)
+    expected = expected_hash(job.pair, job.config, job.outputs)
     state = output_state(job.out, expected)
     earlier_same_config = previous is not None and previous.get("batch_config_hash") == batch_hash
     if force and state != FOREIGN:
-        return Job(job.name, job.pair, job.out, job.config, kind=RUN, force=state != ABSENT,
-                   report_html=job.report_html)
+        return replace(job, kind=RUN, force=state != ABSENT)
     if state == COMPLETE:
         if previous is not None and previous.get("status") in ("ok", "skipped") and \
                 previous.get("config_hash") == expected:
             return {**previous, "status": "skipped", "ran_now": False}
-        return Job(job.name, job.pair, job.out, job.config, kind=COLLECT, report_html=job.report_html)
+        return replace(job, kind=COLLECT, force=False)
     if state == FOREIGN:
         return blank_record(job, reason=f"{job.out}: exists and is not a `stereo run` output (no readable "
                                         "report.json); move it away or choose another --out",
                             ran_now=False, runs=0)
     if state == ABSENT and earlier_same_config and previous.get("status") == "failed" and not retry_failed:
         return {**previous, "ran_now": False}
-    return Job(job.name, job.pair, job.out, job.config, kind=RUN, force=state == OTHER_CONFIG,
-               report_html=job.report_html)
+    return replace(job, kind=RUN, force=state == OTHER_CONFIG)
 
 
 def image_bytes(pair_folder) -> int:
@@ -341,7 +340,8 @@ def read_batch_json(path: Path) -> dict[str, dict]:
 
 
 def _plan_batch(folders: Sequence[Path], out: Path, config_path: str | None, previous: dict, batch_hash: str,
-                retry_failed: bool, report_html: bool, force: bool = False) -> tuple[list[dict], list[Job], list[int]]:
+                retry_failed: bool, report_html: bool, force: bool = False,
+                outputs: OutputOptions = OutputOptions()) -> tuple[list[dict], list[Job], list[int]]:
     """``(records, jobs, slots)``: a record for every pair (``pending`` for
     those to run), the jobs to submit and the slot of each job's record."""
     records: list[dict] = []
@@ -349,7 +349,7 @@ def _plan_batch(folders: Sequence[Path], out: Path, config_path: str | None, pre
     slots: list[int] = []
     for folder in folders:
         job = Job(folder.name, str(folder.resolve()), str((out / folder.name).resolve()), config_path,
-                  report_html=report_html)
+                  report_html=report_html, outputs=outputs)
         prior = previous.get(folder.name)
         planned = plan_job(job, prior, batch_hash, retry_failed, force)
         if isinstance(planned, Job):
@@ -374,6 +374,9 @@ def run_batch(
     on_progress: Callable[[Progress], None] | None = None,
     on_start: Callable[[str, int], None] | None = None,
     force: bool = False,
+    resolution: float | None = None,
+    crs: str | None = None,
+    nodata: float = math.nan,
 ) -> BatchResult:
     """Run every pair of ``pairs`` (see :func:`find_pairs`) into
     ``<out>/<pair name>/``, resuming an earlier batch in ``out``.
@@ -385,6 +388,9 @@ def run_batch(
     not stop the others; bad arguments (no pair, a bad config, a scheduler
     that does not answer) raise a :class:`~stereo.errors.StereoError` before
     any pair runs. ``force`` runs every pair again (:func:`plan_job`).
+    ``resolution``, ``crs`` and ``nodata`` are :func:`~stereo.run.run_pair`'s
+    options of the outputs, for every pair; an output made with others is
+    not complete.
     """
     out = Path(out)
     pairs = list(pairs)
@@ -394,7 +400,12 @@ def run_batch(
               for p in sorted(_entries(given)) if p.resolve() != skip and (why := not_quite_a_pair(p)) is not None]
     check_workers(workers)
     config_path = str(Path(config).resolve()) if config is not None else None
-    batch_hash = config_hash(asdict(load_config(config_path)))
+    outputs = OutputOptions.checked(resolution, crs, nodata)
+    base = load_config(config_path)
+    if outputs.resolution is not None:
+        base = base.replace({"dem.resolution": outputs.resolution}, source="--resolution")
+    batch_hash = output_fingerprint(asdict(base), outputs.epsg, outputs.nodata if math.isfinite(outputs.nodata)
+                                    else None)
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder")
     try:
@@ -406,7 +417,7 @@ def run_batch(
         previous = read_batch_json(out / BATCH_JSON)
         remove_stale_temporaries(out, (f.name for f in folders))
         records, jobs, slots = _plan_batch(folders, out, config_path, previous, batch_hash, retry_failed,
-                                           report_html, force)
+                                           report_html, force, outputs)
         # Folders that hold a pair's files but are not pair folders fail, saying why, instead of vanishing.
         records += [blank_record(Job(p.name, str(p.resolve()), str((out / p.name).resolve()), config_path),
                                  reason=why, ran_now=False, runs=0, batch_config_hash=batch_hash)

@@ -2,9 +2,10 @@
 
 Owns :class:`Job`, :func:`run_job` (what a worker process does: run the
 pair, or only collect the record of an output already complete, then score
-it), the config fingerprint that tells a complete output from one made with
-another config (:func:`config_hash`, :func:`expected_hash`,
-:func:`output_state`) and the self-consistency figures that need no truth
+it), the fingerprint that tells a complete output from one made with
+another config or other output options (``stereo run --resolution``,
+``--crs``, ``--nodata``; :func:`config_hash`, :func:`output_fingerprint`,
+:func:`expected_hash`, :func:`output_state`) and the self-consistency figures that need no truth
 (:func:`self_check`). A job never raises: any failure becomes the record's
 ``status: failed`` with a one-line ``reason``.
 """
@@ -34,7 +35,7 @@ from stereo.io.pairfolder import read_pair
 from stereo.io.ply import read_ply
 from stereo.quality import FAILED
 from stereo.robust import nmad
-from stereo.run import effective_config, run_pair
+from stereo.run import OutputOptions, effective_config, run_pair
 
 RUN, COLLECT = "run", "collect"
 # Output states of :func:`output_state`.
@@ -63,6 +64,7 @@ class Job:
     kind: str = RUN
     force: bool = False
     report_html: bool = True
+    outputs: OutputOptions = OutputOptions()
 
 
 def config_hash(config: dict) -> str:
@@ -71,14 +73,35 @@ def config_hash(config: dict) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def expected_hash(pair_folder, config_path) -> str | None:
-    """The fingerprint of the config a run of ``pair_folder`` would use (the
-    config file, then the pair's ``pair.yaml``), or None when the pair cannot
-    be read (its run will then fail and say why)."""
+def output_fingerprint(config: dict, crs_epsg: int | None = None, nodata: float | None = None) -> str:
+    """:func:`config_hash` of a run's config (``--resolution`` is its
+    ``dem.resolution``), with the output CRS when it is not the pair's and a
+    numeric nodata (``--crs``, ``--nodata``) when set; without them, the
+    config's own hash, as for outputs made before these options."""
+    extra = {key: value for key, value in (("crs_epsg", crs_epsg), ("dem_nodata", nodata)) if value is not None}
+    return config_hash({**config, "outputs": extra} if extra else config)
+
+
+def report_fingerprint(report: dict) -> str:
+    """:func:`output_fingerprint` of the run that wrote ``report`` (report.json)."""
+    crs = report.get("crs_epsg")
+    moved = crs if "working_crs_epsg" in report and crs != report["working_crs_epsg"] else None
+    return output_fingerprint(report["config"], moved, report.get("dem_nodata"))
+
+
+def expected_hash(pair_folder, config_path, outputs: OutputOptions = OutputOptions()) -> str | None:
+    """The fingerprint of the run of ``pair_folder`` with ``outputs`` (the
+    config file, then the pair's ``pair.yaml``, then ``--resolution``), or
+    None when the pair cannot be read (its run will then fail and say why)."""
     try:
-        return config_hash(asdict(effective_config(read_pair(pair_folder, views=("left", "right")), config_path)))
+        pair = read_pair(pair_folder, views=("left", "right"))
+        config = effective_config(pair, config_path)
+        if outputs.resolution is not None:
+            config = config.replace({"dem.resolution": outputs.resolution}, source="--resolution")
     except StereoError:
         return None
+    moved = outputs.epsg if outputs.epsg != pair.crs_epsg else None
+    return output_fingerprint(asdict(config), moved, outputs.nodata if math.isfinite(outputs.nodata) else None)
 
 
 def read_report(out) -> dict | None:
@@ -101,7 +124,7 @@ def output_state(out, expected: str | None) -> str:
     report = read_report(out) if out.is_dir() else None
     if report is None:
         return FOREIGN
-    return COMPLETE if expected is not None and config_hash(report["config"]) == expected else OTHER_CONFIG
+    return COMPLETE if expected is not None and report_fingerprint(report) == expected else OTHER_CONFIG
 
 
 def utc_now() -> str:
@@ -217,14 +240,16 @@ def run_job(job: Job) -> dict:
     clock = time.perf_counter()
     try:
         if job.kind == RUN:
-            report = run_pair(job.pair, job.out, job.config, force=job.force,
-                              write_report_html=job.report_html).report
+            o = job.outputs
+            report = run_pair(job.pair, job.out, job.config, force=job.force, write_report_html=job.report_html,
+                              resolution=o.resolution, crs=None if o.epsg is None else f"EPSG:{o.epsg}",
+                              nodata=o.nodata).report
         else:
             report = read_report(job.out)
             if report is None:
                 raise InputFileError(f"{job.out}/report.json: missing or unreadable; run the pair again")
         quality = report.get("quality") or {}
-        record.update(status="ok", config_hash=config_hash(report["config"]), timings_s=report.get("timings_s"),
+        record.update(status="ok", config_hash=report_fingerprint(report), timings_s=report.get("timings_s"),
                       counts=report.get("counts"), residuals=report.get("residuals"),
                       verdict=quality.get("verdict"), quality_reasons=quality.get("reasons"))
     except QualityError as exc:

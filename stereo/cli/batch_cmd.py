@@ -34,7 +34,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "with the reason, skipped), the run's verdict on itself (good, suspect, failed), timings, counts, "
             "self-consistency figures and, when the pair has truth, "
             "the figures of `stereo eval`. Resumable: run again with the same arguments, it does only the pairs "
-            "not complete (a complete pair has OUT/<name>/report.json made with the same config). "
+            "not complete (a complete pair has OUT/<name>/report.json made with the same config and output "
+            "options). "
             "Exit status 1 when a pair failed. " + MEMORY_NOTE
         ),
     )
@@ -50,6 +51,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "(needs the extra: pip install 'stereo[dist]')")
     parser.add_argument("--retry-failed", action="store_true", help="run again the pairs that failed before")
     parser.add_argument("--no-report", action="store_true", help="skip report.html in every output (faster)")
+    parser.add_argument("--resolution", type=float, metavar="M",
+                        help="every DEM's cell size in metres, as `stereo run --resolution`")
+    parser.add_argument("--crs", metavar="EPSG:CODE", help="every output's CRS, as `stereo run --crs`")
+    parser.add_argument("--nodata", type=float, default=float("nan"), metavar="V",
+                        help="the DEMs' empty cells, as `stereo run --nodata` (default: NaN)")
     add_force_flag(parser, "the outputs of earlier runs: run every pair again, complete ones too (never a folder "
                            "that is not a `stereo run` output)")
     add_noise_flags(parser, "each pair's output folder, verdict and scores as it ends")
@@ -89,7 +95,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = run_batch(args.pairs, args.out, args.config, workers=args.workers, scheduler=args.scheduler,
                            retry_failed=args.retry_failed, report_html=not args.no_report,
-                           on_start=on_start, on_progress=on_progress, force=args.force)
+                           on_start=on_start, on_progress=on_progress, force=args.force,
+                           resolution=args.resolution, crs=args.crs, nodata=args.nodata)
     finally:
         reporter.close()
     if not args.quiet:

@@ -15,12 +15,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import tifffile
 
 from stereo.batch import find_pairs, open_executor, run_batch
 from stereo.batch.batch import BATCH_CSV, BATCH_JSON, plan_job
 from stereo.batch.executor import LocalExecutor
 from stereo.batch.jobs import COLLECT, RUN, Job
-from stereo.errors import ConfigError, InputError
+from stereo.errors import ConfigError, InputError, StereoError
 from stereo.io.geotiff import read_geotiff
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -141,6 +142,25 @@ def test_force_runs_a_complete_pair_again_but_never_replaces_a_foreign_folder(lo
     (tmp_path / "notes" / "mine.txt").write_text("not a run")
     refused = plan_job(job("notes"), None, "", retry_failed=False, force=True)
     assert isinstance(refused, dict) and "is not a `stereo run` output" in refused["reason"]
+
+
+def test_output_options_apply_to_every_pair_and_a_change_reruns(local_batch, tmp_path):
+    pair = local_batch[0] / "qa"
+    out = tmp_path / "out"
+    first = run_batch([pair], out, workers=1, report_html=False, resolution=3.0, nodata=-9999.0)
+    assert first.records[0]["status"] == "ok"
+    dem, grid = read_geotiff(out / "qa" / "dem.tif")
+    assert grid.resolution == 3.0 and np.isnan(dem).any()
+    with tifffile.TiffFile(out / "qa" / "dem.tif") as tif:
+        assert tif.pages[0].tags["GDAL_NODATA"].value.strip("\0") == "-9999.0"
+    again = run_batch([pair], out, workers=1, report_html=False, resolution=3.0, nodata=-9999.0)
+    assert again.records[0]["status"] == "skipped"
+    other = run_batch([pair], out, workers=1, report_html=False, resolution=3.0)  # NaN nodata: another output
+    assert other.records[0]["status"] == "ok" and other.records[0]["ran_now"]
+    with tifffile.TiffFile(out / "qa" / "dem.tif") as tif:
+        assert tif.pages[0].tags["GDAL_NODATA"].value.strip("\0") == "nan"
+    with pytest.raises(StereoError, match="--crs"):
+        run_batch([pair], out, workers=1, crs="EPSG:4326")
 
 
 def test_dask_local_cluster_runs_the_batch(tmp_path):

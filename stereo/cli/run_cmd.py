@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from stereo.cli.progress import Reporter
+from stereo.cli.flags import add_noise_flags
+from stereo.cli.progress import Reporter, verbose_log
 from stereo.quality import FAILED, SUSPECT
 from stereo.run import STAGES, run_pair
 
@@ -27,7 +28,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("pair", help="pair folder")
     parser.add_argument("--out", required=True, help="output folder (must not exist, unless --force)")
-    parser.add_argument("--config", help="config YAML over the defaults (see configs/default.yaml)")
+    parser.add_argument("--config", help="config YAML over the defaults (`stereo config --defaults` prints them)")
+    parser.add_argument("--resolution", type=float, metavar="M",
+                        help="DEM cell size in metres, over the config's dem.resolution and pair.yaml's "
+                             "dem_resolution (default: those, else the ground sample distance)")
+    parser.add_argument("--crs", metavar="EPSG:CODE",
+                        help="CRS of the DEM and the point clouds, a projected CRS in metres: the points are "
+                             "reprojected to it before gridding; the GCPs, the orientation and geometry.json stay "
+                             "in the pair's CRS (default: the pair's crs)")
+    parser.add_argument("--nodata", type=float, default=float("nan"), metavar="V",
+                        help="value of the DEM's empty cells, e.g. -9999 (default: NaN)")
     parser.add_argument("--force", action="store_true",
                         help="replace an earlier output of stereo run (never the pair folder, one of its "
                              "ancestors, the current folder or a folder holding other files)")
@@ -41,9 +51,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--keep-failed", action="store_true",
                         help="write the output even when the self-check fails the run (exit status 1); by "
                              "default a failed run writes nothing and exits with 2")
-    noise = parser.add_mutually_exclusive_group()
-    noise.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    noise.add_argument("--verbose", action="store_true", help="also print counts and residuals")
+    add_noise_flags(parser, "each stage's time, the counts and the residuals")
     parser.set_defaults(func=run)
 
 
@@ -85,20 +93,19 @@ def run(args: argparse.Namespace) -> int:
             later = stages[stages.index(name) + 1:] if name in stages else []
             bar.set_postfix_str(later[0] if later else "done")
             bar.update(1)
-        elif args.verbose:
-            log(f"{name}: {seconds:.2f} s")
+        else:
+            verbose_log().info(f"{name}: {seconds:.2f} s")
 
     try:
         result = run_pair(args.pair, args.out, args.config, views=args.views, force=args.force,
                           write_report_html=not args.no_report, log=log, on_stage=on_stage,
-                          keep_failed=args.keep_failed)
+                          keep_failed=args.keep_failed, resolution=args.resolution, crs=args.crs, nodata=args.nodata)
     finally:
         reporter.close()
     report = result.report
-    if args.verbose:
-        for section in ("counts", "residuals"):
-            for line in figure_lines(report[section]):
-                log(f"  {line}")
+    for section in ("counts", "residuals"):
+        for line in figure_lines(report[section]):
+            verbose_log().info(f"  {line}")
     log(f"wrote {args.out}/dem.tif ({report['counts']['dem_cells_valid']} cells at "
         f"{report['dem_resolution_m']:g} m) in {report['timings_s']['total']:.1f} s")
     return 1 if result.verdict == FAILED or (args.strict and result.verdict == SUSPECT) else 0

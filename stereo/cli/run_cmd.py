@@ -6,6 +6,7 @@ import argparse
 
 from stereo.cli.flags import add_noise_flags
 from stereo.cli.progress import Reporter, verbose_log
+from stereo.progress import listening
 from stereo.quality import FAILED, SUSPECT
 from stereo.run import STAGES, run_pair
 
@@ -87,19 +88,28 @@ def run(args: argparse.Namespace) -> int:
     if bar is not None:
         bar.set_postfix_str(stages[0])
 
+    running = [stages[0]]
+
     def on_stage(name: str, seconds: float) -> None:
         # The bar names the stage now running: the one after the stage that just ended.
         if bar is not None:
             later = stages[stages.index(name) + 1:] if name in stages else []
-            bar.set_postfix_str(later[0] if later else "done")
+            running[0] = later[0] if later else "done"
+            bar.set_postfix_str(running[0])
             bar.update(1)
         else:
             verbose_log().info(f"{name}: {seconds:.2f} s")
 
+    def within_stage(message: str) -> None:
+        if bar is not None:
+            bar.set_postfix_str(f"{running[0]}, {message}")
+
     try:
-        result = run_pair(args.pair, args.out, args.config, views=args.views, force=args.force,
-                          write_report_html=not args.no_report, log=log, on_stage=on_stage,
-                          keep_failed=args.keep_failed, resolution=args.resolution, crs=args.crs, nodata=args.nodata)
+        with listening(within_stage):
+            result = run_pair(args.pair, args.out, args.config, views=args.views, force=args.force,
+                              write_report_html=not args.no_report, log=log, on_stage=on_stage,
+                              keep_failed=args.keep_failed, resolution=args.resolution, crs=args.crs,
+                              nodata=args.nodata)
     finally:
         reporter.close()
     report = result.report

@@ -31,6 +31,7 @@ from stereo.geometry.projection import apply_homography
 from stereo.match.census import census, hamming_cost
 from stereo.match.correlate import parabola_offset
 from stereo.match.sgm import SemiGlobal, aggregate, discontinuity_zone, semi_global_settings
+from stereo.progress import tell
 
 # The planes (x, y, w) of homogeneous image positions or steps, w None when
 # they are not homogeneous (:func:`epipolar_lines`).
@@ -446,6 +447,7 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
     t = t_coarse.astype(np.float32)
     s = -t
     for level in range(levels - 1, -1, -1):
+        tell(f"level {levels - level} of {levels}")
         S = np.diag([0.5**level, 0.5**level, 1.0])
         M = S @ M_I @ np.linalg.inv(S)
         e = S @ epipole1

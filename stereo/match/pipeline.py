@@ -25,6 +25,7 @@ from stereo.match.dense import DenseMatches, coarse_search_radius, match_region,
 from stereo.match.epipolar import REJECT_OUTSIDE, REJECT_REASONS
 from stereo.match.interest import interest_points
 from stereo.match.sparse import automatic_tiepoints, sparse_stage
+from stereo.progress import current_listener, listening
 from stereo.match.pyramid import build_pyramid, mask_pyramid, normalize_radiometry, pyramid_depth, valid_mask
 from stereo.timing import Clock
 
@@ -166,8 +167,11 @@ def match_pair(
     seed_t = predicted_parallax(seed_uv, sparse.uv2[inliers], M_I, e1)
     regions = _tiles(img1.shape, tile)
     coarse = coarse_search_radius(seed_uv, seed_t, levels - 1, m)
-    parts = [match_region(img1, mask1, img2, mask2, M_I, e1, seed_uv, seed_t, m, region=r, coarse_radius=coarse)
-             for r in regions]
+    parts = []
+    for i, region in enumerate(regions):
+        with listening(_within_tile(i, len(regions))):
+            parts.append(match_region(img1, mask1, img2, mask2, M_I, e1, seed_uv, seed_t, m, region=region,
+                                      coarse_radius=coarse))
     dense = DenseMatches.concatenate(parts)
     clock.lap("dense_matching")
 
@@ -222,6 +226,17 @@ def match_pair(
         interest=interest, interest_accepted=interest_ok, tiepoints_used=used,
         counts=counts, timings=clock.timings, warnings=notes, across=dense.across[ok], tie1=tie1, tie2=tie2,
     )
+
+
+def _within_tile(index: int, count: int):
+    """A progress listener that prefixes the running tile to what the dense stage tells."""
+    outer = current_listener()
+
+    def listener(message: str) -> None:
+        if outer is not None:
+            outer(message if count == 1 else f"tile {index + 1} of {count}, {message}")
+
+    return listener
 
 
 def _tiles(shape: tuple[int, int], tile: int | None) -> list[tuple[int, int, int, int]]:

@@ -392,9 +392,11 @@ def _verdict(out: Path) -> str | None:
     return quality.get("verdict") if isinstance(quality, dict) else None
 
 
-def run_corpus(pairs: dict[str, Path], draws, work, workers: int = 1, baseline: bool = True) -> list[Row]:
-    """Run every pair through ``stereo batch`` and the OpenCV baseline (both
-    afresh, in ``work``; not the baseline unless ``baseline``) and gather one
+def run_corpus(pairs: dict[str, Path], draws, work, workers: int = 1, baseline: bool = True,
+               config: str | None = None) -> list[Row]:
+    """Run every pair through ``stereo batch`` (with the ``config`` file over
+    the defaults, if given) and the OpenCV baseline (both afresh, in
+    ``work``; not the baseline unless ``baseline``) and gather one
     :class:`Row` per scene."""
     work = Path(work)
     if work.exists():
@@ -405,7 +407,7 @@ def run_corpus(pairs: dict[str, Path], draws, work, workers: int = 1, baseline: 
     for name, pair in pairs.items():  # batch takes a folder of pairs: links to the cached scenes
         (runs / name).symlink_to(pair.resolve(), target_is_directory=True)
     started = time.perf_counter()
-    result = run_batch([runs], work / "ours", workers=workers, report_html=False)
+    result = run_batch([runs], work / "ours", config, workers=workers, report_html=False)
     print(f"stereo batch: {result.wall_s:.0f} s, {result.tallies}")
     records = {r["name"]: r for r in result.records}
     started = time.perf_counter()
@@ -508,6 +510,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2, help="processes for rendering and running (default 2)")
     parser.add_argument("--slice", action="store_true", help="only the small CI slice")
     parser.add_argument("--no-baseline", action="store_true", help="skip the OpenCV baseline (its columns read 'not run')")
+    parser.add_argument("--config", help="a config file over the defaults for our runs (to try a default on the corpus)")
     benchmarks_md.add_arguments(parser)
     args = parser.parse_args()
     start = time.perf_counter()
@@ -515,7 +518,7 @@ def main() -> None:
     corpus = Path(args.corpus)
     pairs = make_corpus(corpus, draws, args.workers)
     rendered = time.perf_counter() - start
-    rows = run_corpus(pairs, draws, corpus / "_runs", args.workers, baseline=not args.no_baseline)
+    rows = run_corpus(pairs, draws, corpus / "_runs", args.workers, baseline=not args.no_baseline, config=args.config)
     print_table(HEADER, table_rows(rows))
     s = summary(rows)
     print()

@@ -341,7 +341,9 @@ def _counts(matches: ViewMatches, points: WorldPoints, dem: DemProduct) -> dict:
         "filtered": points.removed,
         "points_kept": int(kept.sum()),
         "dem_cells_valid": int(dem.cells_valid),
+        "dem_cells_measured": int(dem.cells_valid - dem.cells_filled),
         "dem_cells_filled": int(dem.cells_filled),
+        "dem_cells_empty": int(dem.dem.size - dem.cells_valid),
     }
 
 

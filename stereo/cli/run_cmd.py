@@ -80,6 +80,11 @@ def figure_lines(figures: dict, prefix: str = "") -> list[str]:
     return lines
 
 
+def _share(cells: int, counts: dict) -> str:
+    """``cells`` with their share of the DEM's valid cells."""
+    return f"{cells} ({100.0 * cells / max(counts['dem_cells_valid'], 1):.0f} %)"
+
+
 def run(args: argparse.Namespace) -> int:
     stages = [s for s in STAGES if not (args.no_report and s == "report")]
     reporter = Reporter(args.quiet)
@@ -116,6 +121,8 @@ def run(args: argparse.Namespace) -> int:
     for section in ("counts", "residuals"):
         for line in figure_lines(report[section]):
             verbose_log().info(f"  {line}")
-    log(f"wrote {args.out}/dem.tif ({report['counts']['dem_cells_valid']} cells at "
-        f"{report['dem_resolution_m']:g} m) in {report['timings_s']['total']:.1f} s")
+    c = report["counts"]
+    log(f"wrote {args.out}/dem.tif ({c['dem_cells_valid']} cells at {report['dem_resolution_m']:g} m: "
+        f"{_share(c['dem_cells_measured'], c)} measured, {_share(c['dem_cells_filled'], c)} filled, "
+        f"{c['dem_cells_empty']} empty) in {report['timings_s']['total']:.1f} s")
     return 1 if result.verdict == FAILED or (args.strict and result.verdict == SUSPECT) else 0

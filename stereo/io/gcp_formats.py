@@ -48,8 +48,8 @@ import numpy as np
 import pyproj
 from pyproj.exceptions import CRSError
 
-from stereo.errors import InputError, InputFileError
-from stereo.io.pairfolder import GcpTable, read_gcp_table
+from stereo.errors import InputError
+from stereo.io.pairfolder import GcpTable, read_gcp_table, read_user_text
 
 FORMATS = ("csv", "odm", "asp")
 # The CRS of an ASP file: latitude, longitude (read in that order, given to pyproj as longitude first) and the
@@ -121,14 +121,7 @@ def _view_names(images: Mapping[str, str]) -> dict[str, str]:
 
 def _text_lines(path: Path, expected: str) -> list[tuple[int, str]]:
     """``(line number, stripped text)`` of the lines that are neither blank nor ``#`` comments."""
-    if not path.is_file():
-        raise InputFileError(f"{path}: file not found; expected ground control points, rows of {expected}")
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError:
-        raise InputFileError(f"{path}: not a UTF-8 text file; expected rows of {expected}") from None
-    except OSError as exc:
-        raise InputFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    text = read_user_text(path, f"ground control points, rows of {expected}", f"rows of {expected}")
     rows = [(i, line.strip()) for i, line in enumerate(text.splitlines(), start=1)]
     return [(i, line) for i, line in rows if line and not line.startswith("#")]
 

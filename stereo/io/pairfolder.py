@@ -191,6 +191,21 @@ def _resolve_views(folder: Path, views, third: Path | None) -> tuple[str, ...]:
     return chosen
 
 
+def read_user_text(path: Path, expected: str, expected_text: str) -> str:
+    """The text of a user's UTF-8 file (a byte-order mark allowed); a missing,
+    non-UTF-8 or unreadable file is an :class:`InputFileError` naming it and,
+    for the first two, what was ``expected`` of it (``expected_text`` once it
+    is there but not text)."""
+    if not path.is_file():
+        raise InputFileError(f"{path}: file not found; expected {expected}")
+    try:
+        return path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError:
+        raise InputFileError(f"{path}: not a UTF-8 text file; expected {expected_text}") from None
+    except OSError as exc:
+        raise InputFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
+
+
 def _read_table(path: Path, columns: tuple[str, ...], what: str) -> tuple[np.ndarray, np.ndarray]:
     """``(lines (R,), cells (R, C) str)`` of a CSV with exactly ``columns``.
 
@@ -198,14 +213,7 @@ def _read_table(path: Path, columns: tuple[str, ...], what: str) -> tuple[np.nda
     ``lines`` are the 1-based line numbers of the rows.
     """
     header = ",".join(columns)
-    if not path.is_file():
-        raise InputFileError(f"{path}: file not found; expected {what} as a CSV with header {header}")
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError:
-        raise InputFileError(f"{path}: not a UTF-8 text file; expected a CSV with header {header}") from None
-    except OSError as exc:
-        raise InputFileError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    text = read_user_text(path, f"{what} as a CSV with header {header}", f"a CSV with header {header}")
     reader = csv.reader(io.StringIO(text))
     lines, cells, seen_header = [], [], False
     try:

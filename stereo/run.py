@@ -142,7 +142,9 @@ class ViewMatches:
     array per view, NaN rows where a view does not see a point; ``score``
     (N,); ``reliable`` (N,) bool, the points the DEM is made of first (the
     confirmed triples of three views; every point of a pair); ``triplet``:
-    the three-view matching, when there is one.
+    the three-view matching, when there is one; ``precision``: one (N,) array
+    per view (None for ``left`` of a pair), the 1-sigma precision (px) of each
+    view's position along the epipolar line of the point's first view.
     """
 
     views: tuple[str, ...]
@@ -155,6 +157,7 @@ class ViewMatches:
     warnings: list
     timings: dict
     triplet: TripletMatch | None = None
+    precision: tuple = ()
 
     @property
     def first(self) -> MatchResult:
@@ -182,12 +185,13 @@ def match_views(pair: Pair, config: Config) -> ViewMatches:
     if pair.third is None:
         m = match_pair(pair.left.data, pair.right.data, *(pair.tiepoints or (None, None)), config, names=names)
         return ViewMatches(pair.views, {"left_right": m}, cameras_from_fundamental(m.Q), (m.uv1, m.uv2), m.score,
-                           np.ones(len(m.score), bool), dict(m.counts), list(m.warnings), dict(m.timings))
+                           np.ones(len(m.score), bool), dict(m.counts), list(m.warnings), dict(m.timings),
+                           precision=(None, m.precision))
     t = match_triplet(pair.left.data, pair.right.data, pair.third.data, pair.tiepoints, pair.tiepoints_third,
                       config, names)
     counts = {**t.pairs["left_right"].counts, **t.counts}
     return ViewMatches(pair.views, t.pairs, t.cameras, t.uv, t.score, t.confirmed, counts, list(t.warnings),
-                       dict(t.timings), t)
+                       dict(t.timings), t, t.precision)
 
 
 def orient_views(matches: ViewMatches, gcps: GroundObservations, config: Config
@@ -231,9 +235,9 @@ def triangulate_views(orientation: Orientation, matches: ViewMatches, gcps: Grou
     the point closest to all its rays, 002 section 4); too few left is an
     input error."""
     if len(matches.views) == 2:
-        points = world_points(orientation.A1, orientation.A2, *matches.uv, gcps.xyz)
+        points = world_points(orientation.A1, orientation.A2, *matches.uv, gcps.xyz, matches.precision[1])
     else:
-        points = world_points_many(orientation.absolute_cameras, matches.uv, gcps.xyz)
+        points = world_points_many(orientation.absolute_cameras, matches.uv, gcps.xyz, matches.precision)
     if points.keep.sum() < 3:
         raise InputError(f"{pair.folder}: no world points survive the filters; check the ground control points")
     return points
@@ -268,8 +272,20 @@ def grid_points(points: WorldPoints, matches: ViewMatches, orientation: Orientat
     else:
         epsg = pair.crs_epsg
     _check_grid_size(xyz, resolution, where, key, gsd)
-    return make_dem(xyz, resolution, config.dem, error=points.ray_error[kept], reliable=matches.reliable[kept],
+    return make_dem(xyz, resolution, config.dem, sigma=points.sigma[kept],
+                    orientation_sigma=orientation_height_m(orientation, points), reliable=matches.reliable[kept],
                     epsg=epsg)
+
+
+def orientation_height_m(orientation: Orientation, points: WorldPoints) -> float:
+    """The GCPs' RMS residual (px) in height: times the kept points' median
+    height per pixel along the epipolar lines, the error layer's
+    orientation term (:mod:`stereo.dem.uncertainty`)."""
+    per_px = points.height_per_px[points.keep]
+    per_px = per_px[np.isfinite(per_px)]
+    if not len(per_px):
+        return 0.0
+    return float(np.sqrt(np.mean(orientation.gcp_residual_px**2)) * np.median(per_px))
 
 
 def _check_grid_size(xyz: np.ndarray, resolution: float, where: str, key: str | None, gsd: float) -> None:
@@ -343,6 +359,23 @@ def _counts(matches: ViewMatches, points: WorldPoints, dem: DemProduct) -> dict:
         "dem_cells_valid": int(dem.cells_valid),
         "dem_cells_filled": int(dem.cells_filled),
     }
+
+
+def error_summary(dem: DemProduct) -> dict:
+    """report.json's ``error_layer``: the predicted 1-sigma height
+    uncertainty of ``dem_error.tif`` (m), its median and 90th percentile over
+    the DEM's cells, and its median over the measured and the filled cells
+    (None where there are none)."""
+    sigma = dem.error
+    valid = np.isfinite(sigma)
+    filled = dem.filled.astype(bool)
+
+    def median(cells: np.ndarray) -> float | None:
+        return round(float(np.median(sigma[cells])), 4) if cells.any() else None
+
+    p90 = round(float(np.percentile(sigma[valid], 90)), 4) if valid.any() else None
+    return {"median_sigma_m": median(valid), "p90_sigma_m": p90, "measured_median_sigma_m": median(valid & ~filled),
+            "filled_median_sigma_m": median(valid & filled)}
 
 
 def _residuals(matches: ViewMatches, o: Orientation, points: WorldPoints) -> dict:
@@ -436,8 +469,8 @@ def write_output(folder: Path, pair: Pair, matches: ViewMatches, points: WorldPo
     if dem.grid.epsg != pair.crs_epsg:
         xyz = reproject_xy(xyz, pair.crs_epsg, dem.grid.epsg)
     extra = {} if matches.triplet is None else {"views": matches.seen[:, kept].sum(axis=0).astype(np.float32)}
-    fields = {"score": matches.score[kept].astype(np.float32),
-              "ray_error": points.ray_error[kept].astype(np.float32), **extra}
+    fields = {"score": matches.score[kept].astype(np.float32), "sigma": points.sigma[kept].astype(np.float32),
+              **extra}
     intensity = point_intensity(pair, matches, kept)
     write_layers(folder, dem, nodata=nodata)
     grey = (intensity >> 8).astype(np.uint8)  # 8 bits, replicated as red, green, blue
@@ -611,7 +644,8 @@ def _run_pair(pair_folder: str | Path, out: str | Path, config_path: str | Path 
         "stereo_version": __version__, "pair": str(pair.folder), "views": list(matches.views),
         "config": asdict(config), "dem_resolution_m": dem.grid.resolution, "crs_epsg": dem.grid.epsg,
         "working_crs_epsg": pair.crs_epsg, "dem_nodata": options.nodata if math.isfinite(options.nodata) else None,
-        "counts": _counts(matches, points, dem), "residuals": residuals, "gcps": gcp_table,
+        "counts": _counts(matches, points, dem), "residuals": residuals, "error_layer": error_summary(dem),
+        "gcps": gcp_table,
         "quality": quality.as_dict(), "warnings": list(matches.warnings), "timings_s": timings,
     }
     with atomic_output_dir(out, force, kind=RUN_OUTPUT, protect=protect) as tmp:

@@ -5,7 +5,8 @@ data, harmonic interpolation beyond), :func:`median_filter` (NaN-aware),
 :func:`smooth` (NaN-aware Gaussian smoothing), :func:`make_dem` (the whole
 stage, giving a :class:`DemProduct`; its fill and filters are
 :func:`fill_dem` and :func:`filter_dem`) and :func:`write_layers` (its four
-GeoTIFFs on one grid). The points-to-cells step is :mod:`stereo.dem.grid`.
+GeoTIFFs on one grid). The points-to-cells step is :mod:`stereo.dem.grid`,
+the error layer :mod:`stereo.dem.uncertainty`.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from scipy.sparse.linalg import cg, spsolve
 
 from stereo.config import DemConfig
 from stereo.dem.grid import grid_for_points, rasterize
+from stereo.dem.uncertainty import error_layer
 from stereo.errors import InputError
 from stereo.io.geotiff import GeoGrid, write_geotiff
 
@@ -63,7 +65,9 @@ class DemProduct:
     count : (height, width) int32 array
         Points per cell (0 for empty and filled cells).
     error : (height, width) float32 array
-        Median per-point error of the cell (metres), NaN where no point fell.
+        Predicted 1-sigma height uncertainty of the cell's elevation
+        (metres, :func:`~stereo.dem.uncertainty.error_layer`), NaN where the
+        DEM has no elevation.
     filled : (height, width) uint8 array
         1 where the elevation was interpolated by :func:`fill_holes`.
     cells_valid : int
@@ -383,8 +387,8 @@ def filter_dem(dem, median_px: int, smooth_sigma: float) -> np.ndarray:
     return smooth(median_filter(dem, median_px), smooth_sigma).astype(np.float32)
 
 
-def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, error=None, reliable=None,
-             epsg: int | None = None) -> DemProduct:
+def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, sigma=None, orientation_sigma: float = 0.0,
+             reliable=None, epsg: int | None = None) -> DemProduct:
     """The DEM stage: :func:`~stereo.dem.grid.grid_for_points`,
     :func:`~stereo.dem.grid.rasterize` (per-cell medians), :func:`fill_dem`
     and :func:`filter_dem`, with the ``dem`` section's fill and filters.
@@ -409,8 +413,13 @@ def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, error=None
     dem : DemConfig or None
         ``fill_max_px``, ``median_px`` and ``smooth_sigma`` (None: the
         defaults); its ``resolution`` is the caller's to resolve.
-    error : (N,) array or None
-        Per-point error (metres) whose per-cell median is the error layer.
+    sigma : (N,) array or None
+        Per-point 1-sigma height uncertainty (metres,
+        :func:`~stereo.recon.points.height_sigma`), which the error layer
+        starts from (None: the layer has the spread and fill terms only).
+    orientation_sigma : float
+        The GCPs' residual in height (metres), the error layer's orientation
+        term (:func:`~stereo.dem.uncertainty.error_terms`).
     reliable : (N,) bool array or None
         The points gridded first; None (or all true): every point alike.
     epsg : int or None
@@ -425,10 +434,11 @@ def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, error=None
         if subset is not None and not subset.any():
             return (np.full(grid.shape, np.nan), np.zeros(grid.shape, np.int32),
                     np.full(grid.shape, np.nan, np.float32), np.zeros(grid.shape, bool))
-        raster = (rasterize(xyz, grid, error) if subset is None
-                  else rasterize(xyz[subset], grid, None if error is None else np.asarray(error)[subset]))
+        raster = (rasterize(xyz, grid, sigma) if subset is None
+                  else rasterize(xyz[subset], grid, None if sigma is None else np.asarray(sigma)[subset]))
         filled_dem, filled = fill_dem(raster.dem, grid.resolution, dem.fill_max_px)
-        return filled_dem, raster.count, raster.error, filled
+        err = error_layer(raster.dem, raster.error, np.isfinite(filled_dem), orientation_sigma)
+        return filled_dem, raster.count, err, filled
 
     every = layers(None)
     if reliable is not None and not np.all(reliable):
@@ -460,8 +470,7 @@ def write_layers(out_dir, product: DemProduct, nodata: float = math.nan) -> dict
     layers = {
         "dem": (product.dem.astype(np.float32), nodata, "elevation", "metre"),
         "count": (np.where(outside, -1, product.count).astype(np.int32), -1, "points in the cell", None),
-        "error": (product.error.astype(np.float32), np.nan, "median gap between the rays of the cell's points",
-                  "metre"),
+        "error": (product.error.astype(np.float32), np.nan, "predicted height uncertainty (1 sigma)", "metre"),
         "filled": (np.where(outside, 255, product.filled).astype(np.uint8), 255,
                    "1: filled by interpolation, 0: measured", None),
     }

@@ -6,7 +6,7 @@ the cloud's minimum, so UTM-sized coordinates keep their precision (a
 float32 northing would not; see :mod:`stereo.io.ply`); ``intensity`` the
 grey value of the image the point was seen in, as uint16
 (:func:`intensity_from_grey`); every extra per-point field (``score``,
-``ray_error``, ...) a named float32 extra-bytes dimension; the CRS, when
+``sigma``, ...) a named float32 extra-bytes dimension; the CRS, when
 there is one, as a WKT VLR (LAS 1.4 format 6 holds no GeoTIFF keys). A path
 ending in ``.laz`` is compressed (LASzip, by laspy's ``lazrs`` backend).
 """

@@ -28,7 +28,9 @@ class DenseMatches:
     the searched epipolar lines, the matches ``across`` (N, 2) moved by their
     measured offsets across the lines, scores (N,), reject codes (N,)
     (0 = accepted) and whether each lies near a parallax step (N,),
-    :func:`~stereo.match.slanted.step_zone`."""
+    :func:`~stereo.match.slanted.step_zone`, and the 1-sigma precision (N,)
+    of ``uv2`` along its epipolar line, in pixels of the second image
+    (:func:`~stereo.match.epipolar.precision_along`)."""
 
     uv1: np.ndarray
     uv2: np.ndarray
@@ -36,6 +38,7 @@ class DenseMatches:
     score: np.ndarray
     reason: np.ndarray
     near_step: np.ndarray
+    precision: np.ndarray
 
     @classmethod
     def concatenate(cls, parts: list[DenseMatches]) -> DenseMatches:
@@ -159,7 +162,7 @@ def match_region(
     p1 = int(np.clip(np.ceil(cu.max()) + m2, 0, w2))
     q1 = int(np.clip(np.ceil(cv.max()) + m2, 0, h2))
     empty = DenseMatches(np.empty((0, 2)), np.empty((0, 2)), np.empty((0, 2)), np.empty(0), np.empty(0, np.uint8),
-                         np.empty(0, bool))
+                         np.empty(0, bool), np.empty(0))
     if p1 - p0 < window or q1 - q0 < window:
         return empty
     crop2, cmask2 = image2[q0:q1, p0:p1], mask2[q0:q1, p0:p1]
@@ -175,8 +178,9 @@ def match_region(
     if refine:
         fields = _refined_near_steps(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, matching,
                                      (a0, b0))
-    uv1, uv2, across, score, reason = fields_to_matches(fields, M_I, grid_step, origin=(a0, b0))
+    uv1, uv2, across, score, reason, precision = fields_to_matches(fields, M_I, grid_step, origin=(a0, b0))
     rows, cols = grid_points(fields.parallax.shape, grid_step, (a0, b0))  # fields_to_matches' order
     near_step = zone[rows, cols]
     inside = (uv1[:, 0] >= c0) & (uv1[:, 0] < c1) & (uv1[:, 1] >= r0) & (uv1[:, 1] < r1)
-    return DenseMatches(uv1[inside], uv2[inside], across[inside], score[inside], reason[inside], near_step[inside])
+    return DenseMatches(uv1[inside], uv2[inside], across[inside], score[inside], reason[inside], near_step[inside],
+                        precision[inside])

@@ -179,8 +179,11 @@ def search_level(
     Returns ``t`` with a sub-pixel parabola fit (h, w), the score of the
     ``window``-px window at the chosen candidate, whether the peak is interior
     to the search range, whether the chosen window was fully inside the
-    target, and whether the reference window is textured (its grey values,
-    normalised to [0, 1], have a standard deviation above ``min_texture``).
+    target, whether the reference window is textured (its grey values,
+    normalised to [0, 1], have a standard deviation above ``min_texture``),
+    and the curvature of the window's score at the chosen candidate
+    (``2 s_k - s_{k-1} - s_{k+1}``, per px squared; 0 at the range's ends),
+    which with the score gives the match's precision (:func:`precision_along`).
     """
     h, w = reference.shape
     v, u = np.mgrid[0:h, 0:w].astype(np.float32)
@@ -209,7 +212,61 @@ def search_level(
             best[zr, zc], offset[zr, zc] = semi_global_choice(costs, t0, zr, zc, semi_global)
     interior = (best > 0) & (best < 2 * radius)
     t = t0 + (best - radius) + offset
-    return t.astype(np.float32), at_best(scores), interior, at_best(valids), textured
+    centre = at_best(scores)
+    left = np.take_along_axis(scores, np.maximum(best - 1, 0)[None], 0)[0]
+    right = np.take_along_axis(scores, np.minimum(best + 1, 2 * radius)[None], 0)[0]
+    curvature = np.where(interior, 2.0 * centre - left - right, 0.0).astype(np.float32)
+    return t.astype(np.float32), centre, interior, at_best(valids), textured, curvature
+
+
+def parallax_laplacian(t: np.ndarray, reach: int = 3) -> np.ndarray:
+    """The Laplacian of a parallax field (px per px squared) from the values
+    ``reach`` px away along the rows and columns, ``(t(u + r) + t(u - r) +
+    t(v + r) + t(v - r) - 4 t) / r**2``; a reach of a few pixels reads the
+    field's curvature through its own noise."""
+    kernel = np.zeros((2 * reach + 1, 2 * reach + 1), np.float32)
+    kernel[reach, 0] = kernel[reach, -1] = kernel[0, reach] = kernel[-1, reach] = 1.0 / reach**2
+    kernel[reach, reach] = -4.0 / reach**2
+    return cv2.filter2D(t.astype(np.float32), cv2.CV_32F, kernel, borderType=cv2.BORDER_REFLECT)
+
+
+# The bias of a flat window on a curved parallax field, per unit of the
+# field's Laplacian (px squared, :func:`parallax_laplacian` over 3 px), and
+# the scale of the whole precision: the first chosen among a few values for
+# the best rank correlation of the precision with the matches' real errors
+# along the true epipolar lines, the second so that 68.3 % of those errors
+# (a Gaussian's share) lie within it, over the calibration scenes of
+# scripts/bench_error.py, which prints both per scene with --fit (figures in
+# BENCHMARKS.md).
+CURVATURE_BIAS_PX2 = 2.0
+PRECISION_SCALE = 1.8
+
+
+def precision_along(score: np.ndarray, curvature: np.ndarray, laplacian: np.ndarray, window: int) -> np.ndarray:
+    """The 1-sigma precision (px) of each parallax along its epipolar line,
+    from what the search measured: the score ``rho`` and ``curvature`` ``c``
+    of the correlation peak, and the Laplacian of the parallax field.
+
+    Noise: for a window of ``n = window**2`` pixels with grey-value noise of
+    standard deviation ``sigma_n`` in both images, ``1 - rho`` is about
+    ``sigma_n**2 / sigma_s**2`` (``sigma_s`` the window's own contrast) and the
+    curvature about ``sum(g**2) / (n sigma_s**2)`` (``g`` the grey-value
+    gradient along the line); a least-squares match then errs by ``2 sigma_n**2
+    / sum(g**2) = 2 (1 - rho) / (n c)`` (variance), the mean of the two
+    searches (:func:`both_ways`) by half that.
+
+    Shape: a flat window on a surface whose parallax is curved measures the
+    window's mean parallax, not the centre's: off by about the Laplacian times
+    the window's second moment, :data:`CURVATURE_BIAS_PX2` per unit of the
+    field's own (smoothed) Laplacian. On relief this term, not the noise, is
+    most of the error. The two add in quadrature, times
+    :data:`PRECISION_SCALE`. (The two searches' disagreement, the round trip,
+    ranks the real errors worse than either and is left out.)
+    """
+    rho = np.clip(score, -1.0, 1.0 - 1e-4)
+    noise = (1.0 - rho) / (window * window * np.maximum(curvature, 1e-3))
+    shape = np.square(CURVATURE_BIAS_PX2 * laplacian)
+    return (PRECISION_SCALE * np.sqrt(noise + shape)).astype(np.float32)
 
 
 def _peaks(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -384,7 +441,8 @@ class ParallaxFields:
 
     ``parallax`` (``t``): along ``direction`` (px); ``across`` (``p``): the
     offset across the epipolar line (px, along ``direction`` turned by +90
-    degrees; :func:`offset_across`); ``score``: NCC; ``reason``: 0 where the
+    degrees; :func:`offset_across`); ``score``: NCC; ``precision``: the 1-sigma
+    precision of ``t`` (px, :func:`precision_along`); ``reason``: 0 where the
     match is accepted, else one of the ``REJECT_*`` codes; ``direction``
     (``d``): the direction field; ``second_parallax`` (``s``): the second
     image's own search, on the first image's grid through ``M_I``
@@ -397,6 +455,7 @@ class ParallaxFields:
     reason: np.ndarray
     direction: np.ndarray
     second_parallax: np.ndarray
+    precision: np.ndarray
 
 
 def match_fields(
@@ -464,8 +523,8 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
         warped, wmask = warp_to_first(pyr2[level], masks2[level], M, shape)
         backward = pool.submit(search_level, warped, pyr1[level], masks1[level].astype(np.float32), None, d, s, radius,
                                win, min_texture, semi_global)
-        t, score, interior, valid, textured = forward.result()
-        s, score_b, interior_b, valid_b, textured_b = backward.result()
+        t, score, interior, valid, textured, curvature = forward.result()
+        s, score_b, interior_b, valid_b, textured_b, _ = backward.result()
         if level > 0:
             lr, _ = round_trip(t, s, d)
             good = valid & textured & interior & (score >= min_score) & (lr <= max(lr_tolerance, 1.0))
@@ -474,13 +533,15 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
             s = smooth_fill(s, good_b)
     lr, s_back = round_trip(t, s, d)
     t = both_ways(t, s_back, lr <= lr_tolerance)
+    precision = precision_along(score, curvature, parallax_laplacian(t), window)
     reason = np.zeros(t.shape, np.uint8)
     reason[lr > lr_tolerance] = REJECT_LR
     reason[(score < min_score) | ~interior] = REJECT_SCORE
     reason[~textured] = REJECT_TEXTURE
     reason[~valid | ~masks1[0]] = REJECT_OUTSIDE
     p = offset_across(pyr1[0], pyr2[0], masks2[0].astype(np.float32), M, d, t, window)
-    return ParallaxFields(parallax=t, across=p, score=score, reason=reason, direction=d, second_parallax=s)
+    return ParallaxFields(parallax=t, across=p, score=score, reason=reason, direction=d, second_parallax=s,
+                          precision=precision)
 
 
 def grid_points(shape: tuple[int, int], step: int, origin: tuple[float, float] = (0.0, 0.0)
@@ -496,11 +557,14 @@ def grid_points(shape: tuple[int, int], step: int, origin: tuple[float, float] =
 
 
 def fields_to_matches(fields: ParallaxFields, M_I: np.ndarray, step: int, origin: tuple[float, float] = (0.0, 0.0)
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The grid points (:func:`grid_points`) of the first image with their
     matches in the second: ``uv1``, ``uv2`` (N, 2) on the searched epipolar
     lines, ``across`` (N, 2) the matches moved by the offsets across the
-    lines, ``score`` (N,), ``reason`` (N,)."""
+    lines, ``score`` (N,), ``reason`` (N,) and ``precision`` (N,), the
+    1-sigma precision of ``uv2`` along its line in pixels of the second image
+    (the field's, in the first image's, times the length ``M_I`` gives a
+    one-pixel step along the line there)."""
     rows, cols = grid_points(fields.parallax.shape, step, origin)
     t = fields.parallax[rows, cols].astype(float)
     p = fields.across[rows, cols].astype(float)
@@ -509,5 +573,7 @@ def fields_to_matches(fields: ParallaxFields, M_I: np.ndarray, step: int, origin
     v = rows + t * d[:, 1] + origin[1]
     uv2 = np.column_stack(apply_homography(M_I, u, v))
     across = np.column_stack(apply_homography(M_I, u - p * d[:, 1], v + p * d[:, 0]))
+    stepped = np.column_stack(apply_homography(M_I, u + d[:, 0], v + d[:, 1]))
+    precision = fields.precision[rows, cols].astype(float) * np.linalg.norm(stepped - uv2, axis=1)
     uv1 = np.column_stack([cols + origin[0], rows + origin[1]]).astype(float)
-    return uv1, uv2, across, fields.score[rows, cols].astype(float), fields.reason[rows, cols]
+    return uv1, uv2, across, fields.score[rows, cols].astype(float), fields.reason[rows, cols], precision

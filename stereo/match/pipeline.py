@@ -61,7 +61,10 @@ class MatchResult:
     ``counts`` and ``timings`` (s) per stage; ``warnings`` as text;
     ``across`` (N, 2) the accepted matches as measured, across the epipolar
     lines too (what ``Q`` was fitted to; ``uv2`` lies on ``Q``'s lines);
-    ``tie1``, ``tie2`` (T, 2) the tie points given (or found, when none were).
+    ``tie1``, ``tie2`` (T, 2) the tie points given (or found, when none were);
+    ``precision`` (N,) the 1-sigma precision of each ``uv2`` along its
+    epipolar line, in pixels of the second image
+    (:func:`~stereo.match.epipolar.precision_along`).
     """
 
     M_I: np.ndarray
@@ -80,6 +83,7 @@ class MatchResult:
     across: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
     tie1: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
     tie2: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+    precision: np.ndarray = field(default_factory=lambda: np.empty(0))
 
 
 def prepare(image: np.ndarray, name: str, matching: MatchingConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -225,6 +229,7 @@ def match_pair(
         rejected_uv1=dense.uv1[rejected], rejected_reason=reasons,
         interest=interest, interest_accepted=interest_ok, tiepoints_used=used,
         counts=counts, timings=clock.timings, warnings=notes, across=dense.across[ok], tie1=tie1, tie2=tie2,
+        precision=dense.precision[ok],
     )
 
 

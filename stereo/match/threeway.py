@@ -98,7 +98,11 @@ class TripletMatch:
     third images, three (N, 2) arrays with NaN rows where a view does not see
     a track (each is seen in two or three); ``confirmed`` (N,): the track is
     a triple that passed both checks; ``score`` (N,): the least correlation
-    score of a track's matches; ``counts``, ``timings`` (s) and ``warnings``.
+    score of a track's matches; ``counts``, ``timings`` (s) and ``warnings``;
+    ``precision``: three (N,) arrays, the 1-sigma precision (px) of each
+    view's position along the epipolar line of the track's first view that
+    sees it (:attr:`~stereo.match.pipeline.MatchResult.precision`), NaN for
+    that first view and the views that do not see the track.
     """
 
     pairs: dict
@@ -110,6 +114,7 @@ class TripletMatch:
     counts: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
+    precision: tuple = ()
 
     @property
     def seen(self) -> np.ndarray:
@@ -333,6 +338,15 @@ def match_triplet(
     uv_third = np.vstack([u3[ok], unseen(n12), m13.uv2[rest13], m23.uv2[rest23]])
     score = np.concatenate([triple_score[ok], m12.score[rest12], m13.score[rest13], m23.score[rest23]])
     confirmed = np.arange(len(score)) < n3
+
+    def nan(n: int) -> np.ndarray:
+        return np.full(n, np.nan)
+
+    precision = (
+        nan(len(score)),
+        np.concatenate([m12.precision[i12][ok], m12.precision[rest12], nan(n13), nan(n23)]),
+        np.concatenate([m13.precision[i13][ok], nan(n12), m13.precision[rest13], m23.precision[rest23]]),
+    )
     lap("tracks")
 
     def median(x: np.ndarray) -> float | None:
@@ -356,5 +370,5 @@ def match_triplet(
     return TripletMatch(
         pairs=dict(zip(PAIRS, (m12, m13, m23))), cameras=cameras, T=trifocal_from_cameras(*cameras),
         uv=(uv_left, uv_right, uv_third), confirmed=confirmed, score=score, counts=counts, timings=timings,
-        warnings=notes,
+        warnings=notes, precision=precision,
     )

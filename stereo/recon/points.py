@@ -3,9 +3,12 @@
 Owns triangulating every accepted match with the absolute cameras (the
 midpoint of 002 section 2.4, exact and fast once the frame is Euclidean; for
 points seen in three views the point closest to all their rays, 002 section
-4), the ray-intersection distance that the DEM's error layer reports, and the
-three filters: points behind a camera, points far outside the height range of
-the ground control, and isolated points (a statistical outlier filter in 3-D).
+4), the ray-intersection distance, each point's predicted height uncertainty
+(:func:`height_sigma`: the matches' precision along their epipolar lines
+through the cameras into height, what the DEM's error layer starts from), and
+the three filters: points behind a camera, points far outside the height range
+of the ground control, and isolated points (a statistical outlier filter in
+3-D).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from stereo.geometry.cameras import fundamental_from_cameras
 from stereo.geometry.triangulation import ray_distance, triangulate
 from stereo.robust import robust_sigma
 
@@ -34,12 +38,18 @@ OUTLIER_SIGMAS = 6.0
 class WorldPoints:
     """``xyz`` (N, 3) world points of the accepted matches, ``ray_error``
     (N,) the closest distance between the two rays in metres, and ``keep``
-    (N,) the points that pass every filter; ``removed`` counts per filter."""
+    (N,) the points that pass every filter; ``removed`` counts per filter;
+    ``sigma`` (N,) the predicted 1-sigma height uncertainty of each point in
+    metres and ``height_per_px`` (N,) its height's change per pixel along
+    the epipolar lines (:func:`height_sigma`; NaN where no precision was
+    given)."""
 
     xyz: np.ndarray
     ray_error: np.ndarray
     keep: np.ndarray
     removed: dict
+    sigma: np.ndarray | None = None
+    height_per_px: np.ndarray | None = None
 
 
 def depth_sign(P: np.ndarray, X: np.ndarray) -> np.ndarray:
@@ -63,28 +73,103 @@ def isolated(xyz: np.ndarray, k: int = OUTLIER_NEIGHBOURS, sigmas: float = OUTLI
     return mean > med + sigmas * max(mad, 1e-9)
 
 
-def world_points(A1: np.ndarray, A2: np.ndarray, uv1: np.ndarray, uv2: np.ndarray, gcp_xyz: np.ndarray) -> WorldPoints:
-    """Triangulate the matches with the absolute cameras and filter them.
+def _midpoints(A1: np.ndarray, A2: np.ndarray, uv1: np.ndarray, uv2: np.ndarray) -> np.ndarray:
+    """(N, 3) midpoints of the rays of the matches, NaN at infinity."""
+    X = triangulate(A1, A2, uv1, uv2, method="midpoint")
+    finite = np.abs(X[:, 3]) > 1e-12
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xyz = X[:, :3] / X[:, 3:]
+    xyz[~finite] = np.nan
+    return xyz
+
+
+def height_sigma(cameras, uvs, precision, solve) -> tuple[np.ndarray, np.ndarray]:
+    """The 1-sigma height uncertainty (N,) of each track from the precision
+    of its matches, propagated through the cameras, and the height's change
+    per pixel along the lines (N,, the root sum of squares of the views').
+
+    A track's first view that sees it is its reference; a match measures
+    where another view sees the track along the epipolar line of the
+    reference observation (the dense search runs along those lines, 002
+    section 3), to ``precision[k]`` px (1 sigma, pixels of view ``k``). The
+    height's derivative with respect to a one-pixel shift along that line,
+    ``dz/ds_k``, is a central difference of ``solve`` (the triangulation
+    that made the points) over a shift of half a pixel either way, the line's
+    direction taken from the absolute cameras' fundamental matrix; the views'
+    terms add in quadrature, ``sigma_z**2 = sum_k (dz/ds_k precision[k])**2``.
+
+    Parameters
+    ----------
+    cameras : sequence of V (3, 4) arrays
+        Absolute (Euclidean) cameras.
+    uvs : sequence of V (N, 2) arrays
+        NaN rows where a view does not see a track.
+    precision : sequence of V (N,) arrays or None
+        NaN (or None for a whole view) where a view's position was not
+        measured by a match (the reference view).
+    solve : callable
+        ``solve(uvs) -> (N, 3)`` world points of the tracks.
+
+    Returns
+    -------
+    sigma, per_px : (N,) arrays
+        Metres, and metres per pixel.
+    """
+    seen = np.array([np.all(np.isfinite(uv), axis=1) for uv in uvs])
+    reference = np.argmax(seen, axis=0)
+    total = np.zeros(len(reference))
+    per_px = np.zeros(len(reference))
+    for k, (A, uv, sigma) in enumerate(zip(cameras, uvs, precision)):
+        if sigma is None:
+            continue
+        sigma = np.asarray(sigma, float)
+        measured = seen[k] & (reference != k) & np.isfinite(sigma)
+        if not measured.any():
+            continue
+        direction = np.zeros((len(uv), 2))
+        for r in np.unique(reference[measured]):
+            here = measured & (reference == r)
+            lines = np.column_stack([uvs[r][here], np.ones(here.sum())]) @ fundamental_from_cameras(cameras[r], A).T
+            along = np.column_stack([-lines[:, 1], lines[:, 0]])
+            direction[here] = along / np.linalg.norm(along, axis=1, keepdims=True)
+        ends = []
+        for half in (0.5, -0.5):
+            shifted = list(uvs)
+            shifted[k] = np.where(measured[:, None], uv + half * direction, uv)
+            ends.append(solve(shifted)[:, 2])
+        slope = np.where(measured, ends[0] - ends[1], 0.0)
+        total += np.square(slope * np.where(measured, sigma, 0.0))
+        per_px += np.square(slope)
+    return np.sqrt(total), np.sqrt(per_px)
+
+
+def world_points(A1: np.ndarray, A2: np.ndarray, uv1: np.ndarray, uv2: np.ndarray, gcp_xyz: np.ndarray,
+                 precision: np.ndarray | None = None) -> WorldPoints:
+    """Triangulate the matches with the absolute cameras and filter them;
+    with ``precision`` (N,), the 1-sigma precision of ``uv2`` along its
+    epipolar line (px), each point's height uncertainty too
+    (:func:`height_sigma`).
 
     "Behind a camera" means on the other side of it from the ground control
     points, which are seen: with cameras nearly affine (satellites) the
     centre is so far away that the fitted one may lie beyond infinity, on
     the far side, and the plain sign of the depth says nothing.
     """
-    X = triangulate(A1, A2, uv1, uv2, method="midpoint")
-    finite = np.abs(X[:, 3]) > 1e-12
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xyz = X[:, :3] / X[:, 3:]
-    xyz[~finite] = np.nan
+    xyz = _midpoints(A1, A2, uv1, uv2)
+    finite = np.all(np.isfinite(xyz), axis=1)
     err = ray_distance(A1, A2, uv1, uv2)
     front = finite.copy()
     for A in (A1, A2):
         seen_side = np.sign(np.median(depth_sign(A, gcp_xyz)))
         front &= depth_sign(A, np.nan_to_num(xyz)) == seen_side
-    return _filtered(xyz, err, front, gcp_xyz)
+    sensitivity = None
+    if precision is not None:
+        sensitivity = height_sigma((A1, A2), (uv1, uv2), (None, precision), lambda uvs: _midpoints(A1, A2, *uvs))
+    return _filtered(xyz, err, front, gcp_xyz, sensitivity)
 
 
-def _filtered(xyz: np.ndarray, err: np.ndarray, front: np.ndarray, gcp_xyz: np.ndarray) -> WorldPoints:
+def _filtered(xyz: np.ndarray, err: np.ndarray, front: np.ndarray, gcp_xyz: np.ndarray,
+              sensitivity: tuple[np.ndarray, np.ndarray] | None = None) -> WorldPoints:
     """The height-range and isolation filters on the points in ``front``."""
     lo, hi = float(np.min(gcp_xyz[:, 2])), float(np.max(gcp_xyz[:, 2]))
     margin = max(HEIGHT_MARGIN_FACTOR * (hi - lo), HEIGHT_MARGIN_MIN_M)
@@ -97,7 +182,8 @@ def _filtered(xyz: np.ndarray, err: np.ndarray, front: np.ndarray, gcp_xyz: np.n
         "outside_height_range": int(np.count_nonzero(front & ~in_range)),
         "isolated": int(np.count_nonzero(lonely)),
     }
-    return WorldPoints(xyz, err, keep, removed)
+    sigma, per_px = sensitivity if sensitivity is not None else (np.full(len(xyz), np.nan),) * 2
+    return WorldPoints(xyz, err, keep, removed, sigma, per_px)
 
 
 def rays_least_squares(cameras, uvs, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -158,19 +244,27 @@ def rays_least_squares(cameras, uvs, origin: np.ndarray) -> tuple[np.ndarray, np
     return rel + origin, np.where(ok, err, np.nan)
 
 
-def world_points_many(cameras, uvs, gcp_xyz: np.ndarray) -> WorldPoints:
+def world_points_many(cameras, uvs, gcp_xyz: np.ndarray, precision=None) -> WorldPoints:
     """:func:`world_points` for tracks seen in two or more of ``V`` views.
 
     ``cameras``: V absolute (3, 4) cameras; ``uvs``: V (N, 2) arrays, NaN
     rows where a view does not see a track. Each point is the one closest
     to all its rays (:func:`rays_least_squares`); it must be in front of
     every camera that sees it, and pass the same filters as a pair's.
+    ``precision``: V (N,) arrays (or None for a view), the precision of each
+    view's position along the epipolar line of the track's first view, for
+    :func:`height_sigma`.
     """
     gcp_xyz = np.asarray(gcp_xyz, float)
-    xyz, err = rays_least_squares(cameras, uvs, gcp_xyz.mean(axis=0))
+    origin = gcp_xyz.mean(axis=0)
+    xyz, err = rays_least_squares(cameras, uvs, origin)
+    sensitivity = None
+    if precision is not None:
+        sensitivity = height_sigma(cameras, uvs, precision,
+                                   lambda shifted: rays_least_squares(cameras, shifted, origin)[0])
     front = np.all(np.isfinite(xyz), axis=1)
     for A, uv in zip(cameras, uvs):
         seen = np.all(np.isfinite(uv), axis=1)
         seen_side = np.sign(np.median(depth_sign(A, gcp_xyz)))
         front &= ~seen | (depth_sign(A, np.nan_to_num(xyz)) == seen_side)
-    return _filtered(xyz, err, front, gcp_xyz)
+    return _filtered(xyz, err, front, gcp_xyz, sensitivity)

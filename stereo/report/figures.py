@@ -3,6 +3,7 @@
 Owns :func:`matches_figure` (accepted and rejected matches over both images,
 as figure 1 of 002), :func:`epipolar_figure` (corresponding epipolar lines
 in both images), :func:`relief_figure` (the DEM as shaded relief),
+:func:`layers_figure` (maps of the error, count and filled layers),
 :func:`histogram_figure` (the elevations) and the helpers they share
 (:func:`display_image`, :func:`clip_line`, :func:`epipolar_samples`).
 
@@ -281,6 +282,47 @@ def relief_figure(dem, grid: GeoGrid) -> bytes:
     # Cells without an elevation in a colour no terrain has (the terrain map's top is nearly white).
     ax.set_facecolor(NO_DATA_COLOUR)
     fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=ax, label="elevation (m)", shrink=0.85)
+    return _jpeg(fig)
+
+
+def layers_figure(dem, count, error, filled, grid: GeoGrid) -> bytes:
+    """The DEM's quality layers as three maps on its grid, axes in easting
+    and northing: the predicted height uncertainty (``dem_error.tif``, 1
+    sigma, colour bar in metres up to its 98th percentile), the points per
+    cell and the filled cells; cells without an elevation show
+    :data:`NO_DATA_COLOUR`. Large grids are decimated as in
+    :func:`relief_figure`."""
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+
+    step = max(1, math.ceil(max(np.shape(dem)) / MAX_DISPLAY_PX))
+    valid = np.isfinite(np.asarray(dem, dtype=np.float64)[::step, ::step])
+    sigma = np.where(valid, np.asarray(error, dtype=np.float64)[::step, ::step], np.nan)
+    points = np.where(valid, np.asarray(count, dtype=np.float64)[::step, ::step], np.nan)
+    interpolated = np.where(valid, np.asarray(filled, dtype=np.float64)[::step, ::step], np.nan)
+    h, w = grid.shape
+    fig = _figure(14.0, min(7.0, max(3.0, 4.3 * h / w + 1.2)))
+    axes = fig.subplots(1, 3)
+    extent = (grid.x_min, grid.x_max, grid.y_min, grid.y_max)
+    finite = sigma[np.isfinite(sigma)]
+    top = float(np.percentile(finite, 98.0)) if finite.size else 1.0
+    most = int(np.nanmax(points)) if np.isfinite(points).any() else 0
+    panels = (
+        (sigma, "predicted height uncertainty (1 sigma)", "magma", None, {"vmin": 0.0, "vmax": max(top, 1e-6)},
+         "sigma (m)"),
+        (points, "points per cell", "viridis", None, {"vmin": 0, "vmax": max(most, 1)}, "points"),
+        (interpolated, "measured (grey) and filled (orange) cells", ListedColormap(["#8c8c8c", "#ff9f1c"]),
+         BoundaryNorm([-0.5, 0.5, 1.5], 2), {}, None),
+    )
+    for ax, (values, title, cmap, norm, limits, label) in zip(axes, panels):
+        image = ax.imshow(values, extent=extent, cmap=cmap, norm=norm, interpolation="nearest", **limits)
+        ax.set_facecolor(NO_DATA_COLOUR)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("easting (m)")
+        ax.set_ylabel("northing (m)")
+        ax.ticklabel_format(useOffset=False, style="plain")
+        ax.tick_params(labelsize=8)
+        if label is not None:
+            fig.colorbar(image, ax=ax, label=label, shrink=0.8)
     return _jpeg(fig)
 
 

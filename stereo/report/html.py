@@ -142,7 +142,7 @@ def _timing_rows(timings: Mapping[str, Any]) -> list[tuple[str, object]]:
     return rows
 
 
-def _dem_section(dem: np.ndarray, grid: GeoGrid) -> str:
+def _dem_section(dem: np.ndarray, grid: GeoGrid, layers: tuple | None = None) -> str:
     valid = np.isfinite(dem)
     info = [
         ("size (cells)", f"{grid.width} x {grid.height}"),
@@ -157,9 +157,26 @@ def _dem_section(dem: np.ndarray, grid: GeoGrid) -> str:
                 '<p class="note"><strong>no elevation</strong>: the DEM has no valid cell.</p>')
     z = dem[valid]
     info.append(("elevation (m)", f"min {z.min():.2f}, median {np.median(z):.2f}, max {z.max():.2f}"))
+    maps = ""
+    if layers is not None:
+        maps = ("<h3>Quality layers</h3>"
+                '<p class="note">dem_error.tif (the predicted 1-sigma height uncertainty of each cell), '
+                "dem_count.tif and dem_filled.tif.</p>"
+                + _img(figures.layers_figure(dem, *layers, grid), "maps of the error, count and filled layers"))
     return (_key_value_table(info, ("grid", "")) +
-            _img(figures.relief_figure(dem, grid), "shaded relief of the DEM") +
+            _img(figures.relief_figure(dem, grid), "shaded relief of the DEM") + maps +
             "<h3>Height histogram</h3>" + _img(figures.histogram_figure(dem), "histogram of the DEM elevations"))
+
+
+def _layers(layers: tuple | None, grid: GeoGrid) -> tuple | None:
+    """The count, error and filled layers as arrays on ``grid``, checked."""
+    if layers is None:
+        return None
+    arrays = tuple(np.asarray(a) for a in layers)
+    if len(arrays) != 3 or any(a.shape != grid.shape for a in arrays):
+        raise InputError(f"write_report: layers: expected three arrays of the grid's shape {grid.shape}, got "
+                         f"{[a.shape for a in arrays]}")
+    return arrays
 
 
 def _gcp_map(image1: np.ndarray, image2: np.ndarray, gcp_table: Sequence[Mapping[str, Any]]) -> str:
@@ -224,6 +241,9 @@ class ReportContent:
     quality : mapping, optional
         report.json's ``quality`` block (``verdict``, ``reasons``); a
         ``suspect`` or ``failed`` verdict is a banner above everything.
+    layers : tuple of three (height, width) arrays, optional
+        The DEM's ``count``, ``error`` and ``filled`` layers, drawn as maps
+        below the shaded relief.
     """
 
     image1: np.ndarray
@@ -242,6 +262,7 @@ class ReportContent:
     title: str = "stereo run"
     warnings: Sequence[str] = ()
     quality: Mapping[str, Any] | None = None
+    layers: tuple | None = None
 
     @classmethod
     def from_run(cls, image1: np.ndarray, image2: np.ndarray, match: MatchResult, dem: DemProduct,
@@ -252,7 +273,7 @@ class ReportContent:
         ``timings_s``, and ``quality`` when present)."""
         return cls(image1, image2, match.uv1, match.uv2, match.rejected_uv1, match.rejected_reason, match.M_I, match.Q,
                    dem.dem, dem.grid, report["gcps"], report["counts"], report["timings_s"], title,
-                   quality=report.get("quality"))
+                   quality=report.get("quality"), layers=(dem.count, dem.error, dem.filled))
 
 
 def write_report(path: str | PathLike[str], content: ReportContent) -> None:
@@ -299,7 +320,7 @@ def write_report(path: str | PathLike[str], content: ReportContent) -> None:
         ('<p class="note">Points u of the first image (+) and u\' = M_I u in the second; the epipolar line '
          "Q u in the second image and Q<sup>T</sup> u' in the first, one colour per pair.</p>"),
         _img(epipolar, "epipolar lines in both images"),
-        "<h2>Elevation model</h2>", _dem_section(dem, grid),
+        "<h2>Elevation model</h2>", _dem_section(dem, grid, _layers(c.layers, grid)),
         "<h2>Ground control residuals</h2>", _gcp_map(image1, image2, c.gcp_table), gcp_table_html(c.gcp_table),
         "<h2>Counts</h2>", _key_value_table(_flatten(c.counts), ("count", "value")),
         "<h2>Timings</h2>", _key_value_table(_timing_rows(c.timings), ("stage", "seconds")),

@@ -456,8 +456,8 @@ def _points_with_holes(seed=13):
 
 def test_make_dem_grids_fills_and_counts():
     xyz, _, _ = _points_with_holes()
-    error = np.full(len(xyz), 0.25)
-    product = make_dem(xyz, 1.0, DemConfig(fill_max_px=5, median_px=0), error=error, epsg=32633)
+    sigma = np.full(len(xyz), 0.25)
+    product = make_dem(xyz, 1.0, DemConfig(fill_max_px=5, median_px=0), sigma=sigma, epsg=32633)
     assert isinstance(product, DemProduct)
     assert product.grid.shape == (60, 60) and product.grid.epsg == 32633
     expect = np.zeros((60, 60), np.uint8)
@@ -471,15 +471,15 @@ def test_make_dem_grids_fills_and_counts():
     assert np.max(np.abs(product.dem[10:13, 10:13] - truth[10:13, 10:13])) < 0.05
     assert np.isnan(product.dem[30:50, 30:50]).sum() == 400 - 4
     assert product.count.sum() == len(xyz) and (product.count[10:13, 10:13] == 0).all()
-    assert np.isnan(product.error[10:13, 10:13]).all()
-    assert np.nanmax(np.abs(product.error - 0.25)) == 0.0
+    assert np.array_equal(np.isfinite(product.error), np.isfinite(product.dem))
+    assert np.all(product.error[np.isfinite(product.dem)] > 0)
     assert product.dem.dtype == np.float32 and product.filled.dtype == np.uint8
 
 
 def test_layers_decode_to_the_same_grid(tmp_path):
     xyz, _, _ = _points_with_holes(seed=14)
     product = make_dem(xyz, 1.0, DemConfig(fill_max_px=5, median_px=0, smooth_sigma=1.0),
-                       error=np.abs(xyz[:, 2] - 2150.0) / 100, epsg=32633)
+                       sigma=np.abs(xyz[:, 2] - 2150.0) / 100, epsg=32633)
     paths = write_layers(tmp_path, product)
     assert sorted(p.name for p in paths.values()) == ["dem.tif", "dem_count.tif", "dem_error.tif", "dem_filled.tif"]
     outside = ~np.isfinite(product.dem)

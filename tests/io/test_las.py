@@ -31,7 +31,7 @@ def utm_cloud(n=2000, seed=0):
         rng.uniform(359700.0, 360200.0, n), rng.uniform(7651500.0, 7652000.0, n), rng.uniform(2200.0, 2400.0, n),
     ])
     intensity = rng.integers(0, 65536, n).astype(np.uint16)
-    extra = {"score": rng.uniform(0.6, 1.0, n), "ray_error": rng.uniform(0.0, 0.05, n)}
+    extra = {"score": rng.uniform(0.6, 1.0, n), "sigma": rng.uniform(0.0, 0.05, n)}
     return xyz, intensity, extra
 
 
@@ -48,7 +48,7 @@ def test_round_trip_keeps_utm_coordinates_crs_intensity_and_extras(tmp_path, suf
     assert np.abs(got - xyz).max() <= 0.001  # millimetres, on northings where float32 is off by decimetres
     assert las.header.parse_crs() == UTM33
     np.testing.assert_array_equal(las.intensity, intensity)
-    assert list(las.point_format.extra_dimension_names) == ["score", "ray_error"]
+    assert list(las.point_format.extra_dimension_names) == ["score", "sigma"]
     for name, values in extra.items():
         assert las[name].dtype == np.float32
         np.testing.assert_array_equal(las[name], values.astype(np.float32))
@@ -124,7 +124,7 @@ def test_coloured_ply_reads_with_plyfile(tmp_path):
     path = write_ply(tmp_path / "points.ply", xyz, rgb=np.column_stack([grey, grey, grey]), **extra)
     vertex = plyfile.PlyData.read(str(path))["vertex"]
     names = [p.name for p in vertex.properties]
-    assert names == ["x", "y", "z", "score", "ray_error", "red", "green", "blue"]
+    assert names == ["x", "y", "z", "score", "sigma", "red", "green", "blue"]
     assert [vertex[n].dtype for n in ("x", "score", "red")] == [np.float64, np.float32, np.uint8]
     np.testing.assert_array_equal(np.column_stack([vertex["x"], vertex["y"], vertex["z"]]), xyz)
     for name in ("red", "green", "blue"):
@@ -151,7 +151,7 @@ def test_run_writes_points_laz_with_the_crs(quick_out):
     assert las.header.are_points_compressed and len(las.points) == len(ply["x"]) > 1000
     np.testing.assert_allclose(np.column_stack([las.x, las.y, las.z]),
                                np.column_stack([ply["x"], ply["y"], ply["z"]]), rtol=0, atol=0.001)
-    for name in ("score", "ray_error"):
+    for name in ("score", "sigma"):
         np.testing.assert_array_equal(las[name], ply[name])
     assert list(ply)[:4] == ["x", "y", "z", "score"]
     np.testing.assert_array_equal(las.intensity >> 8, ply["red"])

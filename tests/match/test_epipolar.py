@@ -51,8 +51,8 @@ def test_a_faint_texture_matches_and_min_texture_sets_how_faint():
     mean = cv2.boxFilter(ref, -1, (11, 11))
     std = np.sqrt(np.maximum(cv2.boxFilter(ref * ref, -1, (11, 11)) - mean * mean, 0))[inner]
     assert 0.003 < np.median(std) < 0.01
-    t, score, interior, valid, textured = search_level(ref, target, np.ones_like(ref), None, d, t0, 4, 11, 0.003)
+    t, score, interior, valid, textured, _ = search_level(ref, target, np.ones_like(ref), None, d, t0, 4, 11, 0.003)
     assert np.mean(textured[inner]) > 0.9
     assert np.median(np.abs(t[inner] - 2.0)) < 0.05 and np.median(score[inner]) > 0.95
-    *_, textured = search_level(ref, target, np.ones_like(ref), None, d, t0, 4, 11, 0.01)
+    textured = search_level(ref, target, np.ones_like(ref), None, d, t0, 4, 11, 0.01)[4]
     assert np.mean(textured[inner]) < 0.1

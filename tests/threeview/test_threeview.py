@@ -308,7 +308,7 @@ def test_dem_two_tiers_takes_the_reliable_points_first():
     hole = np.linalg.norm(xy - 50.0, axis=1) < 20.0  # no reliable point there
     reliable = ~hole & (rng.random(len(xy)) < 0.5)
     z = np.where(reliable, 10.0, 13.0)  # the others are off by 3 m
-    product = make_dem(np.column_stack([xy, z]), 1.0, DemConfig(fill_max_px=3, median_px=0), error=np.zeros(len(xy)),
+    product = make_dem(np.column_stack([xy, z]), 1.0, DemConfig(fill_max_px=3, median_px=0), sigma=np.zeros(len(xy)),
                        reliable=reliable)
     x, y = product.grid.cell_centres()
     r = np.hypot(x - 50.0, y - 50.0)

@@ -16,9 +16,11 @@ see, each a term of the variance (:func:`error_terms`, :func:`combine`):
   slope a cell's points lie anywhere in it, and a match's error moves its
   point sideways as well as up;
 * for a filled cell, the distance to measured data: the interpolation errs
-  more the farther it reaches, by :data:`GROWTH_STEP` of the height range
-  of the square around it (the step a fill may cross) per cell of distance
-  (the other terms are those of the nearest measured cell);
+  more the farther it reaches, by :data:`GROWTH_STEP` per cell of distance
+  of the height range over the :data:`STEP_WINDOW`-cell square around it
+  (the step the fill may cross, wide enough to span the holes it fills
+  beside the data; the fitted likelihood is best there among 3 to 13 cells);
+  the other terms are those of the nearest measured cell;
 * the orientation: the GCPs' residual (px) through the cameras into height
   (the points' median height per pixel along the epipolar lines), times
   :data:`ORIENTATION_SCALE`, the same on every cell: the ground control's
@@ -40,14 +42,15 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-# The square (cells) over which the precision, spread, slope and step are taken.
+# The square (cells) over which the precision, spread and slope are taken, and that of the step.
 WINDOW = 5
+STEP_WINDOW = 9
 # The fitted constants (see the module docstring; scripts/bench_error.py --fit).
-PRECISION_SCALE = 0.693
-SPREAD_SCALE = 0.788
-SLOPE_SCALE = 1.05
-GROWTH_STEP = 0.137
-ORIENTATION_SCALE = 0.283
+PRECISION_SCALE = 0.621
+SPREAD_SCALE = 0.816
+SLOPE_SCALE = 1.03
+GROWTH_STEP = 0.0814
+ORIENTATION_SCALE = 0.296
 
 CONSTANTS = ("PRECISION_SCALE", "SPREAD_SCALE", "SLOPE_SCALE", "GROWTH_STEP", "ORIENTATION_SCALE")
 
@@ -121,8 +124,9 @@ def error_terms(raw: np.ndarray, point_sigma: np.ndarray, orientation: float = 0
     (H, W) the cells' median point sigma (m; NaN where unknown), ``orientation``
     the GCPs' residual in height (m). Returns ``precision`` (m), ``spread``
     (m), ``slope`` (m per cell), each the nearest measured cell's where a
-    cell has none, ``step`` (m, the range of the heights over the square, the
-    empty cells taking their nearest measured one's), ``distance`` (cells to
+    cell has none, ``step`` (m, the range of the heights over the
+    :data:`STEP_WINDOW` square, the empty cells taking their nearest measured
+    one's), ``distance`` (cells to
     the nearest measured cell, 0 on them) and ``orientation`` (m)."""
     measured = np.isfinite(raw)
     precision = np.sqrt(_box_mean(np.square(point_sigma), window))
@@ -135,7 +139,7 @@ def error_terms(raw: np.ndarray, point_sigma: np.ndarray, orientation: float = 0
         out[name], _ = _nearest(np.nan_to_num(values), source)
     nearest, distance = _nearest(raw, measured)
     nearest = (nearest - float(np.mean(raw[measured]))).astype(np.float32)
-    square = np.ones((window, window), np.uint8)
+    square = np.ones((STEP_WINDOW, STEP_WINDOW), np.uint8)
     out["step"] = (cv2.dilate(nearest, square) - cv2.erode(nearest, square)).astype(np.float64)
     out["distance"] = np.where(measured, 0.0, distance)
     out["orientation"] = np.full(raw.shape, float(orientation))

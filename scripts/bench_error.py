@@ -229,7 +229,7 @@ def main() -> None:
         benchmarks_md.table(header, rows),
     ])
     print(body)
-    name = "bench_error.py --fit" if args.fit else "bench_error.py"
+    name = "bench_error.py calibration" if args.fit else "bench_error.py"
     benchmarks_md.write_section(name, body, args, time.perf_counter() - start)
 
 

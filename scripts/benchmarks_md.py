@@ -1,6 +1,6 @@
 """Write a bench script's figures into its own section of ``BENCHMARKS.md``.
 
-The bench scripts (``bench_run.py``, ``bench_match.py``, ``bench_batch.py``,
+The bench scripts (``bench_run.py``, ``bench_match.py``, ``bench_batch.py``, ``bench_error.py``,
 ``error_budget.py``) print their figures and hand them here as Markdown
 tables; :func:`write_section` replaces the text between the script's markers
 (``<!-- bench_run.py start -->`` ... ``<!-- bench_run.py end -->``) and leaves

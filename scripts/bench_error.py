@@ -9,7 +9,7 @@ and compares, on the cells that both true cameras see, the DEM's real error
 * the share of cells whose ``|DEM - truth|`` is within 1, 2 and 3 sigmas
   (a calibrated Gaussian layer gives 68.3, 95.4 and 99.7 %), for the
   measured cells, the filled ones and all together;
-* Spearman's rank correlation of sigma with ``|DEM - truth|``.
+* Spearman's rank correlation of sigma with ``|DEM - truth|`` (``abs(e)`` in the tables).
 
 The scenes (:data:`BENCH`) are a hills, an urban and a mountain scene of
 seeds that :data:`CALIBRATION` does not use. ``--fit`` fits the constants of
@@ -205,7 +205,7 @@ def main() -> None:
     notes = []
     if args.fit:
         header = ["scene", "matches", "within 1 precision %", "68.3 % within (x precision)",
-                  "Spearman(precision, |e|)", "median precision (px)", "median |e| (px)"]
+                  "Spearman of precision with abs(e)", "median precision (px)", "median abs(e) (px)"]
         notes.append("The matches' precision (`stereo.match.epipolar.precision_along`) against their real errors "
                      "along the true epipolar lines:\n\n" + benchmarks_md.table(header, match_rows(scenes)))
         constants = fit(scenes)
@@ -215,8 +215,8 @@ def main() -> None:
                      "those of the fitted constants.")
         for c in scenes:
             c.sigma = uncertainty.combine(c.terms, constants)
-    header = ["scene", "cells", "n", "within 1 sigma %", "within 2 sigma %", "within 3 sigma %",
-              "Spearman(sigma, |e|)", "median sigma (m)", "median |e| (m)"]
+    header = ["scene", "which cells", "cells", "within 1 sigma %", "within 2 sigma %", "within 3 sigma %",
+              "Spearman of sigma with abs(e)", "median sigma (m)", "median abs(e) (m)"]
     rows = [row for c in scenes for row in rows_of(c)]
     together = Cells("all scenes", np.concatenate([c.error for c in scenes]),
                      np.concatenate([c.sigma for c in scenes]), np.concatenate([c.filled for c in scenes]), {})

@@ -63,11 +63,13 @@ def _window_sums(values: np.ndarray, kernels: list[np.ndarray]) -> list[np.ndarr
 def local_planes(z: np.ndarray, window: int = WINDOW) -> tuple[np.ndarray, np.ndarray]:
     """The RMS residual and the slope (rise per cell) of the plane fitted by
     least squares to the finite cells of ``z`` in the ``window``-square
-    around each cell; NaN where fewer than four cells are finite.
+    around each cell; NaN where fewer than four cells are finite or they lie
+    on a line.
 
     All cells at once from window sums of the moments (OpenCV's
-    ``filter2D`` with the kernels 1, dx, dy, dx^2, dx dy, dy^2), heights
-    taken relative to their mean so that the sums keep their digits."""
+    ``filter2D`` with the kernels 1, dx, dy, dx^2, dx dy, dy^2) and the
+    normal equations solved by their adjugate; heights taken relative to
+    their mean so that the sums keep their digits."""
     valid = np.isfinite(z)
     ref = float(np.mean(z[valid])) if valid.any() else 0.0
     zz = np.where(valid, z - ref, 0.0).astype(np.float64)
@@ -78,17 +80,19 @@ def local_planes(z: np.ndarray, window: int = WINDOW) -> tuple[np.ndarray, np.nd
     n, su, sv, suu, suv, svv = _window_sums(w, [one, du, dv, du * du, du * dv, dv * dv])
     sz, suz, svz = _window_sums(zz, [one, du, dv])
     (szz,) = _window_sums(zz * zz, [one])
-    normal = np.stack([np.stack([n, su, sv], -1), np.stack([su, suu, suv], -1), np.stack([sv, suv, svv], -1)], -2)
-    rhs = np.stack([sz, suz, svz], -1)
-    enough = n >= 4
-    normal[~enough] = np.eye(3)
-    well = enough & (np.linalg.cond(normal) < 1e8)
-    normal[~well] = np.eye(3)
-    coef = np.linalg.solve(normal, rhs[..., None])[..., 0]
-    rss = szz - np.einsum("...i,...i->...", coef, rhs)
+    # The adjugate of the symmetric normal matrix [[n, su, sv], [su, suu, suv], [sv, suv, svv]].
+    c00, c01, c02 = suu * svv - suv * suv, sv * suv - su * svv, su * suv - suu * sv
+    c11, c12, c22 = n * svv - sv * sv, su * sv - n * suv, n * suu - su * su
+    det = n * c00 + su * c01 + sv * c02
+    well = (n >= 4) & (det > 1e-9 * np.maximum(n * suu * svv, 1e-12))
     with np.errstate(invalid="ignore", divide="ignore"):
-        residual = np.sqrt(np.maximum(rss, 0.0) / np.maximum(n - 3, 1))
-    slope = np.hypot(coef[..., 1], coef[..., 2])
+        inverse_det = np.where(well, 1.0 / det, 0.0)
+    b0 = (c00 * sz + c01 * suz + c02 * svz) * inverse_det
+    b1 = (c01 * sz + c11 * suz + c12 * svz) * inverse_det
+    b2 = (c02 * sz + c12 * suz + c22 * svz) * inverse_det
+    rss = szz - (b0 * sz + b1 * suz + b2 * svz)
+    residual = np.sqrt(np.maximum(rss, 0.0) / np.maximum(n - 3, 1))
+    slope = np.hypot(b1, b2)
     residual[~well] = np.nan
     slope[~well] = np.nan
     return residual, slope

@@ -25,7 +25,7 @@ from scipy import ndimage
 from stereo.io.geotiff import GeoGrid
 
 DPI = 100
-MAX_DISPLAY_PX = 800  # longest side of an image or DEM as drawn
+MAX_DISPLAY_PX = 640  # longest side of an image or DEM as drawn
 MAX_DRAWN_POINTS = 3000  # per point set; a random subsample beyond
 ACCEPTED_COLOUR = "#2ca02c"
 # Rejection reasons in shades of red and orange, in order of first use.
@@ -56,7 +56,7 @@ def _png(fig) -> bytes:
 # The figures drawn over photographs (and the shaded relief) are stored as
 # JPEG: PNG keeps every grain of the images losslessly, which is most of a
 # report's size; line art (the histogram) stays PNG.
-JPEG_QUALITY = 85
+JPEG_QUALITY = 75
 
 
 def _jpeg(fig) -> bytes:
@@ -105,7 +105,9 @@ def _show(ax, image, shape: tuple[int, int], title: str) -> None:
     ax.set_xlim(-0.5, w - 0.5)
     ax.set_ylim(h - 0.5, -0.5)
     ax.set_title(title, fontsize=10)
-    ax.tick_params(labelsize=7)
+    ax.set_xlabel("u (px)", fontsize=9)
+    ax.set_ylabel("v (px)", fontsize=9)
+    ax.tick_params(labelsize=8)
 
 
 def _subsample(n: int, k: int, rng: np.random.Generator) -> np.ndarray:

@@ -188,7 +188,9 @@ def _gcp_map(image1: np.ndarray, image2: np.ndarray, gcp_table: Sequence[Mapping
 
 def summary_html(c: ReportContent, dem: np.ndarray) -> str:
     """The figures a reader wants first: the verdict, how much of the DEM is
-    measured, filled or empty, the GCP residuals and the run's time."""
+    measured, filled or empty, the GCP residuals, the share of the overlap
+    matched, Q's figures (the tie points' distances to its lines, its
+    stability on halves of the matches) and the run's time."""
     rows: list[tuple[str, object]] = []
     if c.quality:
         rows.append(("self-check verdict", c.quality.get("verdict", "")))
@@ -204,8 +206,19 @@ def summary_html(c: ReportContent, dem: np.ndarray) -> str:
         if values:
             rows.append((f"GCP RMS residual ({unit})", f"{math.sqrt(sum(v * v for v in values) / len(values)):.3f}"))
     rows.append(("accepted matches", f"{len(np.asarray(c.accepted_uv1)):,}"))
-    if isinstance(c.timings, Mapping) and "total" in c.timings:
-        rows.append(("total time (s)", f"{float(c.timings['total']):.1f}"))
+    figures_ = c.quality.get("figures", {}) if c.quality else {}
+    for key, label, fmt in (("matched_share", "overlap matched", "{:.1%}"),
+                            ("tiepoint_median_px", "tie points from their epipolar lines, median (px)", "{:.2f}"),
+                            ("q_halves_rms_px", "Q refitted on halves, RMS change (px)", "{:.3f}")):
+        if isinstance(figures_.get(key), (int, float)):
+            rows.append((label, fmt.format(float(figures_[key]))))
+    if isinstance(c.timings, Mapping):
+        stages = [float(v) for k, v in c.timings.items()
+                  if "." not in k and k != "total" and isinstance(v, (int, float))]
+        if "total" in c.timings:
+            rows.append(("total time (s)", f"{float(c.timings['total']):.1f}"))
+        elif stages:
+            rows.append(("time before this report (s)", f"{sum(stages):.1f}"))
     return "<h2>Summary</h2>" + _key_value_table(rows, ("figure", "value"))
 
 

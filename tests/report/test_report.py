@@ -212,7 +212,7 @@ def test_display_image_is_normalised_and_shrunk():
     rng = np.random.default_rng(1)
     image = rng.normal(3000.0, 200.0, (1500, 1000))
     shown = display_image(image)
-    assert max(shown.shape) == MAX_DISPLAY_PX and shown.shape == (800, 533)
+    assert max(shown.shape) == MAX_DISPLAY_PX and shown.shape == (MAX_DISPLAY_PX, round(MAX_DISPLAY_PX * 1000 / 1500))
     assert shown.min() == 0.0 and shown.max() == 1.0
     assert 0.45 < np.median(shown) < 0.55
     small = display_image(np.arange(12.0).reshape(3, 4))
@@ -261,3 +261,14 @@ def test_epipolar_samples_spread_over_the_matches():
     assert cells == {(i, j) for i in range(4) for j in range(2)}
     empty = epipolar_samples(np.empty((0, 2)), (300, 400))
     assert len(empty) == 8 and np.all((empty >= [40, 30]) & (empty <= [360, 270]))
+
+
+def test_the_summary_gives_q_and_the_matched_share_from_the_quality_block(tmp_path):
+    quality = {"verdict": "good", "reasons": [], "figures": {"matched_share": 0.776, "tiepoint_median_px": 1.17,
+                                                             "q_halves_rms_px": 0.005}}
+    path = tmp_path / "report.html"
+    write_report(path, ReportContent(title="t", **{**inputs(), "quality": quality}))
+    rows = {r["cells"][0]: r["cells"][1] for r in parse(path.read_text(encoding="utf-8")).rows if len(r["cells"]) == 2}
+    assert rows["self-check verdict"] == "good" and rows["overlap matched"] == "77.6%"
+    assert rows["tie points from their epipolar lines, median (px)"] == "1.17"
+    assert rows["Q refitted on halves, RMS change (px)"] == "0.005"

@@ -2,7 +2,8 @@
 """A corpus of synthetic scenes, each run by `stereo batch` and by an OpenCV baseline (issue 16, item 4); not a test.
 
 :func:`make_corpus` renders the scenes of :data:`CORPUS` (or of :data:`SLICE`,
-the small ones that ``tests/synth/test_corpus_slice.py`` runs in CI) with
+the small ones that ``tests/synth/test_corpus_slice.py`` runs in CI, or of
+:data:`MOUNTAINS`, issue 16's five angle sets over mountains) with
 ``stereo synth`` into a folder the user names, one pair folder per scene,
 and keeps them between runs: a scene is rendered again only when its spec
 (recorded in its ``truth/scene.json``) changed. The scenes are drawn over
@@ -145,6 +146,16 @@ SLICE = (
     D("hills", 901, 256, 40, 30, 90, 1.3, 0.5, 8, 0.3, 1.0),
     D("mountain", 902, 320, 60, 35, 40, 1.2, 0.5, 16, 0.5, 1.0),
     D("urban", 903, 384, 20, 25, -45, 1.1, 0.3, 8, 0.3, 0.5),
+)
+# Issue 16's five angle sets (its table of an independent renderer's scenes:
+# off-nadir, roll difference, scale ratio, bits) over mountains at 0.4 m GSD
+# with a parallax range of 150 px asked, 1024 px: seeds of their own.
+MOUNTAINS = (
+    D("mountain", 951, 1024, 150, 40, 90, 1.5, 0.5, 16, 0.3, 0.4),
+    D("mountain", 952, 1024, 150, 40, 90, 1.5, 0.5, 8, 0.3, 0.4),
+    D("mountain", 953, 1024, 150, 40, 0, 1.0, 0.5, 8, 0.3, 0.4),
+    D("mountain", 954, 1024, 150, 25, 90, 1.5, 0.5, 8, 0.3, 0.4),
+    D("mountain", 955, 1024, 150, 25, 90, 1.0, 0.5, 8, 0.3, 0.4),
 )
 
 
@@ -508,13 +519,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--corpus", required=True, help="folder of the rendered scenes (kept between runs)")
     parser.add_argument("--workers", type=int, default=2, help="processes for rendering and running (default 2)")
-    parser.add_argument("--slice", action="store_true", help="only the small CI slice")
-    parser.add_argument("--no-baseline", action="store_true", help="skip the OpenCV baseline (its columns read 'not run')")
-    parser.add_argument("--config", help="a config file over the defaults for our runs (to try a default on the corpus)")
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument("--slice", action="store_true", help="only the small CI slice")
+    which.add_argument("--mountains", action="store_true", help="only issue 16's five mountain scenes (1024 px)")
+    parser.add_argument("--no-baseline", action="store_true",
+                        help="skip the OpenCV baseline (its columns read 'not run')")
+    parser.add_argument("--config",
+                        help="a config file over the defaults for our runs (to try a default on the corpus)")
     benchmarks_md.add_arguments(parser)
     args = parser.parse_args()
     start = time.perf_counter()
-    draws = SLICE if args.slice else CORPUS
+    draws = SLICE if args.slice else MOUNTAINS if args.mountains else CORPUS
     corpus = Path(args.corpus)
     pairs = make_corpus(corpus, draws, args.workers)
     rendered = time.perf_counter() - start
@@ -525,14 +540,15 @@ def main() -> None:
     print_table(["summary", "ours", "OpenCV"], summary_rows(s))
     wall = time.perf_counter() - start
     print(f"corpus: {len(rows)} scenes, {rendered:.0f} s to render (or check) them, {wall:.0f} s in all")
-    body = ("Scenes of `stereo synth` (the draws of `CORPUS` in the script: terrain, size, parallax range asked, "
+    chosen = "SLICE" if args.slice else "MOUNTAINS" if args.mountains else "CORPUS"
+    body = (f"Scenes of `stereo synth` (the draws of `{chosen}` in the script: terrain, size, parallax range asked, "
             "off-nadir,\nroll difference, scale ratio, base-to-height, bits, GCP noise), each through `stereo batch` "
             "(ours) and the\nscript's OpenCV pipeline (SIFT, USAC F, `stereoRectifyUncalibrated`, SGBM, then the "
             "project's orientation\nand gridding); NMAD px = NMAD x base-to-height / GSD; s/Mpx per megapixel of the "
             f"left image; {args.workers} workers.\n\n"
             + benchmarks_md.table(HEADER, table_rows(rows)) + "\n\nSummary:\n\n"
             + benchmarks_md.table(["", "ours", "OpenCV"], summary_rows(s)))
-    name = "bench_corpus.py" + (" --slice" if args.slice else "")
+    name = "bench_corpus.py" + (" --slice" if args.slice else " --mountains" if args.mountains else "")
     benchmarks_md.write_section(name, body, args, wall)
 
 

@@ -56,7 +56,7 @@ def _png(fig) -> bytes:
 # The figures drawn over photographs (and the shaded relief) are stored as
 # JPEG: PNG keeps every grain of the images losslessly, which is most of a
 # report's size; line art (the histogram) stays PNG.
-JPEG_QUALITY = 75
+JPEG_QUALITY = 60
 
 
 def _jpeg(fig) -> bytes:

@@ -8,7 +8,9 @@ reference DSM of the real Pleiades pair):
 * ``sample_pairs/hills``: targets completeness >= 95 %, NMAD <= 0.3 m,
   RMSE <= 1.0 m, 99th percentile |e| <= 3 m, whole run (no report) < 5 s;
 * ``sample_pairs/urban``: completeness >= 85 %, NMAD <= 0.5 m;
-* ``../shared/data/pleiades_pair``: NMAD <= 0.45 m, completeness >= 95 %.
+* ``../shared/data/pleiades_pair``: NMAD <= 0.45 m, completeness >= 95 %;
+* ``../shared/data/mountain_b8``: an independent renderer's steep mountain
+  (issue 16), against the OpenCV pipeline's 74 % and 0.32 m.
 
 Also, for the synthetic pairs, the same DEM computed with the true cameras
 in place of the orientation (what the ground control's noise costs).
@@ -69,6 +71,7 @@ PAIRS = [
     ("hills", ROOT / "sample_pairs" / "hills"),
     ("urban", ROOT / "sample_pairs" / "urban"),
     ("pleiades_pair", SHARED / "pleiades_pair"),
+    ("mountain_b8", SHARED / "mountain_b8"),
 ]
 
 # A folder, or None for the synthetic triplet made into the output folder.

@@ -244,6 +244,25 @@ def _band_metadata(description: str | None, unit: str | None) -> str | None:
     return f"<GDALMetadata>{''.join(items)}</GDALMetadata>" if items else None
 
 
+def _geotiff_tags(grid: GeoGrid, dtype: np.dtype, nodata, description: str | None, unit: str | None) -> list:
+    """The GeoTIFF and GDAL tags of a raster on ``grid`` (see :func:`write_geotiff`)."""
+    keys, ascii_params = geo_keys(grid.epsg)
+    extratags = [
+        (MODEL_PIXEL_SCALE, "d", 3, (grid.resolution, grid.resolution, 0.0), True),
+        (MODEL_TIEPOINT, "d", 6, (0.0, 0.0, 0.0, grid.x_min, grid.y_max, 0.0), True),
+        (GEO_KEY_DIRECTORY, "H", len(keys), keys, True),
+    ]
+    if ascii_params:
+        extratags.append((GEO_ASCII_PARAMS, "s", 0, ascii_params, True))
+    nodata_text = _nodata_text(nodata, dtype)
+    if nodata_text is not None:
+        extratags.append((GDAL_NODATA, "s", 0, nodata_text, True))
+    band = _band_metadata(description, unit)
+    if band is not None:
+        extratags.append((GDAL_METADATA, "s", 0, band, True))
+    return extratags
+
+
 def write_geotiff(path, array, grid: GeoGrid, nodata=math.nan, *, compression: str | None = "deflate",
                   description: str | None = None, unit: str | None = None) -> Path:
     """Write a single-band north-up GeoTIFF.
@@ -274,26 +293,45 @@ def write_geotiff(path, array, grid: GeoGrid, nodata=math.nan, *, compression: s
         raise InputError(f"write_geotiff: array shape {arr.shape} does not match the grid (height, width) {grid.shape}")
     if compression not in ("deflate", "lzw", None):
         raise InputError(f"write_geotiff: compression must be 'deflate', 'lzw' or None, got {compression!r}")
-    keys, ascii_params = geo_keys(grid.epsg)
-    extratags = [
-        (MODEL_PIXEL_SCALE, "d", 3, (grid.resolution, grid.resolution, 0.0), True),
-        (MODEL_TIEPOINT, "d", 6, (0.0, 0.0, 0.0, grid.x_min, grid.y_max, 0.0), True),
-        (GEO_KEY_DIRECTORY, "H", len(keys), keys, True),
-    ]
-    if ascii_params:
-        extratags.append((GEO_ASCII_PARAMS, "s", 0, ascii_params, True))
-    nodata_text = _nodata_text(nodata, arr.dtype)
-    if nodata_text is not None:
-        extratags.append((GDAL_NODATA, "s", 0, nodata_text, True))
-    band = _band_metadata(description, unit)
-    if band is not None:
-        extratags.append((GDAL_METADATA, "s", 0, band, True))
+    extratags = _geotiff_tags(grid, arr.dtype, nodata, description, unit)
     codec = {"deflate": "zlib", "lzw": "lzw", None: None}[compression]
     try:
         tifffile.imwrite(
             path, np.ascontiguousarray(arr), photometric="minisblack", compression=codec,
             predictor=codec is not None, tile=(_TILE, _TILE), metadata=None, software="stereo",
             extratags=extratags,
+        )
+    except OSError as exc:
+        raise InputFileError(f"{path}: cannot write GeoTIFF ({exc.strerror or exc})") from None
+    return path
+
+
+def _tiles_of_strips(strips, width: int, tile: int):
+    """Tiles ``(tile, tile)`` (the last ones of a row or column smaller; tifffile
+    pads them) of strips of ``tile`` rows each (the last fewer), row by row."""
+    for strip in strips:
+        for band in range(0, strip.shape[0], tile):
+            rows = strip[band: band + tile]
+            for c0 in range(0, width, tile):
+                yield np.ascontiguousarray(rows[:, c0: c0 + tile])
+
+
+def write_geotiff_strips(path, strips, grid: GeoGrid, dtype=np.float32, nodata=math.nan, *,
+                         description: str | None = None, unit: str | None = None) -> Path:
+    """:func:`write_geotiff` of a raster given by strips of rows (an iterable
+    of ``(rows, grid.width)`` arrays of ``dtype``, each a multiple of the
+    256-cell tile high but the last), never held whole; Deflate with the
+    predictor."""
+    path = Path(path)
+    dtype = np.dtype(dtype)
+    if dtype not in _WRITE_DTYPES:
+        raise InputError(f"write_geotiff_strips: expected one of {sorted(str(d) for d in _WRITE_DTYPES)}, got {dtype}")
+    extratags = _geotiff_tags(grid, dtype, nodata, description, unit)
+    tiles = (t.astype(dtype, copy=False) for t in _tiles_of_strips(strips, grid.width, _TILE))
+    try:
+        tifffile.imwrite(
+            path, tiles, shape=grid.shape, dtype=dtype, photometric="minisblack", compression="zlib",
+            predictor=True, tile=(_TILE, _TILE), metadata=None, software="stereo", extratags=extratags,
         )
     except OSError as exc:
         raise InputFileError(f"{path}: cannot write GeoTIFF ({exc.strerror or exc})") from None

@@ -33,6 +33,9 @@ IMAGE_SUFFIXES = TIFF_SUFFIXES + CV_SUFFIXES
 LUMINANCE = np.array([0.299, 0.587, 0.114], dtype=np.float32)  # ITU-R BT.601, for R, G, B
 _BITS = {np.dtype(np.uint8): 8, np.dtype(np.uint16): 16}
 _EXPECTED = "expected an 8- or 16-bit grey or RGB(A) TIFF, PNG or JPEG image"
+# Side of the tiles of the TIFFs written by strips (write_image_strips): what
+# GDAL and tifffile read fastest by window, a strip of them fits in cache.
+IMAGE_TILE = 512
 
 
 @dataclass(frozen=True, eq=False)
@@ -296,6 +299,36 @@ def write_image(path, array, bits: int = 8, *, compression: str | None = "deflat
             )
         else:
             path.write_bytes(encoded.tobytes())
+    except OSError as exc:
+        raise InputFileError(f"{path}: cannot write image ({exc.strerror or exc})") from None
+    return path
+
+
+def write_image_strips(path, strips, shape: tuple[int, int], bits: int = 8) -> Path:
+    """Write a grey image given by strips of rows (an iterable of ``(rows,
+    W)`` arrays in storage units, :data:`IMAGE_TILE` rows each but the last)
+    as a tiled TIFF of :data:`IMAGE_TILE` tiles, Deflate with the horizontal
+    predictor, never holding it whole: how ``stereo synth`` writes images of
+    up to 16384 pixels a side, and what :class:`ImageSource` reads by window."""
+    path = Path(path)
+    dtype = {8: np.uint8, 16: np.uint16}.get(bits)
+    if dtype is None:
+        raise InputError(f"write_image_strips: bits must be 8 or 16, got {bits!r}")
+    height, width = shape
+
+    def tiles():
+        for strip in strips:
+            if strip.ndim != 2 or strip.shape[1] != width or strip.shape[0] > IMAGE_TILE:
+                raise InputError(f"write_image_strips: expected strips of at most {IMAGE_TILE} rows of {width} "
+                                 f"columns, got shape {strip.shape}")
+            strip = strip.astype(dtype, copy=False)
+            for c0 in range(0, width, IMAGE_TILE):
+                yield np.ascontiguousarray(strip[:, c0: c0 + IMAGE_TILE])
+
+    try:
+        tifffile.imwrite(path, tiles(), shape=(height, width), dtype=dtype, photometric="minisblack",
+                         compression="zlib", predictor=True, tile=(IMAGE_TILE, IMAGE_TILE), metadata=None,
+                         software="stereo")
     except OSError as exc:
         raise InputFileError(f"{path}: cannot write image ({exc.strerror or exc})") from None
     return path

@@ -16,7 +16,7 @@ import functools
 import io
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -530,7 +530,9 @@ def _write_csv(path: Path, header: tuple[str, ...], columns: list[np.ndarray]) -
 
 
 def _write_image_of(path: Path, image, bits: int) -> None:
-    if isinstance(image, Image):
+    if callable(image):
+        image(path)
+    elif isinstance(image, Image):
         write_image(path, image.data, image.bits)
     else:
         write_image(path, image, bits)
@@ -538,15 +540,16 @@ def _write_image_of(path: Path, image, bits: int) -> None:
 
 def write_pair(folder, left, right, tiepoints, gcps: GroundControl, crs=None, dem_resolution=None, third=None,
                tiepoints_third=None, extra_yaml: Mapping | None = None, *, bits: int = 8,
-               truth_dem: tuple[np.ndarray, GeoGrid] | None = None,
+               truth_dem: tuple[np.ndarray, GeoGrid] | Callable[[Path], object] | None = None,
                truth_cameras: Mapping[str, np.ndarray] | None = None) -> Path:
     """Write a contract-exact pair folder (created if needed) and return it.
 
     Parameters
     ----------
-    left, right, third : Image or (H, W) / (H, W, 3) array in storage units
+    left, right, third : Image, (H, W) / (H, W, 3) array in storage units, or a callable
         Written as Deflate TIFFs ``<view>.tif`` (an :class:`Image` keeps its
-        bits, an array uses ``bits``).
+        bits, an array uses ``bits``); a callable is called with the path to
+        write (a renderer writing by strips), the views in order.
     tiepoints, tiepoints_third : (uv_left, uv_other) or (N, 4) array
         Pixel coordinates, written with ``%.6f``.
     gcps : GroundControl
@@ -555,7 +558,7 @@ def write_pair(folder, left, right, tiepoints, gcps: GroundControl, crs=None, de
     crs : "EPSG:<code>", an int code, "local" or None
     dem_resolution : float or None
     extra_yaml : mapping of plain values, merged into ``pair.yaml``
-    truth_dem : (array, GeoGrid), written as ``truth/dem.tif``
+    truth_dem : (array, GeoGrid), written as ``truth/dem.tif``, or a callable given that path
     truth_cameras : {view: 3x4}, written as ``truth/cameras.json``
     """
     folder = Path(folder)
@@ -633,6 +636,9 @@ def _write_folder(folder: Path, views, images, bits, pairs, pairs_third, gcps, y
     if truth_dem is not None or cameras is not None:
         (folder / "truth").mkdir(exist_ok=True)
     if truth_dem is not None:
-        write_geotiff(folder / "truth" / "dem.tif", truth_dem[0], truth_dem[1])
+        if callable(truth_dem):
+            truth_dem(folder / "truth" / "dem.tif")
+        else:
+            write_geotiff(folder / "truth" / "dem.tif", truth_dem[0], truth_dem[1])
     if cameras is not None:
         (folder / "truth" / "cameras.json").write_text(json.dumps(cameras, indent=1), encoding="utf-8")

@@ -18,6 +18,7 @@ large again.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -28,7 +29,8 @@ import numpy as np
 
 from stereo.errors import ConfigError, DegenerateError
 from stereo.io.atomic import OutputKind, atomic_output_dir, check_output_dir
-from stereo.io.geotiff import GeoGrid
+from stereo.io.geotiff import GeoGrid, write_geotiff_strips
+from stereo.io.images import IMAGE_TILE, write_image_strips
 from stereo.io.pairfolder import GroundControl, write_pair
 from stereo.synth.cameras import (
     FOCAL_PER_PIXEL,
@@ -40,10 +42,10 @@ from stereo.synth.cameras import (
     ground_sample_distance,
 )
 from stereo.synth.control import ground_control, seen_by_all, spread, tie_points
-from stereo.synth.radiometry import expose, random_radiometry
+from stereo.synth.radiometry import PSF_HALO, expose_rows, random_radiometry
 from stereo.synth.raycast import RayCaster
-from stereo.synth.terrain import KINDS, Terrain, elevation_span, make_terrain, scale_relief
-from stereo.synth.texture import Texture, make_texture
+from stereo.synth.terrain import KINDS, Terrain, bilinear, elevation_span, make_terrain, scale_relief
+from stereo.synth.texture import ProceduralTexture, Texture, make_texture
 from stereo.synth.visibility import overlap_fraction, pixel_lattice
 
 # The frame: UTM zone 33 north (EPSG:32633) around easting 500 km, northing 4200 km.
@@ -56,12 +58,21 @@ GCP_NOISE_PX = 0.3
 TIEPOINT_COUNT = 5
 TIEPOINT_ERROR_PX = (2.0, 4.0)
 VIEW_NAMES = ("left", "right", "third")
-# Largest image side: the texture grid, four cells per pixel of ground sample
-# distance across the footprints, must stay within OpenCV's 32767-pixel limit
-# (checked again once the footprints are known: a large scale ratio, off-nadir
-# angle or relief widens them).
-MAX_SIZE = 2048
+# Largest image side. Images are rendered, exposed and written by strips of
+# IMAGE_STRIP_ROWS rows (the TIFF tile), never held whole.
+MAX_SIZE = 16384
+IMAGE_STRIP_ROWS = IMAGE_TILE
+# Sides up to EXACT_MAX_SIZE (the largest before scenes were made by parts)
+# render the exact scene: a heightfield of half-GSD cells and the texture
+# rasterised on quarter-GSD cells, whose grid must stay within OpenCV's
+# 32767-pixel limit (checked once the footprints are known). Larger sides
+# would need some 16 GB of texture at 8192 px: they render a heightfield of
+# at most LARGE_HEIGHTFIELD_CELLS a side (cells a whole number of GSDs, its
+# nodes on truth cell centres) and the procedural texture, evaluated at the
+# ray hits (stereo.synth.texture.ProceduralTexture).
+EXACT_MAX_SIZE = 2048
 TEXTURE_MAX_CELLS = 32767
+LARGE_HEIGHTFIELD_CELLS = 4096
 # A relief asked for stays below this fraction of the flying height, so that
 # the terrain stays well below the cameras.
 MAX_RELIEF_OF_HEIGHT = 0.5
@@ -163,15 +174,18 @@ class SyntheticPair:
     ----------
     spec : SynthSpec
     images : {view: (size, size) uint8 or uint16 array}
-        0 where a pixel sees no terrain.
+        0 where a pixel sees no terrain; empty for a pair made by
+        :func:`prepare_pair`, whose images are rendered by strips
+        (:meth:`view_strips`).
     cameras : {view: (3, 4) array}
         True cameras, world (x, y, z, 1) to pixel (u, v, 1).
     terrain : Terrain
         The rendered heightfield (cells of half the GSD) and its cover.
     caster : RayCaster
         On the rendered heightfield.
-    truth_dem : (H, W) float32 array
-        The heightfield at the truth grid's cell centres, NaN outside every view.
+    truth_dem : (H, W) float32 array or None
+        The heightfield at the truth grid's cell centres, NaN outside every
+        view; None for a pair made by :func:`prepare_pair` (:meth:`truth_strips`).
     truth_grid : GeoGrid
     gcps : GroundControl
     tiepoints : (uv_left, uv_right)
@@ -180,6 +194,10 @@ class SyntheticPair:
         Parameters and measured figures (``truth/scene.json``).
     timings : dict
         Seconds spent making the scene, rendering, and in all.
+    texture : Texture or ProceduralTexture
+    radiometry : {view: Radiometry}
+    exact : bool
+        The exact scene (sizes up to :data:`EXACT_MAX_SIZE`), else the large one.
     """
 
     spec: SynthSpec
@@ -194,6 +212,31 @@ class SyntheticPair:
     tiepoints_third: tuple | None
     scene: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+    texture: Texture | ProceduralTexture | None = None
+    radiometry: dict = field(default_factory=dict)
+    exact: bool = True
+
+    def view_strips(self):
+        """``(view, strips)`` for each view in order, ``strips`` an iterator
+        of the view's image by strips of :data:`IMAGE_STRIP_ROWS` rows. The
+        views share one noise generator: consume each before the next."""
+        rng_noise = _streams(self.spec)[5]
+        for name in self.spec.view_names:
+            yield name, self._strips(name, rng_noise)
+
+    def _strips(self, name: str, rng_noise: np.random.Generator):
+        size = self.spec.size
+        for r0 in range(0, size, IMAGE_STRIP_ROWS):
+            r1 = min(size, r0 + IMAGE_STRIP_ROWS)
+            a, b = max(0, r0 - PSF_HALO), min(size, r1 + PSF_HALO)
+            radiance = render_radiance(self.caster, self.texture, self.cameras[name], size, rows=(a, b))
+            yield expose_rows(radiance, self.radiometry[name], rng_noise, self.spec.bits, r0 - a, b - r1)
+
+    def truth_strips(self):
+        """The truth DEM (see ``truth_dem``) by strips of :data:`IMAGE_STRIP_ROWS` rows."""
+        for r0 in range(0, self.truth_grid.height, IMAGE_STRIP_ROWS):
+            r1 = min(self.truth_grid.height, r0 + IMAGE_STRIP_ROWS)
+            yield _truth_rows(self.terrain, self.truth_grid, self.cameras, self.spec.size, self.exact, r0, r1)
 
 
 def _footprint_bounds(cameras: dict, size: int, z_lo: float, z_hi: float) -> tuple[float, float, float, float]:
@@ -216,40 +259,66 @@ def _footprint_bounds(cameras: dict, size: int, z_lo: float, z_hi: float) -> tup
     return (*points.min(axis=0), *points.max(axis=0))
 
 
-def _grids(bounds, gsd: float) -> tuple[GeoGrid, GeoGrid]:
+def _grids(bounds, gsd: float, exact: bool = True) -> tuple[GeoGrid, GeoGrid]:
     """Truth grid (cells of ``gsd``, corners on multiples of it) and the
-    heightfield grid (half cells, every other node on a truth cell centre)."""
+    heightfield grid: for the exact scene half cells, every other node on a
+    truth cell centre; for the large one cells of ``k`` GSDs, each node on a
+    truth cell centre, ``k`` the least keeping :data:`LARGE_HEIGHTFIELD_CELLS`."""
     x_lo, y_lo, x_hi, y_hi = bounds
     margin = 0.03 * max(x_hi - x_lo, y_hi - y_lo) + 10 * gsd
     x_min = math.floor((x_lo - margin) / gsd) * gsd
     y_max = math.ceil((y_hi + margin) / gsd) * gsd
     truth = GeoGrid.from_bounds(x_min, y_lo - margin, x_hi + margin, y_max, gsd, EPSG)
-    fine = GeoGrid(truth.x_min + gsd / 4, truth.y_max - gsd / 4, gsd / 2, 2 * truth.width - 1,
-                   2 * truth.height - 1, EPSG)
+    if exact:
+        fine = GeoGrid(truth.x_min + gsd / 4, truth.y_max - gsd / 4, gsd / 2, 2 * truth.width - 1,
+                       2 * truth.height - 1, EPSG)
+        return truth, fine
+    k = -(-(max(truth.shape) - 1) // (LARGE_HEIGHTFIELD_CELLS - 1))
+    fine = GeoGrid(truth.x_min - gsd * (k - 1) / 2, truth.y_max + gsd * (k - 1) / 2, gsd * k,
+                   -(-(truth.width - 1) // k) + 1, -(-(truth.height - 1) // k) + 1, EPSG)
     return truth, fine
 
 
-def render_radiance(caster: RayCaster, texture: Texture, P, size: int) -> np.ndarray:
-    """Radiance ``(size, size)`` seen by camera ``P``, NaN where no terrain is
-    seen; each pixel samples the texture at its ray's first hit, with the
-    pyramid level of its ground footprint."""
-    hits = caster.cast_pixels(P, pixel_lattice((size, size), 1))
+def render_radiance(caster: RayCaster, texture: Texture | ProceduralTexture, P, size: int,
+                    rows: tuple[int, int] | None = None) -> np.ndarray:
+    """Radiance seen by camera ``P`` on rows ``rows[0] .. rows[1] - 1`` (all
+    by default) of its ``(size, size)`` image, NaN where no terrain is seen;
+    each pixel samples the texture at its ray's first hit, with the pyramid
+    level of its ground footprint. Pixels are independent: rows rendered
+    apart equal the same rows rendered whole."""
+    r0, r1 = rows if rows is not None else (0, size)
+    u, v = np.meshgrid(np.arange(size, dtype=float), np.arange(r0, r1, dtype=float))
+    hits = caster.cast_pixels(P, np.column_stack([u.ravel(), v.ravel()]))
     radiance = np.full(len(hits), np.nan)
     seen = np.all(np.isfinite(hits), axis=1)
     X = hits[seen]
     radiance[seen] = texture.sample(X[:, 0], X[:, 1], footprint(P, X))
-    return radiance.reshape(size, size)
+    return radiance.reshape(r1 - r0, size)
 
 
-def _truth_dem(terrain: Terrain, truth: GeoGrid, cameras: dict, size: int) -> np.ndarray:
-    """The heightfield at the truth cell centres, NaN outside the stereo
-    coverage: cells whose centre projects inside the left image and at least
-    one other (the ground a DEM can be made of, and all that is scored)."""
-    dem = terrain.heightfield.z[::2, ::2].astype(np.float32)
+def _truth_dem(terrain: Terrain, truth: GeoGrid, cameras: dict, size: int, exact: bool = True,
+               stride: int = 1) -> np.ndarray:
+    """The heightfield at the truth cell centres (every ``stride``-th), NaN
+    outside the stereo coverage: cells whose centre projects inside the left
+    image and at least one other (the ground a DEM can be made of, and all
+    that is scored)."""
+    return _truth_rows(terrain, truth, cameras, size, exact, 0, truth.height, stride)
+
+
+def _truth_rows(terrain: Terrain, truth: GeoGrid, cameras: dict, size: int, exact: bool, r0: int, r1: int,
+                stride: int = 1) -> np.ndarray:
+    """Rows ``r0 .. r1 - 1`` (every ``stride``-th row and column) of :func:`_truth_dem`."""
     x, _ = truth.colrow_to_xy(np.arange(truth.width), 0.0)
     _, y = truth.colrow_to_xy(0.0, np.arange(truth.height))
     # Relative to the grid centre: UTM-sized products would lose digits.
     x0, y0 = float(x.mean()), float(y.mean())
+    x, y = x[::stride], y[r0:r1:stride]
+    hf = terrain.heightfield
+    if exact:  # every other heightfield node is a truth cell centre
+        dem = hf.z[2 * r0: 2 * r1: 2 * stride, :: 2 * stride].astype(np.float32)
+    else:
+        col, row = hf.grid.xy_to_colrow(x[None, :], y[:, None])
+        dem = bilinear(hf.z, col, row).astype(np.float32)
     x, y = (x - x0)[None, :], (y - y0)[:, None]
     inside = {}
     for name, P in cameras.items():
@@ -271,15 +340,23 @@ def _check_texture_size(truth: GeoGrid) -> None:
                           f"OpenCV's {TEXTURE_MAX_CELLS}; lower --size, --scale, --off-nadir or --relief")
 
 
-def seen_relief(terrain: Terrain, truth: GeoGrid, cameras: dict, size: int) -> float:
+def _relief_stride(truth: GeoGrid) -> int:
+    """Every how many truth cells the relief is measured: all of them for
+    the sizes of the exact scene, else about the heightfield's nodes."""
+    return max(1, -(-max(truth.shape) // LARGE_HEIGHTFIELD_CELLS))
+
+
+def seen_relief(terrain: Terrain, truth: GeoGrid, cameras: dict, size: int, exact: bool = True) -> float:
     """Peak-to-valley height (m) of the terrain over the truth DEM's cells
-    (the ground a DEM can be made of, :func:`_truth_dem`); NaN when there are none."""
-    dem = _truth_dem(terrain, truth, cameras, size)
+    (the ground a DEM can be made of, :func:`_truth_dem`; for a large scene
+    over every :func:`_relief_stride`-th); NaN when there are none."""
+    dem = _truth_dem(terrain, truth, cameras, size, exact, 1 if exact else _relief_stride(truth))
     valid = dem[np.isfinite(dem)]
     return float(valid.max() - valid.min()) if valid.size else math.nan
 
 
-def with_relief(terrain: Terrain, relief: float, base: float, truth: GeoGrid, cameras: dict, size: int) -> Terrain:
+def with_relief(terrain: Terrain, relief: float, base: float, truth: GeoGrid, cameras: dict, size: int,
+                exact: bool = True) -> Terrain:
     """``terrain`` scaled above ``base`` (:func:`~stereo.synth.terrain.scale_relief`)
     until its peak-to-valley height over the truth DEM's cells is ``relief``
     within :data:`RELIEF_TOLERANCE`; those cells move with the relief, hence
@@ -288,7 +365,7 @@ def with_relief(terrain: Terrain, relief: float, base: float, truth: GeoGrid, ca
     factor = 1.0
     tried: list[tuple[float, float]] = []  # (factor, relief seen): secant steps on the factor
     for _ in range(RELIEF_ROUNDS):
-        span = seen_relief(scaled, truth, cameras, size)
+        span = seen_relief(scaled, truth, cameras, size, exact)
         if not math.isfinite(span):
             raise DegenerateError(f"synth: --relief {relief:g}: no ground is seen by both views; raise --overlap or "
                                   "--base-height")
@@ -313,13 +390,15 @@ def _measure(caster: RayCaster, cameras: dict, size: int, tolerance: float) -> d
     lattice_hits = caster.cast_pixels(cameras["left"], pixel_lattice((size, size), 8))
     z_mean = float(np.nanmean(lattice_hits[:, 2]))
     measured = {"mean_elevation_m": z_mean, "gsd_m": {}, "overlap": {}, "overlap_of_other": {}, "base_to_height": {}}
+    # Every 4th pixel up to 2048 px, about 512 x 512 rays above.
+    step = max(4, size // 512)
     for name, P in cameras.items():
         hit = caster.cast_pixels(P, centre)
         measured["gsd_m"][name] = float(ground_sample_distance(P, hit)[0])
         if name != "left":
-            measured["overlap"][name] = overlap_fraction(caster, cameras["left"], P, (size, size), tolerance)
+            measured["overlap"][name] = overlap_fraction(caster, cameras["left"], P, (size, size), tolerance, step)
             measured["overlap_of_other"][name] = overlap_fraction(caster, P, cameras["left"], (size, size),
-                                                                  tolerance)
+                                                                  tolerance, step)
             measured["base_to_height"][name] = base_to_height(cameras["left"], P, z_mean)
     return measured
 
@@ -345,30 +424,33 @@ def frame_and_rig(spec: SynthSpec) -> tuple[tuple[float, float], float, float, R
     return origin, base, z_ref, rig
 
 
-def render_pair(spec: SynthSpec) -> SyntheticPair:
-    """Render the pair that ``spec`` describes (see the module docstring)."""
+def prepare_pair(spec: SynthSpec, exact: bool | None = None) -> SyntheticPair:
+    """Everything of the pair that ``spec`` describes but its images and
+    truth DEM, which :meth:`SyntheticPair.view_strips` and
+    :meth:`SyntheticPair.truth_strips` render by strips (see the module
+    docstring). ``exact`` chooses the exact or the large scene (default: by
+    the size, :data:`EXACT_MAX_SIZE`; the tests make small large scenes)."""
     started = time.perf_counter()
-    _, _, rng_terrain, rng_texture, rng_radiometry, rng_noise, rng_control = _streams(spec)
+    _, _, rng_terrain, rng_texture, rng_radiometry, _, rng_control = _streams(spec)
     origin, base, z_ref, rig = frame_and_rig(spec)
     scale_m = spec.size * spec.gsd
     greatest = elevation_span(spec.terrain, scale_m, spec.relief)[1]
     cameras = rig.cameras
-    truth_grid, fine_grid = _grids(_footprint_bounds(cameras, spec.size, base, base + greatest), spec.gsd)
-    _check_texture_size(truth_grid)
+    exact = spec.size <= EXACT_MAX_SIZE if exact is None else exact
+    truth_grid, fine_grid = _grids(_footprint_bounds(cameras, spec.size, base, base + greatest), spec.gsd, exact)
+    if exact:
+        _check_texture_size(truth_grid)
     terrain = make_terrain(spec.terrain, rng_terrain, fine_grid, scale_m, base)
     if spec.relief is not None:
-        terrain = with_relief(terrain, spec.relief, base, truth_grid, cameras, spec.size)
+        terrain = with_relief(terrain, spec.relief, base, truth_grid, cameras, spec.size, exact)
     caster = RayCaster(terrain.heightfield)
-    texture = make_texture(rng_texture, terrain)
+    # The exact scene's texture cells are half its heightfield's, a quarter of the GSD.
+    texture = make_texture(rng_texture, terrain) if exact else ProceduralTexture(rng_texture, terrain, spec.gsd / 4)
+    radiometry = {name: random_radiometry(rng_radiometry) for name in VIEW_NAMES}
     timings = {"scene_s": time.perf_counter() - started}
 
-    radiometry = {name: random_radiometry(rng_radiometry) for name in VIEW_NAMES}
-    images = {}
-    for name in spec.view_names:
-        radiance = render_radiance(caster, texture, cameras[name], spec.size)
-        images[name] = expose(radiance, radiometry[name], rng_noise, spec.bits)
-    timings["render_s"] = time.perf_counter() - started - timings["scene_s"]
-
+    # Terrain points: the heightfield's bilinear surface is within this of a
+    # ray hit (the exact scene's tolerance, in cells of the heightfield it renders).
     tolerance = 0.05 * fine_grid.resolution
     size2 = (spec.size, spec.size)
     step = max(2, spec.size // 64)
@@ -387,7 +469,6 @@ def render_pair(spec: SynthSpec) -> SyntheticPair:
         pick = spread(uv3, TIEPOINT_COUNT, rng_control)
         tiepoints_third = tie_points(uv3[pick], X3[pick], cameras["third"], TIEPOINT_ERROR_PX, rng_control)
 
-    truth_dem = _truth_dem(terrain, truth_grid, cameras, spec.size)
     measured = _measure(caster, cameras, spec.size, tolerance)
     timings["total_s"] = time.perf_counter() - started
     scene = {
@@ -414,8 +495,20 @@ def render_pair(spec: SynthSpec) -> SyntheticPair:
         "tiepoint_error_px": list(TIEPOINT_ERROR_PX),
         "measured": measured,
     }
-    return SyntheticPair(spec, images, cameras, terrain, caster, truth_dem, truth_grid, gcps, tiepoints,
-                         tiepoints_third, scene, timings)
+    return SyntheticPair(spec, {}, cameras, terrain, caster, None, truth_grid, gcps, tiepoints, tiepoints_third,
+                         scene, timings, texture, radiometry, exact)
+
+
+def render_pair(spec: SynthSpec, exact: bool | None = None) -> SyntheticPair:
+    """Render the pair that ``spec`` describes, its images and truth DEM in
+    memory (:func:`prepare_pair`, then every strip)."""
+    started = time.perf_counter()
+    pair = prepare_pair(spec, exact)
+    images = {name: np.concatenate(list(strips)) for name, strips in pair.view_strips()}
+    truth_dem = np.concatenate(list(pair.truth_strips()))
+    timings = dict(pair.timings, render_s=time.perf_counter() - started - pair.timings["total_s"],
+                   total_s=time.perf_counter() - started)
+    return dataclasses.replace(pair, images=images, truth_dem=truth_dem, timings=timings)
 
 
 # What ``stereo synth`` writes: ``--force`` replaces only a folder of these files.
@@ -427,26 +520,50 @@ SYNTH_OUTPUT = OutputKind(
 )
 
 
+def _array_strips(array: np.ndarray):
+    return (array[r0: r0 + IMAGE_STRIP_ROWS] for r0 in range(0, array.shape[0], IMAGE_STRIP_ROWS))
+
+
 def write_synthetic_pair(pair: SyntheticPair, folder, force: bool = False, command: str | None = None) -> Path:
     """Write ``pair`` as a pair folder (all or nothing; an existing folder
-    only with ``force``). ``command`` (the command line that made it) is
+    only with ``force``): images as tiled TIFFs and the truth DEM as a tiled
+    GeoTIFF, both written by strips, rendered now for a pair of
+    :func:`prepare_pair`. ``command`` (the command line that made it) is
     recorded in ``truth/scene.json``."""
     spec = pair.spec
     scene = dict(pair.scene, command=command or spec.command(str(folder)))
+    views = (((name, _array_strips(pair.images[name])) for name in spec.view_names) if pair.images
+             else pair.view_strips())
+
+    def image_writer(view: str):
+        def write(path: Path) -> None:
+            # write_pair writes the views in order, the order they must be rendered in (one noise stream).
+            name, strips = next(views)
+            if name != view:
+                raise RuntimeError(f"write_synthetic_pair: {view} asked before {name}")
+            write_image_strips(path, strips, (spec.size, spec.size), spec.bits)
+        return write
+
+    truth = _array_strips(pair.truth_dem) if pair.truth_dem is not None else pair.truth_strips()
     with atomic_output_dir(folder, force, kind=SYNTH_OUTPUT) as tmp:
-        third = pair.images.get("third")
-        write_pair(tmp, pair.images["left"], pair.images["right"], pair.tiepoints, pair.gcps,
-                   crs=f"EPSG:{EPSG}", dem_resolution=float(spec.gsd), third=third,
-                   tiepoints_third=pair.tiepoints_third, bits=spec.bits, truth_dem=(pair.truth_dem, pair.truth_grid),
+        write_pair(tmp, image_writer("left"), image_writer("right"), pair.tiepoints, pair.gcps,
+                   crs=f"EPSG:{EPSG}", dem_resolution=float(spec.gsd),
+                   third=image_writer("third") if spec.views == 3 else None,
+                   tiepoints_third=pair.tiepoints_third, bits=spec.bits,
+                   truth_dem=lambda path: write_geotiff_strips(path, truth, pair.truth_grid),
                    truth_cameras=pair.cameras)
         (tmp / "truth" / "scene.json").write_text(json.dumps(scene, indent=1), encoding="utf-8")
     return Path(folder)
 
 
 def synthesize(folder, spec: SynthSpec, force: bool = False, command: str | None = None) -> SyntheticPair:
-    """Render ``spec`` and write it to ``folder``; returns the pair. An
+    """Render ``spec`` and write it to ``folder`` by strips, never holding an
+    image or the truth DEM whole; returns the pair (without them). An
     existing ``folder`` without ``force`` is refused before any rendering."""
     check_output_dir(folder, force, kind=SYNTH_OUTPUT)
-    pair = render_pair(spec)
+    pair = prepare_pair(spec)
+    started = time.perf_counter()
     write_synthetic_pair(pair, folder, force, command)
-    return pair
+    render_s = time.perf_counter() - started
+    return dataclasses.replace(pair, timings=dict(pair.timings, render_s=render_s,
+                                                  total_s=pair.timings["total_s"] + render_s))

@@ -224,11 +224,13 @@ def _noise(rng: np.random.Generator, shape: tuple[int, int], cell: float, longes
     return field / np.float32(max(float(field[::4, ::4].std()), 1e-6))
 
 
-def make_texture(rng: np.random.Generator, terrain: Terrain) -> Texture:
-    """The orthoimage of ``terrain`` (see the module docstring)."""
+def _texture_inputs(rng: np.random.Generator, terrain: Terrain, cell: float) -> tuple[dict, np.ndarray | None, dict]:
+    """The random parts of a texture, drawn in a fixed order: the smooth
+    fields (on a grid ``COARSE_FACTOR`` times coarser than the heightfield),
+    the roofs' albedos (urban scenes) and the natural details on texture
+    cells of ``cell`` metres."""
     hf = terrain.heightfield
-    grid = texture_grid(hf.grid)
-    shape_h, shape = hf.grid.shape, grid.shape
+    shape_h = hf.grid.shape
     coarse_shape = (-(-shape_h[0] // COARSE_FACTOR) + 1, -(-shape_h[1] // COARSE_FACTOR) + 1)
     coarse_cell = hf.grid.resolution * COARSE_FACTOR
     fields = {
@@ -240,23 +242,40 @@ def make_texture(rng: np.random.Generator, terrain: Terrain) -> Texture:
     urban = bool((terrain.cover == ROOF).any())
     roof_albedo = rng.uniform(0.3, 0.8, int(terrain.patch.max()) + 1).astype(np.float32) if urban else None
     names = ("grass", "gravel", "brick") if urban else ("grass", "gravel")
-    details = {name: _Detail.random(rng, name, grid.resolution) for name in names}
+    details = {name: _Detail.random(rng, name, cell) for name in names}
+    return fields, roof_albedo, details
 
+
+def _factor_rows(fields: dict, terrain: Terrain, roof_albedo, details: dict, lo: int, hi: int) -> tuple:
+    """``(offset, weights)`` on heightfield rows ``lo .. hi - 1``: the radiance
+    there is ``offset + sum_k weights[k] * raw detail_k`` (the details'
+    normalisation folded in)."""
+    hf = terrain.heightfield
+    smooth = {k: _upsampled_rows(f, COARSE_FACTOR, lo, hi, hf.grid.shape) for k, f in fields.items()}
+    albedo, amplitude, share = _materials(smooth, terrain.cover[lo:hi], terrain.patch[lo:hi], roof_albedo)
+    shade = AMBIENT + (1.0 - AMBIENT) * _lambert_rows(hf.z, hf.grid.resolution, lo, hi)
+    offset = albedo * shade
+    weights = {}
+    for name, detail in details.items():
+        w = amplitude * share[name] * shade / np.float32(detail.std)
+        offset -= w * np.float32(detail.mean)
+        weights[name] = w
+    return offset, weights
+
+
+def make_texture(rng: np.random.Generator, terrain: Terrain) -> Texture:
+    """The orthoimage of ``terrain`` (see the module docstring)."""
+    hf = terrain.heightfield
+    grid = texture_grid(hf.grid)
+    shape_h, shape = hf.grid.shape, grid.shape
+    fields, roof_albedo, details = _texture_inputs(rng, terrain, grid.resolution)
     radiance = np.empty(shape, dtype=np.float32)
     for h0 in range(0, shape_h[0], STRIP_ROWS):
         h1 = min(shape_h[0], h0 + STRIP_ROWS)
         # The smooth factors for one more row on each side, so that their
         # interpolation to the strip's texture rows is the same as over the whole grid.
         lo, hi = max(0, h0 - 1), min(shape_h[0], h1 + 1)
-        smooth = {k: _upsampled_rows(f, COARSE_FACTOR, lo, hi, shape_h) for k, f in fields.items()}
-        albedo, amplitude, share = _materials(smooth, terrain.cover[lo:hi], terrain.patch[lo:hi], roof_albedo)
-        shade = AMBIENT + (1.0 - AMBIENT) * _lambert_rows(hf.z, hf.grid.resolution, lo, hi)
-        offset = albedo * shade
-        weights = {}
-        for name, detail in details.items():
-            w = amplitude * share[name] * shade / np.float32(detail.std)
-            offset -= w * np.float32(detail.mean)
-            weights[name] = w
+        offset, weights = _factor_rows(fields, terrain, roof_albedo, details, lo, hi)
         r0, r1 = 2 * (h0 - lo), 2 * (h1 - lo)
         out = radiance[2 * h0: 2 * h1]
         out[:] = _upsampled_rows(offset, 2, r0, r1, shape)
@@ -264,6 +283,114 @@ def make_texture(rng: np.random.Generator, terrain: Terrain) -> Texture:
             out += _upsampled_rows(weights[name], 2, r0, r1, shape) * detail.rows(2 * h0, 2 * h1, shape[1])
     np.clip(radiance, 0.02, 1.0, out=radiance)
     return Texture.from_radiance(radiance, grid)
+
+
+def _remap_points(image: np.ndarray, col: np.ndarray, row: np.ndarray, border: int) -> np.ndarray:
+    """Bilinear samples of ``image`` at the points ``(col, row)`` ``(N,)`` by
+    OpenCV (the maps laid out in rows of 1024: OpenCV's maps are images)."""
+    n = len(col)
+    width = max(1, min(n, 1024))
+    rows = -(-n // width)
+    maps = np.zeros((2, rows * width), dtype=np.float32)
+    maps[0, :n] = col
+    maps[1, :n] = row
+    out = cv2.remap(image, maps[0].reshape(rows, width), maps[1].reshape(rows, width), cv2.INTER_LINEAR,
+                    borderMode=border)
+    return out.ravel()[:n]
+
+
+@dataclass(frozen=True, eq=False)
+class _TilePyramid:
+    """A layer's seamless tile and its Gaussian pyramid, sampled periodically.
+
+    The tile is mirror-symmetric (:func:`_seamless`), so its periodic
+    extension is its reflection: ``cv2.pyrDown`` with ``BORDER_REFLECT`` gives
+    the exact pyramid of the infinite periodic layer, each level's period
+    half the one before."""
+
+    layer: _Layer
+    levels: tuple
+    texel: float
+
+    @classmethod
+    def of(cls, layer: _Layer) -> _TilePyramid:
+        h, w = int(layer.period[1]), int(layer.period[0])
+        levels = [np.ascontiguousarray(layer.tiled[:h, :w], dtype=np.float32)]
+        while len(levels) < MIP_LEVELS and min(levels[-1].shape) >= 8:
+            levels.append(cv2.pyrDown(levels[-1], borderType=cv2.BORDER_REFLECT))
+        return cls(layer, tuple(levels), 1.0 / math.sqrt(abs(float(np.linalg.det(layer.A)))))
+
+    def sample(self, col: np.ndarray, row: np.ndarray, level: np.ndarray) -> np.ndarray:
+        """The layer at texture cells ``(col, row)``, filtered to the fractional
+        pyramid ``level`` (tile pixels of the level-0 tile per 2**level)."""
+        q = np.column_stack([col, row]) @ self.layer.A.T + self.layer.b
+        low = np.floor(level).astype(np.intp)
+        frac = (level - low).astype(np.float32)
+        out = np.zeros(len(col), dtype=np.float32)
+        for k in range(len(self.levels)):
+            sel = np.nonzero(low == k)[0]
+            if sel.size == 0:
+                continue
+            value = self._at(k, q[sel])
+            if k + 1 < len(self.levels):
+                value += frac[sel] * (self._at(k + 1, q[sel]) - value)
+            out[sel] = value
+        return out
+
+    def _at(self, k: int, q: np.ndarray) -> np.ndarray:
+        img = self.levels[k]
+        h, w = img.shape
+        s = 0.5**k
+        return _remap_points(img, np.mod(q[:, 0] * s, w), np.mod(q[:, 1] * s, h), cv2.BORDER_WRAP)
+
+
+class ProceduralTexture:
+    """The texture of a large scene, evaluated where the rays hit instead of
+    held as an orthoimage (one of a 16384-pixel pair would have ~10^10 cells).
+
+    The same radiance as :func:`make_texture` (smooth factors on the
+    heightfield grid, the natural details on texture cells of ``cell``
+    metres), with two differences: the factors are interpolated from the
+    heightfield's cells rather than rasterised on the texture grid, and each
+    detail layer is filtered from its tile's own pyramid to the pixel's
+    footprint (trilinear, as :meth:`Texture.sample`) rather than the
+    assembled orthoimage's. ``grid`` is the nominal texture grid (never
+    allocated).
+    """
+
+    def __init__(self, rng: np.random.Generator, terrain: Terrain, cell: float):
+        hf = terrain.heightfield
+        g = hf.grid
+        scale = max(1, round(g.resolution / cell))
+        self.grid = GeoGrid(g.x_min, g.y_max, cell, scale * g.width, scale * g.height, g.epsg)
+        self._hf_grid = g
+        fields, roof_albedo, details = _texture_inputs(rng, terrain, cell)
+        self._offset = np.empty(g.shape, dtype=np.float32)
+        self._weights = {name: np.empty(g.shape, dtype=np.float32) for name in details}
+        for h0 in range(0, g.height, STRIP_ROWS):
+            h1 = min(g.height, h0 + STRIP_ROWS)
+            lo, hi = max(0, h0 - 1), min(g.height, h1 + 1)
+            offset, weights = _factor_rows(fields, terrain, roof_albedo, details, lo, hi)
+            self._offset[h0:h1] = offset[h0 - lo: h1 - lo]
+            for name, w in weights.items():
+                self._weights[name][h0:h1] = w[h0 - lo: h1 - lo]
+        self._layers = {name: (_TilePyramid.of(d.fine), _TilePyramid.of(d.coarse)) for name, d in details.items()}
+
+    def sample(self, x, y, extent) -> np.ndarray:
+        """Radiance in [0.02, 1] at world ``(x, y)`` ``(N,)`` seen by pixels
+        whose ground footprint is ``extent`` metres."""
+        col_h, row_h = self._hf_grid.xy_to_colrow(x, y)
+        out = _remap_points(self._offset, col_h, row_h, cv2.BORDER_REPLICATE)
+        col, row = self.grid.xy_to_colrow(x, y)
+        extent = np.maximum(np.asarray(extent, dtype=float), 1e-9)
+        for name, (fine, coarse) in self._layers.items():
+            raw = np.zeros(len(col), dtype=np.float32)
+            for layer, weight in ((fine, 1.0), (coarse, COARSE_WEIGHT)):
+                level = np.clip(np.log2(extent / (self.grid.resolution * layer.texel)), 0.0,
+                                len(layer.levels) - 1.0)
+                raw += np.float32(weight) * layer.sample(col, row, level)
+            out += _remap_points(self._weights[name], col_h, row_h, cv2.BORDER_REPLICATE) * raw
+        return np.clip(out, 0.02, 1.0).astype(float)
 
 
 def _materials(smooth: dict, cover: np.ndarray, patch: np.ndarray, roof_albedo) -> tuple:

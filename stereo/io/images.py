@@ -33,6 +33,12 @@ IMAGE_SUFFIXES = TIFF_SUFFIXES + CV_SUFFIXES
 LUMINANCE = np.array([0.299, 0.587, 0.114], dtype=np.float32)  # ITU-R BT.601, for R, G, B
 _BITS = {np.dtype(np.uint8): 8, np.dtype(np.uint16): 16}
 _EXPECTED = "expected an 8- or 16-bit grey or RGB(A) TIFF, PNG or JPEG image"
+# PNG and JPEG cannot be decoded by window: ImageSource decodes them whole,
+# and refuses them above this many pixels (an RGB decode and its float32 grey
+# copy of 50 MP are some 350 MB, a sixth of the 2 GB ceiling issue 18 aims at).
+# Refused, not converted: a temporary TIFF beside the output would be a file
+# the run did not ask for, and one conversion by the user serves every run.
+CV_MAX_WINDOWED_PIXELS = 50_000_000
 # Side of the tiles of the TIFFs written by strips (write_image_strips): what
 # GDAL and tifffile read fastest by window, a strip of them fits in cache.
 IMAGE_TILE = 512
@@ -99,21 +105,13 @@ def _grey(samples: np.ndarray) -> np.ndarray:
     return samples.astype(np.float32) @ LUMINANCE
 
 
-def _read_tiff(path: Path) -> np.ndarray:
-    """Grey ``(H, W)`` or RGB ``(H, W, 3)`` samples of the first TIFF page."""
-    try:
-        with tifffile.TiffFile(path) as tif:
-            page = tif.pages[0]
-            samples = page.asarray()
-            photometric = page.photometric
-            planar_separate = page.planarconfig == tifffile.PLANARCONFIG.SEPARATE
-            extras = tuple(page.extrasamples)
-            per_pixel = page.samplesperpixel
-    except Exception as exc:  # tifffile and its codecs raise many types for a bad file
-        reason = " ".join(str(exc).split())
-        raise InputFileError(f"{path}: not a readable TIFF, truncated or corrupt ({reason}); {_EXPECTED}") from None
-    if samples.ndim == 3 and planar_separate:
-        samples = np.moveaxis(samples, 0, -1)
+def _tiff_layout(page, path: Path):
+    """The function taking a TIFF page's decoded samples (``(H, W)`` or
+    ``(H, W, S)``, samples last) to grey ``(H, W)`` or RGB ``(H, W, 3)``;
+    :class:`InputFileError` for a layout that has no grey value."""
+    photometric = page.photometric
+    extras = tuple(page.extrasamples)
+    per_pixel = page.samplesperpixel
     colour = per_pixel - len(extras)
     # A grey image may carry one alpha sample; extra samples of another kind are the bands of a
     # multispectral image, which have no single grey value.
@@ -122,17 +120,36 @@ def _read_tiff(path: Path) -> np.ndarray:
     )
     if photometric in (tifffile.PHOTOMETRIC.MINISBLACK, tifffile.PHOTOMETRIC.MINISWHITE) and colour == 1 \
             and grey_alpha:
-        samples = samples[..., 0] if samples.ndim == 3 else samples
-        if photometric == tifffile.PHOTOMETRIC.MINISWHITE and samples.dtype in _BITS:
-            samples = np.iinfo(samples.dtype).max - samples
-    elif photometric in (tifffile.PHOTOMETRIC.RGB, tifffile.PHOTOMETRIC.YCBCR) and colour == 3:
-        samples = samples[..., :3]
-    else:
-        name = getattr(photometric, "name", photometric)
-        raise InputFileError(
-            f"{path}: unsupported TIFF layout (photometric {name}, {per_pixel} samples per pixel); {_EXPECTED}"
-        )
-    return samples
+        white = photometric == tifffile.PHOTOMETRIC.MINISWHITE
+
+        def grey(samples: np.ndarray) -> np.ndarray:
+            samples = samples[..., 0] if samples.ndim == 3 else samples
+            if white and samples.dtype in _BITS:
+                samples = np.iinfo(samples.dtype).max - samples
+            return samples
+        return grey
+    if photometric in (tifffile.PHOTOMETRIC.RGB, tifffile.PHOTOMETRIC.YCBCR) and colour == 3:
+        return lambda samples: samples[..., :3]
+    name = getattr(photometric, "name", photometric)
+    raise InputFileError(
+        f"{path}: unsupported TIFF layout (photometric {name}, {per_pixel} samples per pixel); {_EXPECTED}"
+    )
+
+
+def _read_tiff(path: Path) -> np.ndarray:
+    """Grey ``(H, W)`` or RGB ``(H, W, 3)`` samples of the first TIFF page."""
+    try:
+        with tifffile.TiffFile(path) as tif:
+            page = tif.pages[0]
+            samples = page.asarray()
+            planar_separate = page.planarconfig == tifffile.PLANARCONFIG.SEPARATE
+            layout = page
+    except Exception as exc:  # tifffile and its codecs raise many types for a bad file
+        reason = " ".join(str(exc).split())
+        raise InputFileError(f"{path}: not a readable TIFF, truncated or corrupt ({reason}); {_EXPECTED}") from None
+    if samples.ndim == 3 and planar_separate:
+        samples = np.moveaxis(samples, 0, -1)
+    return _tiff_layout(layout, path)(samples)
 
 
 def _read_cv(path: Path) -> np.ndarray:
@@ -332,3 +349,174 @@ def write_image_strips(path, strips, shape: tuple[int, int], bits: int = 8) -> P
     except OSError as exc:
         raise InputFileError(f"{path}: cannot write image ({exc.strerror or exc})") from None
     return path
+
+
+class ImageSource:
+    """An image file read by window, never decoded whole when it is a tiled
+    or strip TIFF.
+
+    TIFF segments (tiles or strips) are read and decoded one by one through
+    tifffile's segment access (``TiffPage.dataoffsets`` and
+    ``TiffPage.decode``), only those a window touches; PNG and JPEG, which
+    cannot be read by window, are decoded once whole, up to
+    :data:`CV_MAX_WINDOWED_PIXELS`. :meth:`read` gives grey values in storage
+    units as :func:`read_image` does (the same luminance for RGB).
+
+    A segment that does not decode raises :class:`InputFileError` naming the
+    file, the segment and the rows and columns it covers. Use as a context
+    manager, or call :meth:`close`.
+
+    Attributes
+    ----------
+    path : Path
+    shape : (height, width)
+    dtype : numpy dtype of the stored samples (uint8 or uint16)
+    bits : 8 or 16
+    """
+
+    def __init__(self, path, max_pixels: int | None = None):
+        path = Path(path)
+        suffix = path.suffix.lower()
+        if suffix not in IMAGE_SUFFIXES:
+            raise InputFileError(f"{path}: unknown image type {path.suffix!r}; expected one of "
+                                 f"{', '.join(IMAGE_SUFFIXES)}")
+        if not path.is_file():
+            raise InputFileError(f"{path}: image file not found; {_EXPECTED}")
+        height, width = check_image_size(path, max_pixels) if max_pixels is not None else image_shape(path)
+        self.path = path
+        self.shape = (int(height), int(width))
+        self._tif = None
+        self._whole = None
+        if suffix in TIFF_SUFFIXES:
+            self._open_tiff()
+        else:
+            if height * width > CV_MAX_WINDOWED_PIXELS:
+                raise InputFileError(
+                    f"{path}: a {width} x {height} {suffix[1:].upper()} ({height * width / 1e6:.4g} MP) is decoded "
+                    f"whole, over the {CV_MAX_WINDOWED_PIXELS / 1e6:g} MP read by window; convert it to a tiled TIFF "
+                    "(e.g. gdal_translate -co TILED=YES, or tifffile.imwrite(..., tile=(512, 512)))")
+            self._whole = _read_cv(path)
+            self.dtype = self._whole.dtype
+        if self.dtype not in _BITS:
+            self.close()
+            raise InputFileError(f"{path}: {self.dtype} samples; {_EXPECTED}")
+        self.bits = _BITS[self.dtype]
+
+    def _open_tiff(self) -> None:
+        path = self.path
+        try:
+            self._tif = tifffile.TiffFile(path)
+            page = self._tif.pages[0]
+            self._page = page
+            self.dtype = np.dtype(page.dtype)
+            self._layout = _tiff_layout(page, path)
+            self._separate = page.planarconfig == tifffile.PLANARCONFIG.SEPARATE and page.samplesperpixel > 1
+            if page.is_tiled:
+                self._segment = (int(page.tilelength), int(page.tilewidth))
+            else:
+                self._segment = (int(min(page.rowsperstrip or page.imagelength, page.imagelength)),
+                                 int(page.imagewidth))
+            self._across = -(-self.shape[1] // self._segment[1])
+            self._down = -(-self.shape[0] // self._segment[0])
+            planes = page.samplesperpixel if self._separate else 1
+            if len(page.dataoffsets) != planes * self._across * self._down or page.imagedepth > 1:
+                raise InputFileError(f"{path}: {len(page.dataoffsets)} segments, a layout not read by window; "
+                                     f"{_EXPECTED}")
+        except InputFileError:
+            self.close()
+            raise
+        except Exception as exc:  # tifffile raises many types for a bad file
+            self.close()
+            reason = " ".join(str(exc).split())
+            raise InputFileError(f"{path}: not a readable TIFF, truncated or corrupt ({reason}); "
+                                 f"{_EXPECTED}") from None
+
+    def close(self) -> None:
+        if self._tif is not None:
+            self._tif.close()
+            self._tif = None
+
+    def __enter__(self) -> ImageSource:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def height(self) -> int:
+        return self.shape[0]
+
+    @property
+    def width(self) -> int:
+        return self.shape[1]
+
+    def _window(self, rows: slice, cols: slice) -> tuple[int, int, int, int]:
+        r0, r1, step_r = rows.indices(self.shape[0])
+        c0, c1, step_c = cols.indices(self.shape[1])
+        if step_r != 1 or step_c != 1 or r1 <= r0 or c1 <= c0:
+            raise InputError(f"{self.path}: read: expected a non-empty window of unit steps, got rows {rows} and "
+                             f"columns {cols} of {self.shape[0]} x {self.shape[1]}")
+        return r0, r1, c0, c1
+
+    def read_samples(self, rows: slice, cols: slice) -> np.ndarray:
+        """The stored samples of a window, ``(h, w)`` grey or ``(h, w, 3)`` RGB."""
+        r0, r1, c0, c1 = self._window(rows, cols)
+        if self._whole is not None:
+            return self._whole[r0:r1, c0:c1]
+        if self._tif is None:
+            raise InputError(f"{self.path}: read after close")
+        page = self._page
+        sl, sw = self._segment
+        planes = page.samplesperpixel if self._separate else 1
+        samples = 1 if self._separate else page.samplesperpixel
+        out = np.zeros((r1 - r0, c1 - c0, planes * samples), dtype=self.dtype)
+        fh = self._tif.filehandle
+        for plane in range(planes):
+            for tr in range(r0 // sl, (r1 - 1) // sl + 1):
+                for tc in range(c0 // sw, (c1 - 1) // sw + 1):
+                    index = (plane * self._down + tr) * self._across + tc
+                    segment = self._decode(fh, index, tr * sl, tc * sw)
+                    a0, a1 = max(r0, tr * sl), min(r1, (tr + 1) * sl)
+                    b0, b1 = max(c0, tc * sw), min(c1, (tc + 1) * sw)
+                    block = segment[a0 - tr * sl: a1 - tr * sl, b0 - tc * sw: b1 - tc * sw]
+                    out[a0 - r0: a1 - r0, b0 - c0: b1 - c0, plane * samples: (plane + 1) * samples] = block
+        return self._layout(out if out.shape[2] > 1 else out[..., 0])
+
+    def _decode(self, fh, index: int, top: int, left: int) -> np.ndarray:
+        """Segment ``index`` as ``(rows, cols, samples)`` (zeros where the file has none)."""
+        page = self._page
+        sl, sw = self._segment
+        offset, count = int(page.dataoffsets[index]), int(page.databytecounts[index])
+        try:
+            if offset == 0 or count == 0:
+                data = None
+            else:
+                fh.seek(offset)
+                data = fh.read(count)
+                if len(data) != count:
+                    raise ValueError(f"{count} bytes expected, the file ends after {len(data)}")
+            segment, _, shape = page.decode(data, index, jpegtables=page.jpegtables)
+            if segment is None:
+                return np.zeros((sl, sw, shape[-1]), dtype=self.dtype)
+            return np.asarray(segment).reshape(shape[1], shape[2], shape[3])
+        except Exception as exc:  # the codecs raise many types for a corrupt segment
+            reason = " ".join(str(exc).split())
+            kind = "tile" if page.is_tiled else "strip"
+            bottom, right = min(top + sl, self.shape[0]), min(left + sw, self.shape[1])
+            raise InputFileError(f"{self.path}: {kind} {index} (rows {top}-{bottom - 1}, columns {left}-{right - 1}) "
+                                 f"is corrupt ({reason}); {_EXPECTED}") from None
+
+    def read(self, rows: slice, cols: slice = slice(None)) -> np.ndarray:
+        """Grey values of the window ``rows`` x ``cols``, ``(h, w)`` float32 in storage units."""
+        return _grey(self.read_samples(rows, cols))
+
+    def strips(self, rows: int = IMAGE_TILE):
+        """The whole image as consecutive strips of ``rows`` rows (the last fewer), float32 grey."""
+        for r0 in range(0, self.shape[0], rows):
+            yield self.read(slice(r0, min(self.shape[0], r0 + rows)))
+
+
+def read_window(path, rows: slice, cols: slice) -> np.ndarray:
+    """Grey values of one window of an image file (:class:`ImageSource`)."""
+    with ImageSource(path) as source:
+        return source.read(rows, cols)

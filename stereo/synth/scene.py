@@ -73,6 +73,8 @@ IMAGE_STRIP_ROWS = IMAGE_TILE
 EXACT_MAX_SIZE = 2048
 TEXTURE_MAX_CELLS = 32767
 LARGE_HEIGHTFIELD_CELLS = 4096
+# Pixels rendered at once: ~100 MB of ray caster arrays.
+RENDER_PIXELS = 1 << 20
 # A relief asked for stays below this fraction of the flying height, so that
 # the terrain stays well below the cameras.
 MAX_RELIEF_OF_HEIGHT = 0.5
@@ -229,7 +231,11 @@ class SyntheticPair:
         for r0 in range(0, size, IMAGE_STRIP_ROWS):
             r1 = min(size, r0 + IMAGE_STRIP_ROWS)
             a, b = max(0, r0 - PSF_HALO), min(size, r1 + PSF_HALO)
-            radiance = render_radiance(self.caster, self.texture, self.cameras[name], size, rows=(a, b))
+            # Rays by blocks of rows: the ray caster's arrays grow with the rays cast at once.
+            step = max(1, RENDER_PIXELS // size)
+            radiance = np.concatenate([
+                render_radiance(self.caster, self.texture, self.cameras[name], size, rows=(c, min(b, c + step)))
+                for c in range(a, b, step)])
             yield expose_rows(radiance, self.radiometry[name], rng_noise, self.spec.bits, r0 - a, b - r1)
 
     def truth_strips(self):

@@ -1,8 +1,8 @@
 """Write a bench script's figures into its own section of ``BENCHMARKS.md``.
 
 The bench scripts (``bench_run.py``, ``bench_match.py``, ``bench_batch.py``,
-``error_budget.py``) print their figures and hand them here as Markdown
-tables; :func:`write_section` replaces the text between the script's markers
+``bench_corpus.py``, ``bench_scale.py``, ``error_budget.py``) print their
+figures and hand them here as Markdown tables; :func:`write_section` replaces the text between the script's markers
 (``<!-- bench_run.py start -->`` ... ``<!-- bench_run.py end -->``) and leaves
 every other section as it was, adding the section at the end the first time.
 Each section records the commit ("+dirty" when the work tree has changes

@@ -1,0 +1,227 @@
+#!/usr/bin/env python
+"""Wall time and peak memory against image size (issue 18), printed; not a test.
+
+Renders hills pairs of 1, 4, 16 and 64 megapixels (``stereo synth --terrain
+hills --seed 21 --size`` 1024, 2048, 4096 and 8192) into a folder the user
+names, kept between runs (a pair is rendered again only when its recorded
+spec changed), then runs on each, as a child process of its own:
+
+* ``stereo run --no-report`` (the project's pipeline), and
+* the OpenCV pipeline of ``scripts/bench_corpus.py`` (its
+  :func:`opencv_baseline`, imported, run by this script as a child with
+  ``--baseline-child``).
+
+For each it prints the wall time, the wall time per megapixel (of the left
+image) and the peak resident memory of the child's process tree: the larger
+of the child's own peak (``ru_maxrss`` of ``os.wait4``) and the peak of the
+tree's summed RSS sampled from ``/proc`` every :data:`SAMPLE_S` seconds. It
+also gives the time and memory of rendering each pair.
+
+Every child runs under a memory limit (``--limit-gb``, default
+:data:`DEFAULT_LIMIT_GB`): its address space is capped with
+``RLIMIT_AS`` (a Python ``MemoryError``, which ``stereo run`` reports as out
+of memory), and the sampler kills its process group if the tree's RSS
+passes the limit anyway, so that the shared machine is never exhausted. A
+child that fails is a row ("out of memory at 9.8 GB", or its error's first
+line), not the end of the bench.
+
+The figures go to this script's section of ``BENCHMARKS.md`` (``--no-write``
+to only print them, ``--md PATH`` to write another file).
+
+Run: ``python scripts/bench_scale.py --pairs DIR [--sizes 1024 2048 ...] [--limit-gb N] [--no-baseline]
+[--no-write] [--md PATH]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import benchmarks_md  # the bench scripts' shared writer, beside this file
+
+from stereo.synth import SynthSpec
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SIZES = (1024, 2048, 4096, 8192)
+SEED = 21
+# Under half the 24 GB the engineers share, above today's ~4 GB at 16 MP.
+DEFAULT_LIMIT_GB = 10.0
+SAMPLE_S = 0.2
+_GB = 1e9
+
+
+def _tree_rss(root: int) -> int:
+    """Summed resident bytes of process ``root`` and its descendants (from /proc)."""
+    children: dict[int, list[int]] = {}
+    rss: dict[int, int] = {}
+    page = os.sysconf("SC_PAGE_SIZE")
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text()
+            fields = stat[stat.rindex(")") + 2:].split()
+            children.setdefault(int(fields[1]), []).append(int(entry))
+            rss[int(entry)] = int(fields[21]) * page
+        except (OSError, ValueError, IndexError):
+            continue
+    total, todo = 0, [root]
+    while todo:
+        pid = todo.pop()
+        total += rss.get(pid, 0)
+        todo.extend(children.get(pid, []))
+    return total
+
+
+def run_limited(cmd: list[str], limit_gb: float, log: Path) -> dict:
+    """Run ``cmd`` as a child under ``limit_gb``: ``{"ok", "wall_s", "peak_gb", "reason"}``."""
+    limit = int(limit_gb * _GB)
+
+    def cap() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+
+    started = time.perf_counter()
+    with open(log, "w") as out:
+        child = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, preexec_fn=cap, start_new_session=True,
+                                 cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    peak = [0]
+    killed = [False]
+    stop = threading.Event()
+
+    def sample() -> None:
+        while not stop.wait(SAMPLE_S):
+            peak[0] = max(peak[0], _tree_rss(child.pid))
+            if peak[0] > limit and not killed[0]:
+                killed[0] = True
+                os.killpg(child.pid, signal.SIGKILL)
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    _, status, usage = os.wait4(child.pid, 0)
+    child.returncode = os.waitstatus_to_exitcode(status)
+    wall = time.perf_counter() - started
+    stop.set()
+    sampler.join()
+    peak_gb = max(peak[0], usage.ru_maxrss * 1024) / _GB
+    text = log.read_text(errors="replace")
+    reason = None
+    if killed[0]:
+        reason = f"out of memory: killed at {peak_gb:.1f} GB, over the {limit_gb:g} GB limit"
+    elif "out of memory" in text.lower() or "MemoryError" in text:
+        reason = f"out of memory at {peak_gb:.1f} GB (address space capped at {limit_gb:g} GB)"
+    elif child.returncode < 0:
+        # A C library that cannot allocate often crashes instead of raising.
+        reason = (f"killed by {signal.Signals(-child.returncode).name} at {peak_gb:.1f} GB (address space capped "
+                  f"at {limit_gb:g} GB: likely out of memory)")
+    elif child.returncode != 0:
+        lines = [ln for ln in text.splitlines() if ln.strip()]
+        reason = f"exit {child.returncode}: {lines[-1][:160] if lines else 'no output'}"
+    return {"ok": reason is None, "wall_s": wall, "peak_gb": peak_gb, "reason": reason}
+
+
+def pair_spec(size: int) -> SynthSpec:
+    return SynthSpec(terrain="hills", seed=SEED, size=size)
+
+
+def ensure_pair(folder: Path, spec: SynthSpec, limit_gb: float, work: Path) -> dict | None:
+    """Render ``spec`` into ``folder`` unless it holds it already; the render's figures, or None when cached."""
+    scene = folder / "truth" / "scene.json"
+    try:
+        if json.loads(scene.read_text())["spec"] == spec.record():
+            return None
+    except (OSError, ValueError, KeyError):
+        pass
+    cmd = [sys.executable, "-m", "stereo", *spec.command(str(folder)).split()[1:], "--force"]
+    return run_limited(cmd, limit_gb, work / f"synth_{spec.size}.log")
+
+
+def baseline_child(pair: str, out: str) -> int:
+    """``--baseline-child``: the OpenCV pipeline on one pair; its record as JSON on the last line."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_corpus import opencv_baseline
+
+    record = opencv_baseline(pair, out)
+    print(json.dumps(record))
+    return 0 if record["status"] == "ok" else 1
+
+
+def _cell(record: dict | None, mpx: float) -> list[str]:
+    if record is None:
+        return ["not run", "", "", ""]
+    if not record["ok"]:
+        return [record["reason"], f"{record['wall_s']:.1f}", "", f"{record['peak_gb']:.2f}"]
+    return ["ok", f"{record['wall_s']:.1f}", f"{record['wall_s'] / mpx:.2f}", f"{record['peak_gb']:.2f}"]
+
+
+HEADER = ["size px", "MP", "pipeline", "status", "wall s", "s / MP", "peak RSS GB"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--pairs", help="folder of the rendered pairs, kept between runs")
+    parser.add_argument("--sizes", type=int, nargs="+", default=list(SIZES), metavar="PX",
+                        help=f"image sides to run (default {' '.join(map(str, SIZES))})")
+    parser.add_argument("--limit-gb", type=float, default=DEFAULT_LIMIT_GB,
+                        help=f"memory limit of every child, GB (default {DEFAULT_LIMIT_GB:g})")
+    parser.add_argument("--no-baseline", action="store_true", help="skip the OpenCV pipeline")
+    parser.add_argument("--baseline-child", nargs=2, metavar=("PAIR", "OUT"), help=argparse.SUPPRESS)
+    benchmarks_md.add_arguments(parser)
+    args = parser.parse_args()
+    if args.baseline_child:
+        sys.exit(baseline_child(*args.baseline_child))
+    if not args.pairs:
+        parser.error("--pairs DIR is required")
+    started = time.perf_counter()
+    pairs = Path(args.pairs)
+    pairs.mkdir(parents=True, exist_ok=True)
+    rows, renders = [], []
+    with tempfile.TemporaryDirectory(prefix="bench_scale_") as tmp:
+        work = Path(tmp)
+        for size in args.sizes:
+            spec = pair_spec(size)
+            folder = pairs / f"hills_{size}"
+            mpx = size * size / 1e6
+            print(f"{size} px ({mpx:.1f} MP): rendering or reusing {folder}", flush=True)
+            render = ensure_pair(folder, spec, args.limit_gb, work)
+            if render is not None:
+                renders.append([size, f"{mpx:.1f}", *_cell(render, mpx)])
+                print("  synth:", _cell(render, mpx), flush=True)
+                if not render["ok"]:
+                    rows.append([size, f"{mpx:.1f}", "stereo run", "no pair: " + render["reason"], "", "", ""])
+                    continue
+            ours = run_limited([sys.executable, "-m", "stereo", "run", str(folder), "--out", str(work / f"run_{size}"),
+                                "--no-report", "--quiet"], args.limit_gb, work / f"run_{size}.log")
+            rows.append([size, f"{mpx:.1f}", "stereo run --no-report", *_cell(ours, mpx)])
+            print("  stereo run:", _cell(ours, mpx), flush=True)
+            if not args.no_baseline:
+                theirs = run_limited([sys.executable, str(Path(__file__).resolve()), "--baseline-child", str(folder),
+                                      str(work / f"opencv_{size}")], args.limit_gb, work / f"opencv_{size}.log")
+                rows.append([size, f"{mpx:.1f}", "OpenCV (bench_corpus.py)", *_cell(theirs, mpx)])
+                print("  OpenCV:", _cell(theirs, mpx), flush=True)
+                if ours["ok"] and theirs["ok"]:
+                    rows.append([size, f"{mpx:.1f}", "ratio ours / OpenCV", "",
+                                 f"{ours['wall_s'] / theirs['wall_s']:.2f}", "",
+                                 f"{ours['peak_gb'] / theirs['peak_gb']:.2f}"])
+    body = ("Hills pairs (`stereo synth --terrain hills --seed 21 --size N`), each pipeline a child process under a "
+            f"{args.limit_gb:g} GB limit; peak RSS of the child's process tree.\n\n"
+            + benchmarks_md.table(HEADER, rows))
+    if renders:
+        body += ("\n\nRendering the pairs (`stereo synth`, not cached this run):\n\n"
+                 + benchmarks_md.table(HEADER[:2] + HEADER[3:], renders))
+    print()
+    print(body)
+    benchmarks_md.write_section("bench_scale.py", body, args, time.perf_counter() - started)
+
+
+if __name__ == "__main__":
+    main()

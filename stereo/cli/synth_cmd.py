@@ -32,7 +32,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              f"(default {_DEFAULTS.terrain})")
     parser.add_argument("--seed", default=str(_DEFAULTS.seed), metavar="N", help="random seed (default 0)")
     parser.add_argument("--size", default=str(_DEFAULTS.size), metavar="PX",
-                        help=f"image side in pixels, 64-2048 (default {_DEFAULTS.size})")
+                        help="image side in pixels, 64-16384; written by strips as tiled TIFFs, and above 2048 from "
+                             f"a coarser heightfield and a texture computed at the ray hits (default {_DEFAULTS.size})")
     parser.add_argument("--views", default=str(_DEFAULTS.views), metavar="{2,3}",
                         help="3 adds a third camera from another direction (default 2)")
     parser.add_argument("--off-nadir", default=str(_DEFAULTS.off_nadir), metavar="DEG",

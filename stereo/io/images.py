@@ -12,6 +12,12 @@ OpenCV's decoder; JPEG EXIF orientation is not applied, so pixel coordinates
 are those of the stored raster. An image's size is read from its header
 (:func:`image_shape`) and checked against a limit before it is decoded, so
 a header that claims a huge raster is refused without allocating it.
+
+Large images (issue 18): :class:`ImageSource` reads a window of a tiled or
+strip TIFF by decoding only the segments it touches (tifffile's segment
+access), and :func:`write_image_strips` writes a tiled TIFF from strips of
+rows, so that neither holds the image whole. ``stereo run`` still reads
+whole images (:func:`read_image`).
 """
 
 from __future__ import annotations

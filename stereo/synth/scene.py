@@ -13,7 +13,21 @@ seed, so a pair is a deterministic function of its spec.
 Grids. The truth DEM has cells of the GSD; the heightfield that is rendered
 has cells half as large, placed so that every other node of it is a truth
 cell centre (the truth is exact there); the texture's cells are half as
-large again.
+large again. That is the exact scene, up to :data:`EXACT_MAX_SIZE` px;
+above it (to :data:`MAX_SIZE`) the large scene's heightfield has cells of
+a whole number of GSDs (at most :data:`LARGE_HEIGHTFIELD_CELLS` a side, each
+node on a truth cell centre) and its texture is evaluated at the ray hits
+(:class:`~stereo.synth.texture.ProceduralTexture`), so that the scene's
+memory stops growing with the size.
+
+Strips. :func:`prepare_pair` makes everything but the images and the truth
+DEM; :meth:`SyntheticPair.view_strips` and :meth:`SyntheticPair.truth_strips`
+render them by strips of :data:`IMAGE_STRIP_ROWS` rows, which
+:func:`synthesize` writes as tiled TIFFs as they come: no image is ever held
+whole. Pixels are rendered independently, the blur reads a halo of rows
+(:data:`~stereo.synth.radiometry.PSF_HALO`) and the sensor noise is drawn in
+row order, so the strips are exactly the image rendered whole (the sample
+pairs, rendered whole, are reproduced pixel for pixel).
 """
 
 from __future__ import annotations

@@ -3,7 +3,9 @@
 Owns :func:`make_texture` (the ground's radiance on a north-up grid twice as
 fine as the heightfield) and :class:`Texture` (its Gaussian pyramid, sampled
 at each ray hit with the pyramid level matched to the pixel's ground
-footprint, so that the rendered images are not aliased).
+footprint, so that the rendered images are not aliased), and
+:class:`ProceduralTexture`, the same radiance evaluated at the ray hits of
+a large scene, whose orthoimage would not fit in memory.
 
 The radiance mixes, per land-cover class, the natural textures that
 scikit-image ships (grass, gravel, brick; mirrored into seamless tiles,

@@ -515,6 +515,8 @@ def prepare_pair(spec: SynthSpec, exact: bool | None = None) -> SyntheticPair:
         "tiepoint_error_px": list(TIEPOINT_ERROR_PX),
         "measured": measured,
     }
+    if not exact:  # recorded only for the large scene: the exact scene's records stay as they were
+        scene["large_scene"] = True
     return SyntheticPair(spec, {}, cameras, terrain, caster, None, truth_grid, gcps, tiepoints, tiepoints_third,
                          scene, timings, texture, radiometry, exact)
 

@@ -329,13 +329,14 @@ class _TilePyramid:
         low = np.floor(level).astype(np.intp)
         frac = (level - low).astype(np.float32)
         out = np.zeros(len(col), dtype=np.float32)
-        for k in range(len(self.levels)):
-            sel = np.nonzero(low == k)[0]
-            if sel.size == 0:
-                continue
+        # A strip's footprints span a level or two: visit only those, whole when one is all.
+        counts = np.bincount(low, minlength=len(self.levels))
+        for k in np.nonzero(counts)[0]:
+            sel = slice(None) if counts[k] == len(low) else np.nonzero(low == k)[0]
             value = self._at(k, q[sel])
-            if k + 1 < len(self.levels):
-                value += frac[sel] * (self._at(k + 1, q[sel]) - value)
+            f = frac[sel]
+            if k + 1 < len(self.levels) and f.any():
+                value += f * (self._at(k + 1, q[sel]) - value)
             out[sel] = value
         return out
 

@@ -107,7 +107,12 @@ def run_limited(cmd: list[str], limit_gb: float, log: Path) -> dict:
 
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
-    _, status, usage = os.wait4(child.pid, 0)
+    try:
+        _, status, usage = os.wait4(child.pid, 0)
+    except BaseException:  # interrupted: the child is in a session of its own, end it too
+        os.killpg(child.pid, signal.SIGKILL)
+        os.waitpid(child.pid, 0)
+        raise
     child.returncode = os.waitstatus_to_exitcode(status)
     wall = time.perf_counter() - started
     stop.set()
@@ -177,6 +182,7 @@ def main() -> None:
     parser.add_argument("--baseline-child", nargs=2, metavar=("PAIR", "OUT"), help=argparse.SUPPRESS)
     benchmarks_md.add_arguments(parser)
     args = parser.parse_args()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))  # so that children are ended
     if args.baseline_child:
         sys.exit(baseline_child(*args.baseline_child))
     if not args.pairs:

@@ -308,8 +308,14 @@ def write_geotiff(path, array, grid: GeoGrid, nodata=math.nan, *, compression: s
 
 def _tiles_of_strips(strips, width: int, tile: int):
     """Tiles ``(tile, tile)`` (the last ones of a row or column smaller; tifffile
-    pads them) of strips of ``tile`` rows each (the last fewer), row by row."""
+    pads them), row by row, of strips each a multiple of ``tile`` rows high
+    but the last."""
+    short = False
     for strip in strips:
+        if short or strip.ndim != 2 or strip.shape[1] != width:
+            raise InputError(f"write_geotiff_strips: expected strips of {width} columns, each a multiple of {tile} "
+                             f"rows high but the last, got shape {strip.shape}")
+        short = strip.shape[0] % tile != 0
         for band in range(0, strip.shape[0], tile):
             rows = strip[band: band + tile]
             for c0 in range(0, width, tile):

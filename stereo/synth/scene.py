@@ -89,6 +89,9 @@ TEXTURE_MAX_CELLS = 32767
 LARGE_HEIGHTFIELD_CELLS = 4096
 # Pixels rendered at once: ~100 MB of ray caster arrays.
 RENDER_PIXELS = 1 << 20
+# Truth DEM rows made at once: the GeoTIFF's tile (a truth row of a 16384 px
+# pair has some 30000 cells, each made through a few float64 temporaries).
+TRUTH_STRIP_ROWS = 256
 # A relief asked for stays below this fraction of the flying height, so that
 # the terrain stays well below the cameras.
 MAX_RELIEF_OF_HEIGHT = 0.5
@@ -253,9 +256,9 @@ class SyntheticPair:
             yield expose_rows(radiance, self.radiometry[name], rng_noise, self.spec.bits, r0 - a, b - r1)
 
     def truth_strips(self):
-        """The truth DEM (see ``truth_dem``) by strips of :data:`IMAGE_STRIP_ROWS` rows."""
-        for r0 in range(0, self.truth_grid.height, IMAGE_STRIP_ROWS):
-            r1 = min(self.truth_grid.height, r0 + IMAGE_STRIP_ROWS)
+        """The truth DEM (see ``truth_dem``) by strips of :data:`TRUTH_STRIP_ROWS` rows."""
+        for r0 in range(0, self.truth_grid.height, TRUTH_STRIP_ROWS):
+            r1 = min(self.truth_grid.height, r0 + TRUTH_STRIP_ROWS)
             yield _truth_rows(self.terrain, self.truth_grid, self.cameras, self.spec.size, self.exact, r0, r1)
 
 

@@ -95,6 +95,8 @@ def test_strip_writers_round_trip(samples, tmp_path):
     b, gb = read_geotiff(tmp_path / "strips.tif")
     assert ga == gb == grid
     np.testing.assert_array_equal(a, b)
+    with pytest.raises(InputError, match="each a multiple of 256 rows high but the last, got shape"):
+        write_geotiff_strips(tmp_path / "bad.tif", (dem[r: r + 300] for r in range(0, 700, 300)), grid)
 
 
 @pytest.mark.parametrize("shape", [(256, 256), (255, 301), (37, 20), (1, 5)])

@@ -160,15 +160,32 @@ def baseline_child(pair: str, out: str) -> int:
     return 0 if record["status"] == "ok" else 1
 
 
-def _cell(record: dict | None, mpx: float) -> list[str]:
-    if record is None:
-        return ["not run", "", "", ""]
+def _cell(record: dict, mpx: float) -> list[str]:
+    inside = f"{record['inside_s']:.1f}" if record.get("inside_s") is not None else ""
     if not record["ok"]:
-        return [record["reason"], f"{record['wall_s']:.1f}", "", f"{record['peak_gb']:.2f}"]
-    return ["ok", f"{record['wall_s']:.1f}", f"{record['wall_s'] / mpx:.2f}", f"{record['peak_gb']:.2f}"]
+        return [record["reason"], f"{record['wall_s']:.1f}", "", inside, f"{record['peak_gb']:.2f}"]
+    return ["ok", f"{record['wall_s']:.1f}", f"{record['wall_s'] / mpx:.2f}", inside, f"{record['peak_gb']:.2f}"]
 
 
-HEADER = ["size px", "MP", "pipeline", "status", "wall s", "s / MP", "peak RSS GB"]
+def _report_total(out: Path) -> float | None:
+    """``stereo run``'s own total of its stages (report.json), seconds."""
+    try:
+        return float(json.loads((out / "report.json").read_text())["timings_s"]["total"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _baseline_wall(log: Path) -> float | None:
+    """The OpenCV pipeline's own wall time (its record, the log's last line), seconds."""
+    try:
+        return float(json.loads(log.read_text().strip().splitlines()[-1])["wall_s"])
+    except (OSError, ValueError, KeyError, TypeError, IndexError):
+        return None
+
+
+# "wall s" is the child process's, interpreter start and imports included; "in-process s" the pipeline's own
+# clock (stereo run's stages in report.json; the OpenCV pipeline without its scoring).
+HEADER = ["size px", "MP", "pipeline", "status", "wall s", "s / MP", "in-process s", "peak RSS GB"]
 
 
 def main() -> None:
@@ -203,20 +220,26 @@ def main() -> None:
                 renders.append([size, f"{mpx:.1f}", *_cell(render, mpx)])
                 print("  synth:", _cell(render, mpx), flush=True)
                 if not render["ok"]:
-                    rows.append([size, f"{mpx:.1f}", "stereo run", "no pair: " + render["reason"], "", "", ""])
+                    rows.append([size, f"{mpx:.1f}", "stereo run", "no pair: " + render["reason"], "", "", "", ""])
                     continue
-            ours = run_limited([sys.executable, "-m", "stereo", "run", str(folder), "--out", str(work / f"run_{size}"),
-                                "--no-report", "--quiet"], args.limit_gb, work / f"run_{size}.log")
+            out = work / f"run_{size}"
+            ours = run_limited([sys.executable, "-m", "stereo", "run", str(folder), "--out", str(out), "--no-report",
+                                "--quiet"], args.limit_gb, work / f"run_{size}.log")
+            ours["inside_s"] = _report_total(out)
             rows.append([size, f"{mpx:.1f}", "stereo run --no-report", *_cell(ours, mpx)])
             print("  stereo run:", _cell(ours, mpx), flush=True)
             if not args.no_baseline:
+                log = work / f"opencv_{size}.log"
                 theirs = run_limited([sys.executable, str(Path(__file__).resolve()), "--baseline-child", str(folder),
-                                      str(work / f"opencv_{size}")], args.limit_gb, work / f"opencv_{size}.log")
+                                      str(work / f"opencv_{size}")], args.limit_gb, log)
+                theirs["inside_s"] = _baseline_wall(log)
                 rows.append([size, f"{mpx:.1f}", "OpenCV (bench_corpus.py)", *_cell(theirs, mpx)])
                 print("  OpenCV:", _cell(theirs, mpx), flush=True)
                 if ours["ok"] and theirs["ok"]:
+                    inside = (f"{ours['inside_s'] / theirs['inside_s']:.2f}"
+                              if ours["inside_s"] and theirs["inside_s"] else "")
                     rows.append([size, f"{mpx:.1f}", "ratio ours / OpenCV", "",
-                                 f"{ours['wall_s'] / theirs['wall_s']:.2f}", "",
+                                 f"{ours['wall_s'] / theirs['wall_s']:.2f}", "", inside,
                                  f"{ours['peak_gb'] / theirs['peak_gb']:.2f}"])
     body = ("Hills pairs (`stereo synth --terrain hills --seed 21 --size N`), each pipeline a child process under a "
             f"{args.limit_gb:g} GB limit; peak RSS of the child's process tree.\n\n"

@@ -175,12 +175,13 @@ def _report_total(out: Path) -> float | None:
         return None
 
 
-def _baseline_wall(log: Path) -> float | None:
-    """The OpenCV pipeline's own wall time (its record, the log's last line), seconds."""
+def _baseline_record(log: Path) -> dict:
+    """The OpenCV pipeline's record (the log's last line), or {}."""
     try:
-        return float(json.loads(log.read_text().strip().splitlines()[-1])["wall_s"])
-    except (OSError, ValueError, KeyError, TypeError, IndexError):
-        return None
+        record = json.loads(log.read_text().strip().splitlines()[-1])
+    except (OSError, ValueError, IndexError):
+        return {}
+    return record if isinstance(record, dict) else {}
 
 
 # "wall s" is the child process's, interpreter start and imports included; "in-process s" the pipeline's own
@@ -232,7 +233,10 @@ def main() -> None:
                 log = work / f"opencv_{size}.log"
                 theirs = run_limited([sys.executable, str(Path(__file__).resolve()), "--baseline-child", str(folder),
                                       str(work / f"opencv_{size}")], args.limit_gb, log)
-                theirs["inside_s"] = _baseline_wall(log)
+                record = _baseline_record(log)
+                theirs["inside_s"] = record.get("wall_s")
+                if theirs["ok"] is False and record.get("reason") and theirs["reason"].startswith("exit"):
+                    theirs["reason"] = "failed: " + " ".join(str(record["reason"]).split())[:200]
                 rows.append([size, f"{mpx:.1f}", "OpenCV (bench_corpus.py)", *_cell(theirs, mpx)])
                 print("  OpenCV:", _cell(theirs, mpx), flush=True)
                 if ours["ok"] and theirs["ok"]:

@@ -199,7 +199,8 @@ class SyntheticPair:
     cameras : {view: (3, 4) array}
         True cameras, world (x, y, z, 1) to pixel (u, v, 1).
     terrain : Terrain
-        The rendered heightfield (cells of half the GSD) and its cover.
+        The rendered heightfield (cells of half the GSD; of a whole number
+        of GSDs for a large scene) and its cover.
     caster : RayCaster
         On the rendered heightfield.
     truth_dem : (H, W) float32 array or None

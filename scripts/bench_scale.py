@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import resource
 import signal
 import subprocess
@@ -123,7 +124,9 @@ def run_limited(cmd: list[str], limit_gb: float, log: Path) -> dict:
     if killed[0]:
         reason = f"out of memory: killed at {peak_gb:.1f} GB, over the {limit_gb:g} GB limit"
     elif "out of memory" in text.lower() or "MemoryError" in text:
-        reason = f"out of memory at {peak_gb:.1f} GB (address space capped at {limit_gb:g} GB)"
+        stage = re.search(r"out of memory in the (\w+) stage", text)
+        where = f" in the {stage.group(1)} stage" if stage else ""
+        reason = f"out of memory{where} at {peak_gb:.1f} GB (address space capped at {limit_gb:g} GB)"
     elif child.returncode < 0:
         # A C library that cannot allocate often crashes instead of raising.
         reason = (f"killed by {signal.Signals(-child.returncode).name} at {peak_gb:.1f} GB (address space capped "

@@ -23,6 +23,10 @@ def test_a_child_over_its_address_space_is_out_of_memory(tmp_path):
     record = bench_scale.run_limited([sys.executable, "-c", "b = bytearray(900_000_000)"], 0.5, tmp_path / "a.log")
     assert not record["ok"] and record["reason"].startswith("out of memory at ")
     assert "address space capped at 0.5 GB" in record["reason"]
+    # stereo run's own message names the stage that ran out.
+    said = "import sys; print('stereo: error: p: out of memory in the match stage; ...'); sys.exit(2)"
+    record = bench_scale.run_limited([sys.executable, "-c", said], 0.5, tmp_path / "b.log")
+    assert record["reason"].startswith("out of memory in the match stage at ")
 
 
 def test_a_process_tree_over_the_limit_is_killed(tmp_path):

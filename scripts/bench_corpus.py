@@ -103,6 +103,8 @@ class Draw:
 
 D = Draw
 # terrain, seed, size, parallax range px, off-nadir, roll difference, scale, B/H, bits, GCP noise px, GSD m.
+# h111 asked 120 px at B/H 0.1 and m205 300 px at 0.5 m GSD: reliefs (600 m, 214 m) that leave no ground both
+# views see at these angles, which stereo synth refuses; they ask 60 px and 1 m GSD instead.
 CORPUS = (
     D("hills", 101, 512, 10, 15, 0, 1.0, 0.3, 8, 0.3, 1.0),
     D("hills", 102, 640, 30, 30, 45, 1.2, 0.5, 16, 0.5, 0.5),
@@ -114,12 +116,12 @@ CORPUS = (
     D("hills", 108, 512, 400, 45, -150, 1.1, 0.8, 16, 0.5, 1.0),
     D("hills", 109, 640, 20, 10, 10, 0.9, 0.08, 8, 0.7, 0.5),
     D("hills", 110, 768, 80, 30, 170, 1.6, 0.2, 8, 0.3, 0.3),
-    D("hills", 111, 768, 120, 20, -30, 0.6, 0.1, 16, 0.2, 0.5),
+    D("hills", 111, 768, 60, 20, -30, 0.6, 0.1, 16, 0.2, 0.5),
     D("mountain", 201, 512, 40, 25, 30, 1.2, 0.4, 8, 0.3, 1.0),
     D("mountain", 202, 640, 100, 40, 90, 1.5, 0.5, 16, 0.3, 0.4),
     D("mountain", 203, 768, 150, 40, 0, 1.0, 0.5, 8, 0.3, 0.4),
     D("mountain", 204, 512, 200, 25, 90, 1.0, 0.6, 8, 0.5, 1.0),
-    D("mountain", 205, 640, 300, 30, -120, 0.8, 0.7, 8, 1.0, 0.5),
+    D("mountain", 205, 640, 300, 30, -120, 0.8, 0.7, 8, 1.0, 1.0),
     D("mountain", 206, 768, 400, 35, 180, 1.2, 0.8, 16, 0.3, 0.5),
     D("mountain", 207, 768, 250, 45, 60, 1.4, 0.3, 8, 0.1, 0.3),
     D("mountain", 208, 512, 60, 15, -45, 0.7, 0.12, 16, 0.3, 1.0),
@@ -390,9 +392,11 @@ def _verdict(out: Path) -> str | None:
     return quality.get("verdict") if isinstance(quality, dict) else None
 
 
-def run_corpus(pairs: dict[str, Path], draws, work, workers: int = 1, baseline: bool = True) -> list[Row]:
-    """Run every pair through ``stereo batch`` and the OpenCV baseline (both
-    afresh, in ``work``; not the baseline unless ``baseline``) and gather one
+def run_corpus(pairs: dict[str, Path], draws, work, workers: int = 1, baseline: bool = True,
+               config: str | None = None) -> list[Row]:
+    """Run every pair through ``stereo batch`` (with the ``config`` file over
+    the defaults, if given) and the OpenCV baseline (both afresh, in
+    ``work``; not the baseline unless ``baseline``) and gather one
     :class:`Row` per scene."""
     work = Path(work)
     if work.exists():
@@ -403,7 +407,7 @@ def run_corpus(pairs: dict[str, Path], draws, work, workers: int = 1, baseline: 
     for name, pair in pairs.items():  # batch takes a folder of pairs: links to the cached scenes
         (runs / name).symlink_to(pair.resolve(), target_is_directory=True)
     started = time.perf_counter()
-    result = run_batch([runs], work / "ours", workers=workers, report_html=False)
+    result = run_batch([runs], work / "ours", config, workers=workers, report_html=False)
     print(f"stereo batch: {result.wall_s:.0f} s, {result.tallies}")
     records = {r["name"]: r for r in result.records}
     started = time.perf_counter()
@@ -506,6 +510,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2, help="processes for rendering and running (default 2)")
     parser.add_argument("--slice", action="store_true", help="only the small CI slice")
     parser.add_argument("--no-baseline", action="store_true", help="skip the OpenCV baseline (its columns read 'not run')")
+    parser.add_argument("--config", help="a config file over the defaults for our runs (to try a default on the corpus)")
     benchmarks_md.add_arguments(parser)
     args = parser.parse_args()
     start = time.perf_counter()
@@ -513,7 +518,7 @@ def main() -> None:
     corpus = Path(args.corpus)
     pairs = make_corpus(corpus, draws, args.workers)
     rendered = time.perf_counter() - start
-    rows = run_corpus(pairs, draws, corpus / "_runs", args.workers, baseline=not args.no_baseline)
+    rows = run_corpus(pairs, draws, corpus / "_runs", args.workers, baseline=not args.no_baseline, config=args.config)
     print_table(HEADER, table_rows(rows))
     s = summary(rows)
     print()

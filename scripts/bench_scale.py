@@ -39,6 +39,7 @@ import json
 import os
 import re
 import resource
+import shlex
 import signal
 import subprocess
 import sys
@@ -149,7 +150,7 @@ def ensure_pair(folder: Path, spec: SynthSpec, limit_gb: float, work: Path) -> d
             return None
     except (OSError, ValueError, KeyError):
         pass
-    cmd = [sys.executable, "-m", "stereo", *spec.command(str(folder)).split()[1:], "--force"]
+    cmd = [sys.executable, "-m", "stereo", *shlex.split(spec.command(shlex.quote(str(folder))))[1:], "--force"]
     return run_limited(cmd, limit_gb, work / f"synth_{spec.size}.log")
 
 

@@ -12,7 +12,8 @@ from stereo.batch.batch import (
     summary_table,
     verdict_tally,
 )
-from stereo.cli.progress import Reporter
+from stereo.cli.flags import add_force_flag, add_noise_flags
+from stereo.cli.progress import Reporter, verbose_log
 
 MEMORY_NOTE = (
     "Memory: a worker runs one pair at a time, and a pair's peak grows roughly in proportion to its image area "
@@ -33,13 +34,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "with the reason, skipped), the run's verdict on itself (good, suspect, failed), timings, counts, "
             "self-consistency figures and, when the pair has truth, "
             "the figures of `stereo eval`. Resumable: run again with the same arguments, it does only the pairs "
-            "not complete (a complete pair has OUT/<name>/report.json made with the same config). "
+            "not complete (a complete pair has OUT/<name>/report.json made with the same config and output "
+            "options). "
             "Exit status 1 when a pair failed. " + MEMORY_NOTE
         ),
     )
     parser.add_argument("pairs", nargs="+", help="pair folders, or folders of pair folders")
     parser.add_argument("--out", required=True, help="batch folder (created; an earlier batch in it is resumed)")
-    parser.add_argument("--config", help="config YAML over the defaults for every pair (see configs/default.yaml)")
+    parser.add_argument("--config", help="config YAML over the defaults for every pair (`stereo config --defaults` "
+                                         "prints them)")
     parser.add_argument("--workers", type=int, metavar="N",
                         help="pairs at once: local processes, or LocalCluster workers (default: the cores); "
                              "a scheduler address brings its own workers")
@@ -48,7 +51,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "(needs the extra: pip install 'stereo[dist]')")
     parser.add_argument("--retry-failed", action="store_true", help="run again the pairs that failed before")
     parser.add_argument("--no-report", action="store_true", help="skip report.html in every output (faster)")
-    parser.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    parser.add_argument("--resolution", type=float, metavar="M",
+                        help="every DEM's cell size in metres, as `stereo run --resolution`")
+    parser.add_argument("--crs", metavar="EPSG:CODE", help="every output's CRS, as `stereo run --crs`")
+    parser.add_argument("--nodata", type=float, default=float("nan"), metavar="V",
+                        help="the DEMs' empty cells, as `stereo run --nodata` (default: NaN)")
+    add_force_flag(parser, "the outputs of earlier runs: run every pair again, complete ones too (never a folder "
+                           "that is not a `stereo run` output)")
+    add_noise_flags(parser, "each pair's output folder, verdict and scores as it ends")
     parser.set_defaults(func=run)
 
 
@@ -77,11 +87,16 @@ def run(args: argparse.Namespace) -> int:
             else:
                 detail = ""
             say(f"[{p.done}/{p.total}] {r['name']} {r['status']}{detail}")
+            scores = r.get("eval") or {}
+            verbose_log().info(f"  {r['name']}: {r['out']}, verdict {r.get('verdict') or 'none'}"
+                               + (f", NMAD {scores['nmad_m']:.3f} m, completeness {scores['completeness_pct']:.1f} %"
+                                  if scores.get("nmad_m") is not None else ""))
 
     try:
         result = run_batch(args.pairs, args.out, args.config, workers=args.workers, scheduler=args.scheduler,
                            retry_failed=args.retry_failed, report_html=not args.no_report,
-                           on_start=on_start, on_progress=on_progress)
+                           on_start=on_start, on_progress=on_progress, force=args.force,
+                           resolution=args.resolution, crs=args.crs, nodata=args.nodata)
     finally:
         reporter.close()
     if not args.quiet:

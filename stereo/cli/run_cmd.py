@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from stereo.cli.progress import Reporter
+from stereo.cli.flags import add_noise_flags
+from stereo.cli.progress import Reporter, verbose_log
+from stereo.progress import listening
 from stereo.quality import FAILED, SUSPECT
 from stereo.run import STAGES, run_pair
 
@@ -27,7 +29,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("pair", help="pair folder")
     parser.add_argument("--out", required=True, help="output folder (must not exist, unless --force)")
-    parser.add_argument("--config", help="config YAML over the defaults (see configs/default.yaml)")
+    parser.add_argument("--config", help="config YAML over the defaults (`stereo config --defaults` prints them)")
+    parser.add_argument("--resolution", type=float, metavar="M",
+                        help="DEM cell size in metres, over the config's dem.resolution and pair.yaml's "
+                             "dem_resolution (default: those, else the ground sample distance)")
+    parser.add_argument("--crs", metavar="EPSG:CODE",
+                        help="CRS of the DEM and the point clouds, a projected CRS in metres: the points are "
+                             "reprojected to it before gridding; the GCPs, the orientation and geometry.json stay "
+                             "in the pair's CRS (default: the pair's crs)")
+    parser.add_argument("--nodata", type=float, default=float("nan"), metavar="V",
+                        help="value of the DEM's empty cells, e.g. -9999 (default: NaN)")
     parser.add_argument("--force", action="store_true",
                         help="replace an earlier output of stereo run (never the pair folder, one of its "
                              "ancestors, the current folder or a folder holding other files)")
@@ -41,9 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--keep-failed", action="store_true",
                         help="write the output even when the self-check fails the run (exit status 1); by "
                              "default a failed run writes nothing and exits with 2")
-    noise = parser.add_mutually_exclusive_group()
-    noise.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    noise.add_argument("--verbose", action="store_true", help="also print counts and residuals")
+    add_noise_flags(parser, "each stage's time, the counts and the residuals")
     parser.set_defaults(func=run)
 
 
@@ -71,6 +80,11 @@ def figure_lines(figures: dict, prefix: str = "") -> list[str]:
     return lines
 
 
+def _share(cells: int, counts: dict) -> str:
+    """``cells`` with their share of the DEM's valid cells."""
+    return f"{cells} ({100.0 * cells / max(counts['dem_cells_valid'], 1):.0f} %)"
+
+
 def run(args: argparse.Namespace) -> int:
     stages = [s for s in STAGES if not (args.no_report and s == "report")]
     reporter = Reporter(args.quiet)
@@ -79,26 +93,36 @@ def run(args: argparse.Namespace) -> int:
     if bar is not None:
         bar.set_postfix_str(stages[0])
 
+    running = [stages[0]]
+
     def on_stage(name: str, seconds: float) -> None:
         # The bar names the stage now running: the one after the stage that just ended.
         if bar is not None:
             later = stages[stages.index(name) + 1:] if name in stages else []
-            bar.set_postfix_str(later[0] if later else "done")
+            running[0] = later[0] if later else "done"
+            bar.set_postfix_str(running[0])
             bar.update(1)
-        elif args.verbose:
-            log(f"{name}: {seconds:.2f} s")
+        else:
+            verbose_log().info(f"{name}: {seconds:.2f} s")
+
+    def within_stage(message: str) -> None:
+        if bar is not None:
+            bar.set_postfix_str(f"{running[0]}, {message}")
 
     try:
-        result = run_pair(args.pair, args.out, args.config, views=args.views, force=args.force,
-                          write_report_html=not args.no_report, log=log, on_stage=on_stage,
-                          keep_failed=args.keep_failed)
+        with listening(within_stage):
+            result = run_pair(args.pair, args.out, args.config, views=args.views, force=args.force,
+                              write_report_html=not args.no_report, log=log, on_stage=on_stage,
+                              keep_failed=args.keep_failed, resolution=args.resolution, crs=args.crs,
+                              nodata=args.nodata)
     finally:
         reporter.close()
     report = result.report
-    if args.verbose:
-        for section in ("counts", "residuals"):
-            for line in figure_lines(report[section]):
-                log(f"  {line}")
-    log(f"wrote {args.out}/dem.tif ({report['counts']['dem_cells_valid']} cells at "
-        f"{report['dem_resolution_m']:g} m) in {report['timings_s']['total']:.1f} s")
+    for section in ("counts", "residuals"):
+        for line in figure_lines(report[section]):
+            verbose_log().info(f"  {line}")
+    c = report["counts"]
+    log(f"wrote {args.out}/dem.tif ({c['dem_cells_valid']} cells at {report['dem_resolution_m']:g} m: "
+        f"{_share(c['dem_cells_measured'], c)} measured, {_share(c['dem_cells_filled'], c)} filled, "
+        f"{c['dem_cells_empty']} empty) in {report['timings_s']['total']:.1f} s")
     return 1 if result.verdict == FAILED or (args.strict and result.verdict == SUSPECT) else 0

@@ -11,7 +11,6 @@ lines.
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,16 +20,12 @@ from stereo.errors import InputError, NotEnoughMatchesError
 from stereo.geometry.fundamental import epipoles, fundamental_from_matches, fundamental_from_matches_robust
 from stereo.geometry.homography import homography_from_matches_compatible
 from stereo.geometry.residuals import epipolar_distance, onto_epipolar_lines
-from stereo.match.bootstrap import (
-    TiePointWarning,
-    bootstrap_homography,
-    check_tiepoints,
-    hierarchical_match,
-    level_half,
-)
-from stereo.match.dense import DenseMatches, match_region, predicted_parallax
+from stereo.match.bootstrap import check_tiepoints
+from stereo.match.dense import DenseMatches, coarse_search_radius, match_region, predicted_parallax
 from stereo.match.epipolar import REJECT_OUTSIDE, REJECT_REASONS
 from stereo.match.interest import interest_points
+from stereo.match.sparse import automatic_tiepoints, sparse_stage
+from stereo.progress import current_listener, listening
 from stereo.match.pyramid import build_pyramid, mask_pyramid, normalize_radiometry, pyramid_depth, valid_mask
 from stereo.timing import Clock
 
@@ -66,7 +61,7 @@ class MatchResult:
     ``counts`` and ``timings`` (s) per stage; ``warnings`` as text;
     ``across`` (N, 2) the accepted matches as measured, across the epipolar
     lines too (what ``Q`` was fitted to; ``uv2`` lies on ``Q``'s lines);
-    ``tie1``, ``tie2`` (T, 2) the tie points given.
+    ``tie1``, ``tie2`` (T, 2) the tie points given (or found, when none were).
     """
 
     M_I: np.ndarray
@@ -122,8 +117,8 @@ def _refit_q(uv1: np.ndarray, uv2: np.ndarray, near_step: np.ndarray, config: Co
 def match_pair(
     image1: np.ndarray,
     image2: np.ndarray,
-    tie1: np.ndarray,
-    tie2: np.ndarray,
+    tie1: np.ndarray | None,
+    tie2: np.ndarray | None,
     config: Config | None = None,
     tile: int | None = None,
     names: tuple[str, str] = ("first image", "second image"),
@@ -131,7 +126,8 @@ def match_pair(
     """Match two images from four or more rough tie points.
 
     ``image1``, ``image2``: 2-D grey arrays (any depth; 0 = no data);
-    ``tie1``, ``tie2``: (N, 2) tie points. ``tile`` (px) runs the dense stage
+    ``tie1``, ``tie2``: (N, 2) tie points, or None for tie points found by
+    SIFT (:func:`~stereo.match.sparse.automatic_tiepoints`). ``tile`` (px) runs the dense stage
     on square tiles of the first image of that side instead of all at once.
     ``names`` name the images in errors (their files, in a run).
     """
@@ -139,9 +135,10 @@ def match_pair(
     m = config.matching
     clock = Clock()
     notes: list[str] = []
-    tie1 = np.asarray(tie1, float)
-    tie2 = np.asarray(tie2, float)
-    check_tiepoints(tie1, tie2, image1.shape, image2.shape)
+    if tie1 is not None:
+        tie1 = np.asarray(tie1, float)
+        tie2 = np.asarray(tie2, float)
+        check_tiepoints(tie1, tie2, image1.shape, image2.shape)
     img1, mask1 = prepare(image1, names[0], m)
     img2, mask2 = prepare(image2, names[1], m)
     levels = pyramid_depth(img1.shape, m.pyramid_min_size)
@@ -156,27 +153,25 @@ def match_pair(
     ]
     clock.lap("interest_points")
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", TiePointWarning)
-        M_I, used = bootstrap_homography(
-            tie1, tie2, pyr1, pyr2, masks2, points[-1], level_half(half, levels - 1), m.min_score
-        )
-    notes += [str(w.message) for w in caught]
-    sparse, M_I = hierarchical_match(pyr1, pyr2, masks2, points, M_I, half, m.min_score)
-    clock.lap("unconstrained_matching")
-
-    g = config.geometry
-    Q, inliers = fundamental_from_matches_robust(
-        sparse.uv1, sparse.uv2, g.ransac_threshold_px, g.ransac_confidence, g.ransac_max_iters, g.seed
-    )
-    M_I = homography_from_matches_compatible(sparse.uv1[inliers], sparse.uv2[inliers], Q)
+    features = None
+    if tie1 is None:
+        tie1, tie2, features, note = automatic_tiepoints(pyr1, masks1, pyr2, masks2, config)
+        notes.append(note)
+    sparse = sparse_stage(pyr1, masks1, pyr2, masks2, points, tie1, tie2, config, features)
+    notes += sparse.notes
+    Q, M_I, inliers, used = sparse.Q, sparse.M_I, sparse.inliers, sparse.tiepoints_used
     e1, _ = epipoles(Q)
-    clock.lap("fundamental")
+    clock.lap("sparse_matching")
 
     seed_uv = sparse.uv1[inliers]
     seed_t = predicted_parallax(seed_uv, sparse.uv2[inliers], M_I, e1)
     regions = _tiles(img1.shape, tile)
-    parts = [match_region(img1, mask1, img2, mask2, M_I, e1, seed_uv, seed_t, m, region=r) for r in regions]
+    coarse = coarse_search_radius(seed_uv, seed_t, levels - 1, m)
+    parts = []
+    for i, region in enumerate(regions):
+        with listening(_within_tile(i, len(regions))):
+            parts.append(match_region(img1, mask1, img2, mask2, M_I, e1, seed_uv, seed_t, m, region=region,
+                                      coarse_radius=coarse))
     dense = DenseMatches.concatenate(parts)
     clock.lap("dense_matching")
 
@@ -218,6 +213,8 @@ def match_pair(
         "interest_points_level0": int(len(interest)),
         "unconstrained_matches": int(len(sparse.uv1)),
         "q_inliers_sparse": int(inliers.sum()),
+        "sparse_source": sparse.source,
+        "dense_coarse_radius_px": int(coarse * 2 ** (levels - 1)),
         "grid_points": int(len(dense.uv1)),
         "accepted": int(ok.sum()),
         "rejected": {name: int(np.count_nonzero(reasons == name)) for name in REJECT_REASONS.values()},
@@ -229,6 +226,17 @@ def match_pair(
         interest=interest, interest_accepted=interest_ok, tiepoints_used=used,
         counts=counts, timings=clock.timings, warnings=notes, across=dense.across[ok], tie1=tie1, tie2=tie2,
     )
+
+
+def _within_tile(index: int, count: int):
+    """A progress listener that prefixes the running tile to what the dense stage tells."""
+    outer = current_listener()
+
+    def listener(message: str) -> None:
+        if outer is not None:
+            outer(message if count == 1 else f"tile {index + 1} of {count}, {message}")
+
+    return listener
 
 
 def _tiles(shape: tuple[int, int], tile: int | None) -> list[tuple[int, int, int, int]]:

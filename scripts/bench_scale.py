@@ -38,7 +38,6 @@ import argparse
 import json
 import os
 import re
-import resource
 import shlex
 import signal
 import subprocess
@@ -59,6 +58,11 @@ SEED = 21
 # Under half the 24 GB the engineers share, above today's ~4 GB at 16 MP.
 DEFAULT_LIMIT_GB = 10.0
 SAMPLE_S = 0.2
+# The child caps its own address space and execs the command: a preexec_fn
+# would make subprocess fork this process, and the fork's resident pages (the
+# parent's) would count in the child's ru_maxrss.
+_CAP_AND_EXEC = ("import os, resource, sys; n = int(sys.argv[1]); resource.setrlimit(resource.RLIMIT_AS, (n, n)); "
+                 "os.execvp(sys.argv[2], sys.argv[2:])")
 _GB = 1e9
 
 
@@ -88,14 +92,11 @@ def _tree_rss(root: int) -> int:
 def run_limited(cmd: list[str], limit_gb: float, log: Path) -> dict:
     """Run ``cmd`` as a child under ``limit_gb``: ``{"ok", "wall_s", "peak_gb", "reason"}``."""
     limit = int(limit_gb * _GB)
-
-    def cap() -> None:
-        resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
-
     started = time.perf_counter()
     with open(log, "w") as out:
-        child = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, preexec_fn=cap, start_new_session=True,
-                                 cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+        child = subprocess.Popen([sys.executable, "-c", _CAP_AND_EXEC, str(limit), *cmd], stdout=out,
+                                 stderr=subprocess.STDOUT, start_new_session=True, cwd=ROOT,
+                                 env=dict(os.environ, PYTHONPATH=str(ROOT)))
     peak = [0]
     killed = [False]
     stop = threading.Event()

@@ -13,7 +13,8 @@ spec changed), then runs on each, as a child process of its own:
 
 For each it prints the wall time, the wall time per megapixel (of the left
 image) and the peak resident memory of the child's process tree: the larger
-of the child's own peak (``ru_maxrss`` of ``os.wait4``) and the peak of the
+of the child's own peak (``ru_maxrss`` of ``os.wait4``, taken by a small
+launcher process that forks it, see :data:`_CAP_AND_RUN`) and the peak of the
 tree's summed RSS sampled from ``/proc`` every :data:`SAMPLE_S` seconds. It
 also gives the time and memory of rendering each pair.
 
@@ -55,15 +56,31 @@ ROOT = Path(__file__).resolve().parents[1]
 
 SIZES = (1024, 2048, 4096, 8192)
 SEED = 21
-# Under half the 24 GB the engineers share, above today's ~4 GB at 16 MP.
+# Under half the 24 GB the engineers share, and room for stereo run at 16 MP
+# (its figure is in BENCHMARKS.md).
 DEFAULT_LIMIT_GB = 10.0
 SAMPLE_S = 0.2
-# The child caps its own address space and execs the command: a preexec_fn
-# would make subprocess fork this process, and the fork's resident pages (the
-# parent's) would count in the child's ru_maxrss.
-_CAP_AND_EXEC = ("import os, resource, sys; n = int(sys.argv[1]); resource.setrlimit(resource.RLIMIT_AS, (n, n)); "
-                 "os.execvp(sys.argv[2], sys.argv[2:])")
 _GB = 1e9
+# A small Python process caps the address space and runs the command as its
+# own child, then writes that child's ru_maxrss (KB) to a file and exits as it
+# did. The command is forked from this small process, not from the bench: a
+# fork's peak counts the resident pages it inherits (the bench's, ~0.1-0.5 GB).
+_CAP_AND_RUN = """
+import os, resource, signal, sys
+limit = int(sys.argv[1])
+resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+pid = os.fork()
+if pid == 0:
+    os.execvp(sys.argv[3], sys.argv[3:])
+_, status, usage = os.wait4(pid, 0)
+with open(sys.argv[2], "w") as fh:
+    fh.write(str(usage.ru_maxrss))
+code = os.waitstatus_to_exitcode(status)
+if code < 0:
+    signal.signal(-code, signal.SIG_DFL)
+    os.kill(os.getpid(), -code)
+sys.exit(code)
+"""
 
 
 def _tree_rss(root: int) -> int:
@@ -92,9 +109,11 @@ def _tree_rss(root: int) -> int:
 def run_limited(cmd: list[str], limit_gb: float, log: Path) -> dict:
     """Run ``cmd`` as a child under ``limit_gb``: ``{"ok", "wall_s", "peak_gb", "reason"}``."""
     limit = int(limit_gb * _GB)
+    maxrss = log.with_suffix(".maxrss")
+    maxrss.unlink(missing_ok=True)
     started = time.perf_counter()
     with open(log, "w") as out:
-        child = subprocess.Popen([sys.executable, "-c", _CAP_AND_EXEC, str(limit), *cmd], stdout=out,
+        child = subprocess.Popen([sys.executable, "-c", _CAP_AND_RUN, str(limit), str(maxrss), *cmd], stdout=out,
                                  stderr=subprocess.STDOUT, start_new_session=True, cwd=ROOT,
                                  env=dict(os.environ, PYTHONPATH=str(ROOT)))
     peak = [0]
@@ -111,7 +130,7 @@ def run_limited(cmd: list[str], limit_gb: float, log: Path) -> dict:
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
     try:
-        _, status, usage = os.wait4(child.pid, 0)
+        _, status, _ = os.wait4(child.pid, 0)
     except BaseException:  # interrupted: the child is in a session of its own, end it too
         os.killpg(child.pid, signal.SIGKILL)
         os.waitpid(child.pid, 0)
@@ -120,7 +139,11 @@ def run_limited(cmd: list[str], limit_gb: float, log: Path) -> dict:
     wall = time.perf_counter() - started
     stop.set()
     sampler.join()
-    peak_gb = max(peak[0], usage.ru_maxrss * 1024) / _GB
+    try:
+        own = int(maxrss.read_text()) * 1024
+    except (OSError, ValueError):  # killed before it could say
+        own = 0
+    peak_gb = max(peak[0], own) / _GB
     text = log.read_text(errors="replace")
     reason = None
     if killed[0]:

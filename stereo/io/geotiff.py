@@ -265,6 +265,25 @@ def _band_metadata(description: str | None, unit: str | None) -> str | None:
     return f"<GDALMetadata>{''.join(items)}</GDALMetadata>" if items else None
 
 
+def _geotiff_tags(grid: GeoGrid, dtype: np.dtype, nodata, description: str | None, unit: str | None) -> list:
+    """The GeoTIFF and GDAL tags of a raster on ``grid`` (see :func:`write_geotiff`)."""
+    keys, ascii_params = geo_keys(grid.epsg)
+    extratags = [
+        (MODEL_PIXEL_SCALE, "d", 3, (grid.resolution, grid.resolution, 0.0), True),
+        (MODEL_TIEPOINT, "d", 6, (0.0, 0.0, 0.0, grid.x_min, grid.y_max, 0.0), True),
+        (GEO_KEY_DIRECTORY, "H", len(keys), keys, True),
+    ]
+    if ascii_params:
+        extratags.append((GEO_ASCII_PARAMS, "s", 0, ascii_params, True))
+    nodata_text = _nodata_text(nodata, dtype)
+    if nodata_text is not None:
+        extratags.append((GDAL_NODATA, "s", 0, nodata_text, True))
+    band = _band_metadata(description, unit)
+    if band is not None:
+        extratags.append((GDAL_METADATA, "s", 0, band, True))
+    return extratags
+
+
 class _GeoTiffWriter(tifffile.TiffWriter):
     """tifffile's writer without the resolution tags (see the module
     docstring): it adds them through ``_addtag``, which this drops them from.
@@ -364,20 +383,8 @@ def write_geotiff(path, array, grid: GeoGrid, nodata=math.nan, *, compression: s
         raise InputError(f"write_geotiff: array shape {arr.shape} does not match the grid (height, width) {grid.shape}")
     if compression not in ("deflate", "lzw", None):
         raise InputError(f"write_geotiff: compression must be 'deflate', 'lzw' or None, got {compression!r}")
-    keys, ascii_params = geo_keys(grid.epsg)
-    extratags = [
-        (MODEL_PIXEL_SCALE, "d", 3, (grid.resolution, grid.resolution, 0.0), True),
-        (MODEL_TIEPOINT, "d", 6, (0.0, 0.0, 0.0, grid.x_min, grid.y_max, 0.0), True),
-        (GEO_KEY_DIRECTORY, "H", len(keys), keys, True),
-    ]
-    if ascii_params:
-        extratags.append((GEO_ASCII_PARAMS, "s", 0, ascii_params, True))
+    extratags = _geotiff_tags(grid, arr.dtype, nodata, description, unit)
     nodata_text = _nodata_text(nodata, arr.dtype)
-    if nodata_text is not None:
-        extratags.append((GDAL_NODATA, "s", 0, nodata_text, True))
-    band = _band_metadata(description, unit)
-    if band is not None:
-        extratags.append((GDAL_METADATA, "s", 0, band, True))
     codec = {"deflate": "zlib", "lzw": "lzw", None: None}[compression]
     options = {"photometric": "minisblack", "compression": codec, "predictor": codec is not None,
                "tile": (_TILE, _TILE)}
@@ -392,6 +399,53 @@ def write_geotiff(path, array, grid: GeoGrid, nodata=math.nan, *, compression: s
         levels = [np.where(np.isnan(level), np.float32(nodata), level).astype(arr.dtype) for level in levels]
     try:
         _write_levels(path, levels, options, extratags, overview_tags)
+    except OSError as exc:
+        raise InputFileError(f"{path}: cannot write GeoTIFF ({exc.strerror or exc})") from None
+    return path
+
+
+def _tiles_of_strips(strips, width: int, tile: int):
+    """Tiles ``(tile, tile)`` (the last ones of a row or column smaller; tifffile
+    pads them), row by row, of strips each a multiple of ``tile`` rows high
+    but the last."""
+    short = False
+    for strip in strips:
+        if short or strip.ndim != 2 or strip.shape[1] != width:
+            raise InputError(f"write_geotiff_strips: expected strips of {width} columns, each a multiple of {tile} "
+                             f"rows high but the last, got shape {strip.shape}")
+        short = strip.shape[0] % tile != 0
+        for band in range(0, strip.shape[0], tile):
+            rows = strip[band: band + tile]
+            for c0 in range(0, width, tile):
+                yield np.ascontiguousarray(rows[:, c0: c0 + tile])
+
+
+def write_geotiff_strips(path, strips, grid: GeoGrid, dtype=np.float32, nodata=math.nan, *,
+                         description: str | None = None, unit: str | None = None) -> Path:
+    """:func:`write_geotiff` of a raster given by strips of rows (an iterable
+    of ``(rows, grid.width)`` arrays of ``dtype``, each a multiple of the
+    256-cell tile high but the last), never held whole; Deflate with the
+    predictor. The same tags and tiles, but no overviews (they would need the
+    whole raster): a tiled GeoTIFF, not a Cloud-Optimized one, for rasters
+    too large to hold, such as a large synthetic pair's truth DEM."""
+    path = Path(path)
+    dtype = np.dtype(dtype)
+    if dtype not in _WRITE_DTYPES:
+        raise InputError(f"write_geotiff_strips: expected one of {sorted(str(d) for d in _WRITE_DTYPES)}, got {dtype}")
+    extratags = _geotiff_tags(grid, dtype, nodata, description, unit)
+    # A float layer's NaN cells are stored as a numeric nodata, as write_geotiff does.
+    number = (_nodata_text(nodata, dtype) is not None and np.issubdtype(dtype, np.floating)
+              and not math.isnan(float(nodata)))
+
+    def tiles():
+        for tile in _tiles_of_strips(strips, grid.width, _TILE):
+            tile = tile.astype(dtype, copy=False)
+            yield np.where(np.isnan(tile), dtype.type(nodata), tile).astype(dtype) if number else tile
+
+    try:
+        with _GeoTiffWriter(path, bigtiff=grid.width * grid.height * dtype.itemsize > 2**32 - 2**26) as tif:
+            tif.write(tiles(), shape=grid.shape, dtype=dtype, photometric="minisblack", compression="zlib",
+                      predictor=True, tile=(_TILE, _TILE), metadata=None, software="stereo", extratags=extratags)
     except OSError as exc:
         raise InputFileError(f"{path}: cannot write GeoTIFF ({exc.strerror or exc})") from None
     return path

@@ -34,9 +34,9 @@ _GAP_MAX = 0.25
 # Ground control whose spread off its best plane is at least this share of
 # its spread in it has relief enough for H (the slab test above): when such
 # points still leave the system undetermined, the cameras (Q) or some of the
-# points are wrong, and the message says so. Corpus scene m204 of
-# scripts/bench_corpus.py: the OpenCV baseline's Q left H undetermined by
-# GCPs of relief ratio 0.39, which the true Q determines.
+# points are wrong, and the message says so: on a corpus scene of
+# scripts/bench_corpus.py (m204) the OpenCV baseline's Q left H undetermined
+# by GCPs of clear relief, which the true Q determines from the same clicks.
 CLEAR_RELIEF = 0.05
 
 

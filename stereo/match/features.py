@@ -17,10 +17,9 @@ import cv2
 import numpy as np
 
 # SIFT runs on the finest pyramid level of at most this many pixels: its
-# cost grows with the pixels, and a level of this size still yields the
-# thousands of matches that Q needs (an image of 50-400 MP is never searched
-# whole); each image chooses its own level, since SIFT does not need the
-# two at one scale.
+# cost grows with the pixels, and a level of this size still yields far more
+# matches than Q needs (a large image is never searched whole); each image
+# chooses its own level, since SIFT does not need the two at one scale.
 FEATURE_MAX_PIXELS = 1_500_000
 
 # Keypoints kept per image (the strongest), which bounds the matching's

@@ -39,15 +39,17 @@ from stereo.match.bootstrap import TiePointWarning, bootstrap_homography, hierar
 from stereo.geometry.checks import in_line
 from stereo.match.features import FeatureMatches, feature_matches
 
-# Fewer matches than this agreeing on the correlation's Q: too few to trust
-# that Q over a scene of much relief (the failing scenes of
-# scripts/bench_corpus.py had 8-20; the sound ones 60 and more), so SIFT is
-# tried as well.
+# Fewer matches than this agreeing on the correlation's Q: the bootstrap
+# failed (on the corpus of scripts/bench_corpus.py the failed ones have a few
+# dozen at most, the sound ones more), and SIFT alone is used where it agrees
+# with the tie points.
 MIN_SPARSE_INLIERS = 50
 
 # A correlation bootstrap with this many matches agreeing on Q is trusted
-# without SIFT's opinion (the sample pair hills has thousands; the corpus
-# scenes whose correlation Q was pixels wrong had at most a few hundred).
+# without SIFT's opinion: smooth, well-textured pairs (sample_pairs/hills)
+# reach it and skip SIFT's cost, while the corpus scenes whose correlation Q
+# was pixels wrong away from its matches stay well below it
+# (scripts/bench_corpus.py).
 STRONG_SPARSE_INLIERS = 1000
 
 # Each way's Q explains the other's matches when this share of them lies
@@ -77,8 +79,9 @@ class SparseStage:
     """The sparse stage's answer: matches ``uv1``, ``uv2`` (N, 2) with
     ``inliers`` (N,) of ``Q``; ``M_I`` compatible with ``Q``; the tie
     points used for ``M_I`` (``tiepoints_used``) and their distances to
-    their lines under ``Q`` (``tie_px``); ``source`` ``"correlation"`` or
-    ``"sift"``; ``notes`` for the report; ``counts`` of both ways."""
+    their lines under ``Q`` (``tie_px``); ``source`` ``"correlation"``,
+    ``"sift"`` or ``"correlation+sift"`` (``Q`` fitted to both sets);
+    ``notes`` for the report; ``counts`` for report.json."""
 
     uv1: np.ndarray
     uv2: np.ndarray

@@ -50,8 +50,9 @@ MAX_RADIUS_PX = 12.0
 # noise (per coordinate, times sqrt 2 for the pair) keeps its clicks: the
 # matched surface there is not the one clicked (a wall's top against the
 # street at its foot, an occlusion), and moving a sound GCP onto it costs the
-# orientation metres of height at low base-to-height ratios (u305 of
-# scripts/bench_corpus.py: a GCP moved 3.4 px tilted the DEM by 5 m).
+# orientation metres of height at low base-to-height ratios (a corpus scene
+# of scripts/bench_corpus.py, u305, tilted by one such GCP; the figures are
+# in the commit that made this rule and in BENCHMARKS.md's corpus table).
 MAX_MOVE_SIGMAS = 4.0
 
 # The match field is never trusted to better than this (px).

@@ -24,7 +24,9 @@ from scipy import ndimage
 
 from stereo.io.geotiff import GeoGrid
 
-DPI = 100
+# 80 dots per inch with type a quarter larger than at 100: the same type in pixels, a
+# third fewer pixels to draw and encode (the report's size and build time).
+DPI = 80
 MAX_DISPLAY_PX = 640  # longest side of an image or DEM as drawn
 MAX_DRAWN_POINTS = 3000  # per point set; a random subsample beyond
 ACCEPTED_COLOUR = "#2ca02c"
@@ -104,10 +106,10 @@ def _show(ax, image, shape: tuple[int, int], title: str) -> None:
               interpolation="bilinear")
     ax.set_xlim(-0.5, w - 0.5)
     ax.set_ylim(h - 0.5, -0.5)
-    ax.set_title(title, fontsize=10)
-    ax.set_xlabel("u (px)", fontsize=9)
-    ax.set_ylabel("v (px)", fontsize=9)
-    ax.tick_params(labelsize=8)
+    ax.set_title(title, fontsize=12)
+    ax.set_xlabel("u (px)", fontsize=11)
+    ax.set_ylabel("v (px)", fontsize=11)
+    ax.tick_params(labelsize=10)
 
 
 def _subsample(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
@@ -135,7 +137,7 @@ def matches_figure(image1, image2, accepted_uv1, accepted_uv2, rejected_uv1, rej
         axes[0].scatter(rejected_uv1[which, 0], rejected_uv1[which, 1], c=REJECTED_COLOURS[i % len(REJECTED_COLOURS)],
                         label=f"{name.replace('_', ' ')} ({int((reasons == name).sum()):,})", **marker)
     for ax in axes:
-        ax.legend(loc="upper right", fontsize=7, markerscale=3, framealpha=0.8)
+        ax.legend(loc="upper right", fontsize=9, markerscale=3, framealpha=0.8)
     return _jpeg(fig)
 
 
@@ -237,7 +239,7 @@ def gcp_figure(image1, image2, gcp_table, names=("left", "right")) -> bytes:
             ax.plot(r["u"], r["v"], "o", color=colour, markersize=4)
             ax.annotate("", xy=(r["u"] + factor * r["du_px"], r["v"] + factor * r["dv_px"]), xytext=(r["u"], r["v"]),
                         arrowprops={"arrowstyle": "->", "color": colour, "linewidth": 1.5})
-            ax.annotate(str(r["id"]), (r["u"], r["v"]), xytext=(4, 4), textcoords="offset points", fontsize=8,
+            ax.annotate(str(r["id"]), (r["u"], r["v"]), xytext=(4, 4), textcoords="offset points", fontsize=10,
                         color=colour)
     return _jpeg(fig)
 
@@ -280,7 +282,7 @@ def relief_figure(dem, grid: GeoGrid) -> bytes:
     ax.set_xlabel("easting (m)")
     ax.set_ylabel("northing (m)")
     ax.ticklabel_format(useOffset=False, style="plain")
-    ax.tick_params(labelsize=9)
+    ax.tick_params(labelsize=11)
     # Cells without an elevation in a colour no terrain has (the terrain map's top is nearly white).
     ax.set_facecolor(NO_DATA_COLOUR)
     fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=ax, label="elevation (m)", shrink=0.85)
@@ -318,11 +320,11 @@ def layers_figure(dem, count, error, filled, grid: GeoGrid) -> bytes:
     for ax, (values, title, cmap, norm, limits, label) in zip(axes, panels):
         image = ax.imshow(values, extent=extent, cmap=cmap, norm=norm, interpolation="nearest", **limits)
         ax.set_facecolor(NO_DATA_COLOUR)
-        ax.set_title(title, fontsize=10)
+        ax.set_title(title, fontsize=12)
         ax.set_xlabel("easting (m)")
         ax.set_ylabel("northing (m)")
         ax.ticklabel_format(useOffset=False, style="plain")
-        ax.tick_params(labelsize=8)
+        ax.tick_params(labelsize=10)
         if label is not None:
             fig.colorbar(image, ax=ax, label=label, shrink=0.8)
     return _jpeg(fig)
@@ -338,5 +340,5 @@ def histogram_figure(dem) -> bytes:
     ax.set_xlabel("elevation (m)")
     ax.set_ylabel("cells")
     ax.ticklabel_format(axis="x", useOffset=False, style="plain")
-    ax.tick_params(labelsize=8)
+    ax.tick_params(labelsize=10)
     return _png(fig)

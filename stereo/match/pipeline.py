@@ -24,9 +24,9 @@ from stereo.match.bootstrap import check_tiepoints
 from stereo.match.dense import DenseMatches, coarse_search_radius, match_region, predicted_parallax
 from stereo.match.epipolar import REJECT_OUTSIDE, REJECT_REASONS
 from stereo.match.interest import interest_points
+from stereo.match.pyramid import build_pyramid, mask_pyramid, normalize_radiometry, pyramid_depth, valid_mask
 from stereo.match.sparse import automatic_tiepoints, sparse_stage
 from stereo.progress import current_listener, listening
-from stereo.match.pyramid import build_pyramid, mask_pyramid, normalize_radiometry, pyramid_depth, valid_mask
 from stereo.timing import Clock
 
 # Dense matches used for the robust re-estimation of Q: a deterministic
@@ -131,8 +131,9 @@ def match_pair(
 
     ``image1``, ``image2``: 2-D grey arrays (any depth; 0 = no data);
     ``tie1``, ``tie2``: (N, 2) tie points, or None for tie points found by
-    SIFT (:func:`~stereo.match.sparse.automatic_tiepoints`). ``tile`` (px) runs the dense stage
-    on square tiles of the first image of that side instead of all at once.
+    SIFT (:func:`~stereo.match.sparse.automatic_tiepoints`). ``tile`` (px)
+    runs the dense stage on square tiles of the first image of that side
+    instead of all at once.
     ``names`` name the images in errors (their files, in a run).
     """
     config = config or Config()

@@ -26,17 +26,17 @@ does from clicked ones.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from stereo.config import Config
 from stereo.errors import DegenerateError, NotEnoughMatchesError, StereoError, first_line
+from stereo.geometry.checks import in_line
 from stereo.geometry.fundamental import fundamental_from_matches_robust
 from stereo.geometry.homography import homography_from_matches_compatible
 from stereo.geometry.residuals import epipolar_distance
 from stereo.match.bootstrap import TiePointWarning, bootstrap_homography, hierarchical_match, level_half
-from stereo.geometry.checks import in_line
 from stereo.match.features import FeatureMatches, feature_matches
 
 # Fewer matches than this agreeing on the correlation's Q: the bootstrap
@@ -81,7 +81,7 @@ class SparseStage:
     points used for ``M_I`` (``tiepoints_used``) and their distances to
     their lines under ``Q`` (``tie_px``); ``source`` ``"correlation"``,
     ``"sift"`` or ``"correlation+sift"`` (``Q`` fitted to both sets);
-    ``notes`` for the report; ``counts`` for report.json."""
+    ``notes`` for the report."""
 
     uv1: np.ndarray
     uv2: np.ndarray
@@ -92,7 +92,6 @@ class SparseStage:
     tie_px: np.ndarray
     source: str
     notes: list = field(default_factory=list)
-    counts: dict = field(default_factory=dict)
 
 
 def _tie_figure(tie_px: np.ndarray, used: np.ndarray) -> tuple[float, float]:
@@ -161,7 +160,7 @@ def sparse_stage(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: list[np
     else:
         figures.append(f"correlation through the tie points' M_I: {_summary(first)}")
         if first.inliers.sum() >= STRONG_SPARSE_INLIERS and _agrees(first.tie_px, first.tiepoints_used):
-            return _counted(first, None)
+            return _noted(first, None)
     try:
         second = _by_features(pyr1, masks1, pyr2, masks2, tie1, tie2, config, features)
     except StereoError as exc:
@@ -178,8 +177,8 @@ def sparse_stage(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: list[np
         best = _joined(first, second, tie1, tie2, config)
     bootstrapped = any(c is first for c in sound) and first.inliers.sum() >= MIN_SPARSE_INLIERS
     if bootstrapped and best.source != "sift":
-        return _counted(best, None)
-    return _counted(best, f"sparse matching: {figures[0]}; used {best.source} ({_summary(best)})")
+        return _noted(best, None)
+    return _noted(best, f"sparse matching: {figures[0]}; used {best.source} ({_summary(best)})")
 
 
 def _explained(Q: np.ndarray, stage: SparseStage, threshold: float) -> float:
@@ -203,12 +202,9 @@ def _joined(first: SparseStage, second: SparseStage, tie1: np.ndarray, tie2: np.
     return second if by_second >= by_first else first
 
 
-def _counted(stage: SparseStage, note: str | None) -> SparseStage:
-    notes = list(stage.notes) + ([note] if note else [])
-    counts = {"sparse_source": stage.source, "sparse_matches": int(len(stage.uv1)),
-              "sparse_inliers": int(stage.inliers.sum())}
-    return SparseStage(stage.uv1, stage.uv2, stage.inliers, stage.Q, stage.M_I, stage.tiepoints_used, stage.tie_px,
-                       stage.source, notes, counts)
+def _noted(stage: SparseStage, note: str | None) -> SparseStage:
+    """``stage`` with ``note`` added to its notes."""
+    return replace(stage, notes=list(stage.notes) + ([note] if note else []))
 
 
 def automatic_tiepoints(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: list[np.ndarray],

@@ -207,11 +207,7 @@ def make_corpus(folder, draws=CORPUS, workers: int = 1) -> dict[str, Path]:
         spec = scene_spec(draw)
         pair = folder / draw.name
         pairs[draw.name] = pair
-        try:
-            recorded = json.loads((pair / "truth" / "scene.json").read_text())["spec"]
-        except (OSError, ValueError, KeyError):
-            recorded = None
-        if recorded != json.loads(json.dumps(spec.record())):
+        if not spec.rendered_in(pair):
             todo.append((str(pair), spec))
     if todo:
         print(f"rendering {len(todo)} of {len(draws)} scenes into {folder}")

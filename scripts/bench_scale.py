@@ -168,12 +168,8 @@ def pair_spec(size: int) -> SynthSpec:
 
 def ensure_pair(folder: Path, spec: SynthSpec, limit_gb: float, work: Path) -> dict | None:
     """Render ``spec`` into ``folder`` unless it holds it already; the render's figures, or None when cached."""
-    scene = folder / "truth" / "scene.json"
-    try:
-        if json.loads(scene.read_text())["spec"] == spec.record():
-            return None
-    except (OSError, ValueError, KeyError):
-        pass
+    if spec.rendered_in(folder):
+        return None
     cmd = [sys.executable, "-m", "stereo", *shlex.split(spec.command(shlex.quote(str(folder))))[1:], "--force"]
     return run_limited(cmd, limit_gb, work / f"synth_{spec.size}.log")
 

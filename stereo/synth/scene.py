@@ -184,6 +184,16 @@ class SynthSpec:
         return {name: value for name, value in asdict(self).items()
                 if name not in _LATER_OPTIONS or value != _LATER_OPTIONS[name]}
 
+    def rendered_in(self, folder) -> bool:
+        """Whether the pair folder ``folder`` holds this spec's render: its
+        ``truth/scene.json`` records this spec (compared as JSON holds it), so
+        that a cache of rendered scenes renders only what changed."""
+        try:
+            recorded = json.loads((Path(folder) / "truth" / "scene.json").read_text())["spec"]
+        except (OSError, ValueError, KeyError, TypeError):
+            return False
+        return recorded == json.loads(json.dumps(self.record()))
+
 
 @dataclass(frozen=True, eq=False)
 class SyntheticPair:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -313,3 +314,16 @@ def test_small_steep_scenes_keep_their_tie_points_on_the_images(tmp_path, seed):
     pair = read_pair(folder)
     for uv, image in zip(pair.tiepoints, (pair.left, pair.right)):
         assert image.contains(uv).all()
+
+
+def test_a_spec_knows_whether_a_folder_holds_its_render(tmp_path):
+    """The bench scripts' cache test: the folder's truth/scene.json records the spec."""
+    quick = Path(__file__).resolve().parents[2] / "sample_pairs" / "quick"
+    recorded = json.loads((quick / "truth" / "scene.json").read_text())["spec"]
+    spec = SynthSpec(**recorded)
+    assert spec.rendered_in(quick)
+    assert not SynthSpec(**{**recorded, "seed": recorded["seed"] + 1}).rendered_in(quick)
+    assert not spec.rendered_in(tmp_path)  # no scene.json
+    (tmp_path / "truth").mkdir()
+    (tmp_path / "truth" / "scene.json").write_text("not json")
+    assert not spec.rendered_in(tmp_path)

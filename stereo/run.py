@@ -53,7 +53,7 @@ from stereo.recon.orientation import GroundObservations, Orientation, ground_sam
 from stereo.memory import available_memory
 from stereo.quality import FAILED, SUSPECT, Quality, assess_run
 from stereo.recon.points import WorldPoints, world_points, world_points_many
-from stereo.timing import Clock
+from stereo.timing import Clock, stage_seconds
 
 Log = Callable[[str], None]
 
@@ -497,7 +497,7 @@ def write_reports(folder: Path, pair: Pair, matches: ViewMatches, dem: DemProduc
         content = ReportContent.from_run(pair.left.data, pair.right.data, matches.first, dem, report, title)
         write_report(folder / "report.html", content)
         lap("report")
-    timings["total"] = round(sum(v for k, v in timings.items() if "." not in k), 4)
+    timings["total"] = round(sum(stage_seconds(timings)), 4)
     write_text(folder / "report.json", json.dumps(report, indent=1))
 
 

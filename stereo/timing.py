@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import numbers
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 
 class Clock:
@@ -22,3 +23,11 @@ class Clock:
         self._t = now
         if self._on_lap is not None:
             self._on_lap(name, self.timings[name])
+
+
+def stage_seconds(timings: Mapping) -> list[float]:
+    """The wall times of a job's stages, whose sum is its total: the
+    top-level numbers of ``timings`` (a stage's parts, such as
+    ``"match.dense_matching"``, are inside its own entry, and ``"total"`` is
+    the sum itself)."""
+    return [float(v) for k, v in timings.items() if "." not in k and k != "total" and isinstance(v, numbers.Real)]

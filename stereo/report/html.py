@@ -25,6 +25,7 @@ from stereo.geometry.checks import as_matrix, as_points
 from stereo.io.atomic import atomic_write_text
 from stereo.io.geotiff import GeoGrid
 from stereo.report import figures
+from stereo.timing import stage_seconds
 
 if TYPE_CHECKING:
     from stereo.dem import DemProduct
@@ -137,8 +138,7 @@ def _image(image: np.ndarray, name: str) -> np.ndarray:
 def _timing_rows(timings: Mapping[str, Any]) -> list[tuple[str, object]]:
     rows = _flatten(timings)
     if "total" not in timings:
-        stages = [float(v) for k, v in rows if "." not in k and isinstance(v, numbers.Real)]
-        rows.append(("total (sum of stages)", sum(stages)))
+        rows.append(("total (sum of stages)", sum(stage_seconds(timings))))
     return rows
 
 
@@ -213,8 +213,7 @@ def summary_html(c: ReportContent, dem: np.ndarray) -> str:
         if isinstance(figures_.get(key), (int, float)):
             rows.append((label, fmt.format(float(figures_[key]))))
     if isinstance(c.timings, Mapping):
-        stages = [float(v) for k, v in c.timings.items()
-                  if "." not in k and k != "total" and isinstance(v, (int, float))]
+        stages = stage_seconds(c.timings)
         if "total" in c.timings:
             rows.append(("total time (s)", f"{float(c.timings['total']):.1f}"))
         elif stages:

@@ -93,21 +93,22 @@ def run(args: argparse.Namespace) -> int:
     if bar is not None:
         bar.set_postfix_str(stages[0])
 
-    running = [stages[0]]
+    running = stages[0]
 
     def on_stage(name: str, seconds: float) -> None:
         # The bar names the stage now running: the one after the stage that just ended.
+        nonlocal running
         if bar is not None:
             later = stages[stages.index(name) + 1:] if name in stages else []
-            running[0] = later[0] if later else "done"
-            bar.set_postfix_str(running[0])
+            running = later[0] if later else "done"
+            bar.set_postfix_str(running)
             bar.update(1)
         else:
             verbose_log().info(f"{name}: {seconds:.2f} s")
 
     def within_stage(message: str) -> None:
         if bar is not None:
-            bar.set_postfix_str(f"{running[0]}, {message}")
+            bar.set_postfix_str(f"{running}, {message}")
 
     try:
         with listening(within_stage):

@@ -53,7 +53,7 @@ class DenseMatches:
 # search at the coarsest level finds false peaks.
 COARSE_PERCENTILE = 99.0
 MAX_COARSE_RADIUS = 12
-SEED_NEIGHBOURS = 7  # as _coarse_prediction spreads them
+SEED_NEIGHBOURS = 7  # seeds that predict a parallax (_coarse_prediction), and each other (leave-one-out)
 
 
 def coarse_search_radius(seed_uv: np.ndarray, seed_t: np.ndarray, level: int, matching: MatchingConfig) -> int:
@@ -83,14 +83,14 @@ def predicted_parallax(uv1: np.ndarray, uv2: np.ndarray, M_I: np.ndarray, epipol
 
 
 def _coarse_prediction(seed_uv: np.ndarray, seed_t: np.ndarray, shape: tuple[int, int], level: int) -> np.ndarray:
-    """Seed parallaxes spread over the coarsest grid (median of the nearest
-    seeds), in that level's pixels."""
+    """Seed parallaxes spread over the coarsest grid (median of the
+    :data:`SEED_NEIGHBOURS` nearest seeds), in that level's pixels."""
     h, w = shape
     if len(seed_t) == 0:
         return np.zeros(shape, np.float32)
     v, u = np.mgrid[0:h, 0:w]
     grid = np.column_stack([u.ravel(), v.ravel()]) * 2.0**level
-    k = min(7, len(seed_t))
+    k = min(SEED_NEIGHBOURS, len(seed_t))
     _, idx = cKDTree(seed_uv).query(grid, k=k)
     t = np.median(seed_t[idx.reshape(len(grid), k)], axis=1) / 2.0**level
     return t.reshape(shape).astype(np.float32)

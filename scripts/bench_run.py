@@ -210,7 +210,10 @@ def main() -> None:
         wall_full = time.perf_counter() - t
         scores = score_dem(folder, out)
         print(f"{name}: {scores['reference']}")
-        print(f"  wall: {wall_plain:.2f} s without the report, {wall_full:.2f} s with it")
+        report_kb = (out / "report.html").stat().st_size / 1024
+        report_s = result.report["timings_s"]["report"]
+        print(f"  wall: {wall_plain:.2f} s without the report, {wall_full:.2f} s with it; report.html "
+              f"{report_kb:.0f} KB, built in {report_s:.2f} s")
         print(f"  stages: {result.report['timings_s']}")
         for key in ("completeness_pct", "bias_m", "rmse_m", "nmad_m", "p99_abs_m", "within_1m_pct",
                     "q_epipolar_rms_px", "cells_scored"):
@@ -228,7 +231,8 @@ def main() -> None:
                           f"{residuals['gcp_rms_px']:.3f} px, {residuals['gcp_rms_m']:.3f} m",
                           f"{true['nmad_m']:.3f}" if result.pair.truth_cameras is not None
                           and result.pair.truth_dem is not None else "",
-                          f"{wall_plain:.2f}", f"{wall_full:.2f}"])
+                          f"{wall_plain:.2f}", f"{wall_full:.2f}",
+                          f"{report_kb:.0f}", f"{report_s:.2f}"])
     for name, folder in TRIPLETS:
         if folder is None:
             folder = base / name
@@ -245,9 +249,11 @@ def main() -> None:
     parts = []
     if pair_rows:
         parts.append("Pairs, scored by `stereo eval` (NMAD, RMSE, bias, p99 in m; wall in s, without and\n"
-                     "with report.html):\n\n" + benchmarks_md.table(
+                     "with report.html; the report's size and its build time, the run's `report` stage):\n\n"
+                     + benchmarks_md.table(
                          ["pair", "completeness %", "NMAD", "RMSE", "bias", "p99 abs", "within 1 m %", "GCP RMS",
-                          "NMAD, true cameras", "wall", "wall with report"], pair_rows))
+                          "NMAD, true cameras", "wall", "wall with report", "report.html KB",
+                          "report build s"], pair_rows))
     if triplet_rows:
         parts.append("Triplets and their three pairs on the triplet's cells (`common`) and, for a synthetic\n"
                      "triplet, on the whole truth (`all ground`); NMAD, RMSE, bias in m, wall in s:\n\n"

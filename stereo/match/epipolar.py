@@ -419,13 +419,18 @@ def both_ways(t: np.ndarray, s_back: np.ndarray, consistent: np.ndarray) -> np.n
 def warp_to_first(image2: np.ndarray, mask2: np.ndarray, M: np.ndarray, shape: tuple[int, int]
                   ) -> tuple[np.ndarray, np.ndarray]:
     """The second image and its mask resampled on the first image's grid
-    through ``M`` (first to second): ``W(u) = I2(M u)``."""
+    through ``M`` (first to second): ``W(u) = I2(M u)``.
+
+    The positions ``M u`` are computed here and sampled by ``cv2.remap``, as
+    every search samples: ``cv2.warpPerspective`` computes them block by
+    block in its own threads, and its last bits then depend on how many of
+    OpenCV's threads it gets, which differs when the other search runs at
+    the same time (the two-thread test of tests/match/test_matcher.py found
+    runs that differed)."""
     h, w = shape
-    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-    warped = cv2.warpPerspective(image2, M, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    wmask = cv2.warpPerspective(mask2.astype(np.float32), M, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    return warped, wmask
+    v, u = np.mgrid[0:h, 0:w]
+    pu, pv = apply_homography(M, u.astype(np.float64), v.astype(np.float64))
+    return _resampled(image2, mask2.astype(np.float32), pu, pv)
 
 
 # Images larger than this (pixels) run the two searches of every level one

@@ -11,7 +11,7 @@ lines.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -24,7 +24,14 @@ from stereo.match.bootstrap import check_tiepoints
 from stereo.match.dense import DenseMatches, coarse_search_radius, match_region, predicted_parallax
 from stereo.match.epipolar import REJECT_OUTSIDE, REJECT_REASONS
 from stereo.match.interest import interest_points
-from stereo.match.pyramid import build_pyramid, mask_pyramid, normalize_radiometry, pyramid_depth, valid_mask
+from stereo.match.pyramid import (
+    build_pyramid,
+    level_scale,
+    mask_pyramid,
+    normalize_radiometry,
+    pyramid_depth,
+    valid_mask,
+)
 from stereo.match.sparse import automatic_tiepoints, sparse_stage
 from stereo.progress import current_listener, listening
 from stereo.timing import Clock
@@ -118,6 +125,98 @@ def _refit_q(uv1: np.ndarray, uv2: np.ndarray, near_step: np.ndarray, config: Co
     return fundamental_from_matches(uv1[fit], uv2[fit]), inliers
 
 
+@dataclass(frozen=True)
+class PairGeometry:
+    """The sparse stage's geometry (002 sections 2.1 to 2.3), which the dense
+    stage starts from: ``M_I`` and ``Q``, the first image's epipole
+    ``epipole1`` (3,), the seeds ``seed_uv`` (S, 2) (the interest-point
+    matches that ``Q`` kept) with their parallaxes ``seed_t`` (S,)
+    (:func:`~stereo.match.dense.predicted_parallax`), the tie points given or
+    found ``tie1``, ``tie2`` (T, 2) and which were used, ``counts`` for the
+    report and ``notes`` (warnings)."""
+
+    M_I: np.ndarray
+    Q: np.ndarray
+    epipole1: np.ndarray
+    seed_uv: np.ndarray
+    seed_t: np.ndarray
+    tie1: np.ndarray
+    tie2: np.ndarray
+    tiepoints_used: np.ndarray
+    counts: dict
+    notes: list
+
+    def at_level_zero(self, level: int) -> PairGeometry:
+        """The geometry found on pyramid level ``level`` of both images, in
+        level-0 pixels: a level's pixel ``u`` is level 0's ``2**level u``
+        (:mod:`stereo.match.pyramid`), so with ``S = level_scale(level)``
+        ``M_I`` becomes ``S^-1 M_I S``, ``Q`` becomes ``S Q S`` and the
+        points and parallaxes grow by ``2**level``."""
+        S = level_scale(level)
+        Sinv = np.linalg.inv(S)
+        k = 2.0**level
+        M_I = Sinv @ self.M_I @ S
+        M_I /= M_I[2, 2]
+        Q = S @ self.Q @ S
+        return replace(self, M_I=M_I, Q=Q / np.linalg.norm(Q), epipole1=Sinv @ self.epipole1,
+                       seed_uv=self.seed_uv * k, seed_t=self.seed_t * k, tie1=self.tie1 * k, tie2=self.tie2 * k)
+
+
+def sparse_geometry(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: list[np.ndarray],
+                    masks2: list[np.ndarray], points: list[np.ndarray], tie1: np.ndarray | None,
+                    tie2: np.ndarray | None, config: Config) -> PairGeometry:
+    """The sparse stage on the pyramids ``pyr1``, ``pyr2`` (level 0 first,
+    with their masks) and the interest points ``points`` of each level of the
+    first: tie points found by SIFT when ``tie1`` is None
+    (:func:`~stereo.match.sparse.automatic_tiepoints`), then
+    :func:`~stereo.match.sparse.sparse_stage`."""
+    notes = []
+    features = None
+    if tie1 is None:
+        tie1, tie2, features, note = automatic_tiepoints(pyr1, masks1, pyr2, masks2, config)
+        notes.append(note)
+    sparse = sparse_stage(pyr1, masks1, pyr2, masks2, points, tie1, tie2, config, features)
+    e1, _ = epipoles(sparse.Q)
+    inliers = sparse.inliers
+    seed_uv = sparse.uv1[inliers]
+    seed_t = predicted_parallax(seed_uv, sparse.uv2[inliers], sparse.M_I, e1)
+    counts = {"unconstrained_matches": int(len(sparse.uv1)), "q_inliers_sparse": int(inliers.sum()),
+              "sparse_source": sparse.source}
+    return PairGeometry(sparse.M_I, sparse.Q, e1, seed_uv, seed_t, np.asarray(tie1, float), np.asarray(tie2, float),
+                        sparse.tiepoints_used, counts, notes + list(sparse.notes))
+
+
+def check_matched_share(accepted: int, overlap: int) -> None:
+    """Refuse a dense stage that matched almost nothing of the overlap
+    (:data:`MIN_MATCHED_FRACTION`): the images were not matched at all."""
+    if accepted < max(8, MIN_MATCHED_FRACTION * overlap):
+        raise NotEnoughMatchesError(
+            f"matching: only {accepted} of the {overlap} grid points in the overlap matched; the images "
+            "may not overlap under the tie points' M_I, show different scenes, or be too weakly textured"
+        )
+
+
+def refit_geometry(uv1: np.ndarray, uv2: np.ndarray, across: np.ndarray, near_step: np.ndarray, config: Config
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``Q`` and ``M_I`` again from accepted dense matches (002 eq. (9) and
+    (11)): ``Q`` from the matches ``uv1`` measured across the lines as well as
+    along them (``across``), then ``M_I`` compatible with it from the matches
+    ``uv2`` moved onto its lines, a smooth correction without the noise of the
+    single offsets (which would cost accuracy where ``Q`` was already right).
+    Returns ``Q``, ``M_I`` and ``uv2`` on ``Q``'s lines."""
+    Q, q_inliers = _refit_q(uv1, across, near_step, config)
+    on_lines = onto_epipolar_lines(Q, uv1, uv2)
+    M_I = homography_from_matches_compatible(uv1[q_inliers], on_lines[q_inliers], Q)
+    return Q, M_I, on_lines
+
+
+def tiepoint_warnings(Q: np.ndarray, tie1: np.ndarray, tie2: np.ndarray, used: np.ndarray) -> list[str]:
+    """A warning for each tie point used that lies over :data:`TIEPOINT_WARN_PX` from its line under ``Q``."""
+    tie_err = epipolar_distance(Q, tie1, tie2)
+    return [f"tie point {i + 1} is {tie_err[i]:.0f} px from its epipolar line: it is probably wrong"
+            for i in np.flatnonzero((tie_err > TIEPOINT_WARN_PX) & used)]
+
+
 def match_pair(
     image1: np.ndarray,
     image2: np.ndarray,
@@ -158,42 +257,24 @@ def match_pair(
     ]
     clock.lap("interest_points")
 
-    features = None
-    if tie1 is None:
-        tie1, tie2, features, note = automatic_tiepoints(pyr1, masks1, pyr2, masks2, config)
-        notes.append(note)
-    sparse = sparse_stage(pyr1, masks1, pyr2, masks2, points, tie1, tie2, config, features)
-    notes += sparse.notes
-    Q, M_I, inliers, used = sparse.Q, sparse.M_I, sparse.inliers, sparse.tiepoints_used
-    e1, _ = epipoles(Q)
+    geometry = sparse_geometry(pyr1, masks1, pyr2, masks2, points, tie1, tie2, config)
+    notes += geometry.notes
+    tie1, tie2 = geometry.tie1, geometry.tie2
     clock.lap("sparse_matching")
 
-    seed_uv = sparse.uv1[inliers]
-    seed_t = predicted_parallax(seed_uv, sparse.uv2[inliers], M_I, e1)
     regions = _tiles(img1.shape, tile)
-    coarse = coarse_search_radius(seed_uv, seed_t, levels - 1, m)
+    coarse = coarse_search_radius(geometry.seed_uv, geometry.seed_t, levels - 1, m)
     parts = []
     for i, region in enumerate(regions):
         with listening(_within_tile(i, len(regions))):
-            parts.append(match_region(img1, mask1, img2, mask2, M_I, e1, seed_uv, seed_t, m, region=region,
-                                      coarse_radius=coarse))
+            parts.append(match_region(img1, mask1, img2, mask2, geometry.M_I, geometry.epipole1, geometry.seed_uv,
+                                      geometry.seed_t, m, region=region, coarse_radius=coarse))
     dense = DenseMatches.concatenate(parts)
     clock.lap("dense_matching")
 
     ok = dense.reason == 0
-    overlap = int(np.count_nonzero(dense.reason != REJECT_OUTSIDE))
-    if ok.sum() < max(8, MIN_MATCHED_FRACTION * overlap):
-        raise NotEnoughMatchesError(
-            f"matching: only {int(ok.sum())} of the {overlap} grid points in the overlap matched; the images "
-            "may not overlap under the tie points' M_I, show different scenes, or be too weakly textured"
-        )
-    # Q from the matches measured across the lines as well as along them;
-    # then each match moves onto its new epipolar line, a smooth correction
-    # without the noise of the single offsets (which would cost accuracy
-    # where Q was already right).
-    Q, q_inliers = _refit_q(dense.uv1[ok], dense.across[ok], dense.near_step[ok], config)
-    uv2 = onto_epipolar_lines(Q, dense.uv1, dense.uv2)
-    M_I = homography_from_matches_compatible(dense.uv1[ok][q_inliers], uv2[ok][q_inliers], Q)
+    check_matched_share(int(ok.sum()), int(np.count_nonzero(dense.reason != REJECT_OUTSIDE)))
+    Q, M_I, uv2 = refit_geometry(dense.uv1[ok], dense.uv2[ok], dense.across[ok], dense.near_step[ok], config)
     clock.lap("refit")
 
     # Interest points of level 0 share the dense stage's fields: an interest
@@ -206,9 +287,7 @@ def match_pair(
     near = np.floor(interest / step).astype(int)
     interest_ok = accepted_grid[near[:, 1], near[:, 0]]
 
-    tie_err = epipolar_distance(Q, tie1, tie2)
-    for i in np.flatnonzero((tie_err > TIEPOINT_WARN_PX) & used):
-        notes.append(f"tie point {i + 1} is {tie_err[i]:.0f} px from its epipolar line: it is probably wrong")
+    notes += tiepoint_warnings(Q, tie1, tie2, geometry.tiepoints_used)
 
     rejected = ~ok
     reasons = np.array([REJECT_REASONS[int(r)] for r in dense.reason[rejected]], dtype=object)
@@ -216,9 +295,7 @@ def match_pair(
         "pyramid_levels": levels,
         "interest_points": int(sum(len(p) for p in points)),
         "interest_points_level0": int(len(interest)),
-        "unconstrained_matches": int(len(sparse.uv1)),
-        "q_inliers_sparse": int(inliers.sum()),
-        "sparse_source": sparse.source,
+        **geometry.counts,
         "dense_coarse_radius_px": int(coarse * 2 ** (levels - 1)),
         "grid_points": int(len(dense.uv1)),
         "accepted": int(ok.sum()),
@@ -226,9 +303,9 @@ def match_pair(
         "tiles": len(regions),
     }
     return MatchResult(
-        M_I=M_I, Q=Q, uv1=dense.uv1[ok], uv2=uv2[ok], score=dense.score[ok],
+        M_I=M_I, Q=Q, uv1=dense.uv1[ok], uv2=uv2, score=dense.score[ok],
         rejected_uv1=dense.uv1[rejected], rejected_reason=reasons,
-        interest=interest, interest_accepted=interest_ok, tiepoints_used=used,
+        interest=interest, interest_accepted=interest_ok, tiepoints_used=geometry.tiepoints_used,
         counts=counts, timings=clock.timings, warnings=notes, across=dense.across[ok], tie1=tie1, tie2=tie2,
         precision=dense.precision[ok],
     )

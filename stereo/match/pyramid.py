@@ -8,6 +8,8 @@ of level ``l + 1`` is the centre of pixel ``2 i`` of level ``l``: a point
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
@@ -17,6 +19,55 @@ from stereo.errors import InputError
 # The stretch's tail, and the share of pixels at the largest value beyond
 # which they are taken as clipped.
 CLIPPED_SHARE = 0.005
+
+
+@dataclass(frozen=True)
+class Radiometry:
+    """An image's stretch and clipping, decided once for the whole image so
+    that windows of it read apart (:mod:`stereo.match.tiled`) are normalised
+    alike: grey values ``lo`` and ``hi`` map to 0 and 1, and ``clipped``
+    (None: nothing) is the largest value, taken as no data as
+    :func:`valid_mask` takes it."""
+
+    lo: float
+    hi: float
+    clipped: float | None = None
+
+    @classmethod
+    def of(cls, values: np.ndarray) -> Radiometry:
+        """The radiometry of an image's grey values ``values`` (any shape,
+        the whole image or a regular sample of it; 0 = no data), as
+        :func:`valid_mask` and :func:`normalize_radiometry` decide it."""
+        values = np.asarray(values, dtype=np.float32).ravel()
+        values = values[values != 0]
+        if values.size == 0:
+            raise InputError("image: has no valid (non-zero) pixels")
+        top = values.max()
+        clipped = np.count_nonzero(values == top) > CLIPPED_SHARE * values.size
+        if clipped:
+            values = values[values != top]
+        lo, hi = np.percentile(values, [0.5, 99.5]) if values.size else (top, top)
+        if not hi > lo:
+            hi = lo + 1.0
+        return cls(float(lo), float(hi), float(top) if clipped else None)
+
+    def mask(self, image: np.ndarray) -> np.ndarray:
+        """Pixels of ``image`` (a window of the image) that see something."""
+        image = np.asarray(image)
+        valid = image != 0
+        if self.clipped is not None:
+            valid &= image != np.float32(self.clipped)
+        return valid
+
+    def normalize(self, image: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+        """``image`` mapped to about [0, 1], float32; pixels outside ``valid``
+        take the value a zero, no data, takes."""
+        image = np.asarray(image, dtype=np.float32)
+        lo, span = np.float32(self.lo), np.float32(self.hi - self.lo)
+        out = (image - lo) / span
+        if valid is not None:
+            out[~valid] = (np.float32(0.0) - lo) / span
+        return out
 
 
 def normalize_radiometry(image: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
@@ -37,10 +88,7 @@ def normalize_radiometry(image: np.ndarray, valid: np.ndarray | None = None) -> 
     lo, hi = np.percentile(values, [0.5, 99.5])
     if not hi > lo:
         hi = lo + 1.0
-    out = (image - np.float32(lo)) / np.float32(hi - lo)
-    if valid is not None:
-        out[~valid] = (np.float32(0.0) - np.float32(lo)) / np.float32(hi - lo)
-    return out
+    return Radiometry(float(lo), float(hi)).normalize(image, valid)
 
 
 def valid_mask(image: np.ndarray) -> np.ndarray:

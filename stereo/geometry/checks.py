@@ -43,7 +43,8 @@ def as_point_pairs(uv1, uv2, min_count: int, names=("uv1", "uv2")) -> tuple[np.n
     if len(a) != len(b):
         raise InputError(f"{names[0]} and {names[1]}: expected the same number of points, got {len(a)} and {len(b)}")
     if len(a) < min_count:
-        raise NotEnoughMatchesError(f"{names[0]}, {names[1]}: at least {min_count} correspondences are needed, got {len(a)}")
+        raise NotEnoughMatchesError(f"{names[0]}, {names[1]}: at least {min_count} correspondences are needed, "
+                                    f"got {len(a)}")
     return a, b
 
 

@@ -31,7 +31,8 @@ def as_segments(seg, name: str) -> np.ndarray:
     if arr.size == 0:
         return np.zeros((0, 2, 3))
     if arr.ndim != 3 or arr.shape[1] != 2 or arr.shape[2] not in (2, 3):
-        raise InputError(f"{name}: expected (L, 2, 2) line end points or (L, 2, 3) homogeneous ones, got shape {arr.shape}")
+        raise InputError(f"{name}: expected (L, 2, 2) line end points or (L, 2, 3) homogeneous ones, "
+                         f"got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         bad = int(np.count_nonzero(~np.all(np.isfinite(arr), axis=(1, 2))))
         raise InputError(f"{name}: {bad} of {len(arr)} lines have NaN or infinite end points")

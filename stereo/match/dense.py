@@ -9,7 +9,9 @@ processes; the whole image is one tile by default.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields as dataclass_fields, replace
+import math
+from dataclasses import dataclass, replace
+from dataclasses import fields as dataclass_fields
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -44,6 +46,12 @@ class DenseMatches:
     def concatenate(cls, parts: list[DenseMatches]) -> DenseMatches:
         return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclass_fields(cls)))
 
+    @classmethod
+    def empty(cls) -> DenseMatches:
+        """No grid points (a tile whose second window misses the second image)."""
+        return cls(np.empty((0, 2)), np.empty((0, 2)), np.empty((0, 2)), np.empty(0), np.empty(0, np.uint8),
+                   np.empty(0, bool), np.empty(0))
+
 
 # The coarsest level's search covers the seeds' parallax as their neighbours
 # predict it (leave-one-out) to this percentile of its error, in that level's
@@ -66,6 +74,44 @@ def coarse_search_radius(seed_uv: np.ndarray, seed_t: np.ndarray, level: int, ma
     error = np.abs(np.median(seed_t[idx[:, 1:]], axis=1) - seed_t)
     reach = np.percentile(error, COARSE_PERCENTILE) / 2.0**level
     return int(np.clip(np.ceil(reach) + 1, matching.search_radius, MAX_COARSE_RADIUS))
+
+
+def tile_margin(shape: tuple[int, int], matching: MatchingConfig) -> int:
+    """Pixels around a tile of ``shape`` (rows, cols) that its matching reads
+    as well: the window and the reach of the coarsest level's kernels, so
+    that a tile's grid points see the context they see in the whole image."""
+    return matching.window + 2 * 2 ** pyramid_depth(shape, matching.pyramid_min_size)
+
+
+def tile_window(region: tuple[int, int, int, int], shape: tuple[int, int], matching: MatchingConfig
+                ) -> tuple[int, int, int, int]:
+    """The window (col0, row0, col1, row1) of an image of ``shape`` that the
+    tile ``region`` is matched in: the region and its :func:`tile_margin`,
+    clipped to the image, its first column and row moved back to a multiple
+    of the coarsest level's pixel, so that the tile's grid points and the
+    pixels of every level of its pyramid are those of the whole image's."""
+    c0, r0, c1, r1 = region
+    h, w = shape
+    margin = tile_margin((r1 - r0, c1 - c0), matching)
+    align = 2 ** (pyramid_depth((r1 - r0, c1 - c0), matching.pyramid_min_size) - 1)
+    align = align * matching.grid_step // math.gcd(align, matching.grid_step)
+    a0, b0 = max(0, c0 - margin) // align * align, max(0, r0 - margin) // align * align
+    return a0, b0, min(w, c1 + margin), min(h, r1 + margin)
+
+
+def second_window(window1: tuple[int, int, int, int], M_I: np.ndarray, widen: float, shape2: tuple[int, int]
+                  ) -> tuple[int, int, int, int]:
+    """The second image's window (col0, row0, col1, row1), clipped to it, that
+    ``M_I`` takes ``window1`` to, widened by ``widen`` px of the first image
+    (times ``M_I``'s scale)."""
+    a0, b0, a1, b1 = window1
+    corners = np.array([[a0, b0], [a1, b0], [a0, b1], [a1, b1]], float)
+    cu, cv = apply_homography(M_I, corners[:, 0], corners[:, 1])
+    h2, w2 = shape2
+    scale = max(1.0, np.sqrt(abs(np.linalg.det(M_I[:2, :2] / M_I[2, 2]))))
+    m2 = int(np.ceil(widen * scale))
+    return (int(np.clip(np.floor(cu.min()) - m2, 0, w2)), int(np.clip(np.floor(cv.min()) - m2, 0, h2)),
+            int(np.clip(np.ceil(cu.max()) + m2, 0, w2)), int(np.clip(np.ceil(cv.max()) + m2, 0, h2)))
 
 
 def _translation(du: float, dv: float) -> np.ndarray:
@@ -131,6 +177,7 @@ def match_region(
     *,
     region: tuple[int, int, int, int] | None = None,
     coarse_radius: int | None = None,
+    parallax_reach: float = 0.0,
 ) -> DenseMatches:
     """Dense epipolar matches of the grid points of ``region`` = (col0, row0,
     col1, row1) of the first image (default: all of it), on the grid, with
@@ -141,30 +188,20 @@ def match_region(
     level, searched over ``+-coarse_radius`` px of that level (default
     ``matching.search_radius``; :func:`coarse_search_radius`). The tile is
     matched with a margin around it so that windows and coarse levels see the
-    same context as for the whole image.
+    same context as for the whole image; the second image's window is where
+    ``M_I`` takes the tile and its margin, widened by ``parallax_reach`` px
+    (how far the parallax goes off ``M_I`` there: the search reads that far).
     """
     window, min_size, grid_step = matching.window, matching.pyramid_min_size, matching.grid_step
     semi_global = semi_global_settings(matching)
     h1, w1 = image1.shape
     c0, r0, c1, r1 = region if region is not None else (0, 0, w1, h1)
-    margin = window + 2 * 2 ** pyramid_depth((r1 - r0, c1 - c0), min_size)
-    a0, b0 = max(0, c0 - margin), max(0, r0 - margin)
-    a1, b1 = min(w1, c1 + margin), min(h1, r1 + margin)
+    margin = tile_margin((r1 - r0, c1 - c0), matching)
+    a0, b0, a1, b1 = tile_window((c0, r0, c1, r1), (h1, w1), matching)
     crop1, cmask1 = image1[b0:b1, a0:a1], mask1[b0:b1, a0:a1]
-    # The second image's window: where M_I takes the tile, widened by the margin.
-    corners = np.array([[a0, b0], [a1, b0], [a0, b1], [a1, b1]], float)
-    cu, cv = apply_homography(M_I, corners[:, 0], corners[:, 1])
-    h2, w2 = image2.shape
-    scale = max(1.0, np.sqrt(abs(np.linalg.det(M_I[:2, :2] / M_I[2, 2]))))
-    m2 = int(np.ceil(margin * scale))
-    p0 = int(np.clip(np.floor(cu.min()) - m2, 0, w2))
-    q0 = int(np.clip(np.floor(cv.min()) - m2, 0, h2))
-    p1 = int(np.clip(np.ceil(cu.max()) + m2, 0, w2))
-    q1 = int(np.clip(np.ceil(cv.max()) + m2, 0, h2))
-    empty = DenseMatches(np.empty((0, 2)), np.empty((0, 2)), np.empty((0, 2)), np.empty(0), np.empty(0, np.uint8),
-                         np.empty(0, bool), np.empty(0))
+    p0, q0, p1, q1 = second_window((a0, b0, a1, b1), M_I, margin + parallax_reach, image2.shape)
     if p1 - p0 < window or q1 - q0 < window:
-        return empty
+        return DenseMatches.empty()
     crop2, cmask2 = image2[q0:q1, p0:p1], mask2[q0:q1, p0:p1]
     M_tile = _translation(-p0, -q0) @ M_I @ _translation(a0, b0)
     e_tile = _translation(-a0, -b0) @ epipole1

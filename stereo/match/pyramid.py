@@ -15,7 +15,6 @@ import numpy as np
 
 from stereo.errors import InputError
 
-
 # The stretch's tail, and the share of pixels at the largest value beyond
 # which they are taken as clipped.
 CLIPPED_SHARE = 0.005

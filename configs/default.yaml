@@ -39,3 +39,7 @@ dem:                 # the elevation grid
 
 io:                  # reading the inputs (set in the --config file, not in pair.yaml: it applies before the pair is read)
   max_pixels: 400000000  # an image of more pixels is refused from its header, before it is decoded; >= 1
+
+tiling:              # large pairs: geometry once on a coarse level, then the dense matching tile by tile, read by window
+  tile_px: 0         # tile side in pixels of the first image; 0: the whole image up to 2 tiles of 1024 px, else tiles the memory ceiling allows; 0 or >= 64
+  max_memory_gb: null  # the ceiling the run's processes stay under (stereo run --max-memory); null: half the machine's memory

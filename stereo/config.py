@@ -147,6 +147,20 @@ class IoConfig(_Section):
 
 
 @dataclass(frozen=True)
+class TilingConfig(_Section):
+    """Matching a pair too large to hold by tiles (:mod:`stereo.match.tiled`)."""
+
+    section: ClassVar[str] = "tiling"
+
+    tile_px: int = _param(0, lambda v: None if v == 0 or v >= MIN_TILE_PX else f"must be 0 or >= {MIN_TILE_PX}")
+    max_memory_gb: float | None = _param(None, _greater(0.0))
+
+
+# The smallest tile: below it the margins are most of the tile.
+MIN_TILE_PX = 64
+
+
+@dataclass(frozen=True)
 class Config:
     """Every tunable of a run, one section per pipeline stage."""
 
@@ -155,6 +169,7 @@ class Config:
     gcp: GcpConfig = field(default_factory=GcpConfig)
     dem: DemConfig = field(default_factory=DemConfig)
     io: IoConfig = field(default_factory=IoConfig)
+    tiling: TilingConfig = field(default_factory=TilingConfig)
 
     def __post_init__(self) -> None:
         hints = typing.get_type_hints(type(self))

@@ -12,6 +12,7 @@ sees them; the outputs gain the third view's matches and camera.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from collections.abc import Callable
@@ -21,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from stereo import __version__
+from stereo.budget import TilingPlan, parse_memory, plan_tiling
 from stereo.config import Config, asdict, load_config
 from stereo.dem import LAYER_FILES, DemProduct, make_dem, write_layers
 from stereo.dem.grid import MAX_CELLS, grid_shape
@@ -48,10 +50,15 @@ from stereo.io.pairfolder import GroundControl, Pair, read_pair
 from stereo.io.ply import write_ply
 from stereo.match.pipeline import MatchResult, match_pair
 from stereo.match.threeway import TripletMatch, match_triplet
-from stereo.recon.gcp_refine import refine_gcp_observations
-from stereo.recon.orientation import GroundObservations, Orientation, ground_sample_distance, orient_cameras
 from stereo.memory import available_memory
 from stereo.quality import FAILED, SUSPECT, Quality, assess_run
+from stereo.recon.gcp_refine import refine_gcp_observations
+from stereo.recon.orientation import (
+    GroundObservations,
+    Orientation,
+    ground_sample_distance,
+    orient_cameras,
+)
 from stereo.recon.points import WorldPoints, world_points, world_points_many
 from stereo.timing import Clock, stage_seconds
 
@@ -88,6 +95,9 @@ MIN_DEM_CELLS = 16
 # (report.html), for the free-space check; a run writes less than this.
 _OUTPUT_BYTES_PER_PIXEL = 32
 _OUTPUT_BYTES_FIXED = 8_000_000
+# A tiled run's cache beside the output (the tiles' matches and the point
+# store) per pixel of the first image.
+_CACHE_BYTES_PER_PIXEL = 32
 
 
 @dataclass(frozen=True)
@@ -194,16 +204,18 @@ def match_views(pair: Pair, config: Config) -> ViewMatches:
                        dict(t.timings), t, t.precision)
 
 
-def orient_views(matches: ViewMatches, gcps: GroundObservations, config: Config
+def orient_views(matches: ViewMatches, gcps: GroundObservations, config: Config, fields: dict | None = None
                  ) -> tuple[Orientation, np.ndarray]:
     """Absolute cameras from the matches and the ground control (002 section 2.5),
     and the GCP observations they were fitted to (moved onto the match fields
-    with ``gcp.refine_with_matches``)."""
+    with ``gcp.refine_with_matches``: ``fields``, ``{pair name: (uv_a,
+    uv_b)}``, by default every match of ``matches.pairs``)."""
     uv = gcps.uv
     if config.gcp.refine_with_matches:
         index = {name: i for i, name in enumerate(matches.views)}
-        fields = [((index[a], index[b]), m.uv1, m.uv2, m.Q)
-                  for (a, b), m in ((name.split("_"), m) for name, m in matches.pairs.items())]
+        fields = fields or {name: (m.uv1, m.uv2) for name, m in matches.pairs.items()}
+        fields = [((index[a], index[b]), *fields[name], matches.pairs[name].Q)
+                  for name, (a, b) in ((name, name.split("_")) for name in matches.pairs)]
         uv = refine_gcp_observations(gcps.ids, gcps.view, gcps.uv, fields, config.matching.grid_step)
     try:
         orientation = orient_cameras(list(matches.cameras), list(matches.uv), replace(gcps, uv=uv), config.gcp,
@@ -256,15 +268,7 @@ def grid_points(points: WorldPoints, matches: ViewMatches, orientation: Orientat
     messages (``--resolution``), when not the config."""
     kept = points.keep
     xyz = points.xyz[kept]
-    gsd = float(np.median(ground_sample_distance(orientation.A1, xyz[:: max(1, len(xyz) // 5000)])))
-    if config.dem.resolution is not None:
-        key = resolution_source or "dem.resolution"
-        resolution, where = config.dem.resolution, key
-    elif pair.dem_resolution is not None:
-        resolution, key = pair.dem_resolution, "dem_resolution"
-        where = f"{Path(pair.folder) / 'pair.yaml'}: dem_resolution"
-    else:
-        resolution, key, where = gsd, None, "the ground sample distance"
+    resolution, where, key, gsd = dem_resolution(xyz, orientation, pair, config, resolution_source)
     pair.check_dem_extent(xyz)
     if epsg is not None and epsg != pair.crs_epsg:
         xyz = reproject_xy(xyz, pair.crs_epsg, epsg)
@@ -275,6 +279,22 @@ def grid_points(points: WorldPoints, matches: ViewMatches, orientation: Orientat
     return make_dem(xyz, resolution, config.dem, sigma=points.sigma[kept],
                     orientation_sigma=orientation_height_m(orientation, points), reliable=matches.reliable[kept],
                     epsg=epsg)
+
+
+def dem_resolution(xyz: np.ndarray, orientation: Orientation, pair: Pair, config: Config,
+                   resolution_source: str | None = None) -> tuple[float, str, str | None, float]:
+    """The DEM's cell size: the config's (``resolution_source`` names it when
+    not ``dem.resolution``), else pair.yaml's, else the median ground sample
+    distance of the first camera over (a sample of) the points ``xyz``.
+    Returns it, where it came from (for messages), its key (None: the ground
+    sample distance) and the ground sample distance."""
+    gsd = float(np.median(ground_sample_distance(orientation.A1, xyz[:: max(1, len(xyz) // 5000)])))
+    if config.dem.resolution is not None:
+        key = resolution_source or "dem.resolution"
+        return config.dem.resolution, key, key, gsd
+    if pair.dem_resolution is not None:
+        return pair.dem_resolution, f"{Path(pair.folder) / 'pair.yaml'}: dem_resolution", "dem_resolution", gsd
+    return gsd, "the ground sample distance", None, gsd
 
 
 def orientation_height_m(orientation: Orientation, points: WorldPoints) -> float:
@@ -528,6 +548,9 @@ def run_pair(
     resolution: float | None = None,
     crs: str | None = None,
     nodata: float = math.nan,
+    max_memory: str | float | None = None,
+    workers: int = 1,
+    scheduler: str | None = None,
 ) -> RunResult:
     """Run the whole pipeline on ``pair_folder`` and write ``out``.
 
@@ -555,12 +578,21 @@ def run_pair(
     gridded, while the ground control, the orientation and geometry.json
     stay in the pair's CRS; ``nodata`` the value of the DEM's empty cells
     (NaN by default).
+
+    Its resources: ``max_memory`` the ceiling (GB, or a size such as
+    ``"2GB"``; None: the config's ``tiling.max_memory_gb``, else half the
+    machine's memory) under which :func:`~stereo.budget.plan_tiling` chooses
+    to match the whole image or tiles read by window
+    (:mod:`stereo.run_tiled`), with up to ``workers`` processes matching
+    tiles at once, or on the Dask ``scheduler`` (``"local"`` or an address,
+    :mod:`stereo.batch.executor`).
     """
     clock = Clock(on_stage)
     options = OutputOptions.checked(resolution, crs, nodata)
+    resources = Resources.checked(max_memory, workers, scheduler)
     try:
         return _run_pair(pair_folder, out, config_path, views, force, write_report_html, log, clock, keep_failed,
-                         options)
+                         options, resources)
     except MemoryError:
         stage = next((name for name in STAGES if name not in clock.timings), STAGES[-1])
         raise OutOfMemoryError(f"{pair_folder}: out of memory in the {stage} stage; {_MEMORY_ADVICE[stage]}") from None
@@ -591,9 +623,48 @@ class OutputOptions:
         return cls(None if resolution is None else float(resolution), epsg, float(nodata))
 
 
+@dataclass(frozen=True)
+class Resources:
+    """``stereo run``'s resources (see :func:`run_pair`): the memory
+    ``ceiling`` (bytes, None: the config's or the default), tile ``workers``
+    and the Dask ``scheduler`` (None: local processes)."""
+
+    ceiling: float | None = None
+    workers: int = 1
+    scheduler: str | None = None
+
+    @classmethod
+    def checked(cls, max_memory, workers, scheduler) -> Resources:
+        """The resources of the command line's values, each checked; a bad
+        one is a :class:`~stereo.errors.ConfigError` or
+        :class:`~stereo.errors.InputError` naming its flag."""
+        from stereo.batch.executor import check_workers  # stereo.batch imports this module
+
+        ceiling = None
+        if max_memory is not None:
+            ceiling = (parse_memory(max_memory) if isinstance(max_memory, str)
+                       else parse_memory(f"{max_memory}GB") if isinstance(max_memory, (int, float))
+                       and not isinstance(max_memory, bool) else parse_memory(repr(max_memory))) * 1e9
+        return cls(ceiling, check_workers(workers), scheduler)
+
+
+@contextlib.contextmanager
+def tile_executor(plan: TilingPlan, scheduler: str | None):
+    """Where a tiled run's tiles are matched: the Dask ``scheduler``, else
+    ``plan.workers`` local processes, else (one worker) this process (None)."""
+    from stereo.batch.executor import open_executor
+
+    if scheduler is None and plan.workers == 1:
+        yield None
+        return
+    with open_executor(plan.workers, scheduler) as executor:
+        yield executor
+
+
 def _run_pair(pair_folder: str | Path, out: str | Path, config_path: str | Path | None, views: tuple[str, ...] | None,
               force: bool, write_report_html: bool, log: Log | None, clock: Clock,
-              keep_failed: bool = False, options: OutputOptions = OutputOptions()) -> RunResult:
+              keep_failed: bool = False, options: OutputOptions = OutputOptions(),
+              tiles: Resources = Resources()) -> RunResult:
     """:func:`run_pair`'s stages, timed by ``clock``."""
     say = log or (lambda _msg: None)
     lap, timings = clock.lap, clock.timings
@@ -601,17 +672,29 @@ def _run_pair(pair_folder: str | Path, out: str | Path, config_path: str | Path 
     out = check_output_dir(out, force, kind=RUN_OUTPUT, protect=protect)
     check_output_writable(out)  # before the images are read; the space they need once they are
     base = load_config(config_path)
-    pair = read_pair(pair_folder, views=views, max_pixels=base.io.max_pixels)
+    pair = read_pair(pair_folder, views=views, max_pixels=base.io.max_pixels, lazy=True)
     config = with_pair_overrides(base, pair)
     if options.resolution is not None:
         config = config.replace({"dem.resolution": options.resolution}, source="--resolution")
     if options.epsg is not None and pair.crs_epsg is None:
         raise InputError(f"--crs EPSG:{options.epsg}: {Path(pair.folder) / 'pair.yaml'} sets no crs, so the pair "
                          "is in a local frame, which cannot be reprojected; expected a pair with crs: EPSG:<code>")
+    plan = plan_tiling(pair.left.shape, config.tiling, tiles.workers, tiles.ceiling, can_tile=pair.third is None)
     pairs_of_views = 1 if pair.third is None else 3
-    check_free_space(out, _OUTPUT_BYTES_FIXED + _OUTPUT_BYTES_PER_PIXEL * pairs_of_views * pair.left.data.size)
+    check_free_space(out, _OUTPUT_BYTES_FIXED + _OUTPUT_BYTES_PER_PIXEL * pairs_of_views * pair.left.height
+                     * pair.left.width)
     if pair.truth_problem is not None:
         say(f"warning: {pair.truth_problem}; the run does not use it (stereo eval does)")
+    if plan.tiled:
+        from stereo.run_tiled import run_tiled  # which imports this module
+
+        check_free_space(out.parent, _CACHE_BYTES_PER_PIXEL * pair.left.height * pair.left.width)
+        lap("read")
+        with tile_executor(plan, tiles.scheduler) as executor:
+            return run_tiled(pair, config, out, force=force, protect=protect, options=options, plan=plan,
+                             executor=executor, write_report_html=write_report_html, keep_failed=keep_failed,
+                             say=say, clock=clock)
+    pair = read_pair(pair_folder, views=views, max_pixels=base.io.max_pixels)
     lap("read")
 
     matches = match_views(pair, config)

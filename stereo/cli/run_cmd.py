@@ -45,6 +45,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--views", nargs="+", metavar="VIEW",
                         help="the views to use: 'left right' (a triplet folder run as a pair) or "
                              "'left right third' (default: the third too when the folder has one)")
+    parser.add_argument("--max-memory", metavar="SIZE",
+                        help="memory ceiling of the run's processes, e.g. 2GB: above a few megapixels, or when the "
+                             "whole image would not fit, the dense matching runs by tiles read by window, their "
+                             "size and --workers chosen to stay under it; a ceiling too small for one tile is "
+                             "refused (default: the config's tiling.max_memory_gb, else half the machine's memory)")
+    parser.add_argument("--workers", type=int, default=1, metavar="N",
+                        help="processes matching tiles at once in a tiled run (fewer when --max-memory allows "
+                             "fewer; default 1)")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="match a tiled run's tiles on Dask: 'local' (a LocalCluster of --workers processes) "
+                             "or a scheduler's address, e.g. tcp://host:8786 (needs the extra stereo[dist])")
     parser.add_argument("--no-report", action="store_true", help="skip report.html (faster)")
     parser.add_argument("--strict", action="store_true",
                         help="exit status 1 when the run's self-check calls the result suspect (the output is "
@@ -115,7 +126,8 @@ def run(args: argparse.Namespace) -> int:
             result = run_pair(args.pair, args.out, args.config, views=args.views, force=args.force,
                               write_report_html=not args.no_report, log=log, on_stage=on_stage,
                               keep_failed=args.keep_failed, resolution=args.resolution, crs=args.crs,
-                              nodata=args.nodata)
+                              nodata=args.nodata, max_memory=args.max_memory, workers=args.workers,
+                              scheduler=args.scheduler)
     finally:
         reporter.close()
     report = result.report

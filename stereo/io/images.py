@@ -110,6 +110,35 @@ class Image:
         return out
 
 
+@dataclass(frozen=True, eq=False)
+class ImageFile:
+    """An image known by its file's header, its pixels left in the file to
+    be read by window (:class:`ImageSource`): the images of a pair too large
+    to hold (:mod:`stereo.match.tiled`). It has :class:`Image`'s shape and
+    :meth:`Image.contains`, not its ``data``."""
+
+    path: Path
+    shape: tuple[int, int]
+    bits: int
+
+    @property
+    def height(self) -> int:
+        return int(self.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.shape[1])
+
+    contains = Image.contains
+
+
+def open_image_file(path, max_pixels: int | None = None) -> ImageFile:
+    """The :class:`ImageFile` of ``path``, its header checked as
+    :class:`ImageSource` checks it (a layout read by window, 8 or 16 bits)."""
+    with ImageSource(path, max_pixels) as source:
+        return ImageFile(source.path, source.shape, source.bits)
+
+
 def _grey(samples: np.ndarray) -> np.ndarray:
     """``(H, W)`` float32 from ``(H, W)`` grey or ``(H, W, 3)`` RGB samples."""
     if samples.ndim == 2:

@@ -28,7 +28,7 @@ from stereo.errors import ConfigError, InputError, InputFileError
 from stereo.geometry.checks import in_line
 from stereo.io.crs import check_extent, check_gcp_coordinates, gcps_to_working, parse_crs, parse_gcp_crs
 from stereo.io.geotiff import GeoGrid, write_geotiff
-from stereo.io.images import IMAGE_SUFFIXES, Image, read_image, write_image
+from stereo.io.images import IMAGE_SUFFIXES, Image, ImageFile, open_image_file, read_image, write_image
 from stereo.io.run_geometry import read_json
 
 VIEWS = ("left", "right", "third")
@@ -126,9 +126,9 @@ class Pair:
     """
 
     folder: Path
-    left: Image
-    right: Image
-    third: Image | None
+    left: Image | ImageFile
+    right: Image | ImageFile
+    third: Image | ImageFile | None
     tiepoints: tuple[np.ndarray, np.ndarray] | None
     tiepoints_third: tuple[np.ndarray, np.ndarray] | None
     gcps: GroundControl
@@ -526,7 +526,7 @@ def _read_cameras(path: Path) -> dict[str, np.ndarray]:
     return cameras
 
 
-def read_pair(folder, views=None, max_pixels: int | None = None) -> Pair:
+def read_pair(folder, views=None, max_pixels: int | None = None, lazy: bool = False) -> Pair:
     """Read and check a pair folder.
 
     Parameters
@@ -539,6 +539,10 @@ def read_pair(folder, views=None, max_pixels: int | None = None) -> Pair:
     max_pixels : int or None
         Refuse an image of more pixels from its header, before decoding it
         (``io.max_pixels``).
+    lazy : bool
+        Leave the pixels in the files: the images are
+        :class:`~stereo.io.images.ImageFile` (header only), read by window
+        later (a pair too large to hold, :mod:`stereo.match.tiled`).
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -546,7 +550,8 @@ def read_pair(folder, views=None, max_pixels: int | None = None) -> Pair:
                              "gcps.csv (and tiepoints.csv, or tie points are found)")
     paths = _find_images(folder)
     chosen = _resolve_views(folder, views, paths["third"])
-    images = {name: read_image(paths[name], max_pixels) for name in chosen}
+    read = open_image_file if lazy else read_image
+    images = {name: read(paths[name], max_pixels) for name in chosen}
     tiepoints = _optional_tiepoints(folder / "tiepoints.csv", TIEPOINT_COLUMNS, (images["left"], images["right"]),
                                     ("left", "right"))
     tiepoints_third = None

@@ -1,0 +1,203 @@
+"""The main job for a pair matched by tiles: the stages of :mod:`stereo.run`
+on images read by window, in memory bounded by the tile, not the image (issue 18).
+
+Owns the order of the tiled run: match by tiles (:func:`stereo.match.tiled.match_files`,
+the tiles' matches in files under a cache folder beside the output, removed
+at the end); orient from a regular sample of the matches and every match near
+a GCP; check the run (:func:`stereo.quality.assess_run` on the sample and its
+points) before anything is written; then tile by tile: move the matches onto
+the final epipolar lines, triangulate and filter them, and append them to
+matches.csv, points.ply, points.laz and an on-disk point store
+(:class:`stereo.io.pointstore.PointStore`); finally the DEM grid by grid
+tile from the store (:func:`stereo.dem.tiled.make_dem_tiled`), and the
+reports from the coarse level the geometry was found on. The output folder
+is the contract's, written atomically as :mod:`stereo.run` writes it.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from stereo import __version__
+from stereo.config import Config, asdict
+from stereo.dem.tiled import make_dem_tiled
+from stereo.errors import InputError
+from stereo.geometry import cameras_from_fundamental
+from stereo.io.atomic import atomic_output_dir, write_text
+from stereo.io.crs import crs_wkt, reproject_xy
+from stereo.io.images import ImageSource
+from stereo.io.las import LasWriter, intensity_from_grey
+from stereo.io.matches import MatchesWriter
+from stereo.io.pairfolder import Pair
+from stereo.io.ply import PlyWriter
+from stereo.io.pointstore import PointStore
+from stereo.match.tiled import TiledMatch, final_matches, match_files
+from stereo.quality import assess_run
+from stereo.recon.points import world_points
+from stereo.timing import stage_seconds
+
+# DEM tiles of this many cells a side: the point store's blocks, and the
+# windows the DEM is made in (stereo.dem.tiled).
+DEM_TILE_CELLS = 2048
+
+
+def run_tiled(pair: Pair, config: Config, out: Path, *, force: bool, protect: tuple, options, plan, executor,
+              write_report_html: bool, keep_failed: bool, say, clock):
+    """:func:`stereo.run.run_pair`'s stages for a two-view ``pair`` read by
+    window (its images :class:`~stereo.io.images.ImageFile`), with the tiles
+    of ``plan`` (:class:`~stereo.budget.TilingPlan`) matched on ``executor``
+    (None: in this process). Returns a :class:`~stereo.run.RunResult`
+    whose ``match`` and ``points`` are the sample's and whose ``dem`` is the
+    decimated preview of the DEM written."""
+    from stereo import run as whole
+
+    lap, timings = clock.lap, clock.timings
+    if pair.third is not None:
+        raise InputError(f"{pair.folder}: three views are matched whole, and these images need tiles under the "
+                         f"memory ceiling of {plan.ceiling / 1e9:.3g} GB; run with --views left right, or raise "
+                         "--max-memory")
+    views = pair.views
+    gcps = whole.ground_observations(pair, views)
+    names = (str(pair.left.path), str(pair.right.path))
+    with tempfile.TemporaryDirectory(prefix=f".{out.name}.tiles-", dir=out.parent) as cache:
+        cache = Path(cache)
+        tm = match_files(names, *(pair.tiepoints or (None, None)), config, plan.tile_px, cache, executor,
+                         (gcps.uv[gcps.view == 0], gcps.uv[gcps.view == 1]), names)
+        sample = tm.sample
+        for note in sample.warnings:
+            say(f"warning: {note}")
+        timings.update({f"match.{k}": v for k, v in tm.timings.items()})
+        lap("match")
+
+        matches = whole.ViewMatches(views, {"left_right": sample}, cameras_from_fundamental(tm.Q),
+                                    (sample.uv1, sample.uv2), sample.score, np.ones(len(sample.score), bool),
+                                    dict(sample.counts), list(sample.warnings), dict(tm.timings),
+                                    precision=(None, sample.precision))
+        near = tm.near_gcps
+        orientation, used_uv = whole.orient_views(matches, gcps, config, {"left_right": (near.uv1, near.uv2)})
+        if orientation.blunder_ids:
+            say(f"warning: ground control points {', '.join(map(str, orientation.blunder_ids))} look like blunders"
+                + (" and were dropped" if orientation.dropped_ids else " (gcp.reject_blunders: true drops them)"))
+        lap("orientation")
+
+        sample_points = whole.triangulate_views(orientation, matches, gcps, pair)
+        quality = assess_run(matches.pairs, views, gcps, orientation, sample_points, seed=config.geometry.seed)
+        whole._say_quality(quality, pair, keep_failed, say)
+        xyz_sample = sample_points.xyz[sample_points.keep]
+        resolution, where, key, gsd = whole.dem_resolution(xyz_sample, orientation, pair, config,
+                                                            "--resolution" if options.resolution else None)
+        epsg = options.epsg if options.epsg is not None else pair.crs_epsg
+        orientation_sigma = whole.orientation_height_m(orientation, sample_points)
+
+        with atomic_output_dir(out, force, kind=whole.RUN_OUTPUT, protect=protect) as tmp:
+            totals = _points_by_tile(tm, orientation, gcps, pair, epsg, tmp, cache, resolution)
+            lap("triangulation")
+            store, counts = totals
+            try:
+                dem = make_dem_tiled(store, resolution, config.dem, orientation_sigma=orientation_sigma, epsg=epsg,
+                                     out_dir=tmp, nodata=options.nodata, tile_cells=DEM_TILE_CELLS)
+            finally:
+                store.close()
+            lap("dem")
+
+            gcp_table = whole._gcp_table(gcps, views, orientation, used_uv)
+            residuals = whole._residuals(matches, orientation, sample_points)
+            report = {
+                "stereo_version": __version__, "pair": str(pair.folder), "views": list(views),
+                "config": asdict(config), "dem_resolution_m": dem.grid.resolution, "crs_epsg": dem.grid.epsg,
+                "working_crs_epsg": pair.crs_epsg,
+                "dem_nodata": options.nodata if np.isfinite(options.nodata) else None,
+                "counts": {**matches.counts, **counts, **dem.counts},
+                "residuals": residuals, "error_layer": dem.error_summary, "gcps": gcp_table,
+                "quality": quality.as_dict(), "warnings": list(matches.warnings), "timings_s": timings,
+                "tiling": {"tile_px": plan.tile_px, "workers": plan.workers, "memory_ceiling_gb":
+                           round(plan.ceiling / 1e9, 3), "memory_estimate_gb": round(plan.estimate / 1e9, 3)},
+            }
+            write_text(tmp / "geometry.json", json.dumps(whole._geometry(matches, orientation, gcp_table, residuals),
+                                                         indent=1))
+            lap("write")
+            if write_report_html:
+                _write_report(tmp, pair, tm, dem.preview, report)
+                lap("report")
+            timings["total"] = round(sum(stage_seconds(timings)), 4)
+            write_text(tmp / "report.json", json.dumps(report, indent=1))
+    return whole.RunResult(pair, config, sample, orientation, sample_points, dem.preview, report)
+
+
+def _points_by_tile(tm: TiledMatch, orientation, gcps, pair: Pair, epsg: int | None, folder: Path, cache: Path,
+                    resolution: float) -> tuple[PointStore, dict]:
+    """Every tile's matches onto the final lines, triangulated and filtered
+    (:func:`~stereo.recon.points.world_points`), written to matches.csv,
+    points.ply and points.laz in ``folder`` and to a point store under
+    ``cache`` (returned open, with the counts of report.json)."""
+    store = PointStore(cache / "points", block_m=DEM_TILE_CELLS * resolution)
+    counts = {"triangulated": 0, "filtered": {}, "points_kept": 0}
+    near = gcps.xyz if epsg == pair.crs_epsg else reproject_xy(gcps.xyz, pair.crs_epsg, epsg)
+    fields = ("score", "sigma")
+    try:
+        with (MatchesWriter(folder / "matches.csv", "u_left,v_left,u_right,v_right,score") as table,
+              PlyWriter(folder / "points.ply", fields=fields, rgb=True) as ply,
+              LasWriter(folder / "points.laz", offsets_from=near, extra_names=fields, crs_wkt=crs_wkt(epsg)) as las,
+              ImageSource(pair.left.path) as left):
+            for tile, path in zip(tm.tiles, tm.files):
+                kept = final_matches(path, tm.Q)
+                table.append(kept.uv1, kept.uv2, kept.score)
+                points = world_points(orientation.A1, orientation.A2, kept.uv1, kept.uv2, gcps.xyz, kept.precision)
+                keep = points.keep
+                counts["triangulated"] += len(keep)
+                counts["points_kept"] += int(keep.sum())
+                for name, n in points.removed.items():
+                    counts["filtered"][name] = counts["filtered"].get(name, 0) + n
+                if not keep.any():
+                    continue
+                xyz = points.xyz[keep]
+                if epsg != pair.crs_epsg:
+                    xyz = reproject_xy(xyz, pair.crs_epsg, epsg)
+                grey = _grey_at(left, tile.region, kept.uv1[keep])
+                intensity = intensity_from_grey(grey, pair.left.bits)
+                extra = {"score": kept.score[keep].astype(np.float32), "sigma": points.sigma[keep].astype(np.float32)}
+                store.append(xyz, sigma=extra["sigma"])
+                grey8 = (intensity >> 8).astype(np.uint8)
+                ply.append(xyz, rgb=np.column_stack([grey8, grey8, grey8]), **extra)
+                las.append(xyz, intensity, extra)
+    except BaseException:
+        store.close()
+        raise
+    if counts["points_kept"] < 3:
+        store.close()
+        raise InputError(f"{pair.folder}: no world points survive the filters; check the ground control points")
+    return store, counts
+
+
+def _grey_at(source: ImageSource, region: tuple[int, int, int, int], uv: np.ndarray) -> np.ndarray:
+    """Grey values of the first image at the points ``uv`` (grid points of the tile ``region``)."""
+    c0, r0, c1, r1 = region
+    window = source.read(slice(r0, r1), slice(c0, c1))
+    col = np.clip(np.rint(uv[:, 0]).astype(int) - c0, 0, c1 - c0 - 1)
+    row = np.clip(np.rint(uv[:, 1]).astype(int) - r0, 0, r1 - r0 - 1)
+    return window[row, col]
+
+
+def _write_report(folder: Path, pair: Pair, tm: TiledMatch, preview, report: dict) -> None:
+    """report.html drawn on the coarse level the geometry was found on: the
+    images of that level, the sample's matches and the GCPs scaled to it,
+    ``M_I`` and ``Q`` conjugated to it, the DEM's decimated preview."""
+    from stereo.match.pyramid import level_scale
+    from stereo.report import ReportContent, write_report
+
+    level = tm.coarse[0].level
+    S = level_scale(level)
+    Sinv = np.linalg.inv(S)
+    k = 2.0**-level
+    sample = tm.sample
+    scaled = replace(sample, uv1=sample.uv1 * k, uv2=sample.uv2 * k, M_I=S @ tm.M_I @ Sinv,
+                     Q=Sinv @ tm.Q @ Sinv)
+    shown = dict(report, gcps=[dict(row, u=row["u"] * k, v=row["v"] * k) for row in report["gcps"]])
+    title = f"stereo run: {pair.folder.name} (large pair: images and matches shown at 1/{2**level} scale)"
+    content = ReportContent.from_run(tm.coarse[0].image, tm.coarse[1].image, scaled, preview, shown, title)
+    write_report(folder / "report.html", content)

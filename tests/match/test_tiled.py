@@ -1,0 +1,133 @@
+"""Matching by tiles read by window (stereo.match.tiled) against the whole-image matcher and exact truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tifffile
+
+from stereo.config import Config
+from stereo.io.images import ImageSource
+from stereo.io.pairfolder import read_pair
+from stereo.match.pipeline import PairGeometry, match_pair
+from stereo.match.pyramid import Radiometry, build_pyramid, mask_pyramid, normalize_radiometry, valid_mask
+from stereo.match.tiled import (
+    KeptMatches,
+    coarse_image,
+    coarse_level,
+    final_matches,
+    match_files,
+    plan_tiles,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+URBAN = ROOT / "sample_pairs" / "urban"
+
+
+def test_radiometry_decides_as_the_whole_image_does():
+    rng = np.random.default_rng(3)
+    image = rng.integers(1, 4000, (120, 150)).astype(np.float32)
+    image[:15] = 4000  # a saturated band: taken as no data
+    image[:, :4] = 0
+    r = Radiometry.of(image)
+    assert r.clipped == 4000
+    np.testing.assert_array_equal(r.mask(image), valid_mask(image))
+    mask = valid_mask(image)
+    np.testing.assert_array_equal(r.normalize(image, r.mask(image)), normalize_radiometry(image, mask))
+
+
+def test_coarse_image_is_the_pyramid_level(tmp_path):
+    rng = np.random.default_rng(0)
+    image = (rng.random((700, 530)) * 200 + 20).astype(np.uint8)
+    image[:, :37] = 0  # no data at the left
+    path = tmp_path / "big.tif"
+    tifffile.imwrite(path, image, tile=(128, 128))
+    with ImageSource(path) as source:
+        coarse = coarse_image(source, 2)
+    pyramid = build_pyramid(image.astype(np.float32), 3)
+    np.testing.assert_allclose(coarse.image, pyramid[2], atol=1e-3)
+    masks = mask_pyramid(image != 0, 3)
+    # Valid exactly where the level's kernels saw valid pixels only: within a pixel of mask_pyramid's border.
+    assert np.mean(coarse.mask != masks[2]) < 0.02
+    assert not np.any(coarse.mask[:, :8])
+
+
+def test_coarse_level_has_at_most_the_pixels():
+    assert coarse_level((1000, 1000), 1_000_000) == 0
+    assert coarse_level((8192, 8192), 1_000_000) == 4
+    assert coarse_level((3000, 5000), 1_000_000) == 2
+
+
+def test_geometry_of_a_coarse_level_maps_to_level_zero():
+    rng = np.random.default_rng(1)
+    M = np.array([[1.1, 0.05, 30.0], [-0.04, 0.95, -12.0], [1e-5, 2e-5, 1.0]])
+    uv = rng.uniform(0, 2000, (50, 2))
+    level = 3
+    k = 2.0**level
+    # M at level 3: u3' = S M S^-1 u3, S = diag(1/8, 1/8, 1).
+    S = np.diag([1 / k, 1 / k, 1.0])
+    M3 = S @ M @ np.linalg.inv(S)
+    Q = rng.normal(size=(3, 3))
+    Q3 = np.linalg.inv(S).T @ Q @ np.linalg.inv(S)
+    g = PairGeometry(M3, Q3, np.array([1.0, 2.0, 1.0]), uv / k, np.ones(50), uv[:4] / k, uv[:4] / k,
+                     np.ones(4, bool), {}, [])
+    g0 = g.at_level_zero(level)
+    np.testing.assert_allclose(g0.M_I, M / M[2, 2], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(np.abs(g0.Q), np.abs(Q / np.linalg.norm(Q)), atol=1e-9)
+    np.testing.assert_allclose(g0.seed_uv, uv)
+    np.testing.assert_allclose(g0.seed_t, np.full(50, k))
+
+
+@pytest.fixture(scope="module")
+def urban_both(tmp_path_factory):
+    pair = read_pair(URBAN)
+    config = Config()
+    whole = match_pair(pair.left.data, pair.right.data, *pair.tiepoints, config)
+    cache = tmp_path_factory.mktemp("tiles")
+    tiled = match_files((pair.left.path, pair.right.path), *pair.tiepoints, config, 192, cache)
+    every = KeptMatches.concatenate([final_matches(f, tiled.Q) for f in tiled.files])
+    return pair, whole, tiled, every
+
+
+def test_tiles_cover_the_image_once(urban_both):
+    pair, whole, tiled, _ = urban_both
+    regions = np.array([t.region for t in tiled.tiles])
+    area = np.sum((regions[:, 2] - regions[:, 0]) * (regions[:, 3] - regions[:, 1]))
+    assert area == pair.left.width * pair.left.height
+    for t in tiled.tiles:
+        a0, b0, a1, b1 = t.window1
+        c0, r0, c1, r1 = t.region
+        assert a0 <= c0 and b0 <= r0 and a1 >= c1 and b1 >= r1
+        assert a0 % 2 == 0 and b0 % 2 == 0  # on the whole image's grid and pyramid
+
+
+def test_tiled_matches_equal_the_whole_image_matches(urban_both):
+    _, whole, tiled, every = urban_both
+    # As many matches, mostly the same grid points (the semi-global aggregation at parallax steps runs its
+    # paths within a tile, so near steps a few choices differ), the same parallax to a fraction of a pixel.
+    assert abs(len(every.uv1) - len(whole.uv1)) < 0.03 * len(whole.uv1)
+    index = {(round(u * 2), round(v * 2)): i for i, (u, v) in enumerate(whole.uv1)}
+    pairs = [(index[(round(u * 2), round(v * 2))], j) for j, (u, v) in enumerate(every.uv1)
+             if (round(u * 2), round(v * 2)) in index]
+    assert len(pairs) > 0.9 * len(whole.uv1)
+    a, b = np.array(pairs).T
+    diff = np.linalg.norm(whole.uv2[a] - every.uv2[b], axis=1)
+    assert np.median(diff) < 0.1 and np.mean(diff > 1.0) < 0.02
+    # Q refitted to the sample puts the whole image's matches on its lines as well.
+    from stereo.geometry.residuals import epipolar_distance
+    assert np.median(epipolar_distance(tiled.Q, whole.uv1, whole.uv2)) < 0.1
+
+
+def test_second_window_reaches_the_parallax(urban_both):
+    pair, _, tiled, every = urban_both
+    geometry = PairGeometry(tiled.M_I, tiled.Q, np.array([0, 0, 1.0]), every.uv1[::50], np.zeros(len(every.uv1[::50])),
+                            np.empty((0, 2)), np.empty((0, 2)), np.empty(0, bool), {}, [])
+    for t in plan_tiles(pair.left.shape, pair.right.shape, geometry, Config().matching, 192):
+        p0, q0, p1, q1 = t.window2
+        c0, r0, c1, r1 = t.region
+        inside = ((every.uv1[:, 0] >= c0) & (every.uv1[:, 0] < c1) & (every.uv1[:, 1] >= r0)
+                  & (every.uv1[:, 1] < r1))
+        uv2 = every.uv2[inside]
+        assert np.all((uv2[:, 0] >= p0) & (uv2[:, 0] < p1) & (uv2[:, 1] >= q0) & (uv2[:, 1] < q1))

@@ -113,7 +113,8 @@ def plan_tiling(shape: tuple[int, int], tiling: TilingConfig, workers: int = 1, 
     :data:`WHOLE_MAX_PIXELS` pixels and the whole run's model fits, else by
     tiles of :data:`AUTO_TILE_PX` or the largest multiple of
     :data:`TILE_PX_STEP` that fits (fewer workers first when none would);
-    a positive ``tile_px`` tiles with that side. A ceiling too small for one
+    a positive ``tile_px`` tiles with that side, and one at least the
+    image's side matches it whole when the whole run's model fits. A ceiling too small for one
     tile of the smallest side is refused before any work, with the ceiling
     that would do; ``source`` names where the ceiling came from. With
     ``can_tile`` False (three views, which are matched whole) the plan is
@@ -130,7 +131,8 @@ def plan_tiling(shape: tuple[int, int], tiling: TilingConfig, workers: int = 1, 
                               f"over the ceiling of {ceiling / 1e9:.3g} GB; raise it, or run two views "
                               "(stereo run --views left right), which are matched by tiles")
         return TilingPlan(None, 1, ceiling, whole)
-    if tiling.tile_px == 0 and pixels <= WHOLE_MAX_PIXELS and whole <= ceiling:
+    one_tile = tiling.tile_px >= max(shape) or (tiling.tile_px == 0 and pixels <= WHOLE_MAX_PIXELS)
+    if one_tile and whole <= ceiling:
         return TilingPlan(None, 1, ceiling, whole)
     if tiling.tile_px:
         sizes = [tiling.tile_px]

@@ -45,6 +45,7 @@ def test_a_whole_image_over_the_ceiling_is_tiled():
 def test_a_given_tile_side_is_used():
     plan = plan_tiling((512, 512), TilingConfig(tile_px=128), 1, 4e9)
     assert plan.tile_px == 128
+    assert not plan_tiling((2048, 2048), TilingConfig(tile_px=2048), 1, 12e9).tiled  # one tile: the whole image
 
 
 def test_a_ceiling_too_small_for_one_tile_says_what_would_do():

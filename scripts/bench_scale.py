@@ -11,6 +11,20 @@ spec changed), then runs on each, as a child process of its own:
   :func:`opencv_baseline`, imported, run by this script as a child with
   ``--baseline-child``).
 
+``stereo run`` runs under ``--max-memory`` (default 2GB) with ``--workers``
+(default 1): above a few megapixels it matches by tiles read by window, as
+its memory ceiling allows (:mod:`stereo.budget`). Every DEM is scored
+against the pair's truth (``stereo eval``: completeness, NMAD). Besides:
+
+* ``--whole-size PX`` (default 2048): that pair again matched whole
+  (``tiling.tile_px`` as large as the image, no ceiling), so that the tiled
+  DEM's figures compare with the untiled one's;
+* ``--dask-size PX`` (default the largest size): that pair again through
+  ``--scheduler local`` with the same workers, its DEM compared cell by cell
+  with the local run's;
+* the report's time at the smallest size (``stereo run`` with the report,
+  its ``report`` stage).
+
 For each it prints the wall time, the wall time per megapixel (of the left
 image) and the peak resident memory of the child's process tree: the larger
 of the child's own peak (``ru_maxrss`` of ``os.wait4``, taken by a small
@@ -29,8 +43,8 @@ line), not the end of the bench.
 The figures go to this script's section of ``BENCHMARKS.md`` (``--no-write``
 to only print them, ``--md PATH`` to write another file).
 
-Run: ``python scripts/bench_scale.py --pairs DIR [--sizes 1024 2048 ...] [--limit-gb N] [--no-baseline]
-[--no-write] [--md PATH]``
+Run: ``python scripts/bench_scale.py --pairs DIR [--sizes 1024 2048 ...] [--max-memory 2GB] [--workers N]
+[--whole-size PX] [--dask-size PX] [--limit-gb N] [--no-baseline] [--no-write] [--md PATH]``
 """
 
 from __future__ import annotations
@@ -191,6 +205,25 @@ def _cell(record: dict, mpx: float) -> list[str]:
     return ["ok", f"{record['wall_s']:.1f}", f"{record['wall_s'] / mpx:.2f}", inside, f"{record['peak_gb']:.2f}"]
 
 
+def _stage(out: Path, name: str) -> float:
+    """A stage's time in a run's report.json (s; NaN when missing)."""
+    try:
+        return float(json.loads((out / "report.json").read_text())["timings_s"][name])
+    except (OSError, ValueError, KeyError, TypeError):
+        return float("nan")
+
+
+def _tiling(out: Path) -> str:
+    """The tiles a run chose (report.json's tiling), or "whole image"."""
+    try:
+        tiling = json.loads((out / "report.json").read_text()).get("tiling")
+    except (OSError, ValueError):
+        return ""
+    if not tiling:
+        return "whole image"
+    return f"tiles of {tiling['tile_px']} px, {tiling['workers']} worker(s), model {tiling['memory_estimate_gb']} GB"
+
+
 def _report_total(out: Path) -> float | None:
     """``stereo run``'s own total of its stages (report.json), seconds."""
     try:
@@ -208,6 +241,40 @@ def _baseline_record(log: Path) -> dict:
     return record if isinstance(record, dict) else {}
 
 
+def _evaluate(pair: Path, out: Path) -> dict:
+    """``stereo eval``'s figures of a run's DEM ({} when it cannot score it)."""
+    target = out / "bench_eval.json"
+    child = subprocess.run([sys.executable, "-m", "stereo", "eval", str(pair), str(out), "--json", str(target),
+                            "--quiet"], capture_output=True, text=True)
+    if child.returncode != 0:
+        return {}
+    return json.loads(target.read_text())
+
+
+def _figures(record: dict) -> str:
+    if not record:
+        return ""
+    return f"{record['completeness_pct']:.2f} % complete, NMAD {record['nmad_m']:.3f} m"
+
+
+def _same_dem(a: Path, b: Path) -> str:
+    """How two runs' dem.tif compare, cell by cell."""
+    import numpy as np
+
+    from stereo.io.geotiff import read_geotiff
+
+    try:
+        (da, ga), (db, gb) = read_geotiff(a / "dem.tif"), read_geotiff(b / "dem.tif")
+    except Exception as exc:  # a missing or unreadable DEM is a row, not the end of the bench
+        return f"cannot compare: {' '.join(str(exc).split())[:120]}"
+    if ga != gb:
+        return "different grids"
+    both = np.isfinite(da) & np.isfinite(db)
+    same_valid = np.array_equal(np.isfinite(da), np.isfinite(db))
+    diff = float(np.max(np.abs(da[both] - db[both]))) if both.any() else 0.0
+    return f"{'same' if same_valid else 'different'} valid cells, largest difference {diff:.3g} m"
+
+
 # "wall s" is the child process's, interpreter start and imports included; "in-process s" the pipeline's own
 # clock (stereo run's stages in report.json; the OpenCV pipeline without its scoring).
 HEADER = ["size px", "MP", "pipeline", "status", "wall s", "s / MP", "in-process s", "peak RSS GB"]
@@ -220,6 +287,12 @@ def main() -> None:
                         help=f"image sides to run (default {' '.join(map(str, SIZES))})")
     parser.add_argument("--limit-gb", type=float, default=DEFAULT_LIMIT_GB,
                         help=f"memory limit of every child, GB (default {DEFAULT_LIMIT_GB:g})")
+    parser.add_argument("--max-memory", default="2GB", help="stereo run --max-memory (default 2GB)")
+    parser.add_argument("--workers", type=int, default=1, help="stereo run --workers (default 1)")
+    parser.add_argument("--whole-size", type=int, default=2048, metavar="PX",
+                        help="the size also matched whole, to compare (default 2048; 0: none)")
+    parser.add_argument("--dask-size", type=int, metavar="PX",
+                        help="the size also run through --scheduler local (default: the largest; 0: none)")
     parser.add_argument("--no-baseline", action="store_true", help="skip the OpenCV pipeline")
     parser.add_argument("--baseline-child", nargs=2, metavar=("PAIR", "OUT"), help=argparse.SUPPRESS)
     benchmarks_md.add_arguments(parser)
@@ -232,7 +305,7 @@ def main() -> None:
     started = time.perf_counter()
     pairs = Path(args.pairs)
     pairs.mkdir(parents=True, exist_ok=True)
-    rows, renders = [], []
+    rows, renders, figures = [], [], []
     with tempfile.TemporaryDirectory(prefix="bench_scale_") as tmp:
         work = Path(tmp)
         for size in args.sizes:
@@ -248,11 +321,38 @@ def main() -> None:
                     rows.append([size, f"{mpx:.1f}", "stereo run", "no pair: " + render["reason"], "", "", "", ""])
                     continue
             out = work / f"run_{size}"
-            ours = run_limited([sys.executable, "-m", "stereo", "run", str(folder), "--out", str(out), "--no-report",
-                                "--quiet"], args.limit_gb, work / f"run_{size}.log")
+            run = [sys.executable, "-m", "stereo", "run", str(folder), "--out", str(out), "--no-report", "--quiet",
+                   "--max-memory", args.max_memory, "--workers", str(args.workers)]
+            ours = run_limited(run, args.limit_gb, work / f"run_{size}.log")
             ours["inside_s"] = _report_total(out)
-            rows.append([size, f"{mpx:.1f}", "stereo run --no-report", *_cell(ours, mpx)])
-            print("  stereo run:", _cell(ours, mpx), flush=True)
+            label = f"stereo run --no-report --max-memory {args.max_memory} --workers {args.workers}"
+            rows.append([size, f"{mpx:.1f}", label, *_cell(ours, mpx)])
+            figures.append([size, label, _tiling(out), _figures(_evaluate(folder, out))])
+            print("  stereo run:", _cell(ours, mpx), figures[-1][2:], flush=True)
+            if size == min(args.sizes):
+                with_report = work / f"report_{size}"
+                report = run_limited([*run[:6], str(with_report), "--quiet", *run[9:]], args.limit_gb,
+                                     work / f"report_{size}.log")
+                report["inside_s"] = _report_total(with_report)
+                rows.append([size, f"{mpx:.1f}", "stereo run (with the report)", *_cell(report, mpx)])
+                figures.append([size, "report stage", "", f"{_stage(with_report, 'report'):.2f} s"])
+            if size == args.whole_size:
+                whole = work / f"whole_{size}"
+                config = work / "whole.yaml"
+                config.write_text(f"tiling:\n  tile_px: {size}\n")
+                record = run_limited([*run[:6], str(whole), "--no-report", "--quiet", "--config", str(config)],
+                                     args.limit_gb, work / f"whole_{size}.log")
+                record["inside_s"] = _report_total(whole)
+                rows.append([size, f"{mpx:.1f}", "stereo run, whole image (tiling.tile_px = size)",
+                             *_cell(record, mpx)])
+                figures.append([size, "whole image", _tiling(whole), _figures(_evaluate(folder, whole))])
+            if size == (args.dask_size if args.dask_size is not None else max(args.sizes)):
+                dask = work / f"dask_{size}"
+                record = run_limited([*run[:6], str(dask), *run[7:], "--scheduler", "local"], args.limit_gb,
+                                     work / f"dask_{size}.log")
+                record["inside_s"] = _report_total(dask)
+                rows.append([size, f"{mpx:.1f}", f"{label} --scheduler local", *_cell(record, mpx)])
+                figures.append([size, "--scheduler local", _tiling(dask), _same_dem(out, dask)])
             if not args.no_baseline:
                 log = work / f"opencv_{size}.log"
                 theirs = run_limited([sys.executable, str(Path(__file__).resolve()), "--baseline-child", str(folder),
@@ -272,6 +372,8 @@ def main() -> None:
     body = ("Hills pairs (`stereo synth --terrain hills --seed 21 --size N`), each pipeline a child process under a "
             f"{args.limit_gb:g} GB limit; peak RSS of the child's process tree.\n\n"
             + benchmarks_md.table(HEADER, rows))
+    body += ("\n\nThe DEMs against the truth (`stereo eval`), and the tiles each run chose:\n\n"
+             + benchmarks_md.table(["size px", "run", "tiling", "figures"], figures))
     if renders:
         body += ("\n\nRendering the pairs (`stereo synth`, not cached this run):\n\n"
                  + benchmarks_md.table(HEADER[:2] + HEADER[3:], renders))

@@ -6,17 +6,22 @@ Owns the PLY layout of the output folder: one ``vertex`` element with
 grey value replicated: the intensity of :mod:`stereo.io.las` in 8 bits).
 Coordinates are float64 because UTM values need it: a northing of 7.65e6 m
 in float32 (24-bit mantissa) is quantised to 0.5 m, as coarse as the DEM
-cells. Written in one block from a structured numpy array.
+cells. Written chunk by chunk by :class:`PlyWriter` (one structured numpy
+array a chunk); :func:`write_ply` is one chunk. Also owns the checks of the
+per-point float fields that :mod:`stereo.io.las` stores too.
 """
 
 from __future__ import annotations
 
 import re
+import shutil
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 
 from stereo.errors import InputError, InputFileError
+from stereo.io.chunked import ChunkedWriter
 
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _PLY_TYPES = {
@@ -28,31 +33,130 @@ _PLY_TYPES = {
 _ENDIAN = {"binary_little_endian": "<", "binary_big_endian": ">"}
 _TYPE_NAMES = {"<f8": "double", "<f4": "float", "u1": "uchar"}
 _RGB = ("red", "green", "blue")
+_COPY_BUFFER = 1 << 24  # bytes a read of the body copies at close
 
 
-def float_fields(caller: str, fields: dict, n: int, reserved: tuple[str, ...]) -> dict[str, np.ndarray]:
-    """``fields`` as ``(n,)`` float32 arrays, checked: each name an
-    identifier not in ``reserved``, each array of shape ``(n,)``. Raises
-    :class:`InputError` prefixed with ``caller``."""
-    columns = {}
-    for name, values in fields.items():
-        if not _NAME.match(name) or name in reserved:
-            raise InputError(f"{caller}: {name!r} is not a usable property name (an identifier other than "
+def field_names(where: str, names: Iterable[str], reserved: tuple[str, ...]) -> tuple[str, ...]:
+    """``names`` as a tuple, checked: each an identifier not in ``reserved``
+    and none twice. Raises :class:`InputError` prefixed with ``where``."""
+    names = tuple(names)
+    for name in names:
+        if not isinstance(name, str) or not _NAME.match(name) or name in reserved:
+            raise InputError(f"{where}: {name!r} is not a usable property name (an identifier other than "
                              f"{', '.join(reserved)})")
-        col = np.asarray(values, dtype=np.float32)
+    if len(set(names)) != len(names):
+        raise InputError(f"{where}: the property names {', '.join(names)} repeat one")
+    return names
+
+
+def float_fields(where: str, fields: dict, names: tuple[str, ...], n: int) -> dict[str, np.ndarray]:
+    """``fields`` as ``(n,)`` float32 arrays in the order of ``names``,
+    checked: the keys are ``names`` (a chunk of a file has the file's fields),
+    each array of shape ``(n,)``. Raises :class:`InputError` prefixed with
+    ``where``, naming the first field missing, unexpected or misshapen."""
+    missing = [name for name in names if name not in fields]
+    unexpected = [name for name in fields if name not in names]
+    if missing or unexpected:
+        which = f"lacks the field {missing[0]!r}" if missing else f"has the field {unexpected[0]!r}"
+        raise InputError(f"{where}: the chunk {which}; the file's fields are {', '.join(names) or 'none'}")
+    columns = {}
+    for name in names:
+        col = np.asarray(fields[name], dtype=np.float32)
         if col.shape != (n,):
-            raise InputError(f"{caller}: {name}: expected shape ({n},), got {col.shape}")
+            raise InputError(f"{where}: {name}: expected shape ({n},), got {col.shape}")
         columns[name] = col
     return columns
 
 
-def write_ply(path, xyz, *, rgb=None, **scalar_fields) -> Path:
-    """Write points as a binary little-endian PLY.
+class PlyWriter(ChunkedWriter):
+    """``points.ply`` written chunk by chunk: the file :func:`write_ply` writes for the chunks' concatenation.
+
+    ``with PlyWriter(path, fields=("score", "sigma"), rgb=True) as ply: ply.append(xyz, rgb=rgb, score=s,
+    sigma=g)``, once a chunk. The header, which comes first, holds the vertex count, known only at
+    :meth:`close`: the chunks go to a hidden temporary beside ``path``, and ``close`` writes the header and then
+    copies the body after it. Reserving the count's digits in the header and patching them at the end would save
+    that copy (one sequential read and write of the body, which for a moment is on the disk twice), but only with a
+    padded count (``element vertex 0000001234``), so the file would no longer be the one every earlier run wrote,
+    byte for byte (``tests/io/test_ply.py`` holds the writer to those bytes).
 
     Parameters
     ----------
     path : path-like
-        Output file; its folder must exist.
+        The new file; its folder must exist and it must not.
+    fields : sequence of str
+        The extra float32 properties, in their order in the file; every chunk has exactly these.
+    rgb : bool
+        Whether every chunk has ``uchar red, green, blue`` (stored last).
+    """
+
+    kind = "PLY"
+
+    def __init__(self, path, fields: Iterable[str] = (), rgb: bool = False):
+        super().__init__(path)
+        self.fields = field_names(str(self.path), fields, reserved=("x", "y", "z", *_RGB))
+        self.rgb = bool(rgb)
+        self._properties = [("x", "<f8"), ("y", "<f8"), ("z", "<f8"), *((name, "<f4") for name in self.fields),
+                            *((name, "u1") for name in (_RGB if self.rgb else ()))]
+        self.dtype = np.dtype(self._properties)
+        self.count = 0
+        with self._writing():
+            self._body = self._temporary()
+
+    def append(self, xyz, rgb=None, **fields) -> None:
+        """Write the next chunk of points.
+
+        Parameters
+        ----------
+        xyz : (N, 3) array
+            World coordinates, stored as float64.
+        rgb : (N, 3) uint8 array
+            Colours; given exactly when the writer was made with ``rgb=True``.
+        **fields : (N,) arrays
+            The writer's ``fields``, stored as float32.
+        """
+        where = str(self.path)
+        pts = np.asarray(xyz, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise InputError(f"{where}: xyz: expected an (N, 3) array, got shape {pts.shape}")
+        columns = float_fields(where, fields, self.fields, len(pts))
+        if (rgb is not None) != self.rgb:
+            raise InputError(f"{where}: the chunk {'lacks' if self.rgb else 'has'} rgb; the file's points "
+                             f"{'all have' if self.rgb else 'have no'} colours")
+        if self.rgb:
+            colour = np.asarray(rgb)
+            if colour.shape != (len(pts), 3) or colour.dtype != np.uint8:
+                raise InputError(f"{where}: rgb: expected a ({len(pts)}, 3) uint8 array, got {colour.dtype} "
+                                 f"{colour.shape}")
+            columns.update(zip(_RGB, colour.T))
+        records = np.empty(len(pts), dtype=self.dtype)
+        records["x"], records["y"], records["z"] = pts.T
+        for name, col in columns.items():
+            records[name] = col
+        with self._writing():
+            self._body.write(records.tobytes())
+        self.count += len(pts)
+
+    def header(self) -> bytes:
+        """The PLY header of the points appended so far."""
+        lines = ["ply", "format binary_little_endian 1.0", "comment written by stereo", f"element vertex {self.count}"]
+        lines += [f"property {_TYPE_NAMES[code]} {name}" for name, code in self._properties]
+        lines.append("end_header")
+        return ("\n".join(lines) + "\n").encode("ascii")
+
+    def _finish(self) -> None:
+        out = self._create(self.path)
+        out.write(self.header())
+        self._body.seek(0)
+        shutil.copyfileobj(self._body, out, _COPY_BUFFER)
+
+
+def write_ply(path, xyz, *, rgb=None, **scalar_fields) -> Path:
+    """Write points as a binary little-endian PLY: one chunk of a :class:`PlyWriter`.
+
+    Parameters
+    ----------
+    path : path-like
+        The new file; its folder must exist and it must not.
     xyz : (N, 3) array
         World coordinates, stored as float64.
     **scalar_fields : (N,) arrays
@@ -62,34 +166,9 @@ def write_ply(path, xyz, *, rgb=None, **scalar_fields) -> Path:
         Colours, stored as ``uchar red, green, blue`` after the other
         properties.
     """
-    path = Path(path)
-    pts = np.asarray(xyz, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise InputError(f"write_ply: xyz: expected an (N, 3) array, got shape {pts.shape}")
-    columns = float_fields("write_ply", scalar_fields, len(pts), reserved=("x", "y", "z", *_RGB))
-    fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8"), *((name, "<f4") for name in columns)]
-    if rgb is not None:
-        colour = np.asarray(rgb)
-        if colour.shape != (len(pts), 3) or colour.dtype != np.uint8:
-            raise InputError(f"write_ply: rgb: expected a ({len(pts)}, 3) uint8 array, got {colour.dtype} "
-                             f"{colour.shape}")
-        columns.update(zip(_RGB, colour.T))
-        fields += [(name, "u1") for name in _RGB]
-    records = np.empty(len(pts), dtype=fields)
-    records["x"], records["y"], records["z"] = pts.T
-    for name, col in columns.items():
-        records[name] = col
-    header = ["ply", "format binary_little_endian 1.0", "comment written by stereo",
-              f"element vertex {len(pts)}"]
-    header += [f"property {_TYPE_NAMES[dt]} {name}" for name, dt in fields]
-    header.append("end_header")
-    try:
-        with open(path, "wb") as fh:
-            fh.write(("\n".join(header) + "\n").encode("ascii"))
-            fh.write(records.tobytes())
-    except OSError as exc:
-        raise InputFileError(f"{path}: cannot write PLY ({exc.strerror or exc})") from None
-    return path
+    with PlyWriter(path, fields=scalar_fields, rgb=rgb is not None) as ply:
+        ply.append(xyz, rgb=rgb, **scalar_fields)
+    return ply.path
 
 
 def read_ply(path) -> dict[str, np.ndarray]:

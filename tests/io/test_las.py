@@ -15,7 +15,7 @@ from stereo.cli.main import main
 from stereo.errors import InputError, InputFileError
 from stereo.io.crs import crs_wkt
 from stereo.io.images import Image
-from stereo.io.las import SCALE_M, intensity_from_grey, write_las
+from stereo.io.las import SCALE_M, LasWriter, intensity_from_grey, write_las
 from stereo.io.ply import read_ply, write_ply
 from stereo.run import point_intensity
 
@@ -63,6 +63,106 @@ def test_local_frame_has_no_crs_and_empty_cloud(tmp_path):
     empty = laspy.read(write_las(tmp_path / "empty.laz", np.empty((0, 3)), intensity=np.empty(0, np.uint16),
                                  extra={"score": np.empty(0)}, crs_wkt=crs_wkt(32633)))
     assert len(empty.points) == 0 and empty.header.parse_crs() == UTM33
+
+
+def without_date(raw: bytes) -> bytes:
+    """A LAS file's bytes but its creation day and year (header bytes 90-93), which name the day it was written."""
+    return raw[:90] + raw[94:]
+
+
+def append_in_chunks(las, xyz, intensity, extra, sizes):
+    edges = np.cumsum([0, *sizes, len(xyz) - sum(sizes)])
+    for a, b in zip(edges[:-1], edges[1:]):
+        las.append(xyz[a:b], intensity[a:b], {name: col[a:b] for name, col in extra.items()})
+
+
+@pytest.mark.parametrize("suffix", [".laz", ".las"])
+def test_chunks_make_the_file_of_the_whole_cloud(tmp_path, suffix):
+    xyz, intensity, extra = utm_cloud(120_000)  # more than a LAZ chunk of 50 000 points
+    whole = write_las(tmp_path / f"whole{suffix}", xyz, intensity=intensity, extra=extra, crs_wkt=crs_wkt(32633))
+    with LasWriter(tmp_path / f"chunked{suffix}", offsets_from=xyz.min(axis=0)[None], extra_names=("score", "sigma"),
+                   crs_wkt=crs_wkt(32633)) as las:
+        append_in_chunks(las, xyz, intensity, extra, [1, 0, 49_999, 30_000])
+    assert without_date(las.path.read_bytes()) == without_date(whole.read_bytes())
+    back = laspy.read(las.path)
+    got = np.column_stack([back.x, back.y, back.z])
+    assert back.header.point_count == len(back.points) == 120_000
+    np.testing.assert_array_equal(back.header.mins, got.min(axis=0))
+    np.testing.assert_array_equal(back.header.maxs, got.max(axis=0))
+    assert np.abs(back.header.mins - xyz.min(axis=0)).max() <= SCALE_M / 2
+    assert back.header.parse_crs() == UTM33
+    # The extra dimensions' ranges in their record are the fields' (laspy alone records each chunk's first value).
+    ranges = {s.name.decode(): (s.min[0], s.max[0])
+              for s in back.header.vlrs.get("ExtraBytesVlr")[0].extra_bytes_structs}
+    assert ranges == {name: (col.astype(np.float32).min(), col.astype(np.float32).max())
+                      for name, col in extra.items()}
+
+
+def test_chunks_with_offsets_from_control_points(tmp_path):
+    """Offsets fixed before the first chunk from points near the cloud (here the corners of the GCPs' extent,
+    widened): the same points to the millimetre, the header's bounds and counts those of the points written."""
+    xyz, intensity, extra = utm_cloud(5000, seed=2)
+    corners = np.array([[359650.4, 7651420.7, 2150.2], [360300.0, 7652050.0, 2500.0]])
+    with LasWriter(tmp_path / "p.laz", offsets_from=corners, extra_names=extra, crs_wkt=None) as las:
+        append_in_chunks(las, xyz, intensity, extra, [2000, 1])
+    np.testing.assert_array_equal(las.offsets, [359650.0, 7651420.0, 2150.0])
+    back = laspy.read(las.path)
+    got = np.column_stack([back.x, back.y, back.z])
+    assert np.abs(got - xyz).max() <= SCALE_M / 2 + 1e-9
+    np.testing.assert_array_equal(back.header.offsets, [359650.0, 7651420.0, 2150.0])
+    np.testing.assert_array_equal([back.header.mins, back.header.maxs], [got.min(axis=0), got.max(axis=0)])
+    assert back.header.point_count == 5000 and back.header.parse_crs() is None
+    np.testing.assert_array_equal(back.intensity, intensity)
+    assert list(back.point_format.extra_dimension_names) == ["score", "sigma"]
+    for name, col in extra.items():
+        np.testing.assert_array_equal(back[name], col.astype(np.float32))
+
+
+def test_no_chunk_and_one_point(tmp_path):
+    with LasWriter(tmp_path / "none.laz", offsets_from=np.empty((0, 3)), extra_names=("score",),
+                   crs_wkt=crs_wkt(32633)):
+        pass
+    empty = write_las(tmp_path / "empty.laz", np.empty((0, 3)), intensity=np.empty(0, np.uint16),
+                      extra={"score": np.empty(0)}, crs_wkt=crs_wkt(32633))
+    assert without_date((tmp_path / "none.laz").read_bytes()) == without_date(empty.read_bytes())
+    none = laspy.read(tmp_path / "none.laz")
+    assert none.header.point_count == 0 and none.header.parse_crs() == UTM33
+    xyz, intensity, extra = utm_cloud(1, seed=5)
+    with LasWriter(tmp_path / "one.laz", offsets_from=xyz - 100.0, extra_names=extra, crs_wkt=None) as las:
+        las.append(xyz, intensity, extra)
+    one = laspy.read(las.path)
+    assert one.header.point_count == 1
+    np.testing.assert_allclose(one.header.mins, xyz[0], rtol=0, atol=SCALE_M / 2)
+    np.testing.assert_array_equal(one.header.mins, one.header.maxs)
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        ({"score": np.zeros(5)}, "the chunk lacks the field 'sigma'"),
+        ({"score": np.zeros(5), "sigma": np.zeros(5), "views": np.zeros(5)}, "the chunk has the field 'views'"),
+    ],
+)
+def test_a_chunk_of_other_fields_is_refused_and_leaves_no_file(tmp_path, extra, message):
+    xyz, intensity, good = utm_cloud(5)
+    with pytest.raises(InputError, match=message) as raised:
+        with LasWriter(tmp_path / "p.laz", offsets_from=xyz, extra_names=("score", "sigma"), crs_wkt=None) as las:
+            las.append(xyz, intensity, good)
+            las.append(xyz, intensity, extra)
+    assert "p.laz" in str(raised.value)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_chunk_beyond_the_int32_range_of_the_offsets_is_refused(tmp_path):
+    xyz, intensity, extra = utm_cloud(5)
+    with pytest.raises(InputError, match=r"p\.laz: a point lies 765\d{4} m from the file's offset along y, more than "
+                                         r"a LAS file at 0\.001 m holds \(2147484 m\)"):
+        with LasWriter(tmp_path / "p.laz", offsets_from=np.zeros((1, 3)), extra_names=extra, crs_wkt=None) as las:
+            las.append(xyz - xyz.min(axis=0), intensity, extra)  # a local frame near the offsets: fits
+            las.append(xyz, intensity, extra)
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(InputError, match="offsets_from: expected an"):
+        LasWriter(tmp_path / "p.laz", offsets_from=np.zeros(3), extra_names=(), crs_wkt=None)
 
 
 def test_intensity_from_grey():

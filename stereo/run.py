@@ -44,6 +44,7 @@ from stereo.io.atomic import (
 )
 from stereo.io.crs import check_extent, crs_wkt, output_crs, reproject_xy
 from stereo.io.las import intensity_from_grey, write_las
+from stereo.io.matches import write_matches
 from stereo.io.pairfolder import GroundControl, Pair, read_pair
 from stereo.io.ply import write_ply
 from stereo.match.pipeline import MatchResult, match_pair
@@ -431,13 +432,6 @@ def _geometry(matches: ViewMatches, o: Orientation, gcp_table: list, residuals: 
     return geometry
 
 
-def _write_matches(path: Path, match: MatchResult, header: str) -> None:
-    table = np.column_stack([match.uv1, match.uv2, match.score])
-    # One format over the whole table: what np.savetxt writes, in half the time.
-    rows = "%.3f,%.3f,%.3f,%.3f,%.4f\n" * len(table) % tuple(table.ravel())
-    write_text(path, header + "\n" + rows)
-
-
 # The matches files: name and header, by pair.
 _MATCH_FILES = {
     "left_right": ("matches.csv", "u_left,v_left,u_right,v_right,score"),
@@ -479,7 +473,7 @@ def write_output(folder: Path, pair: Pair, matches: ViewMatches, points: WorldPo
     write_ply(folder / "points.ply", xyz, rgb=np.column_stack([grey, grey, grey]), **fields)
     write_las(folder / "points.laz", xyz, intensity=intensity, extra=fields, crs_wkt=crs_wkt(dem.grid.epsg))
     for name, match in matches.pairs.items():
-        _write_matches(folder / _MATCH_FILES[name][0], match, _MATCH_FILES[name][1])
+        write_matches(folder / _MATCH_FILES[name][0], _MATCH_FILES[name][1], match.uv1, match.uv2, match.score)
     write_text(folder / "geometry.json", json.dumps(geometry, indent=1))
 
 

@@ -1,13 +1,15 @@
 """Files in and out: images, GeoTIFF grids, pair folders (and their assembly
 from the user's own files, ``pair_init``), other programs' GCP files
-(``gcp_formats``), PLY and LAS/LAZ point clouds (whole, or chunk by chunk:
-``chunked``) and all-or-nothing output folders (one module each)."""
+(``gcp_formats``), PLY and LAS/LAZ point clouds and CSV match tables (whole,
+or chunk by chunk: ``chunked``) and all-or-nothing output folders (one module
+each)."""
 
 from stereo.io.atomic import atomic_output_dir, atomic_write_bytes, atomic_write_text, check_output_dir
 from stereo.io.geotiff import GeoGrid, parse_crs, read_geotiff, write_geotiff
 from stereo.io.images import Image, read_image, write_image
 from stereo.io.pairfolder import GroundControl, Pair, read_pair, write_pair
 from stereo.io.las import LasWriter, write_las
+from stereo.io.matches import MatchesWriter, write_matches
 from stereo.io.ply import PlyWriter, read_ply, write_ply
 
 __all__ = [
@@ -15,6 +17,7 @@ __all__ = [
     "GroundControl",
     "Image",
     "LasWriter",
+    "MatchesWriter",
     "Pair",
     "PlyWriter",
     "atomic_output_dir",
@@ -29,6 +32,7 @@ __all__ = [
     "write_geotiff",
     "write_image",
     "write_las",
+    "write_matches",
     "write_pair",
     "write_ply",
 ]

@@ -1,7 +1,7 @@
 """Files written chunk by chunk, whole or absent.
 
-Owns :class:`ChunkedWriter`, the life the point-cloud writers share
-(:class:`stereo.io.ply.PlyWriter`, :class:`stereo.io.las.LasWriter`), so
+Owns :class:`ChunkedWriter`, the life the point-cloud and match-table writers share
+(:class:`stereo.io.ply.PlyWriter`, :class:`stereo.io.las.LasWriter`, :class:`stereo.io.matches.MatchesWriter`), so
 that a tiled run can write what it makes tile by tile and never hold a whole cloud: a context manager whose
 ``append`` writes the next chunk and whose :meth:`~ChunkedWriter.close` finishes the file with what is known only at
 the end (counts, bounds). A failure to write, or an exception in the ``with`` body, closes and removes every file the

@@ -13,6 +13,7 @@ import pytest
 import stereo.io.chunked as chunked
 from stereo.errors import InputError, InputFileError
 from stereo.io.las import LasWriter
+from stereo.io.matches import MatchesWriter
 from stereo.io.ply import PlyWriter, read_ply
 
 N = 1000
@@ -40,9 +41,18 @@ def las_chunk(writer, xyz, grey, score):
     writer.append(xyz, grey, {"score": score})
 
 
+def csv_writer(path):
+    return MatchesWriter(path, "u_left,v_left,u_right,v_right,score")
+
+
+def csv_chunk(writer, xyz, _grey, score):
+    writer.append(xyz[:, :2], xyz[:, 1:], score)
+
+
 WRITERS = {
     "points.ply": (ply_writer, ply_chunk, lambda p: len(read_ply(p)["x"])),
     "points.laz": (las_writer, las_chunk, lambda p: laspy.read(p).header.point_count),
+    "matches.csv": (csv_writer, csv_chunk, lambda p: len(p.read_text().splitlines()) - 1),
 }
 
 

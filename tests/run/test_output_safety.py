@@ -123,17 +123,29 @@ def test_unwritable_or_full_location_is_found_before_the_work(capsys, tmp_path, 
                    ["out: the output needs about", "has 1 MB free"], tmp_path)
 
 
+class FullDisk:
+    """A file whose every write fails as on a full disk."""
+
+    def __init__(self, fh):
+        self._fh = fh
+
+    def write(self, _data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    def __getattr__(self, name):
+        return getattr(self._fh, name)
+
+
 def test_a_full_disk_names_the_file_and_leaves_nothing(capsys, tmp_path, monkeypatch):
-    real_write_bytes = Path.write_bytes
+    import stereo.io.chunked as chunked
 
-    def full_disk(self, *args, **kwargs):
-        if self.name == "matches.csv":
-            raise OSError(errno.ENOSPC, "No space left on device")
-        return real_write_bytes(self, *args, **kwargs)
+    def full_disk(path, *args, **kwargs):  # the chunk writers' open: the disk fills at matches.csv
+        fh = open(path, *args, **kwargs)
+        return FullDisk(fh) if isinstance(path, Path) and path.name == "matches.csv" else fh
 
-    monkeypatch.setattr(Path, "write_bytes", full_disk)
+    monkeypatch.setattr(chunked, "open", full_disk, raising=False)
     assert_refused(capsys, ["run", QUICK, "--out", tmp_path / "a" / "out", "--no-report"],
-                   ["matches.csv: cannot write (No space left on device)"], tmp_path)
+                   ["matches.csv: cannot write CSV (No space left on device)"], tmp_path)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -144,7 +156,7 @@ def test_a_killed_run_leaves_a_temporary_that_the_next_run_sweeps(tmp_path, earl
         import stereo.run as run_module
         def die(*args, **kwargs):
             os.kill(os.getpid(), signal.SIGKILL)
-        run_module._write_matches = die
+        run_module.write_matches = die
         run_module.run_pair({str(QUICK)!r}, {str(out)!r}, write_report_html=False)
     """)
     killed = subprocess.run([sys.executable, "-c", killer], capture_output=True, timeout=300)

@@ -170,7 +170,7 @@ def test_interrupted_run_leaves_no_output(tmp_path, monkeypatch):
     def explode(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(run_module, "_write_matches", explode)
+    monkeypatch.setattr(run_module, "write_matches", explode)
     out = tmp_path / "out"
     with pytest.raises(KeyboardInterrupt):
         run_pair(QUICK, out, write_report_html=False)

@@ -112,7 +112,9 @@ def run_tiled(pair: Pair, config: Config, out: Path, *, force: bool, protect: tu
                 "config": asdict(config), "dem_resolution_m": dem.grid.resolution, "crs_epsg": dem.grid.epsg,
                 "working_crs_epsg": pair.crs_epsg,
                 "dem_nodata": options.nodata if np.isfinite(options.nodata) else None,
-                "counts": {**matches.counts, **counts, **dem.counts},
+                "counts": {**matches.counts, **counts, "dem_cells_valid": dem.cells_valid,
+                           "dem_cells_measured": dem.cells_measured, "dem_cells_filled": dem.cells_filled,
+                           "dem_cells_empty": dem.cells_empty},
                 "residuals": residuals, "error_layer": dem.error_summary, "gcps": gcp_table,
                 "quality": quality.as_dict(), "warnings": list(matches.warnings), "timings_s": timings,
                 "tiling": {"tile_px": plan.tile_px, "workers": plan.workers, "memory_ceiling_gb":

@@ -1,9 +1,11 @@
 """From 3-D points to cells: the DEM lattice and the per-cell medians.
 
-Owns :func:`grid_for_points` (a north-up :class:`~stereo.io.geotiff.GeoGrid`
-over the points, its edges on multiples of the resolution) and
-:func:`rasterize` (per cell the point count, the median elevation and the
-median per-point error, as a :class:`Raster`).
+Owns :func:`grid_for_points` and :func:`grid_for_bounds` (a north-up
+:class:`~stereo.io.geotiff.GeoGrid` over the points, or over their bounding
+box, its edges on multiples of the resolution), :class:`Window` (a
+rectangle of a grid's cells) and :func:`rasterize` (per cell of a grid or
+of a window of it the point count, the median elevation and the median
+per-point error, as a :class:`Raster`).
 
 A point ``(x, y)`` falls in column ``floor((x - x_min) / res)`` and row
 ``floor((y_max - y) / res)`` (row 0 the northern edge), the cell whose outer
@@ -55,14 +57,44 @@ def _points(xyz) -> np.ndarray:
     return xyz
 
 
-def _lattice(xyz: np.ndarray, resolution) -> tuple[float, float, float, int, int]:
-    """``(x_min, y_max, resolution, width, height)`` of the grid over ``xyz``."""
+@dataclass(frozen=True)
+class Window:
+    """The cells ``[row0, row0 + height) x [col0, col0 + width)`` of a grid."""
+
+    row0: int
+    col0: int
+    height: int
+    width: int
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.height, self.width)
+
+    @property
+    def slices(self) -> tuple[slice, slice]:
+        """The window's cells of an array on the whole grid."""
+        return slice(self.row0, self.row0 + self.height), slice(self.col0, self.col0 + self.width)
+
+    @classmethod
+    def of(cls, grid: GeoGrid) -> Window:
+        """The whole of ``grid``."""
+        return cls(0, 0, grid.height, grid.width)
+
+    def grid(self, grid: GeoGrid) -> GeoGrid:
+        """The window's cells as a grid of their own (``grid`` itself for the whole of it)."""
+        if (self.row0, self.col0, self.height, self.width) == (0, 0, grid.height, grid.width):
+            return grid
+        return GeoGrid(grid.x_min + self.col0 * grid.resolution, grid.y_max - self.row0 * grid.resolution,
+                       grid.resolution, self.width, self.height, grid.epsg)
+
+
+def _lattice(lo, hi, resolution) -> tuple[float, float, float, int, int]:
+    """``(x_min, y_max, resolution, width, height)`` of the grid over points
+    spanning ``lo`` = (x, y) minima to ``hi`` = maxima."""
     if isinstance(resolution, bool) or not isinstance(resolution, (int, float, np.number)) \
             or not (math.isfinite(resolution) and resolution > 0):
         raise InputError(f"grid_for_points: resolution must be a positive number of metres, got {resolution!r}")
     res = float(resolution)
-    lo = xyz[:, :2].min(axis=0)
-    hi = xyz[:, :2].max(axis=0)
     x_min = math.floor(lo[0] / res) * res
     if x_min > lo[0]:  # the product rounded up past the point
         x_min -= res
@@ -77,7 +109,8 @@ def _lattice(xyz: np.ndarray, resolution) -> tuple[float, float, float, int, int
 
 def grid_shape(xyz, resolution: float) -> tuple[int, int]:
     """``(height, width)`` of :func:`grid_for_points`' grid, without making it."""
-    _, _, _, width, height = _lattice(_points(xyz), resolution)
+    xyz = _points(xyz)
+    _, _, _, width, height = _lattice(xyz[:, :2].min(axis=0), xyz[:, :2].max(axis=0), resolution)
     return height, width
 
 
@@ -106,8 +139,19 @@ def grid_for_points(xyz, resolution: float, epsg: int | None = None, max_cells: 
         For a bad resolution or a grid of more than ``max_cells`` cells.
     """
     xyz = _points(xyz)
-    x_min, y_max, res, width, height = _lattice(xyz, resolution)
     lo, hi = xyz[:, :2].min(axis=0), xyz[:, :2].max(axis=0)
+    return grid_for_bounds((lo[0], lo[1], hi[0], hi[1]), resolution, epsg, max_cells)
+
+
+def grid_for_bounds(bounds, resolution: float, epsg: int | None = None, max_cells: int = MAX_CELLS) -> GeoGrid:
+    """:func:`grid_for_points` of points whose extremes are ``bounds``
+    ``(x_min, y_min, x_max, y_max)`` (finite, metres): the same grid, for
+    points that are not held together (:class:`~stereo.io.pointstore.PointStore`)."""
+    box = np.asarray(bounds, dtype=float)
+    if box.shape != (4,) or not np.all(np.isfinite(box)) or box[2] < box[0] or box[3] < box[1]:
+        raise InputError(f"grid_for_bounds: expected finite (x_min, y_min, x_max, y_max), got {bounds!r}")
+    lo, hi = box[:2], box[2:]
+    x_min, y_max, res, width, height = _lattice(lo, hi, resolution)
     if width * height > max_cells:
         raise InputError(
             f"grid_for_points: the points span {hi[0] - lo[0]:.6g} x {hi[1] - lo[1]:.6g} m, "
@@ -117,13 +161,15 @@ def grid_for_points(xyz, resolution: float, epsg: int | None = None, max_cells: 
     return GeoGrid(x_min, y_max, res, width, height, epsg)
 
 
-def _cell_index(xyz: np.ndarray, grid: GeoGrid) -> tuple[np.ndarray, np.ndarray]:
-    """Flat cell index ``row * width + col`` of the points inside the grid,
-    and the boolean mask of those points."""
-    col = np.floor((xyz[:, 0] - grid.x_min) / grid.resolution)
-    row = np.floor((grid.y_max - xyz[:, 1]) / grid.resolution)
-    inside = (col >= 0) & (col < grid.width) & (row >= 0) & (row < grid.height)
-    return row[inside].astype(np.int64) * grid.width + col[inside].astype(np.int64), inside
+def _cell_index(xyz: np.ndarray, grid: GeoGrid, window: Window) -> tuple[np.ndarray, np.ndarray]:
+    """Flat index ``row * width + col`` in ``window`` of the points inside
+    it, and the boolean mask of those points. The cell is the one of the
+    whole grid, so that a window's cells hold exactly the points they hold
+    in the grid, to the last bit of the arithmetic."""
+    col = np.floor((xyz[:, 0] - grid.x_min) / grid.resolution) - window.col0
+    row = np.floor((grid.y_max - xyz[:, 1]) / grid.resolution) - window.row0
+    inside = (col >= 0) & (col < window.width) & (row >= 0) & (row < window.height)
+    return row[inside].astype(np.int64) * window.width + col[inside].astype(np.int64), inside
 
 
 def _sorted_within_cells(cell: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -155,11 +201,12 @@ def _group_medians(cell: np.ndarray, values: np.ndarray, counts: np.ndarray, occ
     return 0.5 * (ordered[start + (c - 1) // 2] + ordered[start + c // 2])
 
 
-def rasterize(xyz, grid: GeoGrid, error=None) -> Raster:
+def rasterize(xyz, grid: GeoGrid, error=None, window: Window | None = None) -> Raster:
     """Per-cell count, median elevation and median error of the points.
 
     Medians, not means, so that blunders among a cell's points (false
-    matches) do not move its elevation. Points outside ``grid`` are ignored.
+    matches) do not move its elevation. Points outside ``grid`` (or
+    ``window``) are ignored.
 
     Parameters
     ----------
@@ -169,6 +216,8 @@ def rasterize(xyz, grid: GeoGrid, error=None) -> Raster:
         The cells, e.g. from :func:`grid_for_points`.
     error : (N,) array or None
         A finite per-point error (e.g. the ray-intersection distance, metres).
+    window : Window or None
+        The cells of ``grid`` to make (None: all); the raster has its shape.
 
     Returns
     -------
@@ -181,8 +230,9 @@ def rasterize(xyz, grid: GeoGrid, error=None) -> Raster:
             raise InputError(f"error: expected shape ({len(xyz)},) (one value per point), got {error.shape}")
         if not np.all(np.isfinite(error)):
             raise InputError(f"error: {int(np.count_nonzero(~np.isfinite(error)))} values are NaN or infinite")
-    cell, inside = _cell_index(xyz, grid)
-    ncells = grid.width * grid.height
+    window = window or Window.of(grid)
+    cell, inside = _cell_index(xyz, grid, window)
+    ncells = window.width * window.height
     counts = np.bincount(cell, minlength=ncells)
     occupied = counts > 0
     dem = np.full(ncells, np.nan, dtype=np.float32)
@@ -191,5 +241,5 @@ def rasterize(xyz, grid: GeoGrid, error=None) -> Raster:
         dem[occupied] = _group_medians(cell, xyz[inside, 2], counts, occupied)
         if error is not None:
             err[occupied] = _group_medians(cell, error[inside], counts, occupied)
-    return Raster(dem=dem.reshape(grid.shape), count=counts.astype(np.int32).reshape(grid.shape),
-                  error=err.reshape(grid.shape))
+    return Raster(dem=dem.reshape(window.shape), count=counts.astype(np.int32).reshape(window.shape),
+                  error=err.reshape(window.shape))

@@ -3,9 +3,10 @@
 Owns :func:`fill_holes` (the narrow gaps: edge-keeping values next to the
 data, harmonic interpolation beyond), :func:`median_filter` (NaN-aware),
 :func:`smooth` (NaN-aware Gaussian smoothing), :func:`make_dem` (the whole
-stage, giving a :class:`DemProduct`; its fill and filters are
-:func:`fill_dem` and :func:`filter_dem`) and :func:`write_layers` (its four
-GeoTIFFs on one grid). The points-to-cells step is :mod:`stereo.dem.grid`,
+stage, giving a :class:`DemProduct`; the stage on a window of the grid is
+:func:`make_dem_window`, its fill and filters :func:`fill_dem` and
+:func:`filter_dem`) and :func:`write_layers` (its four GeoTIFFs on one grid,
+as :func:`layer_arrays` gives them). The points-to-cells step is :mod:`stereo.dem.grid`,
 the error layer :mod:`stereo.dem.uncertainty`.
 """
 
@@ -21,7 +22,7 @@ from scipy import ndimage, sparse
 from scipy.sparse.linalg import cg, spsolve
 
 from stereo.config import DemConfig
-from stereo.dem.grid import grid_for_points, rasterize
+from stereo.dem.grid import Window, grid_for_points, rasterize
 from stereo.dem.uncertainty import error_layer
 from stereo.errors import InputError
 from stereo.io.geotiff import GeoGrid, write_geotiff
@@ -389,9 +390,39 @@ def filter_dem(dem, median_px: int, smooth_sigma: float) -> np.ndarray:
 
 def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, sigma=None, orientation_sigma: float = 0.0,
              reliable=None, epsg: int | None = None) -> DemProduct:
-    """The DEM stage: :func:`~stereo.dem.grid.grid_for_points`,
-    :func:`~stereo.dem.grid.rasterize` (per-cell medians), :func:`fill_dem`
-    and :func:`filter_dem`, with the ``dem`` section's fill and filters.
+    """The DEM stage: :func:`~stereo.dem.grid.grid_for_points`, then
+    :func:`make_dem_window` over the whole grid.
+
+    Parameters
+    ----------
+    xyz : (N, 3) array
+        Finite world points, metres.
+    resolution : float
+        Cell side, metres.
+    dem : DemConfig or None
+        ``fill_max_px``, ``median_px`` and ``smooth_sigma`` (None: the
+        defaults); its ``resolution`` is the caller's to resolve.
+    sigma, orientation_sigma, reliable
+        As for :func:`make_dem_window`.
+    epsg : int or None
+        CRS of the grid.
+    """
+    xyz = np.asarray(xyz)
+    grid = grid_for_points(xyz, resolution, epsg)
+    return make_dem_window(xyz, grid, Window.of(grid), dem, sigma=sigma, orientation_sigma=orientation_sigma,
+                           reliable=reliable)
+
+
+def make_dem_window(xyz, grid: GeoGrid, window: Window, dem: DemConfig | None = None, *, sigma=None,
+                    orientation_sigma: float = 0.0, reliable=None) -> DemProduct:
+    """The DEM stage on the cells ``window`` of ``grid``:
+    :func:`~stereo.dem.grid.rasterize` (per-cell medians), :func:`fill_dem`,
+    :func:`~stereo.dem.uncertainty.error_layer` and :func:`filter_dem`, with
+    the ``dem`` section's fill and filters; points outside the window are
+    left out. :func:`make_dem` runs it on the whole grid,
+    :func:`stereo.dem.tiled.make_dem_tiled` on tiles with a halo; the
+    window's edge is the grid's edge to every step (the fill's opening
+    counts what lies beyond as empty, the filters leave it out).
 
     With ``reliable``, the DEM is made of points of two reliabilities (the
     confirmed triples of three views, 002 section 4): both the reliable
@@ -407,12 +438,13 @@ def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, sigma=None
     Parameters
     ----------
     xyz : (N, 3) array
-        Finite world points, metres.
-    resolution : float
-        Cell side, metres.
+        Finite world points, metres (any number, none in the window too).
+    grid : GeoGrid
+        The grid whose cells the points fall in (:func:`~stereo.dem.grid.rasterize`).
+    window : Window
+        The cells made; the product lies on their grid.
     dem : DemConfig or None
-        ``fill_max_px``, ``median_px`` and ``smooth_sigma`` (None: the
-        defaults); its ``resolution`` is the caller's to resolve.
+        ``fill_max_px``, ``median_px`` and ``smooth_sigma`` (None: the defaults).
     sigma : (N,) array or None
         Per-point 1-sigma height uncertainty (metres,
         :func:`~stereo.recon.points.height_sigma`), which the error layer
@@ -422,20 +454,17 @@ def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, sigma=None
         term (:func:`~stereo.dem.uncertainty.error_terms`).
     reliable : (N,) bool array or None
         The points gridded first; None (or all true): every point alike.
-    epsg : int or None
-        CRS of the grid.
     """
     dem = dem or DemConfig()
     xyz = np.asarray(xyz)
-    grid = grid_for_points(xyz, resolution, epsg)
 
     def layers(subset: np.ndarray | None) -> tuple[np.ndarray, ...]:
         """Elevation (filled), count, error and filled mask of ``subset``'s points (None: all)."""
-        if subset is not None and not subset.any():
-            return (np.full(grid.shape, np.nan), np.zeros(grid.shape, np.int32),
-                    np.full(grid.shape, np.nan, np.float32), np.zeros(grid.shape, bool))
-        raster = (rasterize(xyz, grid, sigma) if subset is None
-                  else rasterize(xyz[subset], grid, None if sigma is None else np.asarray(sigma)[subset]))
+        if len(xyz) == 0 or (subset is not None and not subset.any()):
+            return (np.full(window.shape, np.nan), np.zeros(window.shape, np.int32),
+                    np.full(window.shape, np.nan, np.float32), np.zeros(window.shape, bool))
+        raster = (rasterize(xyz, grid, sigma, window) if subset is None
+                  else rasterize(xyz[subset], grid, None if sigma is None else np.asarray(sigma)[subset], window))
         filled_dem, filled = fill_dem(raster.dem, grid.resolution, dem.fill_max_px)
         err = error_layer(raster.dem, raster.error, np.isfinite(filled_dem), orientation_sigma)
         return filled_dem, raster.count, err, filled
@@ -448,10 +477,25 @@ def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, sigma=None
     elevation, count, err, filled = every
     elevation = filter_dem(elevation, dem.median_px, dem.smooth_sigma)
     return DemProduct(
-        grid=grid, dem=elevation, count=count.astype(np.int32),
+        grid=window.grid(grid), dem=elevation, count=count.astype(np.int32),
         error=err.astype(np.float32), filled=filled.astype(np.uint8),
         cells_valid=int(np.count_nonzero(np.isfinite(elevation))), cells_filled=int(np.count_nonzero(filled)),
     )
+
+
+def layer_arrays(dem: np.ndarray, count: np.ndarray, error: np.ndarray, filled: np.ndarray,
+                 nodata: float = math.nan) -> dict[str, tuple[np.ndarray, float, str, str | None]]:
+    """``{layer: (array, nodata, description, unit)}`` of the four layers
+    as :func:`write_layers` stores them, of a whole grid or of any part of
+    it (the arrays of a :class:`DemProduct`, or windows of them)."""
+    outside = ~np.isfinite(dem)
+    return {
+        "dem": (dem.astype(np.float32), nodata, "elevation", "metre"),
+        "count": (np.where(outside, -1, count).astype(np.int32), -1, "points in the cell", None),
+        "error": (error.astype(np.float32), np.nan, "predicted height uncertainty (1 sigma)", "metre"),
+        "filled": (np.where(outside, 255, filled).astype(np.uint8), 255,
+                   "1: filled by interpolation, 0: measured", None),
+    }
 
 
 def write_layers(out_dir, product: DemProduct, nodata: float = math.nan) -> dict[str, Path]:
@@ -466,13 +510,6 @@ def write_layers(out_dir, product: DemProduct, nodata: float = math.nan) -> dict
     the DEM" differ. Returns ``{layer: path}``.
     """
     out_dir = Path(out_dir)
-    outside = ~np.isfinite(product.dem)
-    layers = {
-        "dem": (product.dem.astype(np.float32), nodata, "elevation", "metre"),
-        "count": (np.where(outside, -1, product.count).astype(np.int32), -1, "points in the cell", None),
-        "error": (product.error.astype(np.float32), np.nan, "predicted height uncertainty (1 sigma)", "metre"),
-        "filled": (np.where(outside, 255, product.filled).astype(np.uint8), 255,
-                   "1: filled by interpolation, 0: measured", None),
-    }
+    layers = layer_arrays(product.dem, product.count, product.error, product.filled, nodata)
     return {name: write_geotiff(out_dir / LAYER_FILES[name], array, product.grid, nodata, description=text, unit=unit)
             for name, (array, nodata, text, unit) in layers.items()}

@@ -22,8 +22,12 @@ full-resolution one; all IFDs at the start of the file, then the tiles, the
 smallest overview's first and the full resolution's last, so that a reader
 fetching the header over HTTP gets every IFD in one range and a viewer
 reads one overview's tiles in one. tifffile encodes every level and writes
-every IFD (:func:`_write_levels`); GDAL's optional "ghost" header of
-structural metadata is not written (the COG validators do not require it).
+every IFD (:func:`_write_cog`). :func:`write_geotiff` writes an array held
+whole; :class:`GeoTiffBlockWriter` the same file (to the byte) of a raster
+given block by block in any order, its cells kept on disk until it is
+complete, and :func:`write_geotiff_strips` of one given by strips. GDAL's
+optional "ghost" header of structural metadata is not written (the COG
+validators do not require it).
 tifffile adds XResolution, YResolution and ResolutionUnit (1, unitless) to
 every page, which GDAL reports as metadata of no meaning for a map;
 :class:`_GeoTiffWriter` leaves them out.
@@ -37,11 +41,13 @@ from __future__ import annotations
 
 import io
 import math
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import escape
 
-import cv2
 import numpy as np
 import tifffile
 
@@ -295,24 +301,71 @@ class _GeoTiffWriter(tifffile.TiffWriter):
             super()._addtag(tags, code, *args)
 
 
+def _level_shapes(shape: tuple[int, int]) -> list[tuple[int, int]]:
+    """The shapes of a raster and of its overviews: each level half the one
+    before (sides rounded up, as ``gdaladdo``), until one fits in a tile."""
+    shapes = [tuple(shape)]
+    while max(shapes[-1]) > _TILE:
+        h, w = shapes[-1]
+        shapes.append(((h + 1) // 2, (w + 1) // 2))
+    return shapes
+
+
+def _area_taps(n_in: int, n_out: int, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
+    """For the cells ``start .. stop - 1`` of a side of ``n_out`` cells laid
+    over one of ``n_in`` (``n_in / n_out`` at most 2): the three ``n_in``
+    cells each overlaps (``(3, k)`` indices) and the overlaps (``(3, k)``,
+    in units of ``1 / n_out`` of a cell: exact integers, so that a cell's
+    weights are the same whichever block of the level computes it)."""
+    j = np.arange(start, stop, dtype=np.int64)
+    lo, hi = j * n_in, (j + 1) * n_in  # the output cell, in units of 1 / n_out of an input cell
+    q = lo // n_out + np.arange(3)[:, None]
+    overlap = np.minimum((q + 1) * n_out, hi) - np.maximum(q * n_out, lo)
+    return np.minimum(q, n_in - 1), np.maximum(overlap, 0).astype(np.float64)
+
+
+def _overview_block(read, shape: tuple[int, int], rows: range, cols: range, floating: bool) -> np.ndarray:
+    """The cells ``rows`` x ``cols`` of the overview of a level of ``shape``
+    (:func:`overview_levels`), reading the level through ``read(r0, r1, c0,
+    c1)`` (its cells ``[r0, r1) x [c0, c1)``), so that a level can be reduced
+    block by block from wherever it is kept."""
+    if not floating:
+        cells = read(2 * rows.start, 2 * rows.stop - 1, 2 * cols.start, 2 * cols.stop - 1)
+        return np.ascontiguousarray(cells[::2, ::2])
+    h, w = shape
+    qy, wy = _area_taps(h, (h + 1) // 2, rows.start, rows.stop)
+    qx, wx = _area_taps(w, (w + 1) // 2, cols.start, cols.stop)
+    r0, c0 = int(qy.min()), int(qx.min())
+    block = read(r0, int(qy.max()) + 1, c0, int(qx.max()) + 1)
+    valid = np.isfinite(block)
+    sums = []
+    for plane in (np.where(valid, block, 0.0).astype(np.float64), valid.astype(np.float64)):
+        across = sum(wx[t] * plane[:, qx[t] - c0] for t in range(3))
+        sums.append(sum(wy[t][:, None] * across[qy[t] - r0] for t in range(3)))
+    total, weight = sums
+    return np.divide(total, weight, out=np.full(total.shape, np.nan), where=weight > 0).astype(np.float32)
+
+
 def overview_levels(array: np.ndarray) -> list[np.ndarray]:
-    """``array`` and its overviews: each level half the one before (sides
-    rounded up, as ``gdaladdo``), until one fits in a tile. A float level
+    """``array`` and its overviews (:func:`_level_shapes`). A float level
     is the area average of the valid (finite) cells below it, NaN where
-    none is (OpenCV's area resize of the values and of the valid mask); an
+    none is: its cell ``(i, j)`` covers ``h / h'`` x ``w / w'`` cells of the
+    level below, the area a reader georeferences it with (for an even side,
+    2 x 2 cells; for an odd one, fractions of the cells at its ends); an
     integer level takes every other cell (nearest), so counts and flags
-    keep their meaning."""
+    keep their meaning. Made by bands of rows (:func:`_overview_block`), as
+    :class:`GeoTiffBlockWriter` makes them block by block, to the same bits."""
     levels = [array]
-    while max(levels[-1].shape) > _TILE:
-        a = levels[-1]
-        if np.issubdtype(a.dtype, np.floating):
-            size = ((a.shape[1] + 1) // 2, (a.shape[0] + 1) // 2)
-            valid = np.isfinite(a)
-            total = cv2.resize(np.where(valid, a, 0).astype(np.float32), size, interpolation=cv2.INTER_AREA)
-            weight = cv2.resize(valid.astype(np.float32), size, interpolation=cv2.INTER_AREA)
-            levels.append(np.divide(total, weight, out=np.full(total.shape, np.nan, np.float32), where=weight > 0))
-        else:
-            levels.append(np.ascontiguousarray(a[::2, ::2]))
+    floating = np.issubdtype(array.dtype, np.floating)
+    for height, width in _level_shapes(array.shape)[1:]:
+        below = levels[-1]
+
+        def read(r0, r1, c0, c1, below=below):
+            return below[r0:r1, c0:c1]
+
+        levels.append(np.concatenate([
+            _overview_block(read, below.shape, range(i, min(i + _TILE, height)), range(width), floating)
+            for i in range(0, height, _TILE)]))
     return levels
 
 
@@ -328,27 +381,45 @@ def _encoded_tiles(level: np.ndarray, options: dict) -> list[bytes]:
         return [bytes(data[o:o + n]) for o, n in zip(page.dataoffsets, page.databytecounts)]
 
 
-def _write_levels(path: Path, levels: list[np.ndarray], options: dict, main_tags: list, overview_tags: list) -> None:
-    """Write ``levels`` (full resolution first) in the COG layout of the
-    module docstring: tifffile writes every IFD with its tiles' byte counts
-    and no data, the tiles follow (the smallest level's first) and each
-    IFD's TileOffsets are set through tifffile (same count, in place)."""
-    tiles = [_encoded_tiles(level, options) for level in levels]
-    size = sum(len(t) for level in tiles for t in level)
+def _write_cog(path: Path, shapes: list[tuple[int, int]], dtype: np.dtype, byte_counts: list[list[int]],
+               write_tiles, options: dict, main_tags: list, overview_tags: list) -> None:
+    """Write a raster of levels ``shapes`` (full resolution first) in the
+    COG layout of the module docstring: tifffile writes every IFD with its
+    tiles' byte counts (``byte_counts[k]``, row by row) and no data,
+    ``write_tiles(k, fh)`` appends level ``k``'s encoded tiles (the smallest
+    level's first) and each IFD's TileOffsets are set through tifffile (same
+    count, in place)."""
+    size = sum(sum(counts) for counts in byte_counts)
     with _GeoTiffWriter(path, bigtiff=size > 2**32 - 2**26) as tif:
-        for k, (level, encoded) in enumerate(zip(levels, tiles)):
-            tif.write(iter([(b"", len(t)) for t in encoded]), shape=level.shape, dtype=level.dtype,
+        for k, (shape, counts) in enumerate(zip(shapes, byte_counts)):
+            tif.write(iter([(b"", n) for n in counts]), shape=shape, dtype=dtype,
                       subfiletype=1 if k else 0, software="stereo" if k == 0 else False, metadata=None,
                       extratags=overview_tags if k else main_tags, **options)
-    offsets = [None] * len(levels)
+    offsets = [None] * len(shapes)
     with open(path, "ab") as fh:
-        for k in reversed(range(len(levels))):
-            start = fh.tell()
-            offsets[k] = np.cumsum([start] + [len(t) for t in tiles[k][:-1]]).tolist()
-            fh.write(b"".join(tiles[k]))
+        for k in reversed(range(len(shapes))):
+            offsets[k] = np.cumsum([fh.tell()] + byte_counts[k][:-1]).tolist()
+            write_tiles(k, fh)
     with tifffile.TiffFile(path, mode="r+") as tif:
         for page, values in zip(tif.pages, offsets):
             page.tags[TILE_OFFSETS].overwrite(values)
+
+
+def _tile_options(compression: str | None, caller: str) -> dict:
+    """tifffile's options for the tiles of every level (see :func:`write_geotiff`)."""
+    if compression not in ("deflate", "lzw", None):
+        raise InputError(f"{caller}: compression must be 'deflate', 'lzw' or None, got {compression!r}")
+    codec = {"deflate": "zlib", "lzw": "lzw", None: None}[compression]
+    return {"photometric": "minisblack", "compression": codec, "predictor": codec is not None,
+            "tile": (_TILE, _TILE)}
+
+
+def _numeric_nodata(nodata, dtype: np.dtype) -> bool:
+    """Whether a float layer's no data is stored as a number (then its NaN
+    and nodata cells are both no data: left out of the overviews' averages
+    and stored as the number)."""
+    return (_nodata_text(nodata, dtype) is not None and np.issubdtype(dtype, np.floating)
+            and not math.isnan(float(nodata)))
 
 
 def write_geotiff(path, array, grid: GeoGrid, nodata=math.nan, *, compression: str | None = "deflate",
@@ -381,74 +452,215 @@ def write_geotiff(path, array, grid: GeoGrid, nodata=math.nan, *, compression: s
         raise InputError(f"write_geotiff: expected a 2-D array, got shape {arr.shape}")
     if arr.shape != grid.shape:
         raise InputError(f"write_geotiff: array shape {arr.shape} does not match the grid (height, width) {grid.shape}")
-    if compression not in ("deflate", "lzw", None):
-        raise InputError(f"write_geotiff: compression must be 'deflate', 'lzw' or None, got {compression!r}")
+    options = _tile_options(compression, "write_geotiff")
     extratags = _geotiff_tags(grid, arr.dtype, nodata, description, unit)
-    nodata_text = _nodata_text(nodata, arr.dtype)
-    codec = {"deflate": "zlib", "lzw": "lzw", None: None}[compression]
-    options = {"photometric": "minisblack", "compression": codec, "predictor": codec is not None,
-               "tile": (_TILE, _TILE)}
     overview_tags = [tag for tag in extratags if tag[0] == GDAL_NODATA]
-    # A float layer's NaN and nodata cells are both no data: left out of the
-    # overviews' averages and stored as the nodata value.
-    number = nodata_text is not None and np.issubdtype(arr.dtype, np.floating) and not math.isnan(float(nodata))
+    number = _numeric_nodata(nodata, arr.dtype)
     if number:
         arr = np.where(arr == np.float32(nodata), np.nan, arr).astype(arr.dtype)
     levels = overview_levels(np.ascontiguousarray(arr))
     if number:
         levels = [np.where(np.isnan(level), np.float32(nodata), level).astype(arr.dtype) for level in levels]
+    tiles = [_encoded_tiles(level, options) for level in levels]
     try:
-        _write_levels(path, levels, options, extratags, overview_tags)
+        _write_cog(path, [level.shape for level in levels], arr.dtype, [[len(t) for t in level] for level in tiles],
+                   lambda k, fh: fh.write(b"".join(tiles[k])), options, extratags, overview_tags)
     except OSError as exc:
         raise InputFileError(f"{path}: cannot write GeoTIFF ({exc.strerror or exc})") from None
     return path
 
 
-def _tiles_of_strips(strips, width: int, tile: int):
-    """Tiles ``(tile, tile)`` (the last ones of a row or column smaller; tifffile
-    pads them), row by row, of strips each a multiple of ``tile`` rows high
-    but the last."""
-    short = False
-    for strip in strips:
-        if short or strip.ndim != 2 or strip.shape[1] != width:
-            raise InputError(f"write_geotiff_strips: expected strips of {width} columns, each a multiple of {tile} "
-                             f"rows high but the last, got shape {strip.shape}")
-        short = strip.shape[0] % tile != 0
-        for band in range(0, strip.shape[0], tile):
-            rows = strip[band: band + tile]
-            for c0 in range(0, width, tile):
-                yield np.ascontiguousarray(rows[:, c0: c0 + tile])
+class _TileSpool:
+    """The cells of one level on disk, tile by tile as the TIFF holds them
+    (``_TILE`` x ``_TILE``, the edge tiles padded with zeros, as tifffile
+    pads them), so that blocks of any size are written and read in any order
+    holding only the tiles they touch."""
+
+    def __init__(self, path: Path, shape: tuple[int, int], dtype: np.dtype):
+        self.shape, self.dtype = shape, np.dtype(dtype)
+        self.tiles = (-(-shape[0] // _TILE), -(-shape[1] // _TILE))
+        self._tile_bytes = _TILE * _TILE * self.dtype.itemsize
+        self._fh = open(path, "w+b")
+        self._fh.truncate(self.tiles[0] * self.tiles[1] * self._tile_bytes)  # zeros, unwritten on most file systems
+
+    def tile(self, i: int, j: int) -> np.ndarray:
+        data = os.pread(self._fh.fileno(), self._tile_bytes, (i * self.tiles[1] + j) * self._tile_bytes)
+        return np.frombuffer(data, self.dtype).reshape(_TILE, _TILE).copy()
+
+    def _put(self, i: int, j: int, tile: np.ndarray) -> None:
+        os.pwrite(self._fh.fileno(), np.ascontiguousarray(tile, self.dtype).tobytes(),
+                  (i * self.tiles[1] + j) * self._tile_bytes)
+
+    def _touched(self, r0: int, r1: int, c0: int, c1: int):
+        """The tiles meeting the cells ``[r0, r1) x [c0, c1)``, each with its
+        origin and the cells of it that the block covers."""
+        for i in range(r0 // _TILE, (r1 - 1) // _TILE + 1):
+            for j in range(c0 // _TILE, (c1 - 1) // _TILE + 1):
+                ti, tj = i * _TILE, j * _TILE
+                yield i, j, ti, tj, slice(max(r0, ti) - ti, min(r1, ti + _TILE) - ti), \
+                    slice(max(c0, tj) - tj, min(c1, tj + _TILE) - tj)
+
+    def write(self, r0: int, c0: int, block: np.ndarray) -> None:
+        r1, c1 = r0 + block.shape[0], c0 + block.shape[1]
+        for i, j, ti, tj, rows, cols in self._touched(r0, r1, c0, c1):
+            whole = rows.stop - rows.start == _TILE and cols.stop - cols.start == _TILE
+            tile = np.empty((_TILE, _TILE), self.dtype) if whole else self.tile(i, j)
+            tile[rows, cols] = block[ti + rows.start - r0: ti + rows.stop - r0,
+                                     tj + cols.start - c0: tj + cols.stop - c0]
+            self._put(i, j, tile)
+
+    def read(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
+        out = np.empty((r1 - r0, c1 - c0), self.dtype)
+        for i, j, ti, tj, rows, cols in self._touched(r0, r1, c0, c1):
+            out[ti + rows.start - r0: ti + rows.stop - r0, tj + cols.start - c0: tj + cols.stop - c0] = \
+                self.tile(i, j)[rows, cols]
+        return out
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+class GeoTiffBlockWriter:
+    """:func:`write_geotiff`'s file (the same tags, tiles, overviews and
+    layout, to the byte) of a raster given block by block, in any order,
+    never held whole: the cells wait on disk, tile by tile, in a folder the
+    writer makes beside ``path`` and removes; :meth:`close` makes the
+    overviews tile by tile from the level below (:func:`_overview_block`),
+    encodes every tile and writes the file. Memory: a few tiles and the
+    block being written; disk: about the raw raster and its encoded tiles.
+
+    Every cell must be written once; a context manager (an error inside
+    it writes nothing and removes the folder).
+
+    Parameters
+    ----------
+    path, grid, nodata, compression, description, unit
+        As for :func:`write_geotiff`.
+    dtype
+        The stored dtype: float32, uint8, uint16 or int32; blocks are cast to it.
+    """
+
+    def __init__(self, path, grid: GeoGrid, dtype=np.float32, nodata=math.nan, *,
+                 compression: str | None = "deflate", description: str | None = None, unit: str | None = None):
+        self.path, self.grid, self.dtype = Path(path), grid, np.dtype(dtype)
+        if self.dtype not in _WRITE_DTYPES:
+            raise InputError(f"GeoTiffBlockWriter: expected one of {sorted(str(d) for d in _WRITE_DTYPES)}, "
+                             f"got {self.dtype}")
+        self._options = _tile_options(compression, "GeoTiffBlockWriter")
+        self._tags = _geotiff_tags(grid, self.dtype, nodata, description, unit)
+        self._nodata = nodata
+        self._number = _numeric_nodata(nodata, self.dtype)
+        self._cells = 0
+        try:
+            self._folder = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".spool", dir=self.path.parent))
+        except OSError as exc:
+            raise InputFileError(f"{self.path}: cannot write GeoTIFF ({exc.strerror or exc})") from None
+        self._spools = [_TileSpool(self._folder / "level0.raw", grid.shape, self.dtype)]
+
+    def __enter__(self) -> GeoTiffBlockWriter:
+        return self
+
+    def __exit__(self, kind, exc, traceback) -> None:
+        if kind is None:
+            self.close()
+        else:
+            self.abort()
+
+    def write(self, row0: int, col0: int, block) -> None:
+        """Cells ``[row0, row0 + h) x [col0, col0 + w)`` of the grid: ``block`` (h, w)."""
+        block = np.asarray(block)
+        h, w = self.grid.shape
+        if block.ndim != 2 or not (0 <= row0 and 0 <= col0 and row0 + block.shape[0] <= h
+                                   and col0 + block.shape[1] <= w):
+            raise InputError(f"{self.path}: a block of shape {block.shape} at row {row0}, column {col0} does not "
+                             f"lie in the grid of {h} x {w} cells")
+        block = block.astype(self.dtype, copy=False)
+        if self._number:
+            block = np.where(np.isnan(block), self.dtype.type(self._nodata), block).astype(self.dtype)
+        try:
+            self._spools[0].write(row0, col0, block)
+        except OSError as exc:
+            self.abort()
+            raise InputFileError(f"{self.path}: cannot write GeoTIFF ({exc.strerror or exc})") from None
+        self._cells += block.size
+
+    def close(self) -> Path:
+        """Make the overviews, write the file, remove the folder; returns ``path``."""
+        try:
+            if self._cells != self.grid.width * self.grid.height:
+                raise InputError(f"{self.path}: the blocks written hold {self._cells} cells, the grid "
+                                 f"{self.grid.width * self.grid.height}; write every cell once")
+            shapes = _level_shapes(self.grid.shape)
+            counts = [self._encode_level(k, shapes) for k in range(len(shapes))]
+
+            def write_tiles(k: int, fh) -> None:
+                with open(self._folder / f"level{k}.tiles", "rb") as tiles:
+                    shutil.copyfileobj(tiles, fh, 1 << 20)
+
+            _write_cog(self.path, shapes, self.dtype, counts, write_tiles, self._options, self._tags,
+                       [tag for tag in self._tags if tag[0] == GDAL_NODATA])
+        except OSError as exc:
+            raise InputFileError(f"{self.path}: cannot write GeoTIFF ({exc.strerror or exc})") from None
+        finally:
+            self.abort()
+        return self.path
+
+    def abort(self) -> None:
+        """Remove the folder (and write nothing)."""
+        for spool in self._spools:
+            spool.close()
+        shutil.rmtree(self._folder, ignore_errors=True)
+
+    def _encode_level(self, k: int, shapes: list[tuple[int, int]]) -> list[int]:
+        """Encode level ``k``'s tiles into ``level<k>.tiles``, row by row (level
+        ``k > 0`` made from level ``k - 1``, kept on disk while a level follows);
+        their byte counts."""
+        below = self._spools[-1]
+        if k:
+            self._spools.append(_TileSpool(self._folder / f"level{k}.raw", shapes[k], self.dtype))
+        level = self._spools[-1]
+        floating = np.issubdtype(self.dtype, np.floating)
+
+        def read(r0, r1, c0, c1):
+            cells = below.read(r0, r1, c0, c1)
+            return np.where(cells == self.dtype.type(self._nodata), np.nan, cells) if self._number else cells
+
+        counts = []
+        with open(self._folder / f"level{k}.tiles", "wb") as out:
+            for i in range(level.tiles[0]):
+                for j in range(level.tiles[1]):
+                    if k:
+                        rows = range(i * _TILE, min((i + 1) * _TILE, shapes[k][0]))
+                        cols = range(j * _TILE, min((j + 1) * _TILE, shapes[k][1]))
+                        block = _overview_block(read, shapes[k - 1], rows, cols, floating)
+                        if self._number:
+                            block = np.where(np.isnan(block), self.dtype.type(self._nodata), block)
+                        level.write(rows.start, cols.start, block.astype(self.dtype))
+                    (data,) = _encoded_tiles(level.tile(i, j), self._options)
+                    out.write(data)
+                    counts.append(len(data))
+        if k:
+            below.close()
+            (self._folder / f"level{k - 1}.raw").unlink()
+        return counts
 
 
 def write_geotiff_strips(path, strips, grid: GeoGrid, dtype=np.float32, nodata=math.nan, *,
                          description: str | None = None, unit: str | None = None) -> Path:
     """:func:`write_geotiff` of a raster given by strips of rows (an iterable
-    of ``(rows, grid.width)`` arrays of ``dtype``, each a multiple of the
-    256-cell tile high but the last), never held whole; Deflate with the
-    predictor. The same tags and tiles, but no overviews (they would need the
-    whole raster): a tiled GeoTIFF, not a Cloud-Optimized one, for rasters
-    too large to hold, such as a large synthetic pair's truth DEM."""
-    path = Path(path)
-    dtype = np.dtype(dtype)
-    if dtype not in _WRITE_DTYPES:
-        raise InputError(f"write_geotiff_strips: expected one of {sorted(str(d) for d in _WRITE_DTYPES)}, got {dtype}")
-    extratags = _geotiff_tags(grid, dtype, nodata, description, unit)
-    # A float layer's NaN cells are stored as a numeric nodata, as write_geotiff does.
-    number = (_nodata_text(nodata, dtype) is not None and np.issubdtype(dtype, np.floating)
-              and not math.isnan(float(nodata)))
-
-    def tiles():
-        for tile in _tiles_of_strips(strips, grid.width, _TILE):
-            tile = tile.astype(dtype, copy=False)
-            yield np.where(np.isnan(tile), dtype.type(nodata), tile).astype(dtype) if number else tile
-
-    try:
-        with _GeoTiffWriter(path, bigtiff=grid.width * grid.height * dtype.itemsize > 2**32 - 2**26) as tif:
-            tif.write(tiles(), shape=grid.shape, dtype=dtype, photometric="minisblack", compression="zlib",
-                      predictor=True, tile=(_TILE, _TILE), metadata=None, software="stereo", extratags=extratags)
-    except OSError as exc:
-        raise InputFileError(f"{path}: cannot write GeoTIFF ({exc.strerror or exc})") from None
-    return path
+    of ``(rows, grid.width)`` arrays, top to bottom, any heights), never held
+    whole (:class:`GeoTiffBlockWriter`), Deflate with the predictor: for
+    rasters too large to hold, such as a large synthetic pair's truth DEM."""
+    with GeoTiffBlockWriter(path, grid, dtype, nodata, description=description, unit=unit) as out:
+        row = 0
+        for strip in strips:
+            strip = np.asarray(strip)
+            if strip.ndim != 2 or strip.shape[1] != grid.width or row + strip.shape[0] > grid.height:
+                raise InputError(f"write_geotiff_strips: expected strips of {grid.width} columns and "
+                                 f"{grid.height} rows in all, got one of shape {strip.shape} at row {row}")
+            out.write(row, 0, strip)
+            row += strip.shape[0]
+    return Path(path)
 
 
 def read_geo_keys(values, ascii_params: str = "", doubles=()) -> dict[int, object]:

@@ -9,7 +9,8 @@ import pytest
 import tifffile
 
 from stereo.errors import InputError, InputFileError
-from stereo.io.geotiff import GeoGrid, geo_keys, parse_crs, read_geo_keys, read_geotiff, write_geotiff
+from stereo.io.geotiff import (GeoGrid, GeoTiffBlockWriter, geo_keys, overview_levels, parse_crs, read_geo_keys,
+                               read_geotiff, write_geotiff)
 
 GRID = GeoGrid(x_min=359746.0, y_max=7651923.0, resolution=0.5, width=37, height=23, epsg=32740)
 
@@ -357,3 +358,57 @@ def test_small_grid_has_no_overview(tmp_path):
     path = write_geotiff(tmp_path / "d.tif", dem(), GRID)
     with tifffile.TiffFile(path) as tif:
         assert len(tif.pages) == 1 and tif.pages[0].is_tiled
+
+
+@pytest.mark.parametrize("shape, dtype, nodata", [((565, 613), np.float32, math.nan), ((700, 530), np.float32, -9999.0),
+                                                   ((565, 613), np.int32, -1), ((300, 1100), np.uint8, 255),
+                                                   ((90, 70), np.float32, math.nan)])
+def test_block_writer_writes_write_geotiffs_file_from_blocks_in_any_order(tmp_path, shape, dtype, nodata):
+    """Blocks that straddle tiles, in a shuffled order: the file (tags, tiles,
+    overviews, layout) is write_geotiff's of the whole array, to the byte,
+    and the writer's spool folder is gone."""
+    rng = np.random.default_rng(7)
+    grid = GeoGrid(500000.0, 4200000.0, 2.0, shape[1], shape[0], 32633)
+    a = (rng.normal(size=shape) * 50 + 100).astype(dtype)
+    if dtype == np.float32:
+        a[rng.random(shape) < 0.2] = np.nan
+        a[:120, :150] = np.nan  # a whole overview tile of no data
+    whole = write_geotiff(tmp_path / "whole.tif", a, grid, nodata, description="d", unit="metre")
+    origins = [(r, c) for r in range(0, shape[0], 97) for c in range(0, shape[1], 131)]
+    rng.shuffle(origins)
+    with GeoTiffBlockWriter(tmp_path / "blocks.tif", grid, dtype, nodata, description="d", unit="metre") as out:
+        for r, c in origins:
+            out.write(r, c, a[r: r + 97, c: c + 131])
+    assert (tmp_path / "blocks.tif").read_bytes() == whole.read_bytes()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["blocks.tif", "whole.tif"]
+
+
+def test_block_writer_refuses_blocks_off_the_grid_and_missing_cells_and_leaves_nothing(tmp_path):
+    grid = GeoGrid(0.0, 100.0, 1.0, 300, 280, None)
+    with pytest.raises(InputError, match=r"a block of shape \(10, 10\) at row 275, column 0 does not lie in the grid"):
+        with GeoTiffBlockWriter(tmp_path / "a.tif", grid) as out:
+            out.write(275, 0, np.zeros((10, 10)))
+    with pytest.raises(InputError, match="the blocks written hold 83700 cells, the grid 84000; write every cell once"):
+        with GeoTiffBlockWriter(tmp_path / "a.tif", grid) as out:
+            out.write(0, 0, np.zeros((279, 300)))
+    with pytest.raises(InputError, match="expected one of"):
+        GeoTiffBlockWriter(tmp_path / "a.tif", grid, np.float64)
+    with pytest.raises(InputFileError, match="no_such_folder/a.tif: cannot write GeoTIFF"):
+        GeoTiffBlockWriter(tmp_path / "no_such_folder" / "a.tif", grid)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_overviews_of_odd_sides_are_the_area_means_a_reader_georeferences():
+    """An odd side of 2 k + 1 cells halves to k + 1 cells, each 2 (2 k + 1) / (2 k + 2)
+    cells wide: a ramp's overview is the ramp at those cells' centres (to the
+    1e-3 cells by which the area mean of a staircase differs from it), and
+    constant blocks with holes keep their value."""
+    cols = np.arange(613, dtype=np.float32)
+    ramp = np.tile(cols, (5, 1))
+    half = overview_levels(np.tile(ramp, (60, 1)))[1]
+    centre = (np.arange(307) + 0.5) * 613 / 307 - 0.5
+    np.testing.assert_allclose(half[0], centre, atol=2e-3)
+    holes = np.full((301, 513), 7.0, np.float32)
+    holes[::3, ::2] = np.nan
+    level = overview_levels(holes)[1]
+    assert level.shape == (151, 257) and np.all(level == 7.0)

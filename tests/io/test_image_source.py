@@ -90,13 +90,18 @@ def test_strip_writers_round_trip(samples, tmp_path):
     dem = np.where(grey > 100, grey.astype(np.float32) / 7, np.nan).astype(np.float32)
     grid = GeoGrid(500_000.0, 4_200_000.0, 2.0, 900, 700, 32633)
     write_geotiff(tmp_path / "whole.tif", dem, grid)
-    write_geotiff_strips(tmp_path / "strips.tif", (dem[r: r + 256] for r in range(0, 700, 256)), grid)
+    write_geotiff_strips(tmp_path / "strips.tif", (dem[r: r + 300] for r in range(0, 700, 300)), grid)
     a, ga = read_geotiff(tmp_path / "whole.tif")
     b, gb = read_geotiff(tmp_path / "strips.tif")
     assert ga == gb == grid
     np.testing.assert_array_equal(a, b)
-    with pytest.raises(InputError, match="each a multiple of 256 rows high but the last, got shape"):
-        write_geotiff_strips(tmp_path / "bad.tif", (dem[r: r + 300] for r in range(0, 700, 300)), grid)
+    # The same file, overviews and all, to the byte.
+    assert (tmp_path / "strips.tif").read_bytes() == (tmp_path / "whole.tif").read_bytes()
+    with pytest.raises(InputError, match="expected strips of 900 columns and 700 rows in all, got one of shape"):
+        write_geotiff_strips(tmp_path / "bad.tif", (dem[r: r + 300, :800] for r in range(0, 700, 300)), grid)
+    with pytest.raises(InputError, match="the blocks written hold 540000 cells, the grid 630000"):
+        write_geotiff_strips(tmp_path / "bad.tif", (dem[r: r + 300] for r in range(0, 600, 300)), grid)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.tif", "strips.tif", "whole.tif"]
 
 
 @pytest.mark.parametrize("shape", [(256, 256), (255, 301), (37, 20), (1, 5)])

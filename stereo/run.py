@@ -543,7 +543,7 @@ def run_pair(
     crs: str | None = None,
     nodata: float = math.nan,
     max_memory: str | float | None = None,
-    workers: int = 1,
+    workers: int | None = None,
     scheduler: str | None = None,
 ) -> RunResult:
     """Run the whole pipeline on ``pair_folder`` and write ``out``.
@@ -578,7 +578,7 @@ def run_pair(
     machine's memory) under which :func:`~stereo.budget.plan_tiling` chooses
     to match the whole image or tiles read by window
     (:mod:`stereo.run_tiled`), with up to ``workers`` processes matching
-    tiles at once, or on the Dask ``scheduler`` (``"local"`` or an address,
+    tiles at once (None: one per core), or on the Dask ``scheduler`` (``"local"`` or an address,
     :mod:`stereo.batch.executor`).
     """
     clock = Clock(on_stage)

@@ -43,7 +43,7 @@ from stereo.timing import stage_seconds
 
 # DEM tiles of this many cells a side: the point store's blocks, and the
 # windows the DEM is made in (stereo.dem.tiled).
-DEM_TILE_CELLS = 2048
+DEM_TILE_CELLS = 1024
 
 
 def run_tiled(pair: Pair, config: Config, out: Path, *, force: bool, protect: tuple, options, plan, executor,

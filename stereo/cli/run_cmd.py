@@ -50,9 +50,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "whole image would not fit, the dense matching runs by tiles read by window, their "
                              "size and --workers chosen to stay under it; a ceiling too small for one tile is "
                              "refused (default: the config's tiling.max_memory_gb, else half the machine's memory)")
-    parser.add_argument("--workers", type=int, default=1, metavar="N",
+    parser.add_argument("--workers", type=int, metavar="N",
                         help="processes matching tiles at once in a tiled run (fewer when --max-memory allows "
-                             "fewer; default 1)")
+                             "fewer; default: one per core)")
     parser.add_argument("--scheduler", metavar="ADDRESS",
                         help="match a tiled run's tiles on Dask: 'local' (a LocalCluster of --workers processes) "
                              "or a scheduler's address, e.g. tcp://host:8786 (needs the extra stereo[dist])")

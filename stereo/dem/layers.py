@@ -6,7 +6,7 @@ data, harmonic interpolation beyond), :func:`median_filter` (NaN-aware),
 stage, giving a :class:`DemProduct`; the stage on a window of the grid is
 :func:`make_dem_window`, its fill and filters :func:`fill_dem` and
 :func:`filter_dem`) and :func:`write_layers` (its four GeoTIFFs on one grid,
-as :func:`layer_arrays` gives them). The points-to-cells step is :mod:`stereo.dem.grid`,
+as :func:`layer_arrays` and :func:`layer_specs` give them). The points-to-cells step is :mod:`stereo.dem.grid`,
 the error layer :mod:`stereo.dem.uncertainty`.
 """
 
@@ -483,18 +483,37 @@ def make_dem_window(xyz, grid: GeoGrid, window: Window, dem: DemConfig | None = 
     )
 
 
-def layer_arrays(dem: np.ndarray, count: np.ndarray, error: np.ndarray, filled: np.ndarray,
-                 nodata: float = math.nan) -> dict[str, tuple[np.ndarray, float, str, str | None]]:
-    """``{layer: (array, nodata, description, unit)}`` of the four layers
-    as :func:`write_layers` stores them, of a whole grid or of any part of
-    it (the arrays of a :class:`DemProduct`, or windows of them)."""
+@dataclass(frozen=True)
+class LayerSpec:
+    """How :func:`write_layers` stores a layer: the file's dtype, no-data
+    value, band description and unit."""
+
+    dtype: type
+    nodata: float
+    description: str
+    unit: str | None
+
+
+def layer_specs(nodata: float = math.nan) -> dict[str, LayerSpec]:
+    """``{layer: LayerSpec}`` of the four layers, ``nodata`` the DEM's (see :func:`write_layers`)."""
+    return {
+        "dem": LayerSpec(np.float32, nodata, "elevation", "metre"),
+        "count": LayerSpec(np.int32, -1, "points in the cell", None),
+        "error": LayerSpec(np.float32, math.nan, "predicted height uncertainty (1 sigma)", "metre"),
+        "filled": LayerSpec(np.uint8, 255, "1: filled by interpolation, 0: measured", None),
+    }
+
+
+def layer_arrays(dem: np.ndarray, count: np.ndarray, error: np.ndarray, filled: np.ndarray) -> dict[str, np.ndarray]:
+    """``{layer: array}`` of the four layers as :func:`write_layers` stores
+    them (the count and filled layers no data where the DEM has none), of a
+    whole grid or of any window of it."""
     outside = ~np.isfinite(dem)
     return {
-        "dem": (dem.astype(np.float32), nodata, "elevation", "metre"),
-        "count": (np.where(outside, -1, count).astype(np.int32), -1, "points in the cell", None),
-        "error": (error.astype(np.float32), np.nan, "predicted height uncertainty (1 sigma)", "metre"),
-        "filled": (np.where(outside, 255, filled).astype(np.uint8), 255,
-                   "1: filled by interpolation, 0: measured", None),
+        "dem": dem.astype(np.float32),
+        "count": np.where(outside, -1, count).astype(np.int32),
+        "error": error.astype(np.float32),
+        "filled": np.where(outside, 255, filled).astype(np.uint8),
     }
 
 
@@ -510,6 +529,7 @@ def write_layers(out_dir, product: DemProduct, nodata: float = math.nan) -> dict
     the DEM" differ. Returns ``{layer: path}``.
     """
     out_dir = Path(out_dir)
-    layers = layer_arrays(product.dem, product.count, product.error, product.filled, nodata)
-    return {name: write_geotiff(out_dir / LAYER_FILES[name], array, product.grid, nodata, description=text, unit=unit)
-            for name, (array, nodata, text, unit) in layers.items()}
+    arrays = layer_arrays(product.dem, product.count, product.error, product.filled)
+    return {name: write_geotiff(out_dir / LAYER_FILES[name], arrays[name], product.grid, spec.nodata,
+                                description=spec.description, unit=spec.unit)
+            for name, spec in layer_specs(nodata).items()}

@@ -175,9 +175,9 @@ class _ErrorSummary:
                 h = q * (n - 1)
                 wanted[(c, q)] = (n, h, sorted({math.floor(h), math.ceil(h)}))
         bins = {}  # (class, high bits) -> rank within the bin, per rank wanted
-        for c, _q in wanted:
+        for c, q in wanted:
             cumulative = np.cumsum(high[c])
-            for rank in wanted[(c, _q)][2]:
+            for rank in wanted[(c, q)][2]:
                 b = int(np.searchsorted(cumulative, rank, side="right"))
                 bins[(c, rank)] = (b, rank - (int(cumulative[b - 1]) if b else 0))
         low = {key: np.zeros(_KEY_BINS, np.int64) for key in {(c, b) for (c, _), (b, _) in bins.items()}}
@@ -270,7 +270,6 @@ def make_dem_tiled(store: PointStore, resolution: float, dem: DemConfig | None =
         raise InputFileError(f"{out_dir}: not a folder; the DEM's layers are written into an existing one")
     grid = grid_for_bounds(store.bounds, resolution, epsg)
     halo = halo_cells(dem)
-    fields = store.fields
     stride = max(1, math.ceil(max(grid.shape) / preview_max))
     rows = np.minimum(np.arange(math.ceil(grid.height / stride)) * stride + stride // 2, grid.height - 1)
     cols = np.minimum(np.arange(math.ceil(grid.width / stride)) * stride + stride // 2, grid.width - 1)
@@ -290,9 +289,8 @@ def make_dem_tiled(store: PointStore, resolution: float, dem: DemConfig | None =
         for core in _tiles(grid, tile_cells):
             window = _with_halo(core, grid, halo)
             xyz, values = store.read_box(*_box(window, grid))
-            product = make_dem_window(xyz, grid, window, dem, sigma=values.get("sigma") if "sigma" in fields else None,
-                                      orientation_sigma=orientation_sigma,
-                                      reliable=values.get("reliable") if "reliable" in fields else None)
+            product = make_dem_window(xyz, grid, window, dem, sigma=values.get("sigma"),
+                                      orientation_sigma=orientation_sigma, reliable=values.get("reliable"))
             own = (slice(core.row0 - window.row0, core.row0 - window.row0 + core.height),
                    slice(core.col0 - window.col0, core.col0 - window.col0 + core.width))
             cells = {name: getattr(product, name)[own] for name in preview}

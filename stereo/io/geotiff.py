@@ -551,11 +551,16 @@ class GeoTiffBlockWriter:
         self._nodata = nodata
         self._number = _numeric_nodata(nodata, self.dtype)
         self._cells = 0
+        self._spools: list[_TileSpool] = []
         try:
             self._folder = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".spool", dir=self.path.parent))
         except OSError as exc:
             raise InputFileError(f"{self.path}: cannot write GeoTIFF ({exc.strerror or exc})") from None
-        self._spools = [_TileSpool(self._folder / "level0.raw", grid.shape, self.dtype)]
+        try:
+            self._spools.append(_TileSpool(self._folder / "level0.raw", grid.shape, self.dtype))
+        except OSError as exc:
+            self.abort()
+            raise InputFileError(f"{self.path}: cannot write GeoTIFF ({exc.strerror or exc})") from None
 
     def __enter__(self) -> GeoTiffBlockWriter:
         return self

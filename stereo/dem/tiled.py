@@ -3,22 +3,27 @@
 Owns :func:`make_dem_tiled` (the DEM stage over a
 :class:`~stereo.io.pointstore.PointStore`, written as it goes, giving a
 :class:`TiledDem`) and :func:`halo_cells` (how far beyond a tile the stage
-reads). :func:`~stereo.dem.layers.make_dem` makes the whole grid at once
-at about 300 bytes a cell; this makes it in tiles of ``tile_cells`` cells a
-side, each with a halo of :func:`halo_cells` cells read from the store with
-it, by :func:`~stereo.dem.layers.make_dem_window` (the function
-:func:`~stereo.dem.layers.make_dem` runs on the whole grid), the halo then
-cut off; the four layers go to :class:`~stereo.io.geotiff.GeoTiffBlockWriter`
-as the tiles are made, each a COG with overviews as
-:func:`~stereo.dem.layers.write_layers` writes it. Memory is that of one
-tile with its halo and of the preview, whatever the grid.
+reads). :func:`~stereo.dem.layers.make_dem` makes the whole grid at once,
+in memory that grows with the grid; this makes it in tiles of
+``tile_cells`` cells a side, each with a halo of :func:`halo_cells` cells
+read from the store with it, by :func:`~stereo.dem.layers.make_dem_window`
+(the function :func:`~stereo.dem.layers.make_dem` runs on the whole grid),
+the halo then cut off; the four layers go to
+:class:`~stereo.io.geotiff.GeoTiffBlockWriter` as the tiles are made, each
+a COG with overviews, the bytes :func:`~stereo.dem.layers.write_layers`
+writes. Memory is that of one tile with its halo and of the preview,
+whatever the grid.
 
 A tile's cells are those of the whole grid where every step reads no
-farther than the halo; only the harmonic fill and the nearest-value searches
-reach farther, and there by amounts that the halo makes negligible (see
-:func:`halo_cells`), so the tiled DEM equals the whole one to within the
-fill's solver tolerance and float32 rounding (``tests/dem/test_tiled.py``
-states by how much).
+farther than the halo; only the harmonic fill and the nearest-value
+searches reach farther, by amounts the halo makes negligible (see
+:func:`halo_cells`): with the fill's solver converged the tiled DEM is the
+whole one to float32 rounding, and the counts, the filled cells and the
+error layer are the whole one's. The solver stops at a relative residual
+(``layers._CG_RTOL``) of the system it is given, the whole grid's or a
+tile's, so at that tolerance the filled cells of either differ from the
+converged fill, and from each other, by the solver's own inexactness
+(``tests/dem/test_tiled.py`` states by how much).
 """
 
 from __future__ import annotations
@@ -39,9 +44,9 @@ from stereo.errors import InputError, InputFileError, NotEnoughMatchesError
 from stereo.io.geotiff import GeoGrid, GeoTiffBlockWriter
 from stereo.io.pointstore import PointStore
 
-# A tile with its halo of a default config is about (1024 + 2 * 54)^2 = 1.3 M cells, which
-# make_dem_window works through in about 0.4 GB (about 300 bytes a cell, points and temporaries
-# with them); 2048 would take 1.4 GB. scripts/bench_dem_tiles.py measures the peak.
+# The largest power of two whose tile, with its halo, keeps make_dem_window's peak well under
+# 1 GB (issue 18 asks a whole run in 2 GB); make_dem_window's memory grows with the window's
+# cells. scripts/bench_dem_tiles.py measures the peak (BENCHMARKS.md).
 TILE_CELLS = 1024
 PREVIEW_MAX = 2048
 # The harmonic fill's solution in a gap max_px cells wide that the halo's edge cuts off decays

@@ -675,14 +675,17 @@ def _run_pair(pair_folder: str | Path, out: str | Path, config_path: str | Path 
                          "is in a local frame, which cannot be reprojected; expected a pair with crs: EPSG:<code>")
     plan = plan_tiling(pair.left.shape, config.tiling, tiles.workers, tiles.ceiling, can_tile=pair.third is None)
     pairs_of_views = 1 if pair.third is None else 3
-    check_free_space(out, _OUTPUT_BYTES_FIXED + _OUTPUT_BYTES_PER_PIXEL * pairs_of_views * pair.left.height
-                     * pair.left.width)
+    pixels = pair.left.height * pair.left.width
+    need = _OUTPUT_BYTES_FIXED + _OUTPUT_BYTES_PER_PIXEL * pairs_of_views * pixels
+    if plan.tiled:
+        check_free_space(out, need + _CACHE_BYTES_PER_PIXEL * pixels, "the output and the tiled run's cache beside it")
+    else:
+        check_free_space(out, need)
     if pair.truth_problem is not None:
         say(f"warning: {pair.truth_problem}; the run does not use it (stereo eval does)")
     if plan.tiled:
         from stereo.run_tiled import run_tiled  # which imports this module
 
-        check_free_space(out.parent, _CACHE_BYTES_PER_PIXEL * pair.left.height * pair.left.width)
         lap("read")
         with tile_executor(plan, tiles.scheduler) as executor:
             return run_tiled(pair, config, out, force=force, protect=protect, options=options, plan=plan,

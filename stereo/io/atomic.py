@@ -160,13 +160,14 @@ def check_output_writable(out) -> None:
         raise InputFileError(f"{out}: cannot write in {where} ({exc.strerror or exc})") from None
 
 
-def check_free_space(out, need_bytes: int) -> None:
-    """Raise :class:`InputFileError` unless the disk ``out`` goes on has ``need_bytes`` free."""
+def check_free_space(out, need_bytes: int, what: str = "the output") -> None:
+    """Raise :class:`InputFileError` unless the disk ``out`` goes on has
+    ``need_bytes`` free; ``what`` names what needs them in the message."""
     out = _absolute(out)
     where = _output_parent(out)
     free = shutil.disk_usage(where).free
     if free < need_bytes:
-        raise InputFileError(f"{out}: the output needs about {need_bytes / 1e6:.0f} MB and {where} has "
+        raise InputFileError(f"{out}: {what} needs about {need_bytes / 1e6:.0f} MB and {where} has "
                              f"{free / 1e6:.0f} MB free")
 
 

@@ -124,3 +124,14 @@ def test_a_corrupt_tile_fails_the_run_cleanly(tmp_path):
     assert "left.tif: tile 6 (rows 64-127, columns 128-191) is corrupt" in result.stderr
     assert "Traceback" not in result.stderr
     assert not out.exists() and not list(tmp_path.glob(".out.tiles-*"))
+
+
+def test_too_little_disk_for_the_cache_is_refused_before_any_work(tmp_path, monkeypatch):
+    from stereo.errors import InputFileError
+    from stereo.run import run_pair
+
+    out = tmp_path / "out"
+    monkeypatch.setattr("shutil.disk_usage", lambda _p: shutil._ntuple_diskusage(10**10, 10**10 - 10**6, 10**6))
+    with pytest.raises(InputFileError, match="the output and the tiled run's cache beside it needs about"):
+        run_pair(QUICK, out, _config(tmp_path, TILE), write_report_html=False)
+    assert not out.exists() and not list(tmp_path.glob(".out.tiles-*"))

@@ -5,12 +5,13 @@ Owns the order of the tiled run: match by tiles (:func:`stereo.match.tiled.match
 the tiles' matches in files under a cache folder beside the output, removed
 at the end); orient from a regular sample of the matches and every match near
 a GCP; check the run (:func:`stereo.quality.assess_run` on the sample and its
-points) before anything is written; then tile by tile: move the matches onto
-the final epipolar lines, triangulate and filter them, and append them to
+points) before anything is written; then tile by tile (on the workers that
+matched them, :func:`tile_points`): move the matches onto the final epipolar
+lines, triangulate and filter them, and append them, in the tiles' order, to
 matches.csv, points.ply, points.laz and an on-disk point store
-(:class:`stereo.io.pointstore.PointStore`); finally the DEM grid by grid
-tile from the store (:func:`stereo.dem.tiled.make_dem_tiled`), and the
-reports from the coarse level the geometry was found on. The output folder
+(:class:`stereo.io.pointstore.PointStore`); finally the DEM grid tile by grid
+tile from the store (:func:`stereo.dem.tiled.make_dem_tiled`, on the workers
+too), and the reports from the coarse level the geometry was found on. The output folder
 is the contract's, written atomically as :mod:`stereo.run` writes it.
 """
 
@@ -18,7 +19,7 @@ from __future__ import annotations
 
 import json
 import tempfile
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,13 +27,13 @@ import numpy as np
 from stereo import __version__
 from stereo.config import Config, asdict
 from stereo.dem.tiled import make_dem_tiled
-from stereo.errors import InputError
+from stereo.errors import InputError, StereoError
 from stereo.geometry import cameras_from_fundamental
 from stereo.io.atomic import atomic_output_dir, write_text
 from stereo.io.crs import crs_wkt, reproject_xy
 from stereo.io.images import ImageSource
 from stereo.io.las import LasWriter, intensity_from_grey
-from stereo.io.matches import MatchesWriter
+from stereo.io.matches import MatchesWriter, format_rows
 from stereo.io.pairfolder import Pair
 from stereo.io.ply import PlyWriter
 from stereo.io.pointstore import PointStore
@@ -95,12 +96,12 @@ def run_tiled(pair: Pair, config: Config, out: Path, *, force: bool, protect: tu
         orientation_sigma = whole.orientation_height_m(orientation, sample_points)
 
         with atomic_output_dir(out, force, kind=whole.RUN_OUTPUT, protect=protect) as tmp:
-            totals = _points_by_tile(tm, orientation, gcps, pair, epsg, tmp, cache, resolution)
+            store, counts = _points_by_tile(tm, orientation, gcps, pair, epsg, tmp, cache, resolution, executor)
             lap("triangulation")
-            store, counts = totals
             try:
                 dem = make_dem_tiled(store, resolution, config.dem, orientation_sigma=orientation_sigma, epsg=epsg,
-                                     out_dir=tmp, nodata=options.nodata, tile_cells=DEM_TILE_CELLS)
+                                     out_dir=tmp, nodata=options.nodata, tile_cells=DEM_TILE_CELLS,
+                                     executor=executor)
             finally:
                 store.close()
             lap("dem")
@@ -131,12 +132,60 @@ def run_tiled(pair: Pair, config: Config, out: Path, *, force: bool, protect: tu
     return whole.RunResult(pair, config, sample, orientation, sample_points, dem.preview, report)
 
 
+@dataclass(frozen=True)
+class PointsTask:
+    """One tile's points, picklable: the tile's matches (``matches``, a
+    :func:`~stereo.match.tiled.match_tile` file) and ``region``, the final
+    ``Q`` and absolute cameras ``A1``, ``A2``, the GCPs' world points (the
+    height filter), the first image (``left``, its ``bits``) for the points'
+    grey values, the CRS to reproject to (``crs``, from ``working_crs``) and
+    the file to write the points to (``out``)."""
+
+    matches: str
+    region: tuple[int, int, int, int]
+    Q: np.ndarray
+    A1: np.ndarray
+    A2: np.ndarray
+    gcp_xyz: np.ndarray
+    left: str
+    bits: int
+    working_crs: int | None
+    crs: int | None
+    out: str
+
+
+_POINT_FIELDS = ("xyz", "score", "sigma", "intensity", "rows")
+
+
+def tile_points(task: PointsTask) -> dict:
+    """A tile's matches moved onto ``Q``'s lines, triangulated and filtered
+    (:func:`~stereo.recon.points.world_points`), written to ``task.out``
+    (``.npz``: the kept points' :data:`_POINT_FIELDS`, ``rows`` the tile's
+    rows of matches.csv as bytes); returns the counts."""
+    kept = final_matches(task.matches, task.Q)
+    points = world_points(task.A1, task.A2, kept.uv1, kept.uv2, task.gcp_xyz, kept.precision)
+    keep = points.keep
+    xyz = points.xyz[keep]
+    if task.crs != task.working_crs and len(xyz):
+        xyz = reproject_xy(xyz, task.working_crs, task.crs)
+    with ImageSource(task.left) as left:
+        grey = _grey_at(left, task.region, kept.uv1[keep])
+    rows = format_rows(kept.uv1, kept.uv2, kept.score, "matches.csv")
+    np.savez(task.out, xyz=xyz, score=kept.score[keep].astype(np.float32),
+             sigma=points.sigma[keep].astype(np.float32), intensity=intensity_from_grey(grey, task.bits),
+             rows=np.frombuffer(rows, np.uint8))
+    return {"triangulated": len(keep), "points_kept": int(keep.sum()), "filtered": points.removed}
+
+
 def _points_by_tile(tm: TiledMatch, orientation, gcps, pair: Pair, epsg: int | None, folder: Path, cache: Path,
-                    resolution: float) -> tuple[PointStore, dict]:
-    """Every tile's matches onto the final lines, triangulated and filtered
-    (:func:`~stereo.recon.points.world_points`), written to matches.csv,
-    points.ply and points.laz in ``folder`` and to a point store under
-    ``cache`` (returned open, with the counts of report.json)."""
+                    resolution: float, executor) -> tuple[PointStore, dict]:
+    """Every tile's points (:func:`tile_points`, on ``executor``'s workers
+    or here), appended in the tiles' order to matches.csv, points.ply and
+    points.laz in ``folder`` and to a point store under ``cache`` (returned
+    open, with the counts of report.json)."""
+    tasks = [PointsTask(path, tile.region, tm.Q, orientation.A1, orientation.A2, gcps.xyz, str(pair.left.path),
+                        pair.left.bits, pair.crs_epsg, epsg, str(cache / f"points_{tile.index:05d}.npz"))
+             for tile, path in zip(tm.tiles, tm.files)]
     store = PointStore(cache / "points", block_m=DEM_TILE_CELLS * resolution)
     counts = {"triangulated": 0, "filtered": {}, "points_kept": 0}
     near = gcps.xyz if epsg == pair.crs_epsg else reproject_xy(gcps.xyz, pair.crs_epsg, epsg)
@@ -144,29 +193,22 @@ def _points_by_tile(tm: TiledMatch, orientation, gcps, pair: Pair, epsg: int | N
     try:
         with (MatchesWriter(folder / "matches.csv", "u_left,v_left,u_right,v_right,score") as table,
               PlyWriter(folder / "points.ply", fields=fields, rgb=True) as ply,
-              LasWriter(folder / "points.laz", offsets_from=near, extra_names=fields, crs_wkt=crs_wkt(epsg)) as las,
-              ImageSource(pair.left.path) as left):
-            for tile, path in zip(tm.tiles, tm.files):
-                kept = final_matches(path, tm.Q)
-                table.append(kept.uv1, kept.uv2, kept.score)
-                points = world_points(orientation.A1, orientation.A2, kept.uv1, kept.uv2, gcps.xyz, kept.precision)
-                keep = points.keep
-                counts["triangulated"] += len(keep)
-                counts["points_kept"] += int(keep.sum())
-                for name, n in points.removed.items():
+              LasWriter(folder / "points.laz", offsets_from=near, extra_names=fields, crs_wkt=crs_wkt(epsg)) as las):
+            for task, result in _in_order(tasks, executor):
+                counts["triangulated"] += result["triangulated"]
+                counts["points_kept"] += result["points_kept"]
+                for name, n in result["filtered"].items():
                     counts["filtered"][name] = counts["filtered"].get(name, 0) + n
-                if not keep.any():
-                    continue
-                xyz = points.xyz[keep]
-                if epsg != pair.crs_epsg:
-                    xyz = reproject_xy(xyz, pair.crs_epsg, epsg)
-                grey = _grey_at(left, tile.region, kept.uv1[keep])
-                intensity = intensity_from_grey(grey, pair.left.bits)
-                extra = {"score": kept.score[keep].astype(np.float32), "sigma": points.sigma[keep].astype(np.float32)}
-                store.append(xyz, sigma=extra["sigma"])
-                grey8 = (intensity >> 8).astype(np.uint8)
-                ply.append(xyz, rgb=np.column_stack([grey8, grey8, grey8]), **extra)
-                las.append(xyz, intensity, extra)
+                with np.load(task.out) as data:
+                    table.append_rows(data["rows"].tobytes())
+                    if not len(data["xyz"]):
+                        continue
+                    extra = {"score": data["score"], "sigma": data["sigma"]}
+                    store.append(data["xyz"], sigma=extra["sigma"])
+                    grey8 = (data["intensity"] >> 8).astype(np.uint8)
+                    ply.append(data["xyz"], rgb=np.column_stack([grey8, grey8, grey8]), **extra)
+                    las.append(data["xyz"], data["intensity"], extra)
+                Path(task.out).unlink()
     except BaseException:
         store.close()
         raise
@@ -174,6 +216,27 @@ def _points_by_tile(tm: TiledMatch, orientation, gcps, pair: Pair, epsg: int | N
         store.close()
         raise InputError(f"{pair.folder}: no world points survive the filters; check the ground control points")
     return store, counts
+
+
+def _in_order(tasks: list[PointsTask], executor):
+    """``(task, counts)`` of every task in the tasks' order, computed by
+    :func:`tile_points` on ``executor`` (any order; their files wait on disk
+    until their turn) or here; a tile that fails is an error naming it."""
+    if executor is None:
+        for task in tasks:
+            yield task, tile_points(task)
+        return
+    done: dict[int, dict] = {}
+    turn = 0
+    for i, result, error in executor.map_unordered(tile_points, tasks):
+        if error is not None:
+            c0, r0, c1, r1 = tasks[i].region
+            raise StereoError(f"triangulation: tile {i + 1} of {len(tasks)} (rows {r0}-{r1 - 1}, columns "
+                              f"{c0}-{c1 - 1} of the first image) failed: {error}")
+        done[i] = result
+        while turn in done:
+            yield tasks[turn], done.pop(turn)
+            turn += 1
 
 
 def _grey_at(source: ImageSource, region: tuple[int, int, int, int], uv: np.ndarray) -> np.ndarray:

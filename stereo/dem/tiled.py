@@ -40,9 +40,9 @@ from stereo.config import DemConfig
 from stereo.dem.grid import Window, grid_for_bounds
 from stereo.dem.layers import LAYER_FILES, NEAREST_PX, DemProduct, layer_arrays, layer_specs, make_dem_window
 from stereo.dem.uncertainty import STEP_WINDOW, WINDOW
-from stereo.errors import InputError, InputFileError, NotEnoughMatchesError
+from stereo.errors import InputError, InputFileError, NotEnoughMatchesError, StereoError
 from stereo.io.geotiff import GeoGrid, GeoTiffBlockWriter
-from stereo.io.pointstore import PointStore
+from stereo.io.pointstore import PointStore, StoreView
 
 # The largest power of two whose tile, with its halo, keeps make_dem_window's peak well under
 # 1 GB (issue 18 asks a whole run in 2 GB); make_dem_window's memory grows with the window's
@@ -98,6 +98,20 @@ class TiledDem:
     stride: int
     tiles: int
     halo: int
+
+
+def _made(tasks: list[DemTile], executor):
+    """``(core, cells)`` of every task, as they are made (:func:`make_tile`);
+    a tile that fails is an error naming it."""
+    if executor is None:
+        yield from map(make_tile, tasks)
+        return
+    for i, result, error in executor.map_unordered(make_tile, tasks):
+        if error is not None:
+            core = tasks[i].core
+            raise StereoError(f"DEM: tile {i + 1} of {len(tasks)} (rows {core.row0}-{core.row0 + core.height - 1}, "
+                              f"columns {core.col0}-{core.col0 + core.width - 1} of the grid) failed: {error}")
+        yield result
 
 
 def halo_cells(dem: DemConfig) -> int:
@@ -218,9 +232,36 @@ class _ErrorSummary:
             fh.close()
 
 
+@dataclass(frozen=True)
+class DemTile:
+    """One tile of :func:`make_dem_tiled`, picklable: the store's points
+    (``view``), the grid, the tile's own cells ``core`` and the ``window``
+    it is made in (``core`` and the halo), the config and the orientation term."""
+
+    view: StoreView
+    grid: GeoGrid
+    window: Window
+    core: Window
+    dem: DemConfig
+    orientation_sigma: float
+
+
+def make_tile(tile: DemTile) -> tuple[Window, dict[str, np.ndarray]]:
+    """The layers of ``tile``'s own cells (``dem``, ``count``, ``error``,
+    ``filled``), made by :func:`~stereo.dem.layers.make_dem_window` over its
+    window from the points the store holds there."""
+    window, core, grid = tile.window, tile.core, tile.grid
+    xyz, values = tile.view.read_box(*_box(window, grid))
+    product = make_dem_window(xyz, grid, window, tile.dem, sigma=values.get("sigma"),
+                              orientation_sigma=tile.orientation_sigma, reliable=values.get("reliable"))
+    own = (slice(core.row0 - window.row0, core.row0 - window.row0 + core.height),
+           slice(core.col0 - window.col0, core.col0 - window.col0 + core.width))
+    return core, {name: getattr(product, name)[own] for name in ("dem", "count", "error", "filled")}
+
+
 def make_dem_tiled(store: PointStore, resolution: float, dem: DemConfig | None = None, *,
                    orientation_sigma: float = 0.0, epsg: int | None = None, out_dir, nodata: float = math.nan,
-                   tile_cells: int = TILE_CELLS, preview_max: int = PREVIEW_MAX) -> TiledDem:
+                   tile_cells: int = TILE_CELLS, preview_max: int = PREVIEW_MAX, executor=None) -> TiledDem:
     """The DEM stage over the points of ``store``, tile by tile, written to
     ``out_dir`` as :func:`~stereo.dem.layers.write_layers` writes it.
 
@@ -256,6 +297,10 @@ def make_dem_tiled(store: PointStore, resolution: float, dem: DemConfig | None =
         Side of a tile in cells (>= 16); memory grows with its square.
     preview_max : int
         Largest side of the preview in cells (>= 1).
+    executor : object or None
+        Where the tiles are made (:func:`make_tile`), in any order: an
+        executor of :mod:`stereo.batch.executor`, whose workers read the
+        store's files; None: in this process, row by row.
 
     Raises
     ------
@@ -290,15 +335,9 @@ def make_dem_tiled(store: PointStore, resolution: float, dem: DemConfig | None =
     try:
         writers = [GeoTiffBlockWriter(paths[name], grid, spec.dtype, spec.nodata, description=spec.description,
                                       unit=spec.unit) for name, spec in specs.items()]
-        tiles = 0
-        for core in _tiles(grid, tile_cells):
-            window = _with_halo(core, grid, halo)
-            xyz, values = store.read_box(*_box(window, grid))
-            product = make_dem_window(xyz, grid, window, dem, sigma=values.get("sigma"),
-                                      orientation_sigma=orientation_sigma, reliable=values.get("reliable"))
-            own = (slice(core.row0 - window.row0, core.row0 - window.row0 + core.height),
-                   slice(core.col0 - window.col0, core.col0 - window.col0 + core.width))
-            cells = {name: getattr(product, name)[own] for name in preview}
+        tasks = [DemTile(store.view(), grid, _with_halo(core, grid, halo), core, dem, orientation_sigma)
+                 for core in _tiles(grid, tile_cells)]
+        for core, cells in _made(tasks, executor):
             for array, writer in zip(layer_arrays(**cells).values(), writers):
                 writer.write(core.row0, core.col0, array)
             filled = cells["filled"].astype(bool)
@@ -309,7 +348,7 @@ def make_dem_tiled(store: PointStore, resolution: float, dem: DemConfig | None =
             pc = np.flatnonzero((cols >= core.col0) & (cols < core.col0 + core.width))
             for name, array in cells.items():
                 preview[name][np.ix_(pr, pc)] = array[np.ix_(rows[pr] - core.row0, cols[pc] - core.col0)]
-            tiles += 1
+        tiles = len(tasks)
         for writer in writers:
             writer.close()
         figures = summary.summary()

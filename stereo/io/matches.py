@@ -50,15 +50,24 @@ class MatchesWriter(ChunkedWriter):
         score : (N,) array
             Their correlation scores.
         """
-        a, b, s = (np.asarray(x, dtype=np.float64) for x in (uv1, uv2, score))
-        n = len(a) if a.ndim else 0
-        for name, values, shape in (("uv1", a, (n, 2)), ("uv2", b, (n, 2)), ("score", s, (n,))):
-            if values.shape != shape:
-                raise InputError(f"{self.path}: {name}: expected shape {shape}, got {values.shape}")
-        table = np.column_stack([a, b, s])
-        rows = _ROW * len(table) % tuple(table.ravel())
+        self.append_rows(format_rows(uv1, uv2, score, str(self.path)))
+
+    def append_rows(self, rows: bytes) -> None:
+        """Write the next chunk as rows :func:`format_rows` made (elsewhere, e.g. in a worker process)."""
         with self._writing():
-            self._fh.write(rows.encode("ascii"))
+            self._fh.write(rows)
+
+
+def format_rows(uv1, uv2, score, where: str = "matches") -> bytes:
+    """The rows of a chunk of matches (see :meth:`MatchesWriter.append`), as
+    the file holds them; ``where`` names the table in errors."""
+    a, b, s = (np.asarray(x, dtype=np.float64) for x in (uv1, uv2, score))
+    n = len(a) if a.ndim else 0
+    for name, values, shape in (("uv1", a, (n, 2)), ("uv2", b, (n, 2)), ("score", s, (n,))):
+        if values.shape != shape:
+            raise InputError(f"{where}: {name}: expected shape {shape}, got {values.shape}")
+    table = np.column_stack([a, b, s])
+    return (_ROW * len(table) % tuple(table.ravel())).encode("ascii")
 
 
 def write_matches(path, header: str, uv1, uv2, score) -> Path:

@@ -21,6 +21,7 @@ is that buffer, and a read's points.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -147,30 +148,14 @@ class PointStore:
         ``(xyz (N, 3) float64, {field: (N,) array})``, block by block (in
         each block, in the order appended)."""
         self._check_open("read_box")
-        box = (x_min, y_min, x_max, y_max)
-        if not all(isinstance(v, (int, float, np.number)) and math.isfinite(v) for v in box) \
-                or x_max < x_min or y_max < y_min:
-            raise InputError(f"PointStore.read_box: expected finite x_min <= x_max, y_min <= y_max, got {box}")
+        return self.view().read_box(x_min, y_min, x_max, y_max)
+
+    def view(self) -> StoreView:
+        """The points appended so far as a :class:`StoreView`, which other
+        processes can read while the store stays open."""
+        self._check_open("view")
         self._flush()
-        if self._record is None:
-            return np.zeros((0, 3)), {}
-        bx0, by0 = math.floor(x_min / self.block_m), math.floor(y_min / self.block_m)
-        bx1, by1 = math.floor(x_max / self.block_m), math.floor(y_max / self.block_m)
-        if (bx1 - bx0 + 1) * (by1 - by0 + 1) <= len(self._blocks):
-            keys = [(bx, by) for bx in range(bx0, bx1 + 1) for by in range(by0, by1 + 1) if (bx, by) in self._blocks]
-        else:
-            keys = sorted(k for k in self._blocks if bx0 <= k[0] <= bx1 and by0 <= k[1] <= by1)
-        parts = []
-        for key in keys:
-            try:
-                records = np.fromfile(self._path(key), dtype=self._record)
-            except OSError as exc:
-                raise InputFileError(f"{self._path(key)}: cannot read the point store ({exc.strerror or exc})") \
-                    from None
-            x, y = records["xyz"][:, 0], records["xyz"][:, 1]
-            parts.append(records[(x >= x_min) & (x <= x_max) & (y >= y_min) & (y <= y_max)])
-        records = np.concatenate(parts) if parts else np.zeros(0, self._record)
-        return np.ascontiguousarray(records["xyz"]), {name: records[name].copy() for name in self._record.names[1:]}
+        return StoreView(self.folder, self.block_m, self._record, frozenset(self._blocks))
 
     def close(self) -> None:
         """Remove the blocks' files and the folder (a folder holding anything
@@ -191,7 +176,7 @@ class PointStore:
             raise InputError(f"PointStore.{what}: the store in {self.folder} is closed")
 
     def _path(self, key: tuple[int, int]) -> Path:
-        return self.folder / f"{key[0]}_{key[1]}{_SUFFIX}"
+        return block_path(self.folder, key)
 
     def _flush(self) -> None:
         """Sort the buffered points into their blocks and append each block's to its file."""
@@ -214,3 +199,47 @@ class PointStore:
                 raise InputFileError(f"{self._path(key)}: cannot write the point store ({exc.strerror or exc})") \
                     from None
             self._blocks[key] = self._blocks.get(key, 0) + int(end - start)
+
+
+@dataclass(frozen=True)
+class StoreView:
+    """A read-only view of a :class:`PointStore`'s blocks, picklable: a
+    worker process reads the points of a box from the same files (the DEM's
+    tiles made in parallel, :mod:`stereo.dem.tiled`). Valid while the store
+    is open and nothing more is appended."""
+
+    folder: Path
+    block_m: float
+    record: np.dtype | None
+    blocks: frozenset
+
+    def read_box(self, x_min: float, y_min: float, x_max: float, y_max: float) -> tuple[np.ndarray, dict]:
+        """:meth:`PointStore.read_box`."""
+        box = (x_min, y_min, x_max, y_max)
+        if not all(isinstance(v, (int, float, np.number)) and math.isfinite(v) for v in box) \
+                or x_max < x_min or y_max < y_min:
+            raise InputError(f"PointStore.read_box: expected finite x_min <= x_max, y_min <= y_max, got {box}")
+        if self.record is None:
+            return np.zeros((0, 3)), {}
+        bx0, by0 = math.floor(x_min / self.block_m), math.floor(y_min / self.block_m)
+        bx1, by1 = math.floor(x_max / self.block_m), math.floor(y_max / self.block_m)
+        if (bx1 - bx0 + 1) * (by1 - by0 + 1) <= len(self.blocks):
+            keys = [(bx, by) for bx in range(bx0, bx1 + 1) for by in range(by0, by1 + 1) if (bx, by) in self.blocks]
+        else:
+            keys = sorted(k for k in self.blocks if bx0 <= k[0] <= bx1 and by0 <= k[1] <= by1)
+        parts = []
+        for key in keys:
+            path = block_path(self.folder, key)
+            try:
+                records = np.fromfile(path, dtype=self.record)
+            except OSError as exc:
+                raise InputFileError(f"{path}: cannot read the point store ({exc.strerror or exc})") from None
+            x, y = records["xyz"][:, 0], records["xyz"][:, 1]
+            parts.append(records[(x >= x_min) & (x <= x_max) & (y >= y_min) & (y <= y_max)])
+        records = np.concatenate(parts) if parts else np.zeros(0, self.record)
+        return np.ascontiguousarray(records["xyz"]), {name: records[name].copy() for name in self.record.names[1:]}
+
+
+def block_path(folder: Path, key: tuple[int, int]) -> Path:
+    """The file of block ``key`` of a store in ``folder``."""
+    return Path(folder) / f"{key[0]}_{key[1]}{_SUFFIX}"

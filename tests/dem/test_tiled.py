@@ -231,3 +231,14 @@ def test_bad_arguments(tmp_path):
         with pytest.raises(InputError, match="resolution must be a positive number"):
             make_dem_tiled(store, -1.0, out_dir=tmp_path)
     assert [p.name for p in tmp_path.iterdir()] == []
+
+
+def test_tiles_made_by_worker_processes_in_any_order_give_the_same_files(runs, tmp_path):
+    from stereo.batch.executor import LocalExecutor
+
+    _, result, files = runs["default"]
+    xyz, sigma, reliable = scene()
+    pooled, pooled_files = tiled(tmp_path, xyz, sigma, reliable, "pooled", executor=LocalExecutor(2))
+    for name in files:
+        assert pooled.paths[name].read_bytes() == result.paths[name].read_bytes(), name
+    assert pooled.error_summary == result.error_summary and pooled.cells_valid == result.cells_valid

@@ -23,6 +23,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+import tifffile
 
 from stereo import __version__
 from stereo.config import Config, asdict
@@ -31,7 +32,7 @@ from stereo.errors import InputError, StereoError
 from stereo.geometry import cameras_from_fundamental
 from stereo.io.atomic import atomic_output_dir, write_text
 from stereo.io.crs import crs_wkt, reproject_xy
-from stereo.io.images import ImageSource
+from stereo.io.images import IMAGE_TILE, TIFF_SUFFIXES, ImageSource
 from stereo.io.las import LasWriter, intensity_from_grey
 from stereo.io.matches import MatchesWriter, format_rows
 from stereo.io.pairfolder import Pair
@@ -67,7 +68,8 @@ def run_tiled(pair: Pair, config: Config, out: Path, *, force: bool, protect: tu
     names = (str(pair.left.path), str(pair.right.path))
     with tempfile.TemporaryDirectory(prefix=f".{out.name}.tiles-", dir=out.parent) as cache:
         cache = Path(cache)
-        tm = match_files(names, *(pair.tiepoints or (None, None)), config, plan.tile_px, cache, executor,
+        paths = tuple(windowed(image.path, cache) for image in (pair.left, pair.right))
+        tm = match_files(paths, *(pair.tiepoints or (None, None)), config, plan.tile_px, cache, executor,
                          (gcps.uv[gcps.view == 0], gcps.uv[gcps.view == 1]), names)
         sample = tm.sample
         for note in sample.warnings:
@@ -96,7 +98,8 @@ def run_tiled(pair: Pair, config: Config, out: Path, *, force: bool, protect: tu
         orientation_sigma = whole.orientation_height_m(orientation, sample_points)
 
         with atomic_output_dir(out, force, kind=whole.RUN_OUTPUT, protect=protect) as tmp:
-            store, counts = _points_by_tile(tm, orientation, gcps, pair, epsg, tmp, cache, resolution, executor)
+            store, counts = _points_by_tile(tm, orientation, gcps, pair, paths[0], epsg, tmp, cache, resolution,
+                                            executor)
             lap("triangulation")
             try:
                 dem = make_dem_tiled(store, resolution, config.dem, orientation_sigma=orientation_sigma, epsg=epsg,
@@ -177,13 +180,13 @@ def tile_points(task: PointsTask) -> dict:
     return {"triangulated": len(keep), "points_kept": int(keep.sum()), "filtered": points.removed}
 
 
-def _points_by_tile(tm: TiledMatch, orientation, gcps, pair: Pair, epsg: int | None, folder: Path, cache: Path,
-                    resolution: float, executor) -> tuple[PointStore, dict]:
+def _points_by_tile(tm: TiledMatch, orientation, gcps, pair: Pair, left: Path, epsg: int | None, folder: Path,
+                    cache: Path, resolution: float, executor) -> tuple[PointStore, dict]:
     """Every tile's points (:func:`tile_points`, on ``executor``'s workers
     or here), appended in the tiles' order to matches.csv, points.ply and
     points.laz in ``folder`` and to a point store under ``cache`` (returned
     open, with the counts of report.json)."""
-    tasks = [PointsTask(path, tile.region, tm.Q, orientation.A1, orientation.A2, gcps.xyz, str(pair.left.path),
+    tasks = [PointsTask(path, tile.region, tm.Q, orientation.A1, orientation.A2, gcps.xyz, str(left),
                         pair.left.bits, pair.crs_epsg, epsg, str(cache / f"points_{tile.index:05d}.npz"))
              for tile, path in zip(tm.tiles, tm.files)]
     store = PointStore(cache / "points", block_m=DEM_TILE_CELLS * resolution)
@@ -237,6 +240,20 @@ def _in_order(tasks: list[PointsTask], executor):
         while turn in done:
             yield tasks[turn], done.pop(turn)
             turn += 1
+
+
+def windowed(path: Path, cache: Path) -> Path:
+    """``path`` itself when it is a TIFF (read by window), else the image
+    decoded once into a tiled TIFF in ``cache`` (PNG and JPEG cannot be read
+    by window, and every tile would decode them whole again)."""
+    if path.suffix.lower() in TIFF_SUFFIXES:
+        return path
+    with ImageSource(path) as source:
+        samples = source.read_samples(slice(None), slice(None))
+    target = cache / f"{path.stem}.tif"
+    tifffile.imwrite(target, samples, tile=(IMAGE_TILE, IMAGE_TILE), compression="zlib",
+                     photometric="rgb" if samples.ndim == 3 else "minisblack")
+    return target
 
 
 def _grey_at(source: ImageSource, region: tuple[int, int, int, int], uv: np.ndarray) -> np.ndarray:

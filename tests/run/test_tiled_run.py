@@ -135,3 +135,19 @@ def test_too_little_disk_for_the_cache_is_refused_before_any_work(tmp_path, monk
     with pytest.raises(InputFileError, match="the output and the tiled run's cache beside it needs about"):
         run_pair(QUICK, out, _config(tmp_path, TILE), write_report_html=False)
     assert not out.exists() and not list(tmp_path.glob(".out.tiles-*"))
+
+
+def test_png_images_are_decoded_once_into_tiled_tiffs(runs, tmp_path):
+    import cv2
+
+    _, _, tiled = runs
+    pair = tmp_path / "png"
+    shutil.copytree(QUICK, pair)
+    for view in ("left", "right"):
+        image = tifffile.imread(pair / f"{view}.tif")
+        (pair / f"{view}.tif").unlink()
+        cv2.imwrite(str(pair / f"{view}.png"), image)
+    out = tmp_path / "out"
+    result = cli("run", pair, "--out", out, "--no-report", "--config", _config(tmp_path, TILE))
+    assert result.returncode == 0, result.stderr
+    np.testing.assert_array_equal(read_geotiff(out / "dem.tif")[0], read_geotiff(tiled / "dem.tif")[0])

@@ -241,9 +241,10 @@ def run_job(job: Job) -> dict:
     try:
         if job.kind == RUN:
             o = job.outputs
+            # One process a pair: the batch's workers are its parallelism, and a large pair's tiles run in it.
             report = run_pair(job.pair, job.out, job.config, force=job.force, write_report_html=job.report_html,
                               resolution=o.resolution, crs=None if o.epsg is None else f"EPSG:{o.epsg}",
-                              nodata=o.nodata).report
+                              nodata=o.nodata, workers=1).report
         else:
             report = read_report(job.out)
             if report is None:

@@ -44,7 +44,7 @@ The figures go to this script's section of ``BENCHMARKS.md`` (``--no-write``
 to only print them, ``--md PATH`` to write another file).
 
 Run: ``python scripts/bench_scale.py --pairs DIR [--sizes 1024 2048 ...] [--max-memory 2GB] [--workers N]
-[--whole-size PX] [--dask-size PX] [--limit-gb N] [--no-baseline] [--no-write] [--md PATH]``
+[--whole-size PX] [--dask-size PX] [--limit-gb N] [--no-baseline] [--no-eval] [--no-write] [--md PATH]``
 """
 
 from __future__ import annotations
@@ -294,6 +294,7 @@ def main() -> None:
     parser.add_argument("--dask-size", type=int, metavar="PX",
                         help="the size also run through --scheduler local (default: the largest; 0: none)")
     parser.add_argument("--no-baseline", action="store_true", help="skip the OpenCV pipeline")
+    parser.add_argument("--no-eval", action="store_true", help="skip stereo eval of the DEMs")
     parser.add_argument("--baseline-child", nargs=2, metavar=("PAIR", "OUT"), help=argparse.SUPPRESS)
     benchmarks_md.add_arguments(parser)
     args = parser.parse_args()
@@ -327,7 +328,7 @@ def main() -> None:
             ours["inside_s"] = _report_total(out)
             label = f"stereo run --no-report --max-memory {args.max_memory} --workers {args.workers}"
             rows.append([size, f"{mpx:.1f}", label, *_cell(ours, mpx)])
-            figures.append([size, label, _tiling(out), _figures(_evaluate(folder, out))])
+            figures.append([size, label, _tiling(out), "" if args.no_eval else _figures(_evaluate(folder, out))])
             print("  stereo run:", _cell(ours, mpx), figures[-1][2:], flush=True)
             if size == min(args.sizes):
                 with_report = work / f"report_{size}"
@@ -345,7 +346,8 @@ def main() -> None:
                 record["inside_s"] = _report_total(whole)
                 rows.append([size, f"{mpx:.1f}", "stereo run, whole image (tiling.tile_px = size)",
                              *_cell(record, mpx)])
-                figures.append([size, "whole image", _tiling(whole), _figures(_evaluate(folder, whole))])
+                figures.append([size, "whole image", _tiling(whole),
+                                "" if args.no_eval else _figures(_evaluate(folder, whole))])
             if size == (args.dask_size if args.dask_size is not None else max(args.sizes)):
                 dask = work / f"dask_{size}"
                 record = run_limited([*run[:6], str(dask), *run[7:], "--scheduler", "local"], args.limit_gb,

@@ -38,7 +38,7 @@ import os
 import signal
 import sys
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
@@ -54,6 +54,9 @@ _PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
 # started without it.
 _SLOW_MALLOC = "MALLOC_TRIM_THRESHOLD_"
 _WORKER_DIED = "its worker process died while running it (killed, or out of memory)"
+# Tasks submitted ahead per worker: enough to keep each busy, few enough that
+# their results (yielded as they end, then let go) stay few.
+IN_FLIGHT = 2
 
 Outcome = tuple[int, Any, str | None]
 
@@ -92,23 +95,44 @@ class LocalExecutor:
         return ProcessPoolExecutor(max_workers=workers, mp_context=self._context, initializer=_start_worker)
 
     def map_unordered(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[Outcome]:
-        """Yield ``(index, result, error)`` for every item, in the order they end."""
+        """Yield ``(index, result, error)`` for every item, in the order they end.
+
+        At most :data:`IN_FLIGHT` tasks per worker are submitted at a time,
+        and a result is let go once yielded: the results of a large pair's
+        tiles (a DEM tile is tens of MB) never pile up in the parent."""
         items = list(items)
         if not items:
             return
+        queue = list(enumerate(items))[::-1]  # popped from the end: in order
         broken: list[int] = []
         with self._running(self._pool(self.workers)) as pool:
-            futures = {pool.submit(fn, item): i for i, item in enumerate(items)}
-            for future in as_completed(futures):
-                if isinstance(future.exception(), BrokenProcessPool):
-                    broken.append(futures[future])
-                else:
-                    yield _outcome(futures[future], future)
+            pending: dict = {}
+            while queue or pending:
+                while queue and not broken and len(pending) < IN_FLIGHT * self.workers:
+                    i, item = queue.pop()
+                    try:
+                        pending[pool.submit(fn, item)] = i
+                    except BrokenProcessPool:
+                        broken.append(i)
+                if not pending:
+                    break
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    i = pending.pop(future)
+                    if isinstance(future.exception(), BrokenProcessPool):
+                        broken.append(i)
+                    else:
+                        yield _outcome(i, future)
+                    del future
         for i in sorted(broken):
             with self._running(self._pool(1)) as solo:
                 future = solo.submit(fn, items[i])
                 yield (i, None, _WORKER_DIED) if isinstance(future.exception(), BrokenProcessPool) else \
                     _outcome(i, future)
+        if queue:  # the pool broke before these were submitted: a fresh pool for them
+            rest = [i for i, _ in reversed(queue)]
+            for k, result, error in self.map_unordered(fn, [items[i] for i in rest]):
+                yield rest[k], result, error
 
     @staticmethod
     @contextlib.contextmanager
@@ -167,23 +191,38 @@ class DaskExecutor:
         self.description = f"{where} ({self.workers} thread{'s' if self.workers != 1 else ''})"
 
     def map_unordered(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[Outcome]:
-        """Yield ``(index, result, error)`` for every item, in the order they end."""
+        """Yield ``(index, result, error)`` for every item, in the order they
+        end; as :meth:`LocalExecutor.map_unordered`, at most
+        :data:`IN_FLIGHT` tasks per worker at a time."""
         items = list(items)
         if not items:
             return
-        futures = self._client.map(fn, items, pure=False)
-        index = {future.key: i for i, future in enumerate(futures)}
+        queue = list(enumerate(items))[::-1]  # popped from the end: in order
+        index: dict = {}
+        running = self._distributed.as_completed()
+
+        def submit() -> None:
+            i, item = queue.pop()
+            future = self._client.submit(fn, item, pure=False)
+            index[future.key] = i
+            running.add(future)
+
+        for _ in range(min(len(queue), IN_FLIGHT * self.workers)):
+            submit()
         try:
-            for future in self._distributed.as_completed(futures):
-                i = index[future.key]
+            for future in running:
+                i = index.pop(future.key)
                 if future.status == "error":
                     yield i, None, first_line(future.exception())
                 elif future.status == "cancelled":
                     yield i, None, "the cluster cancelled it"
                 else:
                     yield i, future.result(), None
+                future.release()  # the cluster lets the result go
+                if queue:
+                    submit()
         except BaseException:
-            self._client.cancel(futures)
+            self._client.cancel(list(running.futures))
             raise
 
     def close(self) -> None:

@@ -1,144 +1,146 @@
-"""The report's figures, each rendered to PNG bytes.
+"""The report's figures, each an inline SVG (:mod:`stereo.report.svg`).
 
-Owns :func:`matches_figure` (accepted and rejected matches over both images,
-as figure 1 of 002), :func:`epipolar_figure` (corresponding epipolar lines
-in both images), :func:`relief_figure` (the DEM as shaded relief),
-:func:`layers_figure` (maps of the error, count and filled layers),
-:func:`histogram_figure` (the elevations) and the helpers they share
-(:func:`display_image`, :func:`clip_line`, :func:`epipolar_samples`).
+Owns :class:`Photo` (one of the pair's images as every figure over it draws
+it; :func:`photos`, :func:`photo_defs`), :func:`matches_figure` (accepted
+and rejected matches over both images, as figure 1 of 002),
+:func:`epipolar_figure` (corresponding epipolar lines in both images),
+:func:`gcp_figure` (the GCPs and their residual vectors),
+:func:`relief_figure` (the DEM as shaded relief), :func:`layers_figure`
+(maps of the error, count and filled layers), :func:`histogram_figure`
+(the elevations) and the geometry they share (:func:`clip_line`,
+:func:`epipolar_samples`).
 
-Matplotlib is imported inside the functions and drives an explicit
-``Figure`` with an Agg canvas: importing this module neither loads
-matplotlib nor touches pyplot's global state, so a run that writes no report
-never pays for it.
+Each photograph is shrunk, stretched and encoded once, as a grey JPEG, and
+every figure over it draws it by reference (``<use>``): the three figures
+over the pair cost one background each, in build time and in the page's
+size. The points, lines and vectors drawn over it are vector.
 """
 
 from __future__ import annotations
 
-import io
 import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
 
-import cv2
 import numpy as np
-from scipy import ndimage
 
 from stereo.io.geotiff import GeoGrid
+from stereo.report import svg
+from stereo.report.raster import (
+    MAX_DISPLAY_PX,
+    apply_lut,
+    colour_lut,
+    decimate,
+    display_image,
+    encode,
+    hillshade,
+    nearest_filled,
+    soft_light,
+)
 
-# 80 dots per inch with type a quarter larger than at 100: the same type in pixels, a
-# third fewer pixels to draw and encode (the report's size and build time).
-DPI = 80
-MAX_DISPLAY_PX = 640  # longest side of an image or DEM as drawn
+__all__ = ["MAX_DISPLAY_PX", "Photo", "clip_line", "display_image", "epipolar_figure", "epipolar_samples",
+           "gcp_figure", "histogram_figure", "layers_figure", "matches_figure", "photo_defs", "photos",
+           "relief_figure"]
+
+# Panel sizes (longest side, pixels): two photographs or the relief fill the page's 1250 px with
+# their axes; three layer maps share it.
+PHOTO_PANEL_PX = 560
+RELIEF_PANEL_PX = 560
+LAYER_PANEL_PX = 330
+HISTOGRAM_PANEL = (620.0, 200.0)
+
 MAX_DRAWN_POINTS = 3000  # per point set; a random subsample beyond
 ACCEPTED_COLOUR = "#2ca02c"
 # Rejection reasons in shades of red and orange, in order of first use.
 REJECTED_COLOURS = ("#d62728", "#ff7f0e", "#e377c2", "#8c1c13", "#bcbd22", "#ff9896")
 GCP_COLOUR = "#00d5ff"  # bright on grey images, apart from the blunders' red
 LINE_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf")
+MEASURED_COLOUR, FILLED_COLOUR = (140, 140, 140), (255, 159, 28)
+HISTOGRAM_COLOUR = "#6b8e23"
 
-# Cells without an elevation on the shaded-relief map: a colour that no
-# terrain colour is near.
-NO_DATA_COLOUR = "#d62dc8"
-
-
-def _figure(width_in: float, height_in: float):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width_in, height_in), dpi=DPI, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
+# Cells without an elevation on the maps: a colour that no terrain colour is near.
+NO_DATA_RGB = (214, 45, 200)
+NO_DATA_COLOUR = svg.hex_colour(NO_DATA_RGB)
 
 
-def _png(fig) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI)
-    return buf.getvalue()
+@dataclass(frozen=True)
+class Photo:
+    """One of the pair's images as the figures draw it.
+
+    ``jpeg`` is :func:`~stereo.report.raster.display_image` of it, encoded
+    once; :meth:`symbol` defines it on the page (:func:`photo_defs`) and
+    :meth:`draw` draws it by reference in a frame of :meth:`frame`, in
+    the image's own pixel coordinates ``shape`` ``(H, W)``.
+    """
+
+    ident: str
+    shape: tuple[int, int]
+    raster_shape: tuple[int, int]
+    jpeg: bytes
+
+    def frame(self) -> svg.Frame:
+        return svg.Frame.of_image(self.shape, PHOTO_PANEL_PX)
+
+    def symbol(self) -> str:
+        h, w = self.raster_shape
+        return (f'<symbol id="{self.ident}" viewBox="0 0 {w} {h}" preserveAspectRatio="none">'
+                f"{svg.raster(self.jpeg, w, h)}</symbol>")
+
+    def draw(self, frame: svg.Frame) -> str:
+        return f'<use href="#{self.ident}" width="{frame.width:.1f}" height="{frame.height:.1f}"/>'
 
 
-# The figures drawn over photographs (and the shaded relief) are stored as
-# JPEG: PNG keeps every grain of the images losslessly, which is most of a
-# report's size; line art (the histogram) stays PNG.
-JPEG_QUALITY = 60
+def photos(image1, image2) -> tuple[Photo, Photo]:
+    """The pair's two images as :class:`Photo` ``photo-first`` and
+    ``photo-second``."""
+    out = []
+    for ident, image in (("photo-first", image1), ("photo-second", image2)):
+        shown = display_image(image)
+        grey = np.round(255 * shown).astype(np.uint8)
+        out.append(Photo(ident, tuple(np.shape(image)[:2]), grey.shape, encode(grey)))
+    return out[0], out[1]
 
 
-def _jpeg(fig) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="jpeg", dpi=DPI, pil_kwargs={"quality": JPEG_QUALITY})
-    return buf.getvalue()
+def photo_defs(shown: Sequence[Photo]) -> str:
+    """A hidden ``<svg>`` defining ``shown`` for the figures that draw them;
+    the page holds it once, before them."""
+    symbols = "".join(p.symbol() for p in shown)
+    return f'<svg width="0" height="0" style="position:absolute" aria-hidden="true"><defs>{symbols}</defs></svg>'
 
 
-def display_image(image, max_px: int = MAX_DISPLAY_PX) -> np.ndarray:
-    """``image`` scaled to ``[0, 1]`` between its 1st and 99th percentiles
-    and shrunk (area averaging) so that its longest side is at most
-    ``max_px``. A colour ``(H, W, C)`` image is averaged to grey; NaN
-    becomes 0."""
-    img = np.asarray(image, dtype=np.float32)
-    if img.ndim == 3:
-        img = img.mean(axis=2)
-    scale = max(img.shape) / max_px
-    if scale > 1:
-        size = (max(1, round(img.shape[1] / scale)), max(1, round(img.shape[0] / scale)))
-        img = cv2.resize(np.nan_to_num(img), size, interpolation=cv2.INTER_AREA)
-    finite = np.isfinite(img)
-    if not finite.any():
-        return np.zeros(img.shape, np.float32)
-    lo, hi = np.percentile(img[finite], [1.0, 99.0])
-    out = (img - lo) / (hi - lo) if hi > lo else img - lo
-    return np.clip(np.nan_to_num(out), 0.0, 1.0)
-
-
-def _side_by_side(image1: np.ndarray, image2: np.ndarray, titles: tuple[str, str]):
-    """A figure of the two images side by side: ``(figure, axes, shapes)``."""
-    shapes = (np.shape(image1)[:2], np.shape(image2)[:2])
-    aspect = max(s[0] / s[1] for s in shapes)
-    fig = _figure(12.0, min(9.0, 6.0 * aspect + 1.0))
-    axes = fig.subplots(1, 2)
-    for ax, image, shape, title in zip(axes, (image1, image2), shapes, titles):
-        _show(ax, image, shape, title)
-    return fig, axes, shapes
-
-
-def _show(ax, image, shape: tuple[int, int], title: str) -> None:
-    """Draw ``image`` in the pixel coordinates of an image of ``shape``:
-    pixel centres at integers, v downwards."""
-    h, w = shape
-    ax.imshow(display_image(image), cmap="gray", vmin=0.0, vmax=1.0, extent=(-0.5, w - 0.5, h - 0.5, -0.5),
-              interpolation="bilinear")
-    ax.set_xlim(-0.5, w - 0.5)
-    ax.set_ylim(h - 0.5, -0.5)
-    ax.set_title(title, fontsize=12)
-    ax.set_xlabel("u (px)", fontsize=11)
-    ax.set_ylabel("v (px)", fontsize=11)
-    ax.tick_params(labelsize=10)
+def _photo_panel(photo: Photo, title: str, content: str = "", legend=()) -> svg.Panel:
+    return svg.Panel(photo.frame(), photo.draw(photo.frame()) + content, title, "u (px)", "v (px)", tuple(legend))
 
 
 def _subsample(n: int, k: int, rng: np.random.Generator) -> np.ndarray:
     return np.sort(rng.choice(n, k, replace=False)) if n > k else np.arange(n)
 
 
-def matches_figure(image1, image2, accepted_uv1, accepted_uv2, rejected_uv1, rejected_reason,
-                   max_points: int = MAX_DRAWN_POINTS, seed: int = 0) -> bytes:
+def matches_figure(photo1: Photo, photo2: Photo, accepted_uv1, accepted_uv2, rejected_uv1, rejected_reason,
+                   max_points: int = MAX_DRAWN_POINTS, seed: int = 0) -> str:
     """Both images with the accepted matches in green (``uv1`` on the first,
     ``uv2`` on the second) and the rejected grid points of the first image
-    coloured by reason, as figure 1 of 002. At most ``max_points`` of each
-    set are drawn (a seeded random subsample)."""
+    coloured by reason, as figure 1 of 002; the legends give each set's
+    size. At most ``max_points`` of each set are drawn (a seeded random
+    subsample)."""
     rng = np.random.default_rng(seed)
-    fig, axes, shapes = _side_by_side(image1, image2, ("first image", "second image"))
-    keep = _subsample(len(accepted_uv1), max_points, rng)
-    marker = {"s": 3, "linewidths": 0, "rasterized": True}
-    label = f"accepted ({len(accepted_uv1):,})"
-    axes[0].scatter(accepted_uv1[keep, 0], accepted_uv1[keep, 1], c=ACCEPTED_COLOUR, label=label, **marker)
-    axes[1].scatter(accepted_uv2[keep, 0], accepted_uv2[keep, 1], c=ACCEPTED_COLOUR, label=label, **marker)
+    f1, f2 = photo1.frame(), photo2.frame()
+    uv1, uv2 = np.asarray(accepted_uv1, float).reshape(-1, 2), np.asarray(accepted_uv2, float).reshape(-1, 2)
+    keep = _subsample(len(uv1), max_points, rng)
+    accepted = ("dot", ACCEPTED_COLOUR, f"accepted ({len(uv1):,})")
+    first, legend = [svg.dots(f1.px(uv1[keep]), ACCEPTED_COLOUR)], [accepted]
+    rejected = np.asarray(rejected_uv1, float).reshape(-1, 2)
     reasons = np.asarray(rejected_reason, dtype=str)
-    names, first = np.unique(reasons, return_index=True)
-    for i, name in enumerate(names[np.argsort(first)]):
+    names, first_use = np.unique(reasons, return_index=True)
+    for i, name in enumerate(names[np.argsort(first_use)]):
         which = np.flatnonzero(reasons == name)
-        which = which[_subsample(len(which), max_points, rng)]
-        axes[0].scatter(rejected_uv1[which, 0], rejected_uv1[which, 1], c=REJECTED_COLOURS[i % len(REJECTED_COLOURS)],
-                        label=f"{name.replace('_', ' ')} ({int((reasons == name).sum()):,})", **marker)
-    for ax in axes:
-        ax.legend(loc="upper right", fontsize=9, markerscale=3, framealpha=0.8)
-    return _jpeg(fig)
+        colour = REJECTED_COLOURS[i % len(REJECTED_COLOURS)]
+        first.append(svg.dots(f1.px(rejected[which[_subsample(len(which), max_points, rng)]]), colour))
+        legend.append(("dot", colour, f"{name.replace('_', ' ')} ({len(which):,})"))
+    panels = (_photo_panel(photo1, "first image", "".join(first), legend),
+              _photo_panel(photo2, "second image", svg.dots(f2.px(uv2[keep]), ACCEPTED_COLOUR), [accepted]))
+    return svg.figure(panels, "accepted and rejected matches", "matches")
 
 
 def clip_line(line, width: int, height: int) -> tuple[np.ndarray, np.ndarray] | None:
@@ -178,11 +180,17 @@ def epipolar_samples(uv1, shape: tuple[int, int], n: int = 8) -> np.ndarray:
     targets = lo + (hi - lo) * np.column_stack([np.tile(fu, rows), np.repeat(fv, cols)])[:n]
     if not len(pts):
         return targets
-    nearest = np.argmin(((pts[None, :, :] - targets[:, None, :]) ** 2).sum(axis=2), axis=1)
+    nearest = np.argmin((pts[:, 0] - targets[:, :1]) ** 2 + (pts[:, 1] - targets[:, 1:]) ** 2, axis=1)
     return pts[np.unique(nearest)]
 
 
-def epipolar_figure(image1, image2, Q, M_I, uv1=None, n: int = 8) -> bytes:
+def _crosses(xy: np.ndarray, colour: str, half: float = 6.0) -> str:
+    """``+`` marks at the ``(N, 2)`` pixel positions ``xy``."""
+    dx, dy = np.array([half, 0.0]), np.array([0.0, half])
+    return (svg.segments(np.concatenate([xy - dx, xy - dy]), np.concatenate([xy + dx, xy + dy]), colour, 2.0))
+
+
+def epipolar_figure(photo1: Photo, photo2: Photo, Q, M_I, uv1=None, n: int = 8) -> str:
     """Corresponding epipolar lines drawn in both images.
 
     For points ``u`` spread over the first image (:func:`epipolar_samples` of
@@ -193,152 +201,153 @@ def epipolar_figure(image1, image2, Q, M_I, uv1=None, n: int = 8) -> bytes:
     eqs. (10)-(11)), so the figure shows that too. Each pair in its own
     colour.
     """
-    fig, axes, shapes = _side_by_side(image1, image2, ("first image: lines Q^T u' through u",
-                                                       "second image: lines Q u through u' = M_I u"))
-    samples = epipolar_samples(np.empty((0, 2)) if uv1 is None else uv1, shapes[0], n)
+    samples = epipolar_samples(np.empty((0, 2)) if uv1 is None else uv1, photo1.shape, n)
     u = np.column_stack([samples, np.ones(len(samples))])
     u2 = u @ M_I.T
     lines2 = u @ Q.T
     lines1 = u2 @ Q
+    drawn: list[list[str]] = [[], []]
     for i in range(len(u)):
         colour = LINE_COLOURS[i % len(LINE_COLOURS)]
-        for ax, line, point, (h, w) in ((axes[0], lines1[i], u[i], shapes[0]), (axes[1], lines2[i], u2[i], shapes[1])):
-            seg = clip_line(line, w, h)
+        for k, (photo, line, point) in enumerate(((photo1, lines1[i], u[i]), (photo2, lines2[i], u2[i]))):
+            frame = photo.frame()
+            seg = clip_line(line, photo.shape[1], photo.shape[0])
             if seg is not None:
-                ax.plot([seg[0][0], seg[1][0]], [seg[0][1], seg[1][1]], color=colour, linewidth=1.2)
+                drawn[k].append(svg.segments(frame.px(seg[0]), frame.px(seg[1]), colour, 1.5))
             if abs(point[2]) > 1e-12:
-                ax.plot(point[0] / point[2], point[1] / point[2], "+", color=colour, markersize=10, markeredgewidth=2)
-    return _jpeg(fig)
+                drawn[k].append(_crosses(frame.px(point[:2] / point[2]), colour))
+    panels = (_photo_panel(photo1, "first image: lines Q^T u' through u", "".join(drawn[0])),
+              _photo_panel(photo2, "second image: lines Q u through u' = M_I u", "".join(drawn[1])))
+    return svg.figure(panels, "epipolar lines in both images", "epipolar")
 
 
-def _nearest_filled(dem: np.ndarray) -> np.ndarray:
-    """``dem`` with each NaN replaced by its nearest valid cell, so that the
-    hillshade has no false cliffs at the data's edge."""
-    empty = ~np.isfinite(dem)
-    if not empty.any():
-        return dem
-    idx = ndimage.distance_transform_edt(empty, return_distances=False, return_indices=True)
-    return dem[tuple(idx)]
+def _arrow_marker(ident: str, colour: str) -> str:
+    return (f'<marker id="{ident}" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="6" markerHeight="6" '
+            f'orient="auto"><path d="M0 0L10 5L0 10z" fill="{colour}"/></marker>')
 
 
-def gcp_figure(image1, image2, gcp_table, names=("left", "right")) -> bytes:
+def gcp_figure(photo1: Photo, photo2: Photo, gcp_table: Sequence[Mapping[str, Any]],
+               names=("left", "right")) -> str:
     """Where the GCPs were clicked in both images, with their residual vectors
     (from the observation to its projection by the refined cameras) drawn
-    enlarged by one factor, stated in the titles, so that the longest spans
-    about a tenth of the image; blunders in red. Rows of a third image are
-    not drawn."""
+    enlarged by one factor, stated in the titles and legends, so that the
+    longest spans about a tenth of the image; blunders in red. Rows of a
+    third image are not drawn."""
     rows = [r for r in gcp_table if all(k in r for k in ("image", "u", "v", "du_px", "dv_px"))]
     longest = max((math.hypot(r["du_px"], r["dv_px"]) for r in rows), default=0.0)
-    width = max(np.shape(image1)[1], np.shape(image2)[1])
+    width = max(photo1.shape[1], photo2.shape[1])
     factor = max(1.0, 0.1 * width / longest) if longest > 0 else 1.0
-    titles = tuple(f"{name} image: GCP residuals x {factor:.3g}" for name in names)
-    fig, axes, _ = _side_by_side(image1, image2, titles)
-    for ax, name in zip(axes, names):
-        for r in (r for r in rows if r["image"] == name):
-            colour = REJECTED_COLOURS[0] if r.get("blunder") else GCP_COLOUR
-            ax.plot(r["u"], r["v"], "o", color=colour, markersize=4)
-            ax.annotate("", xy=(r["u"] + factor * r["du_px"], r["v"] + factor * r["dv_px"]), xytext=(r["u"], r["v"]),
-                        arrowprops={"arrowstyle": "->", "color": colour, "linewidth": 1.5})
-            ax.annotate(str(r["id"]), (r["u"], r["v"]), xytext=(4, 4), textcoords="offset points", fontsize=10,
-                        color=colour)
-    return _jpeg(fig)
+    colours = (GCP_COLOUR, REJECTED_COLOURS[0])
+    markers = "".join(_arrow_marker(f"gcp-arrow-{k}", c) for k, c in enumerate(colours))
+    panels = []
+    for photo, name in zip((photo1, photo2), names):
+        frame = photo.frame()
+        mine = [r for r in rows if r["image"] == name]
+        uv = frame.px([(r["u"], r["v"]) for r in mine])
+        tip = frame.px([(r["u"] + factor * r["du_px"], r["v"] + factor * r["dv_px"]) for r in mine])
+        blunder = np.array([bool(r.get("blunder")) for r in mine], dtype=bool)
+        content = []
+        for k, colour in enumerate(colours):
+            which = blunder if k else ~blunder
+            content.append(svg.dots(uv[which], colour, 7.0))
+            content += [f'<line x1="{a[0]:.1f}" y1="{a[1]:.1f}" x2="{b[0]:.1f}" y2="{b[1]:.1f}" stroke="{colour}" '
+                        f'stroke-width="1.8" marker-end="url(#gcp-arrow-{k})"/>' for a, b in zip(uv[which], tip[which])]
+        content += [svg.text(p[0] + 5, p[1] - 5, str(r["id"]), 13, "start", colour=colours[bool(r.get("blunder"))],
+                             extra=' stroke="black" stroke-width="2.5" paint-order="stroke"')
+                    for p, r in zip(uv, mine)]
+        legend = [("line", GCP_COLOUR, f"GCP, residual x {factor:.3g}")]
+        if blunder.any():
+            legend.append(("line", REJECTED_COLOURS[0], "blunder"))
+        panels.append(_photo_panel(photo, f"{name} image: GCP residuals x {factor:.3g}", "".join(content), legend))
+    return svg.figure(panels, "GCP positions and residual vectors", "gcp", markers)
 
 
-def relief_figure(dem, grid: GeoGrid) -> bytes:
+def _map_frame(grid: GeoGrid, longest: float) -> svg.Frame:
+    """A frame of ``grid`` in easting and northing."""
+    return svg.Frame(*svg.fit(grid.shape, longest), (grid.x_min, grid.x_max), (grid.y_max, grid.y_min))
+
+
+def _map_panel(grid: GeoGrid, longest: float, image: np.ndarray, kind: str, title: str = "", legend=(),
+               colourbar: svg.ColourBar | None = None) -> svg.Panel:
+    """A panel of the ``(H, W, 3)`` uint8 map ``image`` over ``grid``, axes in easting and northing."""
+    frame = _map_frame(grid, longest)
+    content = svg.raster(encode(image, kind), frame.width, frame.height, pixelated=True)
+    return svg.Panel(frame, content, title, "easting (m)", "northing (m)", tuple(legend), colourbar)
+
+
+def relief_figure(dem, grid: GeoGrid) -> str:
     """The DEM as shaded relief (hillshade, sun from the north-west at 45
-    degrees, soft-light blended with a terrain colour map over the 2nd-98th
+    degrees, soft-light blended with the terrain colour map over the 2nd-98th
     elevation percentiles), axes in easting and northing, a colour bar in
     metres. NaN cells show :data:`NO_DATA_COLOUR`. Large grids are decimated to
     at most :data:`MAX_DISPLAY_PX` cells a side."""
-    from matplotlib import colormaps
-    from matplotlib.cm import ScalarMappable
-    from matplotlib.colors import LightSource, Normalize
-
-    step = max(1, math.ceil(max(dem.shape) / MAX_DISPLAY_PX))
-    d = np.asarray(dem, dtype=np.float64)[::step, ::step]
+    d, step = decimate(dem)
     valid = np.isfinite(d)
     lo, hi = np.percentile(d[valid], [2.0, 98.0])
     if hi <= lo:
         lo, hi = lo - 0.5, hi + 0.5
-    norm = Normalize(lo, hi)
-    cmap = colormaps["terrain"]
+    lut = colour_lut("terrain")
     cell = grid.resolution * step
-    filled = _nearest_filled(d)
-    if min(filled.shape) < 2:  # no slope to shade
-        rgba = cmap(norm(filled))
-    else:
+    filled = nearest_filled(d)
+    rgb = apply_lut(filled, lo, hi, lut) / 255.0
+    if min(filled.shape) >= 2:  # else no slope to shade
         # Gentle terrain shades flat at true scale: exaggerate (at most 10
         # times) until the steeper slopes (90th percentile) reach 45 degrees.
         steep = float(np.percentile(np.hypot(*np.gradient(filled, cell))[valid], 90.0))
         exaggeration = float(np.clip(1.0 / steep, 1.0, 10.0)) if steep > 0 else 1.0
-        rgba = LightSource(azdeg=315, altdeg=45).shade(filled, cmap=cmap, norm=norm, blend_mode="soft",
-                                                       vert_exag=exaggeration, dx=cell, dy=cell)
-    rgba[..., 3] = valid
-    h, w = grid.shape
-    aspect = h / w
-    fig = _figure(8.0, min(10.0, max(3.0, 6.5 * aspect + 1.0)))
-    ax = fig.subplots()
-    ax.imshow(rgba, extent=(grid.x_min, grid.x_max, grid.y_min, grid.y_max), interpolation="nearest")
-    ax.set_xlabel("easting (m)")
-    ax.set_ylabel("northing (m)")
-    ax.ticklabel_format(useOffset=False, style="plain")
-    ax.tick_params(labelsize=11)
-    # Cells without an elevation in a colour no terrain has (the terrain map's top is nearly white).
-    ax.set_facecolor(NO_DATA_COLOUR)
-    fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=ax, label="elevation (m)", shrink=0.85)
-    return _jpeg(fig)
+        rgb = soft_light(rgb, hillshade(filled, cell, exaggeration))
+    image = np.round(255 * np.clip(rgb, 0.0, 1.0)).astype(np.uint8)
+    image[~valid] = NO_DATA_RGB
+    legend = [("box", NO_DATA_COLOUR, "no elevation")] if not valid.all() else []
+    panel = _map_panel(grid, RELIEF_PANEL_PX, image, "jpeg", legend=legend,
+                       colourbar=svg.ColourBar(lut, float(lo), float(hi), "elevation (m)"))
+    return svg.figure([panel], "shaded relief of the DEM", "relief")
 
 
-def layers_figure(dem, count, error, filled, grid: GeoGrid) -> bytes:
+def layers_figure(dem, count, error, filled, grid: GeoGrid) -> str:
     """The DEM's quality layers as three maps on its grid, axes in easting
     and northing: the predicted height uncertainty (``dem_error.tif``, 1
     sigma, colour bar in metres up to its 98th percentile), the points per
     cell and the filled cells; cells without an elevation show
     :data:`NO_DATA_COLOUR`. Large grids are decimated as in
-    :func:`relief_figure`."""
-    from matplotlib.colors import BoundaryNorm, ListedColormap
-
-    step = max(1, math.ceil(max(np.shape(dem)) / MAX_DISPLAY_PX))
-    valid = np.isfinite(np.asarray(dem, dtype=np.float64)[::step, ::step])
-    sigma = np.where(valid, np.asarray(error, dtype=np.float64)[::step, ::step], np.nan)
-    points = np.where(valid, np.asarray(count, dtype=np.float64)[::step, ::step], np.nan)
-    interpolated = np.where(valid, np.asarray(filled, dtype=np.float64)[::step, ::step], np.nan)
-    h, w = grid.shape
-    fig = _figure(14.0, min(7.0, max(3.0, 4.3 * h / w + 1.2)))
-    axes = fig.subplots(1, 3)
-    extent = (grid.x_min, grid.x_max, grid.y_min, grid.y_max)
-    finite = sigma[np.isfinite(sigma)]
-    top = float(np.percentile(finite, 98.0)) if finite.size else 1.0
-    most = int(np.nanmax(points)) if np.isfinite(points).any() else 0
-    panels = (
-        (sigma, "predicted height uncertainty (1 sigma)", "magma", None, {"vmin": 0.0, "vmax": max(top, 1e-6)},
-         "sigma (m)"),
-        (points, "points per cell", "viridis", None, {"vmin": 0, "vmax": max(most, 1)}, "points"),
-        (interpolated, "measured (grey) and filled (orange) cells", ListedColormap(["#8c8c8c", "#ff9f1c"]),
-         BoundaryNorm([-0.5, 0.5, 1.5], 2), {}, None),
-    )
-    for ax, (values, title, cmap, norm, limits, label) in zip(axes, panels):
-        image = ax.imshow(values, extent=extent, cmap=cmap, norm=norm, interpolation="nearest", **limits)
-        ax.set_facecolor(NO_DATA_COLOUR)
-        ax.set_title(title, fontsize=12)
-        ax.set_xlabel("easting (m)")
-        ax.set_ylabel("northing (m)")
-        ax.ticklabel_format(useOffset=False, style="plain")
-        ax.tick_params(labelsize=10)
-        if label is not None:
-            fig.colorbar(image, ax=ax, label=label, shrink=0.8)
-    return _jpeg(fig)
+    :func:`relief_figure`, to the maps' smaller panels."""
+    d, step = decimate(dem, LAYER_PANEL_PX)
+    valid = np.isfinite(d)
+    sigma = np.asarray(error, dtype=np.float64)[::step, ::step]
+    points = np.asarray(count, dtype=np.float64)[::step, ::step]
+    interpolated = np.asarray(filled)[::step, ::step].astype(bool)
+    finite = sigma[valid & np.isfinite(sigma)]
+    top = max(float(np.percentile(finite, 98.0)) if finite.size else 1.0, 1e-6)
+    most = max(int(np.max(points[valid])) if valid.any() else 0, 1)
+    hole = ("box", NO_DATA_COLOUR, "no elevation")
+    holes = [hole] if not valid.all() else []
+    magma, viridis = colour_lut("magma"), colour_lut("viridis")
+    categories = np.where(interpolated[..., None], np.uint8(FILLED_COLOUR), np.uint8(MEASURED_COLOUR))
+    maps = [(apply_lut(sigma, 0.0, top, magma), "jpeg", "predicted height uncertainty (1 sigma)", holes,
+             svg.ColourBar(magma, 0.0, top, "sigma (m)")),
+            (apply_lut(points, 0.0, most, viridis), "jpeg", "points per cell", holes,
+             svg.ColourBar(viridis, 0.0, float(most), "points", integer=True)),
+            (categories, "png", "measured and filled cells",
+             [("box", svg.hex_colour(MEASURED_COLOUR), "measured"), ("box", svg.hex_colour(FILLED_COLOUR), "filled"),
+              hole], None)]
+    panels = []
+    for image, kind, title, legend, bar in maps:
+        image[~valid] = NO_DATA_RGB
+        panels.append(_map_panel(grid, LAYER_PANEL_PX, image, kind, title, legend, bar))
+    return svg.figure(panels, "maps of the error, count and filled layers", "layers")
 
 
-def histogram_figure(dem) -> bytes:
+def histogram_figure(dem) -> str:
     """Histogram of the DEM's finite elevations."""
     z = np.asarray(dem, dtype=np.float64)
     z = z[np.isfinite(z)]
-    fig = _figure(7.0, 3.2)
-    ax = fig.subplots()
-    ax.hist(z, bins=min(100, max(10, int(np.sqrt(z.size)))), color="#6b8e23", edgecolor="none")
-    ax.set_xlabel("elevation (m)")
-    ax.set_ylabel("cells")
-    ax.ticklabel_format(axis="x", useOffset=False, style="plain")
-    ax.tick_params(labelsize=10)
-    return _png(fig)
+    cells, edges = np.histogram(z, bins=min(100, max(10, int(np.sqrt(z.size)))))
+    pad = 0.02 * (edges[-1] - edges[0])
+    frame = svg.Frame(*HISTOGRAM_PANEL, (edges[0] - pad, edges[-1] + pad), (1.05 * max(int(cells.max()), 1), 0.0))
+    # The bars' outline: up and along each bin, from the axis back to the axis.
+    x = np.concatenate([[edges[0]], np.repeat(edges, 2)[1:-1], [edges[-1]]])
+    y = np.concatenate([[0.0], np.repeat(cells, 2), [0.0]])
+    outline = svg.pairs(frame.px(np.column_stack([x, y])), "L{} {}")
+    bars = f'<path d="M{outline[1:]}z" fill="{HISTOGRAM_COLOUR}"/>'
+    return svg.figure([svg.Panel(frame, bars, "", "elevation (m)", "cells")], "histogram of the DEM elevations",
+                      "histogram")

@@ -1,14 +1,13 @@
 """The self-contained HTML report of a run.
 
 Owns :func:`write_report`: one ``report.html`` of a :class:`ReportContent`,
-with the figures of :mod:`stereo.report.figures` embedded as base64 PNG data
-URIs (no other file), the ground control residuals, the counts and the
-timings.
+with the figures of :mod:`stereo.report.figures` inline as SVG (their
+photographs and maps JPEG or PNG data URIs: no other file), the ground
+control residuals, the counts and the timings.
 """
 
 from __future__ import annotations
 
-import base64
 import html
 import math
 import numbers
@@ -38,18 +37,12 @@ table { border-collapse: collapse; font-size: 0.85em; margin: 0.5em 0; }
 th, td { border: 1px solid #ccc; padding: 2px 8px; text-align: right; }
 th { background: #f0f0f0; } td.key { text-align: left; }
 tr.blunder td { color: #b00000; background: #fde8e8; font-weight: bold; }
-img { max-width: 100%; } p.note { color: #555; font-size: 0.9em; } ul.warnings { color: #b05000; }
+svg.figure { display: block; max-width: 100%; height: auto; margin: 0.5em 0; }
+p.note { color: #555; font-size: 0.9em; } ul.warnings { color: #b05000; }
 div.verdict { padding: 0.6em 1em; border-radius: 4px; margin: 0.8em 0; }
 div.suspect { background: #fff1d6; border: 2px solid #d08000; }
 div.failed { background: #fde8e8; border: 2px solid #b00000; }
 """
-
-
-def _img(data: bytes, alt: str) -> str:
-    """``data`` (PNG or JPEG bytes) as an inline image."""
-    kind = "jpeg" if data[:2] == b"\xff\xd8" else "png"
-    return (f'<img src="data:image/{kind};base64,{base64.b64encode(data).decode("ascii")}" '
-            f'alt="{html.escape(alt)}">')
 
 
 def _format(value: Any, grouping: bool = True) -> str:
@@ -162,10 +155,9 @@ def _dem_section(dem: np.ndarray, grid: GeoGrid, layers: tuple | None = None) ->
         maps = ("<h3>Quality layers</h3>"
                 '<p class="note">dem_error.tif (the predicted 1-sigma height uncertainty of each cell), '
                 "dem_count.tif and dem_filled.tif.</p>"
-                + _img(figures.layers_figure(dem, *layers, grid), "maps of the error, count and filled layers"))
-    return (_key_value_table(info, ("grid", "")) +
-            _img(figures.relief_figure(dem, grid), "shaded relief of the DEM") + maps +
-            "<h3>Height histogram</h3>" + _img(figures.histogram_figure(dem), "histogram of the DEM elevations"))
+                + figures.layers_figure(dem, *layers, grid))
+    return (_key_value_table(info, ("grid", "")) + figures.relief_figure(dem, grid) + maps +
+            "<h3>Height histogram</h3>" + figures.histogram_figure(dem))
 
 
 def _layers(layers: tuple | None, grid: GeoGrid) -> tuple | None:
@@ -179,11 +171,11 @@ def _layers(layers: tuple | None, grid: GeoGrid) -> tuple | None:
     return arrays
 
 
-def _gcp_map(image1: np.ndarray, image2: np.ndarray, gcp_table: Sequence[Mapping[str, Any]]) -> str:
+def _gcp_map(photos: tuple[figures.Photo, figures.Photo], gcp_table: Sequence[Mapping[str, Any]]) -> str:
     """The GCPs on both images with their residual vectors, when the table has their positions."""
     if not any("du_px" in row for row in gcp_table):
         return ""
-    return _img(figures.gcp_figure(image1, image2, gcp_table), "GCP positions and residual vectors")
+    return figures.gcp_figure(*photos, gcp_table)
 
 
 def summary_html(c: ReportContent, dem: np.ndarray) -> str:
@@ -229,7 +221,8 @@ class ReportContent:
     ----------
     image1, image2 : (H, W) arrays
         The two images, any range (shown between their 1st and 99th
-        percentiles, shrunk to at most 800 px).
+        percentiles, shrunk to at most
+        :data:`~stereo.report.raster.MAX_DISPLAY_PX` a side).
     accepted_uv1, accepted_uv2 : (N, 2) arrays
         The accepted matches.
     rejected_uv1 : (K, 2) array
@@ -314,12 +307,11 @@ def write_report(path: str | PathLike[str], content: ReportContent) -> None:
     if dem.shape != grid.shape:
         raise InputError(f"write_report: dem shape {dem.shape} does not match the grid (height, width) {grid.shape}")
 
-    matches = figures.matches_figure(image1, image2, uv1, uv2, rejected, reasons)
-    epipolar = figures.epipolar_figure(image1, image2, Q, M_I, uv1)
+    photos = figures.photos(image1, image2)
     title = c.title
     parts = [
         "<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
-        f"<title>{html.escape(title)}</title><style>{_STYLE}</style></head><body>",
+        f"<title>{html.escape(title)}</title><style>{_STYLE}</style></head><body>", figures.photo_defs(photos),
         f"<h1>{html.escape(title)}</h1>", verdict_banner_html(c.quality), summary_html(c, dem),
         (f'<p class="note">stereo {html.escape(__version__)}: {len(uv1):,} accepted matches, '
          f"{len(rejected):,} rejected grid points.</p>"),
@@ -327,13 +319,13 @@ def write_report(path: str | PathLike[str], content: ReportContent) -> None:
         "<h2>Matches</h2>",
         ('<p class="note">Accepted matches in green on both images; grid points of the first image that '
          "found no match, coloured by the reason (as figure 1 of Hartley, Gupta and Chang).</p>"),
-        _img(matches, "accepted and rejected matches"),
+        figures.matches_figure(*photos, uv1, uv2, rejected, reasons),
         "<h2>Epipolar geometry</h2>",
         ('<p class="note">Points u of the first image (+) and u\' = M_I u in the second; the epipolar line '
          "Q u in the second image and Q<sup>T</sup> u' in the first, one colour per pair.</p>"),
-        _img(epipolar, "epipolar lines in both images"),
+        figures.epipolar_figure(*photos, Q, M_I, uv1),
         "<h2>Elevation model</h2>", _dem_section(dem, grid, _layers(c.layers, grid)),
-        "<h2>Ground control residuals</h2>", _gcp_map(image1, image2, c.gcp_table), gcp_table_html(c.gcp_table),
+        "<h2>Ground control residuals</h2>", _gcp_map(photos, c.gcp_table), gcp_table_html(c.gcp_table),
         "<h2>Counts</h2>", _key_value_table(_flatten(c.counts), ("count", "value")),
         "<h2>Timings</h2>", _key_value_table(_timing_rows(c.timings), ("stage", "seconds")),
         "</body></html>",

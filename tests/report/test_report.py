@@ -9,15 +9,18 @@ import sys
 from html.parser import HTMLParser
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
 from stereo.errors import InputError
 from stereo.io.geotiff import GeoGrid
 from stereo.report import ReportContent, write_report
-from stereo.report.figures import MAX_DISPLAY_PX, clip_line, display_image, epipolar_samples
+from stereo.report.figures import NO_DATA_RGB, clip_line, epipolar_samples
+from stereo.report.raster import MAX_DISPLAY_PX, colour_lut, display_image, hillshade, soft_light
+from stereo.report.svg import Frame, dots, nice_ticks, tick_labels
 
-IMAGE = re.compile(r"data:image/(png|jpeg);base64,")
+FIGURE = re.compile(r'<svg class="figure"')
 MAGIC = {"png": b"\x89PNG\r\n\x1a\n", "jpeg": b"\xff\xd8\xff"}
 
 
@@ -101,6 +104,18 @@ def embedded_images(text):
                                                                    text)]
 
 
+def figures_by_label(text):
+    """Each figure's text (up to the next figure) by its accessible name."""
+    starts = [m.start() for m in FIGURE.finditer(text)] + [len(text)]
+    return {re.search(r'aria-label="([^"]*)"', text[a:b]).group(1): text[a:b] for a, b in zip(starts, starts[1:])}
+
+
+def decoded(svg_text):
+    """The first raster of ``svg_text`` as an RGB array."""
+    _, data = embedded_images(svg_text)[0]
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
+
+
 @pytest.fixture(scope="module")
 def report(tmp_path_factory):
     """The report of :func:`inputs` (written once for the tests that only read it)."""
@@ -109,15 +124,19 @@ def report(tmp_path_factory):
     return path
 
 
-def test_report_is_one_html_file_with_four_embedded_figures(report):
+def test_report_is_one_html_file_with_four_figures(report):
     assert [p.name for p in report.parent.iterdir()] == ["report.html"]
     text = report.read_text(encoding="utf-8")
     assert text.startswith("<!DOCTYPE html>") and text.rstrip().endswith("</html>")
     parse(text)
-    assert len(IMAGE.findall(text)) == 4
+    assert len(FIGURE.findall(text)) == 4  # matches, epipolar lines, relief, histogram
     images = embedded_images(text)
     assert all(data.startswith(MAGIC[kind]) for kind, data in images)
-    assert [kind for kind, _ in images] == ["jpeg", "jpeg", "jpeg", "png"]  # photographs as JPEG, the histogram PNG
+    assert [kind for kind, _ in images] == ["jpeg", "jpeg", "jpeg"]  # the two photographs once each, the relief
+    # Each photograph is embedded once and drawn by reference in both figures over the pair.
+    assert text.count('href="#photo-first"') == text.count('href="#photo-second"') == 2
+    for label in ("u (px)", "v (px)", "easting (m)", "northing (m)", "elevation (m)", "cells"):
+        assert f">{label}</text>" in text, label
     assert "<h2>Summary</h2>" in text and text.index("<h2>Summary</h2>") < text.index("<h2>Matches</h2>")
     assert "<title>stereo run: &lt;pair &amp; co&gt;</title>" in text
     assert "src=\"http" not in text and "<link" not in text and "<script" not in text  # nothing external
@@ -148,16 +167,17 @@ def test_all_nan_dem_says_no_elevation(tmp_path):
     text = path.read_text(encoding="utf-8")
     parse(text)
     assert "no elevation" in text
-    assert len(IMAGE.findall(text)) == 2  # matches and epipolar lines, no relief or histogram
+    assert len(FIGURE.findall(text)) == 2  # matches and epipolar lines, no relief or histogram
 
 
 def test_zero_rejected_points_and_zero_matches(tmp_path):
     args = inputs(n_rejected=0)
     write_report(tmp_path / "a.html", ReportContent(**args))
-    assert len(IMAGE.findall((tmp_path / "a.html").read_text(encoding="utf-8"))) == 4
+    assert len(FIGURE.findall((tmp_path / "a.html").read_text(encoding="utf-8"))) == 4
     args.update(accepted_uv1=np.empty((0, 2)), accepted_uv2=np.empty((0, 2)), rejected_uv1=[], rejected_reason=[])
     write_report(tmp_path / "b.html", ReportContent(**args))
-    assert len(IMAGE.findall((tmp_path / "b.html").read_text(encoding="utf-8"))) == 4
+    text = (tmp_path / "b.html").read_text(encoding="utf-8")
+    assert len(FIGURE.findall(text)) == 4 and "accepted (0)" in text
 
 
 def test_integer_ids_warnings_and_a_one_row_dem(tmp_path):
@@ -170,7 +190,7 @@ def test_integer_ids_warnings_and_a_one_row_dem(tmp_path):
     rows = parse(text).rows
     assert ["1001", "0.500", "no"] in [r["cells"] for r in rows]
     assert "tie point 3 is 40 px from its epipolar line: &lt;check it&gt;" in text
-    assert len(IMAGE.findall(text)) == 4  # a one-row DEM is drawn unshaded
+    assert len(FIGURE.findall(text)) == 4  # a one-row DEM is drawn unshaded
     assert "local metric frame" in text
 
 
@@ -187,22 +207,64 @@ def test_bad_inputs_are_refused(tmp_path):
     assert not (tmp_path / "r.html").exists()
 
 
-def test_importing_and_writing_never_touch_pyplot(tmp_path):
+def test_writing_a_report_never_imports_matplotlib(tmp_path):
+    """Its import alone would be a large part of the report's time."""
     code = (
         "import sys\n"
         "import stereo.report\n"
-        "assert not any(m.startswith('matplotlib') for m in sys.modules), 'matplotlib imported at import'\n"
         "from tests.report.test_report import inputs\n"
         f"stereo.report.write_report({str(tmp_path / 'r.html')!r},\n"
         "                            stereo.report.ReportContent(**inputs(size=64, n=200, n_rejected=20)))\n"
-        "assert 'matplotlib' in sys.modules\n"
-        "assert 'matplotlib.pyplot' not in sys.modules, 'pyplot imported'\n"
+        "assert not any(m.startswith('matplotlib') for m in sys.modules), 'matplotlib imported'\n"
     )
     root = Path(__file__).resolve().parents[2]  # where the tests package imports from
     done = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, timeout=120,
                           cwd=root)
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "r.html").exists()
+
+
+def test_the_maps_show_holes_in_magenta_and_say_so(report):
+    text = report.read_text(encoding="utf-8")
+    relief = figures_by_label(text)["shaded relief of the DEM"]
+    assert "no elevation</text>" in relief and ">elevation (m)</text>" in relief  # legend and colour bar
+    rgb = decoded(relief).astype(int)
+    assert rgb.shape[:2] == (120, 180)  # the grid's cells, not decimated
+    hole = rgb[2:8, 2:18].reshape(-1, 3)  # inputs() leaves dem[:10, :20] empty
+    assert np.abs(hole - NO_DATA_RGB).max() < 40  # JPEG's tolerance
+    assert np.abs(rgb[60:, 60:].reshape(-1, 3) - NO_DATA_RGB).sum(axis=1).min() > 100  # no magenta on terrain
+
+
+def test_the_matches_legend_counts_each_set(report):
+    matches = figures_by_label(report.read_text(encoding="utf-8"))["accepted and rejected matches"]
+    args = inputs()
+    for name in ("low_score", "no_texture", "outside_second_image"):
+        n = int((args["rejected_reason"] == name).sum())
+        assert f">{name.replace('_', ' ')} ({n:,})</text>" in matches
+    assert matches.count(">accepted (5,000)</text>") == 2  # on both images
+
+
+def test_gcp_residual_vectors_point_along_the_residual_enlarged_by_the_stated_factor(tmp_path):
+    args = inputs(size=256)
+    gcps = [{"id": "A", "image": "left", "u": 100.0, "v": 50.0, "du_px": 0.8, "dv_px": -0.6, "residual_px": 1.0},
+            {"id": "B", "image": "left", "u": 30.0, "v": 200.0, "du_px": -0.2, "dv_px": 0.1, "residual_px": 0.22,
+             "blunder": True},
+            {"id": "C", "image": "right", "u": 180.0, "v": 120.0, "du_px": 0.0, "dv_px": 0.4, "residual_px": 0.4}]
+    write_report(tmp_path / "r.html", ReportContent(**{**args, "gcp_table": gcps}))
+    figure = figures_by_label((tmp_path / "r.html").read_text(encoding="utf-8"))["GCP positions and residual vectors"]
+    factor = 0.1 * 256 / 1.0  # the longest residual spans a tenth of the image
+    assert figure.count(f"GCP residuals x {factor:.3g}</text>") == 2
+    lines = re.findall(r'<line x1="([-\d.]+)" y1="([-\d.]+)" x2="([-\d.]+)" y2="([-\d.]+)" stroke="(#\w+)"', figure)
+    assert len(lines) == 3
+    scale = 560 / 256  # panel pixels per image pixel
+    by_start = {(round(float(x1) / scale - 0.5), round(float(y1) / scale - 0.5)): (float(x2) - float(x1),
+                                                                                   float(y2) - float(y1), colour)
+                for x1, y1, x2, y2, colour in lines}
+    for g in gcps:
+        dx, dy, colour = by_start[(round(g["u"]), round(g["v"]))]
+        np.testing.assert_allclose([dx, dy], [factor * scale * g["du_px"], factor * scale * g["dv_px"]], atol=0.15)
+        assert (colour == "#d62728") == bool(g.get("blunder"))
+    assert ">blunder</text>" in figure
 
 
 # --- figure helpers ------------------------------------------------------------
@@ -272,3 +334,73 @@ def test_the_summary_gives_q_and_the_matched_share_from_the_quality_block(tmp_pa
     assert rows["self-check verdict"] == "good" and rows["overlap matched"] == "77.6%"
     assert rows["tie points from their epipolar lines, median (px)"] == "1.17"
     assert rows["Q refitted on halves, RMS change (px)"] == "0.005"
+
+
+@pytest.mark.parametrize("name", ["terrain", "magma", "viridis"])
+def test_colour_maps_are_matplotlibs(name):
+    from matplotlib import colormaps
+
+    theirs = np.round(255 * colormaps[name](np.linspace(0.0, 1.0, 256))[:, :3])
+    assert np.abs(colour_lut(name).astype(int) - theirs).max() <= 1
+
+
+def test_shaded_relief_is_matplotlibs_soft_light_hillshade():
+    from matplotlib import colormaps
+    from matplotlib.colors import LightSource, Normalize
+
+    rng = np.random.default_rng(4)
+    y, x = np.mgrid[0:60, 0:90]
+    dem = 300 + 20 * np.sin(x / 9.0) * np.cos(y / 13.0) + 5 * (x / 90.0) + rng.normal(0, 0.2, (60, 90))
+    norm, cmap = Normalize(290.0, 320.0), colormaps["terrain"]
+    theirs = LightSource(azdeg=315, altdeg=45).shade(dem, cmap=cmap, norm=norm, blend_mode="soft", vert_exag=3.0,
+                                                     dx=2.0, dy=2.0)[..., :3]
+    ours = soft_light(cmap(norm(dem))[..., :3], hillshade(dem, 2.0, 3.0))
+    np.testing.assert_allclose(ours, theirs, atol=1e-9)
+
+
+def test_a_45_degree_slope_facing_the_sun_is_fully_lit_and_the_opposite_one_grazed():
+    """The sun at 45 degrees from the north-west: on a plane (one intensity,
+    not stretched) the cosine of the angle between the normal and the sun."""
+    y, x = np.mgrid[0:20, 0:20].astype(float)
+    faces_nw = (x + y) * 2.0 / np.sqrt(2)  # falls 1 m a metre towards the north-west, on 2 m cells
+    np.testing.assert_allclose(hillshade(faces_nw, 2.0), 1.0, atol=1e-12)
+    np.testing.assert_allclose(hillshade(-faces_nw, 2.0), 0.0, atol=1e-12)
+    np.testing.assert_allclose(hillshade(np.zeros((5, 5)), 2.0), np.sin(np.radians(45)), atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("lo", "hi", "most", "expected"),
+    [
+        (-0.5, 1023.5, 6, [0, 200, 400, 600, 800, 1000]),
+        (4203420.0, 4203120.0, 4, [4203200, 4203300, 4203400]),  # a map's northing, top to bottom
+        (0.0, 1.234, 5, [0.0, 0.5, 1.0]),
+        (-3.0, 3.0, 7, [-3, -2, -1, 0, 1, 2, 3]),
+    ],
+)
+def test_nice_ticks(lo, hi, most, expected):
+    ticks = nice_ticks(lo, hi, most)
+    np.testing.assert_allclose(ticks, expected, atol=1e-9)
+    assert len(ticks) <= most
+
+
+def test_tick_labels_are_plain_with_the_decimals_of_the_step():
+    assert tick_labels(nice_ticks(4203120.0, 4203420.0, 4)) == ["4203200", "4203300", "4203400"]
+    assert tick_labels(nice_ticks(-0.3, 0.3, 4)) == ["-0.2", "0.0", "0.2"]
+    assert tick_labels(np.array([-1e-17, 0.05, 0.1])) == ["0.00", "0.05", "0.10"]
+
+
+def test_an_image_frame_puts_the_pixel_edges_on_its_edges():
+    frame = Frame.of_image((300, 400), 560)
+    assert (frame.width, frame.height) == (560, 420)
+    np.testing.assert_allclose(frame.px([(-0.5, -0.5), (399.5, 299.5), (199.5, 149.5)]),
+                               [(0, 0), (560, 420), (280, 210)])
+
+
+def test_dots_put_every_point_back_where_it_was():
+    rng = np.random.default_rng(5)
+    xy = rng.random((500, 2)) * [560, 420]
+    path = re.fullmatch(r'<path d="M([^"]*)" .*', dots(xy, "#000")).group(1)
+    moves = np.array([[int(a), int(b)] for a, b in re.findall(r"(-?\d+)[ ]?(-?\d+)h0m?", path)])
+    assert len(moves) == 500
+    back = np.cumsum(moves, axis=0)
+    assert sorted(map(tuple, back.tolist())) == sorted(map(tuple, np.round(xy).astype(int).tolist()))

@@ -191,4 +191,4 @@ def test_gcp_rows_give_their_residual_vectors_and_the_report_maps_them(quick_run
     for r in rows:
         assert abs(np.hypot(r["du_px"], r["dv_px"]) - r["residual_px"]) < 2e-3
     text = (out / "report.html").read_text(encoding="utf-8")
-    assert 'alt="GCP positions and residual vectors"' in text
+    assert 'aria-label="GCP positions and residual vectors"' in text

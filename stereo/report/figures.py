@@ -28,7 +28,6 @@ import numpy as np
 from stereo.io.geotiff import GeoGrid
 from stereo.report import svg
 from stereo.report.raster import (
-    MAX_DISPLAY_PX,
     apply_lut,
     colour_lut,
     decimate,
@@ -39,9 +38,8 @@ from stereo.report.raster import (
     soft_light,
 )
 
-__all__ = ["MAX_DISPLAY_PX", "Photo", "clip_line", "display_image", "epipolar_figure", "epipolar_samples",
-           "gcp_figure", "histogram_figure", "layers_figure", "matches_figure", "photo_defs", "photos",
-           "relief_figure"]
+__all__ = ["Photo", "clip_line", "epipolar_figure", "epipolar_samples", "gcp_figure", "histogram_figure",
+           "layers_figure", "matches_figure", "photo_defs", "photos", "relief_figure"]
 
 # Panel sizes (longest side, pixels): two photographs or the relief fill the page's 1250 px with
 # their axes; three layer maps share it.
@@ -187,7 +185,7 @@ def epipolar_samples(uv1, shape: tuple[int, int], n: int = 8) -> np.ndarray:
 def _crosses(xy: np.ndarray, colour: str, half: float = 6.0) -> str:
     """``+`` marks at the ``(N, 2)`` pixel positions ``xy``."""
     dx, dy = np.array([half, 0.0]), np.array([0.0, half])
-    return (svg.segments(np.concatenate([xy - dx, xy - dy]), np.concatenate([xy + dx, xy + dy]), colour, 2.0))
+    return svg.segments(np.concatenate([xy - dx, xy - dy]), np.concatenate([xy + dx, xy + dy]), colour, 2.0)
 
 
 def epipolar_figure(photo1: Photo, photo2: Photo, Q, M_I, uv1=None, n: int = 8) -> str:
@@ -280,7 +278,7 @@ def relief_figure(dem, grid: GeoGrid) -> str:
     degrees, soft-light blended with the terrain colour map over the 2nd-98th
     elevation percentiles), axes in easting and northing, a colour bar in
     metres. NaN cells show :data:`NO_DATA_COLOUR`. Large grids are decimated to
-    at most :data:`MAX_DISPLAY_PX` cells a side."""
+    at most :data:`~stereo.report.raster.MAX_DISPLAY_PX` cells a side."""
     d, step = decimate(dem)
     valid = np.isfinite(d)
     lo, hi = np.percentile(d[valid], [2.0, 98.0])

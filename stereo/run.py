@@ -309,14 +309,16 @@ def orientation_height_m(orientation: Orientation, points: WorldPoints) -> float
     return float(np.sqrt(np.mean(orientation.gcp_residual_px**2)) * np.median(per_px))
 
 
-def _check_grid_size(xyz: np.ndarray, resolution: float, where: str, key: str | None, gsd: float) -> None:
+def _check_grid_size(xyz: np.ndarray, resolution: float, where: str, key: str | None, gsd: float,
+                     tiled: bool = False) -> None:
     """Refuse a DEM of fewer than :data:`MIN_DEM_CELLS` cells, or of more than
-    the available memory holds, before it is made. ``where`` says where the
-    resolution came from, ``key`` its config key (None: it is the ground
-    sample distance ``gsd``)."""
+    the available memory holds (``tiled``: made tile by tile, only of more
+    than :data:`~stereo.dem.grid.MAX_CELLS`), before it is made. ``where``
+    says where the resolution came from, ``key`` its config key (None: it is
+    the ground sample distance ``gsd``)."""
     height, width = grid_shape(xyz, resolution)
     cells = height * width
-    need, free = cells * DEM_BYTES_PER_CELL, available_memory()
+    need, free = cells * DEM_BYTES_PER_CELL, None if tiled else available_memory()
     if cells < MIN_DEM_CELLS:
         raise ConfigError(f"{where}: {resolution:g} m gives a DEM of {width} x {height} cells; expected a cell size "
                           f"near the ground sample distance ({gsd:.3g} m)")

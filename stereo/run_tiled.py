@@ -31,7 +31,7 @@ from stereo.dem.tiled import make_dem_tiled
 from stereo.errors import InputError, StereoError
 from stereo.geometry import cameras_from_fundamental
 from stereo.io.atomic import atomic_output_dir, write_text
-from stereo.io.crs import crs_wkt, reproject_xy
+from stereo.io.crs import check_extent, crs_wkt, reproject_xy
 from stereo.io.images import IMAGE_TILE, TIFF_SUFFIXES, ImageSource
 from stereo.io.las import LasWriter, intensity_from_grey
 from stereo.io.matches import MatchesWriter, format_rows
@@ -94,7 +94,13 @@ def run_tiled(pair: Pair, config: Config, out: Path, *, force: bool, protect: tu
         xyz_sample = sample_points.xyz[sample_points.keep]
         resolution, where, key, gsd = whole.dem_resolution(xyz_sample, orientation, pair, config,
                                                             "--resolution" if options.resolution else None)
+        pair.check_dem_extent(xyz_sample)
         epsg = options.epsg if options.epsg is not None else pair.crs_epsg
+        if epsg != pair.crs_epsg:
+            xyz_sample = reproject_xy(xyz_sample, pair.crs_epsg, epsg)
+            check_extent((*xyz_sample[:, :2].min(axis=0), *xyz_sample[:, :2].max(axis=0)), epsg, "--crs",
+                         "the DEM's points")
+        whole._check_grid_size(xyz_sample, resolution, where, key, gsd, tiled=True)
         orientation_sigma = whole.orientation_height_m(orientation, sample_points)
 
         with atomic_output_dir(out, force, kind=whole.RUN_OUTPUT, protect=protect) as tmp:

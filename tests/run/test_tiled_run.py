@@ -151,3 +151,15 @@ def test_png_images_are_decoded_once_into_tiled_tiffs(runs, tmp_path):
     result = cli("run", pair, "--out", out, "--no-report", "--config", _config(tmp_path, TILE))
     assert result.returncode == 0, result.stderr
     np.testing.assert_array_equal(read_geotiff(out / "dem.tif")[0], read_geotiff(tiled / "dem.tif")[0])
+
+
+def test_a_tiled_run_takes_the_output_options(runs, tmp_path):
+    work, whole, _ = runs
+    out = tmp_path / "laea"
+    result = cli("run", QUICK, "--out", out, "--no-report", "--config", _config(tmp_path, TILE), "--crs", "EPSG:3035",
+                 "--resolution", "3", "--nodata", "-9999")
+    assert result.returncode == 0, result.stderr
+    dem, grid = read_geotiff(out / "dem.tif")
+    assert grid.epsg == 3035 and grid.resolution == 3
+    figures = score_dem(QUICK, out)
+    assert figures["completeness_pct"] > 85 and figures["nmad_m"] < 2 * score_dem(QUICK, whole)["nmad_m"]

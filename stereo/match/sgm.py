@@ -24,7 +24,7 @@ difference of their predictions before they are compared, so that ``P1`` and
 
 The answer is taken only where the first one jumps
 (:func:`discontinuity_zone`); the aggregation runs over the whole level, each
-scanline step one vectorised operation over all the paths of that direction.
+scanline step one vectorised operation over the paths of all four directions.
 """
 
 from __future__ import annotations
@@ -81,66 +81,82 @@ def discontinuity_zone(t: np.ndarray, valid: np.ndarray, window: int, jump_px: f
         return valid & (hi - lo > jump_px)
 
 
-def _accumulate(cost: np.ndarray, shift: np.ndarray, p1: float, p2: float, total: np.ndarray, first: bool) -> None:
-    """Add the path costs ``L_r`` along the first axis of ``cost`` (steps, K,
-    paths) to ``total`` (same shape), or write them there when ``first``.
-    The layout is steps first, so that each step is one contiguous block;
-    ``shift`` (steps - 1, paths) is the rounded change of the prediction from
-    one step to the next, by which the previous step's labels are aligned
-    before they are compared."""
-    C, K, R = cost.shape
+def _path_sums(directions: list[tuple[np.ndarray, np.ndarray, np.ndarray]], p1: float, p2: float) -> None:
+    """Add the path costs ``L_r`` of every direction to its output: each of
+    ``directions`` is ``(cost, shift, out)``, ``cost`` (steps, K, paths) the
+    costs in the order of the steps (steps first, so that each step is one
+    contiguous block), ``shift`` (steps - 1, paths) the
+    rounded change of the prediction from one step to the next, by which the
+    previous step's labels are aligned before they are compared, and ``out``
+    (steps, K, paths) where ``L_r`` is added.
+
+    All directions run in one recursion over their paths side by side, the
+    longest first (the paths still running are then a prefix), so that each
+    step is one set of array operations over the paths of all four
+    directions instead of one set per direction, a quarter of the calls."""
+    directions = sorted(directions, key=lambda d: -d[0].shape[0])
+    K = directions[0][0].shape[1]
+    widths = [cost.shape[2] for cost, _, _ in directions]
+    starts = np.concatenate([[0], np.cumsum(widths)])
+    steps = max(len(cost) for cost, _, _ in directions)
+    # Paths still running at each step: a prefix, since the longest come first.
+    running = [int(starts[sum(len(cost) > c for cost, _, _ in directions)]) for c in range(steps)]
+    shift = np.zeros((max(steps - 1, 0), int(starts[-1])), np.int64)
+    for (_, sh, _), a, b in zip(directions, starts[:-1], starts[1:], strict=True):
+        shift[: len(sh), a:b] = sh
+    moved_step, moved_path = np.nonzero(shift)  # few paths move: the prediction is smooth
+    bounds = np.searchsorted(moved_step, np.arange(steps))
     labels = np.arange(K)[:, None]
     p1, p2 = np.float32(p1), np.float32(p2)
-    prev = cost[0].copy()
-    if first:
-        total[0] = prev
-    else:
-        total[0] += prev
-    scratch = np.empty((K, R), np.float32)
-    neighbour = np.empty((K, R), np.float32)
-    for c in range(1, C):
-        floor = prev.min(axis=0)
-        moved = np.flatnonzero(shift[c - 1])  # few paths: the prediction is smooth
+    # The previous step's L between two rows of +inf, so that min(L(k - 1),
+    # L(k + 1)) is one operation, one-sided at the ends of the range.
+    prev = np.full((K + 2, int(starts[-1])), np.inf, np.float32)
+    cur_all = prev.copy()
+    neighbour_all = np.empty((K, int(starts[-1])), np.float32)
+    for (cost, _, out), a, b in zip(directions, starts[:-1], starts[1:], strict=True):
+        prev[1:-1, a:b] = cost[0]
+        out[0] += prev[1:-1, a:b]
+    for c in range(1, steps):
+        n = running[c]
+        last = prev[1:-1, :n]
+        floor = last.min(axis=0)
+        moved = moved_path[bounds[c - 1] : bounds[c]]
         if moved.size:
-            if first:
-                prev = prev.copy()  # a view of total, which must keep it
             idx = labels + shift[c - 1, moved]
             inside = (idx >= 0) & (idx < K)
-            prev[:, moved] = np.where(inside, prev[np.minimum(np.maximum(idx, 0), K - 1), moved], _UNREACHABLE)
-        # min(L(k - 1), L(k + 1)) + P1, one-sided at the ends of the range
-        neighbour[0] = prev[1]
-        neighbour[-1] = prev[-2]
-        np.minimum(prev[:-2], prev[2:], out=neighbour[1:-1])
+            last[:, moved] = np.where(inside, last[np.minimum(np.maximum(idx, 0), K - 1), moved], _UNREACHABLE)
+        neighbour = np.minimum(prev[:-2, :n], prev[2:, :n], out=neighbour_all[:, :n])
         neighbour += p1
-        cur = total[c] if first else scratch
-        np.minimum(neighbour, prev, out=cur)
+        cur = cur_all[1:-1, :n]
+        np.minimum(neighbour, last, out=cur)
         np.minimum(cur, floor + p2, out=cur)
-        cur += cost[c]
+        for (cost, _, out), a, b in zip(directions, starts[:-1], starts[1:], strict=True):
+            if b <= n:
+                cur[:, a:b] += cost[c]
         cur -= floor
-        if first:
-            prev = cur
-        else:
-            total[c] += cur
-            prev, scratch = cur, prev
+        for (cost, _, out), a, b in zip(directions, starts[:-1], starts[1:], strict=True):
+            if b <= n:
+                out[c] += cur[:, a:b]
+        prev, cur_all = cur_all, prev
 
 
-def _both_ways(cost: np.ndarray, t0: np.ndarray, p1: float, p2: float) -> np.ndarray:
-    """``L_r`` summed over both directions of the paths along the first axis
-    of ``cost`` (steps, K, paths), ``t0`` (steps, paths)."""
-    shift = np.rint(np.diff(t0, axis=0)).astype(np.int64)
-    total = np.empty_like(cost)
-    _accumulate(cost, shift, p1, p2, total, first=True)
-    _accumulate(cost[::-1], -shift[::-1], p1, p2, total[::-1], first=False)
-    return total
-
-
-def aggregate(costs: list[np.ndarray], t0: np.ndarray, p1: float, p2: float) -> np.ndarray:
+def aggregate(costs: np.ndarray | list[np.ndarray], t0: np.ndarray, p1: float, p2: float) -> np.ndarray:
     """``S = sum_r L_r`` over four paths (along rows and columns, both ways)
     of the cost planes ``costs`` (K planes (h, w), plane ``k`` the cost of
-    candidate ``t0 + k - r``), as an (h, K, w) array. ``p1``, ``p2``: the
-    penalties of eq. 13, in units of the cost."""
-    down = _both_ways(np.stack(costs, axis=1), t0, p1, p2)  # steps = rows
-    along = _both_ways(np.stack([cv2.transpose(c) for c in costs], axis=1), cv2.transpose(t0), p1, p2)
-    for k in range(len(costs)):
-        down[:, k, :] += cv2.transpose(np.ascontiguousarray(along[:, k, :]))
-    return down
+    candidate ``t0 + k - r``; a (K, h, w) array or a list), as an (h, K, w)
+    array. ``p1``, ``p2``: the penalties of eq. 13, in units of the cost."""
+    down = np.stack(costs, axis=1)  # (h, K, w): steps = rows
+    along = np.stack([cv2.transpose(c) for c in costs], axis=1)  # (w, K, h): steps = columns
+    h, K, w = down.shape
+    shift_down = np.rint(np.diff(t0, axis=0)).astype(np.int64)
+    shift_along = np.rint(np.diff(cv2.transpose(t0), axis=0)).astype(np.int64)
+    # Each pixel's two sums of a kind start from 0 and get its two paths in
+    # either order, so that both, then S, are the same to the last bit as
+    # summing one whole direction after the other.
+    S = np.zeros((h, K, w), np.float32)
+    S_along = np.zeros((w, K, h), np.float32)
+    _path_sums([(down, shift_down, S), (down[::-1], -shift_down[::-1], S[::-1]),
+                (along, shift_along, S_along), (along[::-1], -shift_along[::-1], S_along[::-1])], p1, p2)
+    for k in range(K):
+        S[:, k, :] += cv2.transpose(np.ascontiguousarray(S_along[:, k, :]))
+    return S

@@ -69,18 +69,18 @@ def census(image: np.ndarray, size: int) -> np.ndarray:
     return codes
 
 
-def hamming_cost(codes: np.ndarray, target: np.ndarray, target_mask: np.ndarray, size: int) -> np.ndarray:
+def hamming_cost(codes: np.ndarray, target: np.ndarray, target_mask: np.ndarray, size: int,
+                 out: np.ndarray | None = None) -> np.ndarray:
     """The census cost of every window of the reference (``codes``, from
     :func:`census`) against ``target`` sampled on the same grid: the Hamming
     distance over the number of bits, in [0, 1]; 1 where the window reaches
-    outside ``target_mask``."""
+    outside ``target_mask`` (0/1, uint8 or float). Written into ``out`` (float32) if given."""
     bits = len(census_offsets(size)) ** 2 - 1
     distance = np.zeros(target.shape, np.uint8)
     for mine, theirs in zip(codes, census(target, size), strict=True):
         cv2.add(distance, cv2.LUT(cv2.bitwise_xor(mine, theirs), _POPCOUNT), dst=distance)
-    cost = distance.astype(np.float32)
-    np.divide(cost, np.float32(bits), out=cost)
-    kernel = np.ones((size, size), np.uint8)
-    outside = cv2.erode(target_mask.astype(np.float32), kernel, borderType=cv2.BORDER_REFLECT) <= 0.5
+    cost = np.divide(distance, np.float32(bits), out=out, dtype=np.float32)
+    mask = target_mask if target_mask.dtype == np.uint8 else target_mask.astype(np.float32)
+    outside = cv2.erode(mask, np.ones((size, size), np.uint8), borderType=cv2.BORDER_REFLECT) <= 0.5
     np.copyto(cost, np.float32(1.0), where=outside)
     return cost

@@ -83,10 +83,11 @@ class _Reference:
 
 
 def _scores_at(ref: _Reference, target: np.ndarray, target_mask: np.ndarray, H: np.ndarray | None, qu: np.ndarray,
-               qv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+               qv: np.ndarray) -> np.ndarray:
     """NCC of every window of ``ref`` with ``target`` sampled at ``H(qu, qv)``."""
     pu, pv = apply_homography(H, qu, qv)
-    return _ncc(ref, *_resampled(target, target_mask, pu, pv))
+    b, m = _resampled(target, target_mask, pu, pv)
+    return _ncc(ref, b, _inside(m, ref.size))
 
 
 def _resampled(target: np.ndarray, target_mask: np.ndarray, pu: np.ndarray, pv: np.ndarray
@@ -99,17 +100,40 @@ def _resampled(target: np.ndarray, target_mask: np.ndarray, pu: np.ndarray, pv: 
     return b, m
 
 
-def _ncc(ref: _Reference, b: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """NCC of every window of ``ref`` with ``b`` (-1 where a window reaches
-    outside the target's mask ``m``), and whether it stays inside."""
+def _inside(m: np.ndarray, size: int, out: np.ndarray | None = None) -> np.ndarray:
+    """1 where the ``size``-px window around a pixel lies wholly inside the
+    0/1 mask ``m``, else 0 (uint8). An erosion of the mask as bytes: the
+    same answer as a box filter's mean of 1 (reflected edges add only
+    pixels of the window itself), a quarter of the memory traffic."""
+    if m.dtype != np.uint8:
+        m = (m > 0).astype(np.uint8)
+    return cv2.erode(m, np.ones((size, size), np.uint8), dst=out, borderType=cv2.BORDER_REFLECT)
+
+
+def _ncc(ref: _Reference, b: np.ndarray, inside: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """NCC of every window of ``ref`` with ``b``, -1 where the window is not
+    ``inside`` the target (uint8 0/1, :func:`_inside`), into ``out`` if
+    given. The products and differences are formed in place, in two scratch
+    planes, so that a candidate makes (and touches) few new image-sized planes."""
     size = ref.size
     mean_b = _box(b, size)
-    var_b = np.maximum(_box(b * b, size) - mean_b * mean_b, 0.0)
-    cov = _box(ref.image * b, size) - ref.mean * mean_b
+    tmp = np.multiply(b, b)
+    var_b = _box(tmp, size)
+    np.multiply(mean_b, mean_b, out=tmp)
+    var_b -= tmp
+    np.maximum(var_b, 0.0, out=var_b)
+    np.multiply(ref.image, b, out=tmp)
+    cov = _box(tmp, size)
+    np.multiply(ref.mean, mean_b, out=tmp)
+    cov -= tmp
+    np.sqrt(var_b, out=var_b)
+    var_b *= ref.std
     with np.errstate(divide="ignore", invalid="ignore"):
-        score = cov / (ref.std * np.sqrt(var_b))
-    valid = _box(m, size) > 0.999
-    return np.where(valid & np.isfinite(score), score, -1.0).astype(np.float32), valid
+        score = np.divide(cov, var_b, out=out)
+    ok = np.isfinite(score)
+    ok &= inside.view(bool)
+    np.copyto(score, np.float32(-1.0), where=np.logical_not(ok, out=ok))
+    return score
 
 
 @dataclass
@@ -128,10 +152,12 @@ class _SmallWindowCost:
             return cls(None, census(image, size), size)
         return cls(_Reference.of(image, size), None, size)
 
-    def __call__(self, b: np.ndarray, m: np.ndarray) -> np.ndarray:
+    def __call__(self, b: np.ndarray, m: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """The costs of the windows against ``b``, whose mask is ``m`` (uint8 0/1), into ``out`` if given."""
         if self.codes is not None:
-            return hamming_cost(self.codes, b, m, self.size)
-        return 1.0 - _ncc(self.reference, b, m)[0]
+            return hamming_cost(self.codes, b, m, self.size, out)
+        score = _ncc(self.reference, b, _inside(m, self.size), out)
+        return np.subtract(np.float32(1.0), score, out=score)
 
 
 def epipolar_lines(H: np.ndarray | None, u: np.ndarray, v: np.ndarray, du: np.ndarray, dv: np.ndarray
@@ -186,37 +212,41 @@ def search_level(
     which with the score gives the match's precision (:func:`precision_along`).
     """
     h, w = reference.shape
-    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    u, v = np.arange(w, dtype=np.float32)[None, :], np.arange(h, dtype=np.float32)[:, None]
     base, step = epipolar_lines(H, u, v, d[..., 0], d[..., 1])
     ref = _Reference.of(reference, window)
     small = None if semi_global is None else _SmallWindowCost.of(reference, semi_global)
     scores = np.empty((2 * radius + 1, h, w), np.float32)
-    valids = np.empty((2 * radius + 1, h, w), bool)
-    costs = []
+    inside = np.empty((2 * radius + 1, h, w), np.uint8)  # 0/1, read as bool
+    costs = None if small is None else np.empty((2 * radius + 1, h, w), np.float32)
+    mask = (target_mask > 0).astype(np.uint8)
+    m = np.empty((h, w), np.uint8)
     for i, k in enumerate(range(-radius, radius + 1)):
-        b, m = _resampled(target, target_mask, *along_lines(base, step, t0 + np.float32(k)))
-        scores[i], valids[i] = _ncc(ref, b, m)
+        pu, pv = along_lines(base, step, t0 + np.float32(k))
+        b = cv2.remap(target, pu, pv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        cv2.remap(mask, pu, pv, cv2.INTER_NEAREST, dst=m, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        _ncc(ref, b, _inside(m, window, inside[i]), scores[i])
         if small is not None:
-            costs.append(small(b, m))
-    best, offset = _peaks(scores)
+            small(b, m, costs[i])
+    valids = inside.view(bool)
+    best, offset, centre, left, right = _peak_fit(scores)
     textured = ref.std > min_texture
-
-    def at_best(planes: np.ndarray) -> np.ndarray:
-        return np.take_along_axis(planes, best[None], 0)[0]
-
+    valid = np.take_along_axis(valids, best[None], 0)[0]
     if semi_global is not None:
-        plausible = textured & at_best(valids)
-        zone = discontinuity_zone(t0 + (best - radius) + offset, plausible, window, semi_global.jump_px)
+        zone = discontinuity_zone(t0 + (best - radius) + offset, textured & valid, window, semi_global.jump_px)
         zr, zc = np.nonzero(zone)
         if len(zr):
-            best[zr, zc], offset[zr, zc] = semi_global_choice(costs, t0, zr, zc, semi_global)
+            chosen, offset[zr, zc] = semi_global_choice(costs, t0, zr, zc, semi_global)
+            # The window's scores around the new choice, at the zone's pixels only.
+            best[zr, zc] = chosen
+            centre[zr, zc] = scores[chosen, zr, zc]
+            left[zr, zc] = scores[np.maximum(chosen - 1, 0), zr, zc]
+            right[zr, zc] = scores[np.minimum(chosen + 1, 2 * radius), zr, zc]
+            valid[zr, zc] = valids[chosen, zr, zc]
     interior = (best > 0) & (best < 2 * radius)
     t = t0 + (best - radius) + offset
-    centre = at_best(scores)
-    left = np.take_along_axis(scores, np.maximum(best - 1, 0)[None], 0)[0]
-    right = np.take_along_axis(scores, np.minimum(best + 1, 2 * radius)[None], 0)[0]
     curvature = np.where(interior, 2.0 * centre - left - right, 0.0).astype(np.float32)
-    return t.astype(np.float32), centre, interior, at_best(valids), textured, curvature
+    return t.astype(np.float32), centre, interior, valid, textured, curvature
 
 
 def parallax_laplacian(t: np.ndarray, reach: int = 3) -> np.ndarray:
@@ -269,9 +299,11 @@ def precision_along(score: np.ndarray, curvature: np.ndarray, laplacian: np.ndar
     return (PRECISION_SCALE * np.sqrt(noise + shape)).astype(np.float32)
 
 
-def _peaks(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Index of the largest of ``scores`` along the first axis and the
-    sub-pixel offset of the parabola's vertex there (0 at the range's ends)."""
+def _peak_fit(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Index of the largest of ``scores`` along the first axis, the sub-pixel
+    offset of the parabola's vertex there (0 at the range's ends), and the
+    three scores the parabola went through: the largest and its neighbours
+    before and after (clipped to the range)."""
     K = scores.shape[0]
     # A running maximum over the planes: argmax along the first axis copies
     # the whole stack to make that axis contiguous, twice the time.
@@ -284,11 +316,11 @@ def _peaks(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     right = np.take_along_axis(scores, np.clip(best + 1, 0, K - 1)[None], 0)[0]
     interior = (best > 0) & (best < K - 1)
     offset = np.where(interior, parabola_offset(left, centre, right), 0.0).astype(np.float32)
-    return best, offset
+    return best, offset, centre, left, right
 
 
 def semi_global_choice(
-    costs: list[np.ndarray], t0: np.ndarray, rows: np.ndarray, cols: np.ndarray, semi_global: SemiGlobal
+    costs: np.ndarray, t0: np.ndarray, rows: np.ndarray, cols: np.ndarray, semi_global: SemiGlobal
 ) -> tuple[np.ndarray, np.ndarray]:
     """The candidates ``t0 + k`` chosen again at the zone's pixels ``rows``,
     ``cols`` by their cost planes ``costs`` (census or ``1 - NCC`` costs of
@@ -317,7 +349,7 @@ def semi_global_choice(
         aggregated = np.stack([_bilinear_at(np.ascontiguousarray(S[:, k, :]), u, v) for k in range(len(costs))])
     else:
         aggregated = aggregate(costs, t0, semi_global.p1, semi_global.p2)[rows, :, cols].T  # (K, N)
-    return _peaks(-aggregated)
+    return _peak_fit(-aggregated)[:2]
 
 
 def _bilinear_at(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -356,7 +388,7 @@ def offset_across(
     qu = u + t * d[..., 0]
     qv = v + t * d[..., 1]
     left, centre, right = (
-        _scores_at(ref, target, target_mask, H, qu - k * d[..., 1], qv + k * d[..., 0])[0] for k in (-1.0, 0.0, 1.0)
+        _scores_at(ref, target, target_mask, H, qu - k * d[..., 1], qv + k * d[..., 0]) for k in (-1.0, 0.0, 1.0)
     )
     peak = (centre >= left) & (centre >= right)
     return np.where(peak, parabola_offset(left, centre, right), 0.0).astype(np.float32)

@@ -108,5 +108,7 @@ def parabola_offset(left: np.ndarray, centre: np.ndarray, right: np.ndarray) -> 
     three equally spaced scores, the middle one the largest."""
     denom = left - 2.0 * centre + right
     with np.errstate(divide="ignore", invalid="ignore"):
-        offset = np.where(denom < 0, 0.5 * (left - right) / denom, 0.0)
-    return np.clip(offset, -0.5, 0.5)
+        offset = 0.5 * (left - right) / denom
+    # In place where the vertex is not a maximum: a masked copy, a fraction of np.where's time on large arrays.
+    np.copyto(offset, 0.0, where=np.logical_not(denom < 0))
+    return np.clip(offset, -0.5, 0.5, out=offset)

@@ -231,7 +231,7 @@ def search_level(
     valids = inside.view(bool)
     best, offset, centre, left, right = _peak_fit(scores)
     textured = ref.std > min_texture
-    valid = np.take_along_axis(valids, best[None], 0)[0]
+    valid = _pick(valids, best)
     if semi_global is not None:
         zone = discontinuity_zone(t0 + (best - radius) + offset, textured & valid, window, semi_global.jump_px)
         zr, zc = np.nonzero(zone)
@@ -245,7 +245,10 @@ def search_level(
             valid[zr, zc] = valids[chosen, zr, zc]
     interior = (best > 0) & (best < 2 * radius)
     t = t0 + (best - radius) + offset
-    curvature = np.where(interior, 2.0 * centre - left - right, 0.0).astype(np.float32)
+    curvature = 2.0 * centre
+    curvature -= left
+    curvature -= right
+    np.copyto(curvature, 0.0, where=~interior)
     return t.astype(np.float32), centre, interior, valid, textured, curvature
 
 
@@ -304,19 +307,41 @@ def _peak_fit(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, n
     offset of the parabola's vertex there (0 at the range's ends), and the
     three scores the parabola went through: the largest and its neighbours
     before and after (clipped to the range)."""
+    scores = np.ascontiguousarray(scores)
     K = scores.shape[0]
-    # A running maximum over the planes: argmax along the first axis copies
-    # the whole stack to make that axis contiguous, twice the time.
-    best = np.zeros(scores.shape[1:], np.intp)
+    # A running maximum over the planes (argmax along the first axis copies
+    # the whole stack to make that axis contiguous). The index of the largest
+    # only grows, so for fewer than 256 planes it is a running maximum of
+    # bytes too, in OpenCV's comparisons: numpy's masked copies are several
+    # times slower where the scores' order changes from pixel to pixel.
     centre = scores[0].copy()
-    for k in range(1, K):
-        np.copyto(best, k, where=scores[k] > centre)
-        np.maximum(centre, scores[k], out=centre)
-    left = np.take_along_axis(scores, np.clip(best - 1, 0, K - 1)[None], 0)[0]
-    right = np.take_along_axis(scores, np.clip(best + 1, 0, K - 1)[None], 0)[0]
-    interior = (best > 0) & (best < K - 1)
-    offset = np.where(interior, parabola_offset(left, centre, right), 0.0).astype(np.float32)
-    return best, offset, centre, left, right
+    if K < 256:
+        best = np.zeros(scores.shape[1:], np.uint8)
+        larger = np.empty_like(best)
+        for k in range(1, K):
+            cv2.compare(scores[k], centre, cv2.CMP_GT, dst=larger)
+            cv2.max(best, cv2.bitwise_and(larger, k, dst=larger), dst=best)
+            np.maximum(centre, scores[k], out=centre)
+    else:
+        best = np.zeros(scores.shape[1:], np.intp)
+        for k in range(1, K):
+            np.copyto(best, k, where=scores[k] > centre)
+            np.maximum(centre, scores[k], out=centre)
+    left = _pick(scores, np.maximum(best, 1) - 1)
+    right = _pick(scores, np.minimum(best + 1, K - 1))
+    offset = parabola_offset(left, centre, right).astype(np.float32, copy=False)
+    np.copyto(offset, 0.0, where=(best == 0) | (best == K - 1))
+    return best.astype(np.intp), offset, centre, left, right
+
+
+def _pick(planes: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """``planes[k[p], p]`` at every position ``p`` of ``k``, for a C-ordered
+    stack ``planes`` (K, ...): one gather by flat index, half the time of
+    ``np.take_along_axis``."""
+    index = k.astype(np.intp)
+    index *= k.size
+    index += np.arange(k.size).reshape(k.shape)
+    return planes.reshape(-1).take(index)
 
 
 def semi_global_choice(

@@ -30,9 +30,6 @@ import numpy as np
 # windows are sampled sparsely over their whole extent.
 MAX_SAMPLES = 7
 
-# Set bits of every byte value.
-_POPCOUNT = np.array([bin(i).count("1") for i in range(256)], np.uint8)
-
 
 def census_offsets(size: int) -> np.ndarray:
     """Integer offsets (one per axis, symmetric, with 0) of the neighbours
@@ -76,9 +73,9 @@ def hamming_cost(codes: np.ndarray, target: np.ndarray, target_mask: np.ndarray,
     distance over the number of bits, in [0, 1]; 1 where the window reaches
     outside ``target_mask`` (0/1, uint8 or float). Written into ``out`` (float32) if given."""
     bits = len(census_offsets(size)) ** 2 - 1
-    distance = np.zeros(target.shape, np.uint8)
-    for mine, theirs in zip(codes, census(target, size), strict=True):
-        cv2.add(distance, cv2.LUT(cv2.bitwise_xor(mine, theirs), _POPCOUNT), dst=distance)
+    # The set bits of all byte planes in one call each (numpy's popcount), then their sum: at most 48 bits.
+    differ = np.bitwise_xor(codes, census(target, size))
+    distance = np.bitwise_count(differ, out=differ).sum(axis=0, dtype=np.uint8)
     cost = np.divide(distance, np.float32(bits), out=out, dtype=np.float32)
     mask = target_mask if target_mask.dtype == np.uint8 else target_mask.astype(np.float32)
     outside = cv2.erode(mask, np.ones((size, size), np.uint8), borderType=cv2.BORDER_REFLECT) <= 0.5

@@ -16,6 +16,7 @@ import sys
 from collections.abc import Sequence
 
 from stereo import __version__
+from stereo.blas import single_threaded_blas
 from stereo.cli.progress import configure_logging
 from stereo.errors import StereoError
 from stereo.memory import keep_freed_memory
@@ -47,6 +48,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     keep_freed_memory()
+    single_threaded_blas()
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(argv[0] if argv and argv[0] in SUBCOMMANDS else None)
     args = parser.parse_args(argv)

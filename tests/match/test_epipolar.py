@@ -1,4 +1,5 @@
-"""The dense epipolar search against exact shifts: its direction field, the measurement across the lines, faint textures."""
+"""The dense epipolar search against exact shifts: its direction field, the measurement across the lines,
+faint textures; and its peak fit against np.argmax."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from stereo.match.epipolar import direction_field, offset_across, search_level
+from stereo.match.epipolar import _peak_fit, direction_field, offset_across, search_level
 
 from .synthetic import texture
 
@@ -56,3 +57,21 @@ def test_a_faint_texture_matches_and_min_texture_sets_how_faint():
     assert np.median(np.abs(t[inner] - 2.0)) < 0.05 and np.median(score[inner]) > 0.95
     textured = search_level(ref, target, np.ones_like(ref), None, d, t0, 4, 11, 0.01)[4]
     assert np.mean(textured[inner]) < 0.1
+
+
+@pytest.mark.parametrize("K", [11, 300])
+def test_peak_fit_takes_the_first_largest_score_and_its_neighbours(K):
+    """Against np.argmax (the first of equal maxima) and a direct reading of
+    the neighbours, for the byte path (K < 256) and the general one; ties
+    are frequent in scores rounded to a few levels."""
+    rng = np.random.default_rng(K)
+    scores = np.round(rng.random((K, 40, 30)) * 6).astype(np.float32) / 6
+    best, offset, centre, left, right = _peak_fit(scores)
+    expected = np.argmax(scores, axis=0)
+    assert best.dtype == np.intp and np.array_equal(best, expected)
+    rows, cols = np.indices(best.shape)
+    assert np.array_equal(centre, scores[expected, rows, cols])
+    assert np.array_equal(left, scores[np.maximum(expected - 1, 0), rows, cols])
+    assert np.array_equal(right, scores[np.minimum(expected + 1, K - 1), rows, cols])
+    ends = (expected == 0) | (expected == K - 1)
+    assert (offset[ends] == 0).all() and (np.abs(offset) <= 0.5).all()

@@ -229,25 +229,24 @@ def search_level(
         if small is not None:
             small(b, m, costs[i])
     valids = inside.view(bool)
-    best, offset, centre, left, right = _peak_fit(scores)
+    best, offset, centre, curvature = _peak_fit(scores)
     textured = ref.std > min_texture
     valid = _pick(valids, best)
     if semi_global is not None:
-        zone = discontinuity_zone(t0 + (best - radius) + offset, textured & valid, window, semi_global.jump_px)
+        zone = discontinuity_zone(t0 + (best.astype(np.intp) - radius) + offset, textured & valid, window,
+                                  semi_global.jump_px)
         zr, zc = np.nonzero(zone)
         if len(zr):
             chosen, offset[zr, zc] = semi_global_choice(costs, t0, zr, zc, semi_global)
             # The window's scores around the new choice, at the zone's pixels only.
             best[zr, zc] = chosen
             centre[zr, zc] = scores[chosen, zr, zc]
-            left[zr, zc] = scores[np.maximum(chosen - 1, 0), zr, zc]
-            right[zr, zc] = scores[np.minimum(chosen + 1, 2 * radius), zr, zc]
+            left = scores[np.maximum(chosen - 1, 0), zr, zc]
+            right = scores[np.minimum(chosen + 1, 2 * radius), zr, zc]
+            curvature[zr, zc] = 2.0 * centre[zr, zc] - left - right
             valid[zr, zc] = valids[chosen, zr, zc]
     interior = (best > 0) & (best < 2 * radius)
-    t = t0 + (best - radius) + offset
-    curvature = 2.0 * centre
-    curvature -= left
-    curvature -= right
+    t = t0 + (best.astype(np.intp) - radius) + offset
     np.copyto(curvature, 0.0, where=~interior)
     return t.astype(np.float32), centre, interior, valid, textured, curvature
 
@@ -302,11 +301,12 @@ def precision_along(score: np.ndarray, curvature: np.ndarray, laplacian: np.ndar
     return (PRECISION_SCALE * np.sqrt(noise + shape)).astype(np.float32)
 
 
-def _peak_fit(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Index of the largest of ``scores`` along the first axis, the sub-pixel
-    offset of the parabola's vertex there (0 at the range's ends), and the
-    three scores the parabola went through: the largest and its neighbours
-    before and after (clipped to the range)."""
+def _peak_fit(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Index of the largest of ``scores`` along the first axis (uint8 for
+    fewer than 256 planes, else intp), the sub-pixel offset of the
+    parabola's vertex there (0 at the range's ends), the largest score, and
+    its second difference ``2 s_k - s_{k-1} - s_{k+1}`` (the neighbours
+    clipped to the range)."""
     scores = np.ascontiguousarray(scores)
     K = scores.shape[0]
     # A running maximum over the planes (argmax along the first axis copies
@@ -331,7 +331,10 @@ def _peak_fit(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, n
     right = _pick(scores, np.minimum(best + 1, K - 1))
     offset = parabola_offset(left, centre, right).astype(np.float32, copy=False)
     np.copyto(offset, 0.0, where=(best == 0) | (best == K - 1))
-    return best.astype(np.intp), offset, centre, left, right
+    bend = 2.0 * centre
+    bend -= left
+    bend -= right
+    return best, offset, centre, bend
 
 
 def _pick(planes: np.ndarray, k: np.ndarray) -> np.ndarray:
@@ -367,14 +370,17 @@ def semi_global_choice(
         # are then read back at each pixel by bilinear interpolation.
         half = (w // 2, h // 2)
         hh, ww = 2 * half[1], 2 * half[0]
-        binned = [cv2.resize(c[:hh, :ww], half, interpolation=cv2.INTER_AREA) for c in costs]
+        binned = np.empty((len(costs), half[1], half[0]), np.float32)
+        for c, b in zip(costs, binned, strict=True):
+            cv2.resize(c[:hh, :ww], half, dst=b, interpolation=cv2.INTER_AREA)
         t0_binned = cv2.resize(t0[:hh, :ww], half, interpolation=cv2.INTER_AREA)
         S = aggregate(binned, t0_binned, semi_global.p1, semi_global.p2)
         u, v = (cols - 0.5) / 2, (rows - 0.5) / 2
         aggregated = np.stack([_bilinear_at(np.ascontiguousarray(S[:, k, :]), u, v) for k in range(len(costs))])
     else:
         aggregated = aggregate(costs, t0, semi_global.p1, semi_global.p2)[rows, :, cols].T  # (K, N)
-    return _peak_fit(-aggregated)[:2]
+    best, offset, _, _ = _peak_fit(-aggregated)
+    return best.astype(np.intp), offset
 
 
 def _bilinear_at(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -84,8 +84,7 @@ def discontinuity_zone(t: np.ndarray, valid: np.ndarray, window: int, jump_px: f
 def _path_sums(directions: list[tuple[np.ndarray, np.ndarray, np.ndarray]], p1: float, p2: float) -> None:
     """Add the path costs ``L_r`` of every direction to its output: each of
     ``directions`` is ``(cost, shift, out)``, ``cost`` (steps, K, paths) the
-    costs in the order of the steps (steps first, so that each step is one
-    contiguous block), ``shift`` (steps - 1, paths) the
+    costs in the order of the steps, ``shift`` (steps - 1, paths) the
     rounded change of the prediction from one step to the next, by which the
     previous step's labels are aligned before they are compared, and ``out``
     (steps, K, paths) where ``L_r`` is added.
@@ -101,11 +100,15 @@ def _path_sums(directions: list[tuple[np.ndarray, np.ndarray, np.ndarray]], p1: 
     steps = max(len(cost) for cost, _, _ in directions)
     # Paths still running at each step: a prefix, since the longest come first.
     running = [int(starts[sum(len(cost) > c for cost, _, _ in directions)]) for c in range(steps)]
-    shift = np.zeros((max(steps - 1, 0), int(starts[-1])), np.int64)
-    for (_, sh, _), a, b in zip(directions, starts[:-1], starts[1:], strict=True):
-        shift[: len(sh), a:b] = sh
-    moved_step, moved_path = np.nonzero(shift)  # few paths move: the prediction is smooth
-    bounds = np.searchsorted(moved_step, np.arange(steps))
+    # The few paths whose prediction moves at a step (it is smooth), in the
+    # order of the steps, and by how much.
+    shifts = [sh for _, sh, _ in directions]
+    found = [np.nonzero(sh) for sh in shifts]  # (steps, paths) of each direction
+    moved_step = np.concatenate([step for step, _ in found])
+    order = np.argsort(moved_step, kind="stable")
+    moved_path = np.concatenate([path + a for (_, path), a in zip(found, starts[:-1], strict=True)])[order]
+    moved_shift = np.concatenate([sh[st, path] for sh, (st, path) in zip(shifts, found, strict=True)])[order]
+    bounds = np.searchsorted(moved_step[order], np.arange(steps))
     labels = np.arange(K)[:, None]
     p1, p2 = np.float32(p1), np.float32(p2)
     # The previous step's L between two rows of +inf, so that min(L(k - 1),
@@ -122,7 +125,7 @@ def _path_sums(directions: list[tuple[np.ndarray, np.ndarray, np.ndarray]], p1: 
         floor = last.min(axis=0)
         moved = moved_path[bounds[c - 1] : bounds[c]]
         if moved.size:
-            idx = labels + shift[c - 1, moved]
+            idx = labels + moved_shift[bounds[c - 1] : bounds[c]]
             inside = (idx >= 0) & (idx < K)
             last[:, moved] = np.where(inside, last[np.minimum(np.maximum(idx, 0), K - 1), moved], _UNREACHABLE)
         neighbour = np.minimum(prev[:-2, :n], prev[2:, :n], out=neighbour_all[:, :n])
@@ -145,11 +148,15 @@ def aggregate(costs: np.ndarray | list[np.ndarray], t0: np.ndarray, p1: float, p
     of the cost planes ``costs`` (K planes (h, w), plane ``k`` the cost of
     candidate ``t0 + k - r``; a (K, h, w) array or a list), as an (h, K, w)
     array. ``p1``, ``p2``: the penalties of eq. 13, in units of the cost."""
-    down = np.stack(costs, axis=1)  # (h, K, w): steps = rows
-    along = np.stack([cv2.transpose(c) for c in costs], axis=1)  # (w, K, h): steps = columns
+    # The steps along the columns read the planes in place (a view, strided
+    # over the labels), those along the rows a transposed copy: one cost
+    # volume more than the planes, as many as summing one way after the other.
+    planes = np.asarray(costs)
+    down = planes.transpose(1, 0, 2)  # (h, K, w): steps = rows
+    along = np.stack([cv2.transpose(c) for c in planes], axis=1)  # (w, K, h): steps = columns
     h, K, w = down.shape
-    shift_down = np.rint(np.diff(t0, axis=0)).astype(np.int64)
-    shift_along = np.rint(np.diff(cv2.transpose(t0), axis=0)).astype(np.int64)
+    shift_down = np.rint(np.diff(t0, axis=0)).astype(np.int32)
+    shift_along = np.rint(np.diff(cv2.transpose(t0), axis=0)).astype(np.int32)
     # Each pixel's two sums of a kind start from 0 and get its two paths in
     # either order, so that both, then S, are the same to the last bit as
     # summing one whole direction after the other.

@@ -61,17 +61,18 @@ def test_a_faint_texture_matches_and_min_texture_sets_how_faint():
 
 @pytest.mark.parametrize("K", [11, 300])
 def test_peak_fit_takes_the_first_largest_score_and_its_neighbours(K):
-    """Against np.argmax (the first of equal maxima) and a direct reading of
-    the neighbours, for the byte path (K < 256) and the general one; ties
-    are frequent in scores rounded to a few levels."""
+    """Against np.argmax (the first of equal maxima) and the second
+    difference read directly, for the byte path (K < 256) and the general
+    one; ties are frequent in scores rounded to a few levels."""
     rng = np.random.default_rng(K)
     scores = np.round(rng.random((K, 40, 30)) * 6).astype(np.float32) / 6
-    best, offset, centre, left, right = _peak_fit(scores)
+    best, offset, centre, bend = _peak_fit(scores)
     expected = np.argmax(scores, axis=0)
-    assert best.dtype == np.intp and np.array_equal(best, expected)
+    assert best.dtype == (np.uint8 if K < 256 else np.intp) and np.array_equal(best, expected)
     rows, cols = np.indices(best.shape)
     assert np.array_equal(centre, scores[expected, rows, cols])
-    assert np.array_equal(left, scores[np.maximum(expected - 1, 0), rows, cols])
-    assert np.array_equal(right, scores[np.minimum(expected + 1, K - 1), rows, cols])
+    left = scores[np.maximum(expected - 1, 0), rows, cols]
+    right = scores[np.minimum(expected + 1, K - 1), rows, cols]
+    assert np.array_equal(bend, 2 * centre - left - right)
     ends = (expected == 0) | (expected == K - 1)
     assert (offset[ends] == 0).all() and (np.abs(offset) <= 0.5).all()

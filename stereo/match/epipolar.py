@@ -62,8 +62,8 @@ def direction_field(shape: tuple[int, int], epipole: np.ndarray) -> np.ndarray:
     return field
 
 
-def _box(a: np.ndarray, size: int) -> np.ndarray:
-    return cv2.boxFilter(a, cv2.CV_32F, (size, size), borderType=cv2.BORDER_REFLECT)
+def _box(a: np.ndarray, size: int, out: np.ndarray | None = None) -> np.ndarray:
+    return cv2.boxFilter(a, cv2.CV_32F, (size, size), dst=out, borderType=cv2.BORDER_REFLECT)
 
 
 @dataclass
@@ -110,20 +110,22 @@ def _inside(m: np.ndarray, size: int, out: np.ndarray | None = None) -> np.ndarr
     return cv2.erode(m, np.ones((size, size), np.uint8), dst=out, borderType=cv2.BORDER_REFLECT)
 
 
-def _ncc(ref: _Reference, b: np.ndarray, inside: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+def _ncc(ref: _Reference, b: np.ndarray, inside: np.ndarray, out: np.ndarray | None = None,
+         scratch: tuple[np.ndarray, ...] | None = None) -> np.ndarray:
     """NCC of every window of ``ref`` with ``b``, -1 where the window is not
     ``inside`` the target (uint8 0/1, :func:`_inside`), into ``out`` if
-    given. The products and differences are formed in place, in two scratch
-    planes, so that a candidate makes (and touches) few new image-sized planes."""
+    given. The products and differences are formed in place, in four
+    planes of ``b``'s shape (``scratch`` if given, else new ones)."""
     size = ref.size
-    mean_b = _box(b, size)
-    tmp = np.multiply(b, b)
-    var_b = _box(tmp, size)
+    mean_b, tmp, var_b, cov = scratch if scratch is not None else (None, None, None, None)
+    mean_b = _box(b, size, mean_b)
+    tmp = np.multiply(b, b, out=tmp)
+    var_b = _box(tmp, size, var_b)
     np.multiply(mean_b, mean_b, out=tmp)
     var_b -= tmp
     np.maximum(var_b, 0.0, out=var_b)
     np.multiply(ref.image, b, out=tmp)
-    cov = _box(tmp, size)
+    cov = _box(tmp, size, cov)
     np.multiply(ref.mean, mean_b, out=tmp)
     cov -= tmp
     np.sqrt(var_b, out=var_b)
@@ -173,13 +175,48 @@ def epipolar_lines(H: np.ndarray | None, u: np.ndarray, v: np.ndarray, du: np.nd
     return base, step
 
 
-def along_lines(base: XYW, step: XYW, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel positions of ``base + t step`` (:func:`epipolar_lines`)."""
-    x, y = base[0] + t * step[0], base[1] + t * step[1]
+def along_lines(base: XYW, step: XYW, t: np.ndarray, out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel positions of ``base + t step`` (:func:`epipolar_lines`), in the
+    first two of the three planes ``out`` if given (the third is scratch)."""
+    if out is None:
+        out = (None, None, None)
+    x = np.multiply(t, step[0], out=out[0])
+    x += base[0]
+    y = np.multiply(t, step[1], out=out[1])
+    y += base[1]
     if base[2] is None:
         return x, y
-    w = base[2] + t * step[2]
-    return x / w, y / w
+    w = np.multiply(t, step[2], out=out[2])
+    w += base[2]
+    return np.divide(x, w, out=x), np.divide(y, w, out=y)
+
+
+def _candidates(ref: _Reference, small: _SmallWindowCost | None, target: np.ndarray, target_mask: np.ndarray,
+                H: np.ndarray | None, d: np.ndarray, t0: np.ndarray, radius: int
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """:func:`search_level`'s candidates ``t0 + k``: the NCC planes (K, h, w)
+    of ``ref``'s windows, whether each window lies inside the target (K, h,
+    w; uint8 0/1) and the ``small`` windows' cost planes (None without)."""
+    h, w = t0.shape
+    u, v = np.arange(w, dtype=np.float32)[None, :], np.arange(h, dtype=np.float32)[:, None]
+    base, step = epipolar_lines(H, u, v, d[..., 0], d[..., 1])
+    scores = np.empty((2 * radius + 1, h, w), np.float32)
+    inside = np.empty((2 * radius + 1, h, w), np.uint8)
+    costs = None if small is None else np.empty((2 * radius + 1, h, w), np.float32)
+    mask = (target_mask > 0).astype(np.uint8)
+    m = np.empty((h, w), np.uint8)
+    # The planes every candidate writes again, allocated once for all of them.
+    t, b, *planes = (np.empty((h, w), np.float32) for _ in range(9))
+    for i, k in enumerate(range(-radius, radius + 1)):
+        np.add(t0, np.float32(k), out=t)
+        pu, pv = along_lines(base, step, t, planes[:3])
+        cv2.remap(target, pu, pv, cv2.INTER_LINEAR, dst=b, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        cv2.remap(mask, pu, pv, cv2.INTER_NEAREST, dst=m, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        _ncc(ref, b, _inside(m, ref.size, inside[i]), scores[i], planes[3:7])
+        if small is not None:
+            small(b, m, costs[i])
+    return scores, inside, costs
 
 
 def search_level(
@@ -211,23 +248,9 @@ def search_level(
     (``2 s_k - s_{k-1} - s_{k+1}``, per px squared; 0 at the range's ends),
     which with the score gives the match's precision (:func:`precision_along`).
     """
-    h, w = reference.shape
-    u, v = np.arange(w, dtype=np.float32)[None, :], np.arange(h, dtype=np.float32)[:, None]
-    base, step = epipolar_lines(H, u, v, d[..., 0], d[..., 1])
     ref = _Reference.of(reference, window)
     small = None if semi_global is None else _SmallWindowCost.of(reference, semi_global)
-    scores = np.empty((2 * radius + 1, h, w), np.float32)
-    inside = np.empty((2 * radius + 1, h, w), np.uint8)  # 0/1, read as bool
-    costs = None if small is None else np.empty((2 * radius + 1, h, w), np.float32)
-    mask = (target_mask > 0).astype(np.uint8)
-    m = np.empty((h, w), np.uint8)
-    for i, k in enumerate(range(-radius, radius + 1)):
-        pu, pv = along_lines(base, step, t0 + np.float32(k))
-        b = cv2.remap(target, pu, pv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        cv2.remap(mask, pu, pv, cv2.INTER_NEAREST, dst=m, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        _ncc(ref, b, _inside(m, window, inside[i]), scores[i])
-        if small is not None:
-            small(b, m, costs[i])
+    scores, inside, costs = _candidates(ref, small, target, target_mask, H, d, t0, radius)
     valids = inside.view(bool)
     best, offset, centre, curvature = _peak_fit(scores)
     textured = ref.std > min_texture

@@ -62,8 +62,8 @@ def direction_field(shape: tuple[int, int], epipole: np.ndarray) -> np.ndarray:
     return field
 
 
-def _box(a: np.ndarray, size: int) -> np.ndarray:
-    return cv2.boxFilter(a, cv2.CV_32F, (size, size), borderType=cv2.BORDER_REFLECT)
+def _box(a: np.ndarray, size: int, out: np.ndarray | None = None) -> np.ndarray:
+    return cv2.boxFilter(a, cv2.CV_32F, (size, size), dst=out, borderType=cv2.BORDER_REFLECT)
 
 
 @dataclass
@@ -83,10 +83,11 @@ class _Reference:
 
 
 def _scores_at(ref: _Reference, target: np.ndarray, target_mask: np.ndarray, H: np.ndarray | None, qu: np.ndarray,
-               qv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+               qv: np.ndarray) -> np.ndarray:
     """NCC of every window of ``ref`` with ``target`` sampled at ``H(qu, qv)``."""
     pu, pv = apply_homography(H, qu, qv)
-    return _ncc(ref, *_resampled(target, target_mask, pu, pv))
+    b, m = _resampled(target, target_mask, pu, pv)
+    return _ncc(ref, b, _inside(m, ref.size))
 
 
 def _resampled(target: np.ndarray, target_mask: np.ndarray, pu: np.ndarray, pv: np.ndarray
@@ -99,17 +100,42 @@ def _resampled(target: np.ndarray, target_mask: np.ndarray, pu: np.ndarray, pv: 
     return b, m
 
 
-def _ncc(ref: _Reference, b: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """NCC of every window of ``ref`` with ``b`` (-1 where a window reaches
-    outside the target's mask ``m``), and whether it stays inside."""
+def _inside(m: np.ndarray, size: int, out: np.ndarray | None = None) -> np.ndarray:
+    """1 where the ``size``-px window around a pixel lies wholly inside the
+    0/1 mask ``m``, else 0 (uint8). An erosion of the mask as bytes: the
+    same answer as a box filter's mean of 1 (reflected edges add only
+    pixels of the window itself), a quarter of the memory traffic."""
+    if m.dtype != np.uint8:
+        m = (m > 0).astype(np.uint8)
+    return cv2.erode(m, np.ones((size, size), np.uint8), dst=out, borderType=cv2.BORDER_REFLECT)
+
+
+def _ncc(ref: _Reference, b: np.ndarray, inside: np.ndarray, out: np.ndarray | None = None,
+         scratch: tuple[np.ndarray, ...] | None = None) -> np.ndarray:
+    """NCC of every window of ``ref`` with ``b``, -1 where the window is not
+    ``inside`` the target (uint8 0/1, :func:`_inside`), into ``out`` if
+    given. The products and differences are formed in place, in four
+    planes of ``b``'s shape (``scratch`` if given, else new ones)."""
     size = ref.size
-    mean_b = _box(b, size)
-    var_b = np.maximum(_box(b * b, size) - mean_b * mean_b, 0.0)
-    cov = _box(ref.image * b, size) - ref.mean * mean_b
+    mean_b, tmp, var_b, cov = scratch if scratch is not None else (None, None, None, None)
+    mean_b = _box(b, size, mean_b)
+    tmp = np.multiply(b, b, out=tmp)
+    var_b = _box(tmp, size, var_b)
+    np.multiply(mean_b, mean_b, out=tmp)
+    var_b -= tmp
+    np.maximum(var_b, 0.0, out=var_b)
+    np.multiply(ref.image, b, out=tmp)
+    cov = _box(tmp, size, cov)
+    np.multiply(ref.mean, mean_b, out=tmp)
+    cov -= tmp
+    np.sqrt(var_b, out=var_b)
+    var_b *= ref.std
     with np.errstate(divide="ignore", invalid="ignore"):
-        score = cov / (ref.std * np.sqrt(var_b))
-    valid = _box(m, size) > 0.999
-    return np.where(valid & np.isfinite(score), score, -1.0).astype(np.float32), valid
+        score = np.divide(cov, var_b, out=out)
+    ok = np.isfinite(score)
+    ok &= inside.view(bool)
+    np.copyto(score, np.float32(-1.0), where=np.logical_not(ok, out=ok))
+    return score
 
 
 @dataclass
@@ -128,10 +154,12 @@ class _SmallWindowCost:
             return cls(None, census(image, size), size)
         return cls(_Reference.of(image, size), None, size)
 
-    def __call__(self, b: np.ndarray, m: np.ndarray) -> np.ndarray:
+    def __call__(self, b: np.ndarray, m: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """The costs of the windows against ``b``, whose mask is ``m`` (uint8 0/1), into ``out`` if given."""
         if self.codes is not None:
-            return hamming_cost(self.codes, b, m, self.size)
-        return 1.0 - _ncc(self.reference, b, m)[0]
+            return hamming_cost(self.codes, b, m, self.size, out)
+        score = _ncc(self.reference, b, _inside(m, self.size), out)
+        return np.subtract(np.float32(1.0), score, out=score)
 
 
 def epipolar_lines(H: np.ndarray | None, u: np.ndarray, v: np.ndarray, du: np.ndarray, dv: np.ndarray
@@ -147,13 +175,48 @@ def epipolar_lines(H: np.ndarray | None, u: np.ndarray, v: np.ndarray, du: np.nd
     return base, step
 
 
-def along_lines(base: XYW, step: XYW, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel positions of ``base + t step`` (:func:`epipolar_lines`)."""
-    x, y = base[0] + t * step[0], base[1] + t * step[1]
+def along_lines(base: XYW, step: XYW, t: np.ndarray, out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel positions of ``base + t step`` (:func:`epipolar_lines`), in the
+    first two of the three planes ``out`` if given (the third is scratch)."""
+    if out is None:
+        out = (None, None, None)
+    x = np.multiply(t, step[0], out=out[0])
+    x += base[0]
+    y = np.multiply(t, step[1], out=out[1])
+    y += base[1]
     if base[2] is None:
         return x, y
-    w = base[2] + t * step[2]
-    return x / w, y / w
+    w = np.multiply(t, step[2], out=out[2])
+    w += base[2]
+    return np.divide(x, w, out=x), np.divide(y, w, out=y)
+
+
+def _candidates(ref: _Reference, small: _SmallWindowCost | None, target: np.ndarray, target_mask: np.ndarray,
+                H: np.ndarray | None, d: np.ndarray, t0: np.ndarray, radius: int
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """:func:`search_level`'s candidates ``t0 + k``: the NCC planes (K, h, w)
+    of ``ref``'s windows, whether each window lies inside the target (K, h,
+    w; uint8 0/1) and the ``small`` windows' cost planes (None without)."""
+    h, w = t0.shape
+    u, v = np.arange(w, dtype=np.float32)[None, :], np.arange(h, dtype=np.float32)[:, None]
+    base, step = epipolar_lines(H, u, v, d[..., 0], d[..., 1])
+    scores = np.empty((2 * radius + 1, h, w), np.float32)
+    inside = np.empty((2 * radius + 1, h, w), np.uint8)
+    costs = None if small is None else np.empty((2 * radius + 1, h, w), np.float32)
+    mask = (target_mask > 0).astype(np.uint8)
+    m = np.empty((h, w), np.uint8)
+    # The planes every candidate writes again, allocated once for all of them.
+    t, b, *planes = (np.empty((h, w), np.float32) for _ in range(9))
+    for i, k in enumerate(range(-radius, radius + 1)):
+        np.add(t0, np.float32(k), out=t)
+        pu, pv = along_lines(base, step, t, planes[:3])
+        cv2.remap(target, pu, pv, cv2.INTER_LINEAR, dst=b, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        cv2.remap(mask, pu, pv, cv2.INTER_NEAREST, dst=m, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        _ncc(ref, b, _inside(m, ref.size, inside[i]), scores[i], planes[3:7])
+        if small is not None:
+            small(b, m, costs[i])
+    return scores, inside, costs
 
 
 def search_level(
@@ -185,38 +248,30 @@ def search_level(
     (``2 s_k - s_{k-1} - s_{k+1}``, per px squared; 0 at the range's ends),
     which with the score gives the match's precision (:func:`precision_along`).
     """
-    h, w = reference.shape
-    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
-    base, step = epipolar_lines(H, u, v, d[..., 0], d[..., 1])
     ref = _Reference.of(reference, window)
     small = None if semi_global is None else _SmallWindowCost.of(reference, semi_global)
-    scores = np.empty((2 * radius + 1, h, w), np.float32)
-    valids = np.empty((2 * radius + 1, h, w), bool)
-    costs = []
-    for i, k in enumerate(range(-radius, radius + 1)):
-        b, m = _resampled(target, target_mask, *along_lines(base, step, t0 + np.float32(k)))
-        scores[i], valids[i] = _ncc(ref, b, m)
-        if small is not None:
-            costs.append(small(b, m))
-    best, offset = _peaks(scores)
+    scores, inside, costs = _candidates(ref, small, target, target_mask, H, d, t0, radius)
+    valids = inside.view(bool)
+    best, offset, centre, curvature = _peak_fit(scores)
     textured = ref.std > min_texture
-
-    def at_best(planes: np.ndarray) -> np.ndarray:
-        return np.take_along_axis(planes, best[None], 0)[0]
-
+    valid = _pick(valids, best)
     if semi_global is not None:
-        plausible = textured & at_best(valids)
-        zone = discontinuity_zone(t0 + (best - radius) + offset, plausible, window, semi_global.jump_px)
+        zone = discontinuity_zone(t0 + (best.astype(np.intp) - radius) + offset, textured & valid, window,
+                                  semi_global.jump_px)
         zr, zc = np.nonzero(zone)
         if len(zr):
-            best[zr, zc], offset[zr, zc] = semi_global_choice(costs, t0, zr, zc, semi_global)
+            chosen, offset[zr, zc] = semi_global_choice(costs, t0, zr, zc, semi_global)
+            # The window's scores around the new choice, at the zone's pixels only.
+            best[zr, zc] = chosen
+            centre[zr, zc] = scores[chosen, zr, zc]
+            left = scores[np.maximum(chosen - 1, 0), zr, zc]
+            right = scores[np.minimum(chosen + 1, 2 * radius), zr, zc]
+            curvature[zr, zc] = 2.0 * centre[zr, zc] - left - right
+            valid[zr, zc] = valids[chosen, zr, zc]
     interior = (best > 0) & (best < 2 * radius)
-    t = t0 + (best - radius) + offset
-    centre = at_best(scores)
-    left = np.take_along_axis(scores, np.maximum(best - 1, 0)[None], 0)[0]
-    right = np.take_along_axis(scores, np.minimum(best + 1, 2 * radius)[None], 0)[0]
-    curvature = np.where(interior, 2.0 * centre - left - right, 0.0).astype(np.float32)
-    return t.astype(np.float32), centre, interior, at_best(valids), textured, curvature
+    t = t0 + (best.astype(np.intp) - radius) + offset
+    np.copyto(curvature, 0.0, where=~interior)
+    return t.astype(np.float32), centre, interior, valid, textured, curvature
 
 
 def parallax_laplacian(t: np.ndarray, reach: int = 3) -> np.ndarray:
@@ -269,26 +324,54 @@ def precision_along(score: np.ndarray, curvature: np.ndarray, laplacian: np.ndar
     return (PRECISION_SCALE * np.sqrt(noise + shape)).astype(np.float32)
 
 
-def _peaks(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Index of the largest of ``scores`` along the first axis and the
-    sub-pixel offset of the parabola's vertex there (0 at the range's ends)."""
+def _peak_fit(scores: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Index of the largest of ``scores`` along the first axis (uint8 for
+    fewer than 256 planes, else intp), the sub-pixel offset of the
+    parabola's vertex there (0 at the range's ends), the largest score, and
+    its second difference ``2 s_k - s_{k-1} - s_{k+1}`` (the neighbours
+    clipped to the range)."""
+    scores = np.ascontiguousarray(scores)
     K = scores.shape[0]
-    # A running maximum over the planes: argmax along the first axis copies
-    # the whole stack to make that axis contiguous, twice the time.
-    best = np.zeros(scores.shape[1:], np.intp)
+    # A running maximum over the planes (argmax along the first axis copies
+    # the whole stack to make that axis contiguous). The index of the largest
+    # only grows, so for fewer than 256 planes it is a running maximum of
+    # bytes too, in OpenCV's comparisons: numpy's masked copies are several
+    # times slower where the scores' order changes from pixel to pixel.
     centre = scores[0].copy()
-    for k in range(1, K):
-        np.copyto(best, k, where=scores[k] > centre)
-        np.maximum(centre, scores[k], out=centre)
-    left = np.take_along_axis(scores, np.clip(best - 1, 0, K - 1)[None], 0)[0]
-    right = np.take_along_axis(scores, np.clip(best + 1, 0, K - 1)[None], 0)[0]
-    interior = (best > 0) & (best < K - 1)
-    offset = np.where(interior, parabola_offset(left, centre, right), 0.0).astype(np.float32)
-    return best, offset
+    if K < 256:
+        best = np.zeros(scores.shape[1:], np.uint8)
+        larger = np.empty_like(best)
+        for k in range(1, K):
+            cv2.compare(scores[k], centre, cv2.CMP_GT, dst=larger)
+            cv2.max(best, cv2.bitwise_and(larger, k, dst=larger), dst=best)
+            np.maximum(centre, scores[k], out=centre)
+    else:
+        best = np.zeros(scores.shape[1:], np.intp)
+        for k in range(1, K):
+            np.copyto(best, k, where=scores[k] > centre)
+            np.maximum(centre, scores[k], out=centre)
+    left = _pick(scores, np.maximum(best, 1) - 1)
+    right = _pick(scores, np.minimum(best + 1, K - 1))
+    offset = parabola_offset(left, centre, right).astype(np.float32, copy=False)
+    np.copyto(offset, 0.0, where=(best == 0) | (best == K - 1))
+    bend = 2.0 * centre
+    bend -= left
+    bend -= right
+    return best, offset, centre, bend
+
+
+def _pick(planes: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """``planes[k[p], p]`` at every position ``p`` of ``k``, for a C-ordered
+    stack ``planes`` (K, ...): one gather by flat index, half the time of
+    ``np.take_along_axis``."""
+    index = k.astype(np.intp)
+    index *= k.size
+    index += np.arange(k.size).reshape(k.shape)
+    return planes.reshape(-1).take(index)
 
 
 def semi_global_choice(
-    costs: list[np.ndarray], t0: np.ndarray, rows: np.ndarray, cols: np.ndarray, semi_global: SemiGlobal
+    costs: np.ndarray, t0: np.ndarray, rows: np.ndarray, cols: np.ndarray, semi_global: SemiGlobal
 ) -> tuple[np.ndarray, np.ndarray]:
     """The candidates ``t0 + k`` chosen again at the zone's pixels ``rows``,
     ``cols`` by their cost planes ``costs`` (census or ``1 - NCC`` costs of
@@ -310,14 +393,17 @@ def semi_global_choice(
         # are then read back at each pixel by bilinear interpolation.
         half = (w // 2, h // 2)
         hh, ww = 2 * half[1], 2 * half[0]
-        binned = [cv2.resize(c[:hh, :ww], half, interpolation=cv2.INTER_AREA) for c in costs]
+        binned = np.empty((len(costs), half[1], half[0]), np.float32)
+        for c, b in zip(costs, binned, strict=True):
+            cv2.resize(c[:hh, :ww], half, dst=b, interpolation=cv2.INTER_AREA)
         t0_binned = cv2.resize(t0[:hh, :ww], half, interpolation=cv2.INTER_AREA)
         S = aggregate(binned, t0_binned, semi_global.p1, semi_global.p2)
         u, v = (cols - 0.5) / 2, (rows - 0.5) / 2
         aggregated = np.stack([_bilinear_at(np.ascontiguousarray(S[:, k, :]), u, v) for k in range(len(costs))])
     else:
         aggregated = aggregate(costs, t0, semi_global.p1, semi_global.p2)[rows, :, cols].T  # (K, N)
-    return _peaks(-aggregated)
+    best, offset, _, _ = _peak_fit(-aggregated)
+    return best.astype(np.intp), offset
 
 
 def _bilinear_at(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -356,7 +442,7 @@ def offset_across(
     qu = u + t * d[..., 0]
     qv = v + t * d[..., 1]
     left, centre, right = (
-        _scores_at(ref, target, target_mask, H, qu - k * d[..., 1], qv + k * d[..., 0])[0] for k in (-1.0, 0.0, 1.0)
+        _scores_at(ref, target, target_mask, H, qu - k * d[..., 1], qv + k * d[..., 0]) for k in (-1.0, 0.0, 1.0)
     )
     peak = (centre >= left) & (centre >= right)
     return np.where(peak, parabola_offset(left, centre, right), 0.0).astype(np.float32)

@@ -40,7 +40,7 @@ from stereo.io.ply import PlyWriter
 from stereo.io.pointstore import PointStore
 from stereo.match.tiled import TiledMatch, final_matches, match_files
 from stereo.quality import assess_run
-from stereo.recon.points import world_points
+from stereo.recon.points import isolation_threshold, neighbour_spacing, world_points
 from stereo.timing import stage_seconds
 
 # DEM tiles of this many cells a side: the point store's blocks, and the
@@ -166,15 +166,23 @@ class PointsTask:
 _POINT_FIELDS = ("xyz", "score", "sigma", "intensity", "rows")
 
 
+# Every ISOLATION_SAMPLE-th point's neighbour spacing goes back to the parent,
+# which decides the isolation threshold over the whole image from them.
+ISOLATION_SAMPLE = 16
+
+
 def tile_points(task: PointsTask) -> dict:
     """A tile's matches moved onto ``Q``'s lines, triangulated and filtered
-    (:func:`~stereo.recon.points.world_points`), written to ``task.out``
-    (``.npz``: the kept points' :data:`_POINT_FIELDS`, ``rows`` the tile's
-    rows of matches.csv as bytes); returns the counts."""
+    but for isolation (:func:`~stereo.recon.points.world_points`), written to
+    ``task.out`` (``.npz``: the points' :data:`_POINT_FIELDS` and their
+    ``spacing``, :func:`~stereo.recon.points.neighbour_spacing`; ``rows``
+    the tile's rows of matches.csv as bytes); returns the counts and a
+    regular sample of the spacings."""
     kept = final_matches(task.matches, task.Q)
-    points = world_points(task.A1, task.A2, kept.uv1, kept.uv2, task.gcp_xyz, kept.precision)
+    points = world_points(task.A1, task.A2, kept.uv1, kept.uv2, task.gcp_xyz, kept.precision, isolate=False)
     keep = points.keep
     xyz = points.xyz[keep]
+    spacing = neighbour_spacing(xyz).astype(np.float32)
     if task.crs != task.working_crs and len(xyz):
         xyz = reproject_xy(xyz, task.working_crs, task.crs)
     with ImageSource(task.left) as left:
@@ -182,41 +190,46 @@ def tile_points(task: PointsTask) -> dict:
     rows = format_rows(kept.uv1, kept.uv2, kept.score, "matches.csv")
     np.savez(task.out, xyz=xyz, score=kept.score[keep].astype(np.float32),
              sigma=points.sigma[keep].astype(np.float32), intensity=intensity_from_grey(grey, task.bits),
-             rows=np.frombuffer(rows, np.uint8))
-    return {"triangulated": len(keep), "points_kept": int(keep.sum()), "filtered": points.removed}
+             spacing=spacing, rows=np.frombuffer(rows, np.uint8))
+    return {"triangulated": len(keep), "filtered": points.removed, "spacing": spacing[::ISOLATION_SAMPLE]}
 
 
 def _points_by_tile(tm: TiledMatch, orientation, gcps, pair: Pair, left: Path, epsg: int | None, folder: Path,
                     cache: Path, resolution: float, executor) -> tuple[PointStore, dict]:
     """Every tile's points (:func:`tile_points`, on ``executor``'s workers
-    or here), appended in the tiles' order to matches.csv, points.ply and
+    or here), those isolated over the whole image left out
+    (:func:`~stereo.recon.points.isolation_threshold` of the tiles'
+    samples), appended in the tiles' order to matches.csv, points.ply and
     points.laz in ``folder`` and to a point store under ``cache`` (returned
     open, with the counts of report.json)."""
     tasks = [PointsTask(path, tile.region, tm.Q, orientation.A1, orientation.A2, gcps.xyz, str(left),
                         pair.left.bits, pair.crs_epsg, epsg, str(cache / f"points_{tile.index:05d}.npz"))
              for tile, path in zip(tm.tiles, tm.files)]
+    results = _computed(tasks, executor)
+    threshold = isolation_threshold(np.concatenate([r["spacing"] for r in results]))
     store = PointStore(cache / "points", block_m=DEM_TILE_CELLS * resolution)
-    counts = {"triangulated": 0, "filtered": {}, "points_kept": 0}
+    counts = {"triangulated": sum(r["triangulated"] for r in results), "points_kept": 0,
+              "filtered": {name: sum(r["filtered"][name] for r in results) for name in results[0]["filtered"]}}
     near = gcps.xyz if epsg == pair.crs_epsg else reproject_xy(gcps.xyz, pair.crs_epsg, epsg)
     fields = ("score", "sigma")
     try:
         with (MatchesWriter(folder / "matches.csv", "u_left,v_left,u_right,v_right,score") as table,
               PlyWriter(folder / "points.ply", fields=fields, rgb=True) as ply,
               LasWriter(folder / "points.laz", offsets_from=near, extra_names=fields, crs_wkt=crs_wkt(epsg)) as las):
-            for task, result in _in_order(tasks, executor):
-                counts["triangulated"] += result["triangulated"]
-                counts["points_kept"] += result["points_kept"]
-                for name, n in result["filtered"].items():
-                    counts["filtered"][name] = counts["filtered"].get(name, 0) + n
+            for task in tasks:
                 with np.load(task.out) as data:
                     table.append_rows(data["rows"].tobytes())
-                    if not len(data["xyz"]):
+                    ok = data["spacing"] <= threshold
+                    counts["filtered"]["isolated"] += int(np.count_nonzero(~ok))
+                    counts["points_kept"] += int(np.count_nonzero(ok))
+                    if not ok.any():
                         continue
-                    extra = {"score": data["score"], "sigma": data["sigma"]}
-                    store.append(data["xyz"], sigma=extra["sigma"])
-                    grey8 = (data["intensity"] >> 8).astype(np.uint8)
-                    ply.append(data["xyz"], rgb=np.column_stack([grey8, grey8, grey8]), **extra)
-                    las.append(data["xyz"], data["intensity"], extra)
+                    xyz, intensity = data["xyz"][ok], data["intensity"][ok]
+                    extra = {"score": data["score"][ok], "sigma": data["sigma"][ok]}
+                    store.append(xyz, sigma=extra["sigma"])
+                    grey8 = (intensity >> 8).astype(np.uint8)
+                    ply.append(xyz, rgb=np.column_stack([grey8, grey8, grey8]), **extra)
+                    las.append(xyz, intensity, extra)
                 Path(task.out).unlink()
     except BaseException:
         store.close()
@@ -227,25 +240,20 @@ def _points_by_tile(tm: TiledMatch, orientation, gcps, pair: Pair, left: Path, e
     return store, counts
 
 
-def _in_order(tasks: list[PointsTask], executor):
-    """``(task, counts)`` of every task in the tasks' order, computed by
-    :func:`tile_points` on ``executor`` (any order; their files wait on disk
-    until their turn) or here; a tile that fails is an error naming it."""
+def _computed(tasks: list[PointsTask], executor) -> list[dict]:
+    """Every task's :func:`tile_points` counts, in the tasks' order, computed
+    on ``executor`` (any order; their files wait on disk) or here; a tile
+    that fails is an error naming it."""
     if executor is None:
-        for task in tasks:
-            yield task, tile_points(task)
-        return
-    done: dict[int, dict] = {}
-    turn = 0
+        return [tile_points(task) for task in tasks]
+    results: list = [None] * len(tasks)
     for i, result, error in executor.map_unordered(tile_points, tasks):
         if error is not None:
             c0, r0, c1, r1 = tasks[i].region
             raise StereoError(f"triangulation: tile {i + 1} of {len(tasks)} (rows {r0}-{r1 - 1}, columns "
                               f"{c0}-{c1 - 1} of the first image) failed: {error}")
-        done[i] = result
-        while turn in done:
-            yield tasks[turn], done.pop(turn)
-            turn += 1
+        results[i] = result
+    return results
 
 
 def windowed(path: Path, cache: Path) -> Path:

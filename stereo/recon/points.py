@@ -65,12 +65,29 @@ def isolated(xyz: np.ndarray, k: int = OUTLIER_NEIGHBOURS, sigmas: float = OUTLI
     outlier among all points' (median + ``sigmas`` x 1.4826 MAD)."""
     if len(xyz) <= k:
         return np.zeros(len(xyz), bool)
+    spacing = neighbour_spacing(xyz, k)
+    return spacing > isolation_threshold(spacing, sigmas)
+
+
+def neighbour_spacing(xyz: np.ndarray, k: int = OUTLIER_NEIGHBOURS) -> np.ndarray:
+    """(N,) each point's mean distance to its ``k`` nearest neighbours (inf with ``k`` or fewer points)."""
+    if len(xyz) <= k:
+        return np.full(len(xyz), np.inf)
     centred = xyz - xyz.mean(axis=0)
     dist, _ = cKDTree(centred).query(centred, k=k + 1, workers=-1)
-    mean = dist[:, 1:].mean(axis=1)
-    med = np.median(mean)
-    mad = robust_sigma(mean - med)
-    return mean > med + sigmas * max(mad, 1e-9)
+    return dist[:, 1:].mean(axis=1)
+
+
+def isolation_threshold(spacing: np.ndarray, sigmas: float = OUTLIER_SIGMAS) -> float:
+    """The spacing above which a point is isolated: median + ``sigmas`` x
+    1.4826 MAD of ``spacing`` (all the points', or a regular sample of them:
+    a tiled run decides it over the whole image, since one tile's spacings
+    vary less than the image's and would flag many times more points)."""
+    spacing = np.asarray(spacing)[np.isfinite(spacing)]
+    if not len(spacing):
+        return np.inf
+    med = np.median(spacing)
+    return float(med + sigmas * max(robust_sigma(spacing - med), 1e-9))
 
 
 def _midpoints(A1: np.ndarray, A2: np.ndarray, uv1: np.ndarray, uv2: np.ndarray) -> np.ndarray:
@@ -144,7 +161,7 @@ def height_sigma(cameras, uvs, precision, solve) -> tuple[np.ndarray, np.ndarray
 
 
 def world_points(A1: np.ndarray, A2: np.ndarray, uv1: np.ndarray, uv2: np.ndarray, gcp_xyz: np.ndarray,
-                 precision: np.ndarray | None = None) -> WorldPoints:
+                 precision: np.ndarray | None = None, isolate: bool = True) -> WorldPoints:
     """Triangulate the matches with the absolute cameras and filter them;
     with ``precision`` (N,), the 1-sigma precision of ``uv2`` along its
     epipolar line (px), each point's height uncertainty too
@@ -153,7 +170,8 @@ def world_points(A1: np.ndarray, A2: np.ndarray, uv1: np.ndarray, uv2: np.ndarra
     "Behind a camera" means on the other side of it from the ground control
     points, which are seen: with cameras nearly affine (satellites) the
     centre is so far away that the fitted one may lie beyond infinity, on
-    the far side, and the plain sign of the depth says nothing.
+    the far side, and the plain sign of the depth says nothing. ``isolate``
+    False leaves the isolation filter (:func:`isolated`) to the caller.
     """
     xyz = _midpoints(A1, A2, uv1, uv2)
     finite = np.all(np.isfinite(xyz), axis=1)
@@ -165,17 +183,18 @@ def world_points(A1: np.ndarray, A2: np.ndarray, uv1: np.ndarray, uv2: np.ndarra
     sensitivity = None
     if precision is not None:
         sensitivity = height_sigma((A1, A2), (uv1, uv2), (None, precision), lambda uvs: _midpoints(A1, A2, *uvs))
-    return _filtered(xyz, err, front, gcp_xyz, sensitivity)
+    return _filtered(xyz, err, front, gcp_xyz, sensitivity, isolate)
 
 
 def _filtered(xyz: np.ndarray, err: np.ndarray, front: np.ndarray, gcp_xyz: np.ndarray,
-              sensitivity: tuple[np.ndarray, np.ndarray] | None = None) -> WorldPoints:
+              sensitivity: tuple[np.ndarray, np.ndarray] | None = None, isolate: bool = True) -> WorldPoints:
     """The height-range and isolation filters on the points in ``front``."""
     lo, hi = float(np.min(gcp_xyz[:, 2])), float(np.max(gcp_xyz[:, 2]))
     margin = max(HEIGHT_MARGIN_FACTOR * (hi - lo), HEIGHT_MARGIN_MIN_M)
     in_range = front & (xyz[:, 2] >= lo - margin) & (xyz[:, 2] <= hi + margin)
     lonely = np.zeros(len(xyz), bool)
-    lonely[in_range] = isolated(xyz[in_range])
+    if isolate:
+        lonely[in_range] = isolated(xyz[in_range])
     keep = in_range & ~lonely
     removed = {
         "behind_camera": int(np.count_nonzero(~front)),

@@ -33,11 +33,8 @@ TILED_BYTES_FIXED = 600_000_000
 # A tile's dense stage per pixel of its first window (the second window's
 # share, the pyramids, the cost planes included).
 TILE_BYTES_PER_PIXEL = 700
-# A worker process's interpreter and imports; on a Dask LocalCluster, a
-# worker with its nanny, and the scheduler's process besides.
+# A worker process's interpreter and imports.
 WORKER_BYTES = 150_000_000
-DASK_WORKER_BYTES = 300_000_000
-DASK_SCHEDULER_BYTES = 150_000_000
 # Tiles are multiples of this side (the first image's TIFF tiles, or a
 # multiple of them), and at most TILE_PX_MAX: larger tiles are no faster.
 TILE_PX_STEP = 256
@@ -99,19 +96,15 @@ def tile_bytes(tile_px: int) -> float:
     return TILE_BYTES_PER_PIXEL * side**2
 
 
-def tiled_estimate(tile_px: int, workers: int, dask_local: bool = False) -> float:
+def tiled_estimate(tile_px: int, workers: int) -> float:
     """The model's peak of a tiled run (bytes): the parent, and each worker's
-    interpreter and tile (one local worker matches in the parent itself;
-    ``dask_local``: on a Dask LocalCluster, its scheduler and nannies too)."""
-    if dask_local:
-        extra = DASK_SCHEDULER_BYTES + workers * DASK_WORKER_BYTES
-    else:
-        extra = 0 if workers == 1 else workers * WORKER_BYTES
+    interpreter and tile (one worker matches in the parent itself)."""
+    extra = 0 if workers == 1 else workers * WORKER_BYTES
     return TILED_BYTES_FIXED + extra + workers * tile_bytes(tile_px)
 
 
 def plan_tiling(shape: tuple[int, int], tiling: TilingConfig, workers: int = 1, ceiling: float | None = None,
-                source: str = "--max-memory", can_tile: bool = True, dask_local: bool = False) -> TilingPlan:
+                source: str = "--max-memory", can_tile: bool = True) -> TilingPlan:
     """The plan (:class:`TilingPlan`) for a first image of ``shape`` (rows,
     cols) with ``workers`` processes under ``ceiling`` bytes (None:
     ``tiling.max_memory_gb``, else :func:`default_ceiling`).
@@ -125,8 +118,7 @@ def plan_tiling(shape: tuple[int, int], tiling: TilingConfig, workers: int = 1, 
     tile of the smallest side is refused before any work, with the ceiling
     that would do; ``source`` names where the ceiling came from. With
     ``can_tile`` False (three views, which are matched whole) the plan is
-    the whole image, refused when its model passes the ceiling;
-    ``dask_local``: the tiles run on a Dask LocalCluster on this machine."""
+    the whole image, refused when its model passes the ceiling."""
     if ceiling is None:
         ceiling = tiling.max_memory_gb * 1e9 if tiling.max_memory_gb is not None else default_ceiling()
         if tiling.max_memory_gb is not None and source == "--max-memory":
@@ -150,9 +142,9 @@ def plan_tiling(shape: tuple[int, int], tiling: TilingConfig, workers: int = 1, 
                                   TILE_PX_STEP - 1, -TILE_PX_STEP)]
     for n in range(workers, 0, -1):
         for size in sizes:
-            if tiled_estimate(size, n, dask_local) <= ceiling:
-                return TilingPlan(size, n, ceiling, tiled_estimate(size, n, dask_local))
-    smallest = tiled_estimate(sizes[-1], 1, dask_local)
+            if tiled_estimate(size, n) <= ceiling:
+                return TilingPlan(size, n, ceiling, tiled_estimate(size, n))
+    smallest = tiled_estimate(sizes[-1], 1)
     raise ConfigError(f"{source}: {ceiling / 1e9:.3g} GB is too small for one tile of "
                       f"{sizes[-1]} px and the run around it; the smallest ceiling that would do is "
                       f"{math.ceil(smallest / 1e8) / 10:.1f} GB")

@@ -675,8 +675,7 @@ def _run_pair(pair_folder: str | Path, out: str | Path, config_path: str | Path 
     if options.epsg is not None and pair.crs_epsg is None:
         raise InputError(f"--crs EPSG:{options.epsg}: {Path(pair.folder) / 'pair.yaml'} sets no crs, so the pair "
                          "is in a local frame, which cannot be reprojected; expected a pair with crs: EPSG:<code>")
-    plan = plan_tiling(pair.left.shape, config.tiling, tiles.workers, tiles.ceiling, can_tile=pair.third is None,
-                       dask_local=tiles.scheduler == "local")
+    plan = plan_tiling(pair.left.shape, config.tiling, tiles.workers, tiles.ceiling, can_tile=pair.third is None)
     pairs_of_views = 1 if pair.third is None else 3
     pixels = pair.left.height * pair.left.width
     need = _OUTPUT_BYTES_FIXED + _OUTPUT_BYTES_PER_PIXEL * pairs_of_views * pixels

@@ -60,9 +60,3 @@ def test_three_views_are_matched_whole_or_refused():
     assert not plan_tiling((4096, 4096), TilingConfig(), 1, 12e9, can_tile=False).tiled
     with pytest.raises(ConfigError, match="three views are matched whole"):
         plan_tiling((8192, 8192), TilingConfig(), 1, 2e9, can_tile=False)
-
-
-def test_a_local_dask_cluster_counts_its_scheduler_and_nannies():
-    local = plan_tiling((8192, 8192), TilingConfig(), 2, 2e9)
-    dask = plan_tiling((8192, 8192), TilingConfig(), 2, 2e9, dask_local=True)
-    assert dask.estimate <= 2e9 and dask.tile_px < local.tile_px

@@ -28,7 +28,7 @@ import tifffile
 from stereo import __version__
 from stereo.config import Config, asdict
 from stereo.dem.tiled import make_dem_tiled
-from stereo.errors import InputError, StereoError
+from stereo.errors import InputError
 from stereo.geometry import cameras_from_fundamental
 from stereo.io.atomic import atomic_output_dir, write_text
 from stereo.io.crs import check_extent, crs_wkt, reproject_xy
@@ -41,6 +41,7 @@ from stereo.io.pointstore import PointStore
 from stereo.match.tiled import TiledMatch, final_matches, match_files
 from stereo.quality import assess_run
 from stereo.recon.points import isolation_threshold, neighbour_spacing, world_points
+from stereo.tasks import run_tasks
 from stereo.timing import stage_seconds
 
 # DEM tiles of this many cells a side: the point store's blocks, and the
@@ -244,14 +245,13 @@ def _computed(tasks: list[PointsTask], executor) -> list[dict]:
     """Every task's :func:`tile_points` counts, in the tasks' order, computed
     on ``executor`` (any order; their files wait on disk) or here; a tile
     that fails is an error naming it."""
-    if executor is None:
-        return [tile_points(task) for task in tasks]
+    def where(i: int) -> str:
+        c0, r0, c1, r1 = tasks[i].region
+        return (f"triangulation: tile {i + 1} of {len(tasks)} (rows {r0}-{r1 - 1}, columns {c0}-{c1 - 1} of the "
+                "first image)")
+
     results: list = [None] * len(tasks)
-    for i, result, error in executor.map_unordered(tile_points, tasks):
-        if error is not None:
-            c0, r0, c1, r1 = tasks[i].region
-            raise StereoError(f"triangulation: tile {i + 1} of {len(tasks)} (rows {r0}-{r1 - 1}, columns "
-                              f"{c0}-{c1 - 1} of the first image) failed: {error}")
+    for i, result in run_tasks(tile_points, tasks, executor, where):
         results[i] = result
     return results
 

@@ -40,9 +40,10 @@ from stereo.config import DemConfig
 from stereo.dem.grid import Window, grid_for_bounds
 from stereo.dem.layers import LAYER_FILES, NEAREST_PX, DemProduct, layer_arrays, layer_specs, make_dem_window
 from stereo.dem.uncertainty import STEP_WINDOW, WINDOW
-from stereo.errors import InputError, InputFileError, NotEnoughMatchesError, StereoError
+from stereo.errors import InputError, InputFileError, NotEnoughMatchesError
 from stereo.io.geotiff import GeoGrid, GeoTiffBlockWriter
 from stereo.io.pointstore import PointStore, StoreView
+from stereo.tasks import run_tasks
 
 # The largest power of two whose tile, with its halo, keeps make_dem_window's peak well under
 # 1 GB (issue 18 asks a whole run in 2 GB); make_dem_window's memory grows with the window's
@@ -103,15 +104,12 @@ class TiledDem:
 def _made(tasks: list[DemTile], executor):
     """``(core, cells)`` of every task, as they are made (:func:`make_tile`);
     a tile that fails is an error naming it."""
-    if executor is None:
-        yield from map(make_tile, tasks)
-        return
-    for i, result, error in executor.map_unordered(make_tile, tasks):
-        if error is not None:
-            core = tasks[i].core
-            raise StereoError(f"DEM: tile {i + 1} of {len(tasks)} (rows {core.row0}-{core.row0 + core.height - 1}, "
-                              f"columns {core.col0}-{core.col0 + core.width - 1} of the grid) failed: {error}")
-        yield result
+    def where(i: int) -> str:
+        core = tasks[i].core
+        return (f"DEM: tile {i + 1} of {len(tasks)} (rows {core.row0}-{core.row0 + core.height - 1}, "
+                f"columns {core.col0}-{core.col0 + core.width - 1} of the grid)")
+
+    return (result for _, result in run_tasks(make_tile, tasks, executor, where))
 
 
 def halo_cells(dem: DemConfig) -> int:

@@ -34,7 +34,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from stereo.config import Config, MatchingConfig
-from stereo.errors import InputError, StereoError
+from stereo.errors import InputError
 from stereo.geometry.residuals import onto_epipolar_lines
 from stereo.io.images import IMAGE_TILE, ImageSource
 from stereo.io.pyramid_strips import pyr_down_strips
@@ -59,6 +59,7 @@ from stereo.match.pipeline import (
 )
 from stereo.match.pyramid import Radiometry, build_pyramid, mask_pyramid, pyramid_depth
 from stereo.progress import tell
+from stereo.tasks import run_tasks
 from stereo.timing import Clock
 
 # The sparse stage runs on the finest level of at most this many pixels: it
@@ -426,21 +427,22 @@ def match_files(paths: tuple[str, str], tie1: np.ndarray | None, tie2: np.ndarra
 def _run_tiles(tasks: list[TileTask], executor) -> list[dict]:
     """Every task's :func:`match_tile` result, in the tasks' order; a tile
     that fails raises :class:`~stereo.errors.StereoError` naming it."""
-    results: list = [None] * len(tasks)
-    if executor is None:
-        for i, task in enumerate(tasks):
-            tell(f"tile {i + 1} of {len(tasks)}")
-            results[i] = match_tile(task)
-        return results
-    done = 0
-    for i, result, error in executor.map_unordered(match_tile, tasks):
-        if error is not None:
-            c0, r0, c1, r1 = tasks[i].tile.region
-            raise StereoError(f"dense matching: tile {i + 1} of {len(tasks)} (rows {r0}-{r1 - 1}, columns "
-                              f"{c0}-{c1 - 1} of the first image) failed: {error}")
+    n = len(tasks)
+
+    def matched(task: TileTask) -> dict:  # in this process: say which tile runs
+        tell(f"tile {task.tile.index + 1} of {n}")
+        return match_tile(task)
+
+    def where(i: int) -> str:
+        c0, r0, c1, r1 = tasks[i].tile.region
+        return f"dense matching: tile {i + 1} of {n} (rows {r0}-{r1 - 1}, columns {c0}-{c1 - 1} of the first image)"
+
+    results: list = [None] * n
+    for done, (i, result) in enumerate(run_tasks(matched if executor is None else match_tile, tasks, executor,
+                                                 where), 1):
         results[i] = result
-        done += 1
-        tell(f"tile {done} of {len(tasks)}")
+        if executor is not None:
+            tell(f"tile {done} of {n}")
     return results
 
 

@@ -379,10 +379,28 @@ def _counts(matches: ViewMatches, points: WorldPoints, dem: DemProduct) -> dict:
         "triangulated": int(len(points.xyz)),
         "filtered": points.removed,
         "points_kept": int(kept.sum()),
-        "dem_cells_valid": int(dem.cells_valid),
-        "dem_cells_measured": int(dem.cells_valid - dem.cells_filled),
-        "dem_cells_filled": int(dem.cells_filled),
-        "dem_cells_empty": int(dem.dem.size - dem.cells_valid),
+        **dem_cells(dem.cells_valid, dem.cells_filled, dem.dem.size),
+    }
+
+
+def dem_cells(valid: int, filled: int, cells: int) -> dict:
+    """report.json's counts of the DEM's cells: with an elevation, measured, filled and empty."""
+    return {"dem_cells_valid": int(valid), "dem_cells_measured": int(valid - filled), "dem_cells_filled": int(filled),
+            "dem_cells_empty": int(cells - valid)}
+
+
+def run_report(pair: Pair, views: tuple[str, ...], config: Config, grid, options: OutputOptions, counts: dict,
+               residuals: dict, error_layer: dict, gcp_table: list, quality: Quality, warnings: list,
+               timings: dict) -> dict:
+    """report.json of a run (whole or by tiles) on the DEM grid ``grid``: the
+    version, the pair, the views, the config, the DEM's cell, CRS and nodata,
+    then the figures given."""
+    return {
+        "stereo_version": __version__, "pair": str(pair.folder), "views": list(views),
+        "config": asdict(config), "dem_resolution_m": grid.resolution, "crs_epsg": grid.epsg,
+        "working_crs_epsg": pair.crs_epsg, "dem_nodata": options.nodata if math.isfinite(options.nodata) else None,
+        "counts": counts, "residuals": residuals, "error_layer": error_layer, "gcps": gcp_table,
+        "quality": quality.as_dict(), "warnings": list(warnings), "timings_s": timings,
     }
 
 
@@ -724,14 +742,8 @@ def _run_pair(pair_folder: str | Path, out: str | Path, config_path: str | Path 
 
     gcp_table = _gcp_table(gcps, matches.views, orientation, used_uv)
     residuals = _residuals(matches, orientation, points)
-    report = {
-        "stereo_version": __version__, "pair": str(pair.folder), "views": list(matches.views),
-        "config": asdict(config), "dem_resolution_m": dem.grid.resolution, "crs_epsg": dem.grid.epsg,
-        "working_crs_epsg": pair.crs_epsg, "dem_nodata": options.nodata if math.isfinite(options.nodata) else None,
-        "counts": _counts(matches, points, dem), "residuals": residuals, "error_layer": error_summary(dem),
-        "gcps": gcp_table,
-        "quality": quality.as_dict(), "warnings": list(matches.warnings), "timings_s": timings,
-    }
+    report = run_report(pair, matches.views, config, dem.grid, options, _counts(matches, points, dem), residuals,
+                        error_summary(dem), gcp_table, quality, matches.warnings, timings)
     with atomic_output_dir(out, force, kind=RUN_OUTPUT, protect=protect) as tmp:
         write_output(tmp, pair, matches, points, dem, _geometry(matches, orientation, gcp_table, residuals),
                      options.nodata)

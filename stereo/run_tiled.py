@@ -25,8 +25,7 @@ from pathlib import Path
 import numpy as np
 import tifffile
 
-from stereo import __version__
-from stereo.config import Config, asdict
+from stereo.config import Config
 from stereo.dem.tiled import make_dem_tiled
 from stereo.errors import InputError
 from stereo.geometry import cameras_from_fundamental
@@ -118,19 +117,13 @@ def run_tiled(pair: Pair, config: Config, out: Path, *, force: bool, protect: tu
 
             gcp_table = whole._gcp_table(gcps, views, orientation, used_uv)
             residuals = whole._residuals(matches, orientation, sample_points)
-            report = {
-                "stereo_version": __version__, "pair": str(pair.folder), "views": list(views),
-                "config": asdict(config), "dem_resolution_m": dem.grid.resolution, "crs_epsg": dem.grid.epsg,
-                "working_crs_epsg": pair.crs_epsg,
-                "dem_nodata": options.nodata if np.isfinite(options.nodata) else None,
-                "counts": {**matches.counts, **counts, "dem_cells_valid": dem.cells_valid,
-                           "dem_cells_measured": dem.cells_measured, "dem_cells_filled": dem.cells_filled,
-                           "dem_cells_empty": dem.cells_empty},
-                "residuals": residuals, "error_layer": dem.error_summary, "gcps": gcp_table,
-                "quality": quality.as_dict(), "warnings": list(matches.warnings), "timings_s": timings,
-                "tiling": {"tile_px": plan.tile_px, "workers": plan.workers, "memory_ceiling_gb":
-                           round(plan.ceiling / 1e9, 3), "memory_estimate_gb": round(plan.estimate / 1e9, 3)},
-            }
+            counts = {**matches.counts, **counts,
+                      **whole.dem_cells(dem.cells_valid, dem.cells_filled, dem.grid.width * dem.grid.height)}
+            report = whole.run_report(pair, views, config, dem.grid, options, counts, residuals, dem.error_summary,
+                                      gcp_table, quality, matches.warnings, timings)
+            report["tiling"] = {"tile_px": plan.tile_px, "workers": plan.workers,
+                                "memory_ceiling_gb": round(plan.ceiling / 1e9, 3),
+                                "memory_estimate_gb": round(plan.estimate / 1e9, 3)}
             write_text(tmp / "geometry.json", json.dumps(whole._geometry(matches, orientation, gcp_table, residuals),
                                                          indent=1))
             lap("write")

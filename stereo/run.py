@@ -45,6 +45,7 @@ from stereo.io.atomic import (
     write_text,
 )
 from stereo.io.crs import check_extent, crs_wkt, output_crs, reproject_xy
+from stereo.io.images import read_image
 from stereo.io.las import intensity_from_grey, write_las
 from stereo.io.matches import write_matches
 from stereo.io.pairfolder import GroundControl, Pair, read_pair
@@ -711,7 +712,8 @@ def _run_pair(pair_folder: str | Path, out: str | Path, config_path: str | Path 
             return run_tiled(pair, config, out, force=force, protect=protect, options=options, plan=plan,
                              executor=executor, write_report_html=write_report_html, keep_failed=keep_failed,
                              say=say, clock=clock)
-    pair = read_pair(pair_folder, views=views, max_pixels=base.io.max_pixels)
+    pixels = {view: read_image(image.path, base.io.max_pixels) for view, image in zip(pair.views, pair.images)}
+    pair = replace(pair, **pixels)  # the folder's tables were read and checked with the headers
     lap("read")
 
     matches = match_views(pair, config)

@@ -101,6 +101,9 @@ MAX_GCP_NOISE_PX = 5.0
 # by at most RELIEF_ROUNDS rescalings (the cells move with the relief).
 RELIEF_TOLERANCE = 1e-3
 RELIEF_ROUNDS = 8
+# The least share of each other's ground that two views must truly see
+# (the measured overlap, both ways) for a pair to be made.
+MIN_SEEN_OVERLAP = 0.1
 # Options added after the first sample pairs: left out of the recorded spec
 # and the command line at their defaults, so that those pairs stay identical.
 _LATER_OPTIONS = {"relief": None, "gcp_noise": GCP_NOISE_PX, "focal": FOCAL_PER_PIXEL}
@@ -415,6 +418,20 @@ def with_relief(terrain: Terrain, relief: float, base: float, truth: GeoGrid, ca
     return scaled
 
 
+def _check_seen_overlap(measured: dict, spec: SynthSpec) -> None:
+    """A pair whose views truly see less than :data:`MIN_SEEN_OVERLAP` of
+    each other's ground is refused: the overlap asked for is met on a plane,
+    and relief high for the flying height can move the footprints apart
+    (a corpus draw of hills at 40 degrees off nadir and base-to-height 0.6
+    kept 1 % of an overlap of 0.7), which leaves no pair to match."""
+    for name, share in measured["overlap"].items():
+        seen = min(share, measured["overlap_of_other"][name])
+        if seen < MIN_SEEN_OVERLAP:
+            raise DegenerateError(f"synth: the {name} view truly sees {100 * seen:.1f} % of the left's ground "
+                                  f"(--overlap {spec.overlap:g} is met on a plane), less than "
+                                  f"{100 * MIN_SEEN_OVERLAP:g} %; lower --relief or --off-nadir")
+
+
 def _measure(caster: RayCaster, cameras: dict, size: int, tolerance: float) -> dict:
     """Overlap of each other view with the left (``overlap``: the fraction of
     the left image's terrain pixels that the view truly sees;
@@ -504,6 +521,7 @@ def prepare_pair(spec: SynthSpec, exact: bool | None = None) -> SyntheticPair:
         tiepoints_third = tie_points(uv3[pick], X3[pick], cameras["third"], TIEPOINT_ERROR_PX, rng_control)
 
     measured = _measure(caster, cameras, spec.size, tolerance)
+    _check_seen_overlap(measured, spec)
     timings["total_s"] = time.perf_counter() - started
     scene = {
         "spec": spec.record(),

@@ -327,3 +327,19 @@ def test_a_spec_knows_whether_a_folder_holds_its_render(tmp_path):
     (tmp_path / "truth").mkdir()
     (tmp_path / "truth" / "scene.json").write_text("not json")
     assert not spec.rendered_in(tmp_path)
+
+
+def test_a_pair_whose_views_see_too_little_common_ground_is_refused(tmp_path):
+    """Relief high for the flying height moves the footprints apart from the
+    plane the overlap was set on: a corpus draw (hills, 40 degrees off nadir,
+    base-to-height 0.6) kept 1 % of the overlap of 0.7 asked. Such a scene
+    is refused with the share it has, and nothing is written."""
+    out = tmp_path / "apart"
+    args = ["synth", "--out", str(out), "--terrain", "hills", "--seed", "104", "--size", "512", "--gsd", "1",
+            "--off-nadir", "40", "--roll-diff", "135", "--scale", "1.5", "--base-height", "0.6", "--relief",
+            "166.7", "--focal", "3.24"]
+    assert main(args) == 2
+    assert not out.exists()
+    # Less off nadir, the same relief: the views see enough of each other.
+    assert main([*args[:-8], "--off-nadir", "35", *args[-6:]]) == 0
+    assert min(json.loads((out / "truth" / "scene.json").read_text())["measured"]["overlap"].values()) > 0.5

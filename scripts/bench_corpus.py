@@ -479,9 +479,12 @@ def summary(rows: list[Row]) -> dict:
     for r in rows:
         verdicts[r.ours.get("verdict") or "none"] = verdicts.get(r.ours.get("verdict") or "none", 0) + 1
     out["verdicts"] = verdicts
-    better = 0
+    better = None  # not counted without the baseline (--no-baseline)
     for r in rows:
+        if r.opencv.get("status") == "not run":
+            continue
         a, b = r.figures("ours"), r.figures("opencv")
+        better = better or 0
         if a is not None and (b is None or (a["nmad_m"] < b["nmad_m"] and a["completeness"] > b["completeness"])):
             better += 1
     out["ours_better_in_both"] = better
@@ -500,7 +503,9 @@ def summary_rows(s: dict) -> list[list[str]]:
             ("median s per Mpx (left image)", "s_per_mpx_median", ".1f"))
     rows = [[label, cell("ours", key, fmt), cell("opencv", key, fmt)] for label, key, fmt in keys]
     rows.append(["verdicts", ", ".join(f"{k} {v}" for k, v in sorted(s["verdicts"].items())), "-"])
-    rows.append(["better than OpenCV in NMAD and completeness", f"{s['ours_better_in_both']} of {s['scenes']}", "-"])
+    better = s["ours_better_in_both"]
+    rows.append(["better than OpenCV in NMAD and completeness", "-" if better is None else f"{better} of {s['scenes']}",
+                 "-"])
     return rows
 
 

@@ -215,7 +215,7 @@ def orient_views(matches: ViewMatches, gcps: GroundObservations, config: Config,
     uv = gcps.uv
     if config.gcp.refine_with_matches:
         index = {name: i for i, name in enumerate(matches.views)}
-        fields = fields or {name: (m.uv1, m.uv2) for name, m in matches.pairs.items()}
+        fields = fields or {name: _first_searches(m) for name, m in matches.pairs.items()}
         fields = [((index[a], index[b]), *fields[name], matches.pairs[name].Q)
                   for name, (a, b) in ((name, name.split("_")) for name in matches.pairs)]
         uv = refine_gcp_observations(gcps.ids, gcps.view, gcps.uv, fields, config.matching.grid_step)
@@ -225,6 +225,13 @@ def orient_views(matches: ViewMatches, gcps: GroundObservations, config: Config,
     except (DegenerateError, NotEnoughMatchesError) as exc:
         raise type(exc)(f"{exc}{_blunders_named(gcps, matches.views)}") from None
     return orientation, uv
+
+
+def _first_searches(m: MatchResult) -> tuple[np.ndarray, np.ndarray]:
+    """The matches of ``m`` found by the first searches, not by retries:
+    what the GCPs are moved onto (:class:`~stereo.match.dense.DenseMatches`)."""
+    first = ~m.retried if len(m.retried) == len(m.uv1) else np.ones(len(m.uv1), bool)
+    return m.uv1[first], m.uv2[first]
 
 
 def _blunders_named(gcps: GroundObservations, views: tuple[str, ...]) -> str:

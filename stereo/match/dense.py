@@ -30,9 +30,13 @@ class DenseMatches:
     the searched epipolar lines, the matches ``across`` (N, 2) moved by their
     measured offsets across the lines, scores (N,), reject codes (N,)
     (0 = accepted) and whether each lies near a parallax step (N,),
-    :func:`~stereo.match.slanted.step_zone`, and the 1-sigma precision (N,)
+    :func:`~stereo.match.slanted.step_zone`, the 1-sigma precision (N,)
     of ``uv2`` along its epipolar line, in pixels of the second image
-    (:func:`~stereo.match.epipolar.precision_along`)."""
+    (:func:`~stereo.match.epipolar.precision_along`), and whether each was
+    found by a retry (N,), :func:`~stereo.match.epipolar.retry_rejected`.
+    Neither the matches near steps nor those of retries, the less precise,
+    move the geometry: ``Q``'s refit leaves both out, and the GCPs are moved
+    onto the first searches' matches only."""
 
     uv1: np.ndarray
     uv2: np.ndarray
@@ -41,6 +45,7 @@ class DenseMatches:
     reason: np.ndarray
     near_step: np.ndarray
     precision: np.ndarray
+    retried: np.ndarray
 
     @classmethod
     def concatenate(cls, parts: list[DenseMatches]) -> DenseMatches:
@@ -50,7 +55,7 @@ class DenseMatches:
     def empty(cls) -> DenseMatches:
         """No grid points (a tile whose second window misses the second image)."""
         return cls(np.empty((0, 2)), np.empty((0, 2)), np.empty((0, 2)), np.empty(0), np.empty(0, np.uint8),
-                   np.empty(0, bool), np.empty(0))
+                   np.empty(0, bool), np.empty(0), np.empty(0, bool))
 
 
 # The coarsest level's search covers the seeds' parallax as their neighbours
@@ -217,7 +222,7 @@ def match_region(
                                      (a0, b0))
     uv1, uv2, across, score, reason, precision = fields_to_matches(fields, M_I, grid_step, origin=(a0, b0))
     rows, cols = grid_points(fields.parallax.shape, grid_step, (a0, b0))  # fields_to_matches' order
-    near_step = zone[rows, cols]
+    near_step, retried = zone[rows, cols], fields.retried[rows, cols]
     inside = (uv1[:, 0] >= c0) & (uv1[:, 0] < c1) & (uv1[:, 1] >= r0) & (uv1[:, 1] < r1)
     return DenseMatches(uv1[inside], uv2[inside], across[inside], score[inside], reason[inside], near_step[inside],
-                        precision[inside])
+                        precision[inside], retried[inside])

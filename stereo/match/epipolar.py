@@ -13,8 +13,10 @@ candidate ``t`` the second image is resampled through ``M_I`` with
 ``cv2.remap`` and the normalised cross-correlation of every pixel's window is
 formed from box-filtered products, coarse to fine over the pyramid; then the
 same search from the second image back to the first, and the round-trip test;
-last, each match's sub-pixel offset across its line, so that ``Q`` can be
-estimated again from matches that measure both directions.
+then, at the finest level, the rejected pixels searched again from their
+accepted neighbours' parallax (:func:`retry_rejected`); last, each match's
+sub-pixel offset across its line, so that ``Q`` can be estimated again from
+matches that measure both directions.
 """
 
 from __future__ import annotations
@@ -459,6 +461,45 @@ def smooth_fill(t: np.ndarray, good: np.ndarray, size: int = 5) -> np.ndarray:
     return cv2.medianBlur(filled.astype(np.float32), size if size <= 5 else 5)
 
 
+# The retries' predictions (:func:`retry_rejected`), in turn: the lowest and
+# the highest accepted parallax within RETRY_NEIGHBOURHOOD px of a pixel,
+# then the nearest accepted one. Rejected pixels are mostly ones whose
+# prediction fell in the wrong basin beside an occlusion, a wall or the
+# image's edge, where the coarse windows blended two surfaces: the ground
+# beside a wall takes the lowest parallax around it, a roof the highest
+# (the side of the step the prediction missed). The neighbourhood was
+# chosen among 15, 31 and 61 px on corpus scenes (scripts/bench_corpus.py).
+RETRY_HYPOTHESES = ("lowest", "highest", "nearest")
+RETRY_NEIGHBOURHOOD = 31
+# A retry searches this far (px) around its prediction, a neighbour's
+# parallax: as far as the first search gains nothing more on those scenes,
+# and 2 px loses some. The retries run only where more than
+# RETRY_MIN_SHARE of the pixels the second image covers were rejected:
+# each costs about as much as the finest level's first search, for a few
+# pixels on pairs that match almost whole (sample_pairs/hills).
+RETRY_RADIUS = 3
+RETRY_MIN_SHARE = 0.03
+
+
+def hypothesis_field(t: np.ndarray, good: np.ndarray, which: str, size: int = RETRY_NEIGHBOURHOOD) -> np.ndarray:
+    """A prediction of the parallax at every pixel from the ``good`` pixels
+    of ``t``: their ``"lowest"`` or ``"highest"`` value within the ``size``-px
+    square around it (the nearest where the square holds none), or the
+    ``"nearest"`` (:func:`smooth_fill`)."""
+    nearest = smooth_fill(t, good)
+    if which == "nearest":
+        return nearest
+    if which not in ("lowest", "highest"):
+        raise ValueError(f"hypothesis_field: which must be 'lowest', 'highest' or 'nearest', got {which!r}")
+    big = np.float32(1e30)
+    square = np.ones((size, size), np.uint8)
+    if which == "lowest":
+        extreme = cv2.erode(np.where(good, t, big).astype(np.float32), square, borderValue=float(big))
+    else:
+        extreme = cv2.dilate(np.where(good, t, -big).astype(np.float32), square, borderValue=-float(big))
+    return np.where(np.abs(extreme) < big / 2, extreme, nearest).astype(np.float32)
+
+
 def upsample_field(t: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """A parallax field of level ``l + 1`` on the grid of level ``l``, in
     level-``l`` pixels: pixel ``i`` of level ``l`` is at ``i / 2`` one level up."""
@@ -547,6 +588,7 @@ class ParallaxFields:
     direction: np.ndarray
     second_parallax: np.ndarray
     precision: np.ndarray
+    retried: np.ndarray
 
 
 def match_fields(
@@ -624,6 +666,25 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
             s = smooth_fill(s, good_b)
     lr, s_back = round_trip(t, s, d)
     t = both_ways(t, s_back, lr <= lr_tolerance)
+    retried = np.zeros(t.shape, bool)
+    good = valid & textured & interior & (score >= min_score) & (lr <= lr_tolerance) & (masks1[0] > 0)
+    covered = np.count_nonzero(valid & textured & (masks1[0] > 0))
+    if matching.retries and np.count_nonzero(good) < (1.0 - RETRY_MIN_SHARE) * covered:
+        good_b = valid_b & textured_b & interior_b & (score_b >= min_score) & (wmask > 0)
+
+        def search(t0: np.ndarray, s0: np.ndarray):
+            forward = pool.submit(search_level, pyr1[0], pyr2[0], mask2, M, d, t0, RETRY_RADIUS, win, min_texture,
+                                  semi_global)
+            backward = pool.submit(search_level, warped, pyr1[0], masks1[0].astype(np.float32), None, d, s0,
+                                   RETRY_RADIUS, win, min_texture, semi_global)
+            return forward.result(), backward.result()
+
+        again, s = retry_rejected(search, _Answer(t, score, curvature, lr, good), s, good_b, d,
+                                  textured & (masks1[0] > 0), matching)
+        t, score, curvature, lr = again.t, again.score, again.curvature, again.lr
+        retried = again.good & ~good
+        interior |= retried
+        valid |= retried
     precision = precision_along(score, curvature, parallax_laplacian(t), window)
     reason = np.zeros(t.shape, np.uint8)
     reason[lr > lr_tolerance] = REJECT_LR
@@ -632,7 +693,60 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
     reason[~valid | ~masks1[0]] = REJECT_OUTSIDE
     p = offset_across(pyr1[0], pyr2[0], masks2[0].astype(np.float32), M, d, t, window)
     return ParallaxFields(parallax=t, across=p, score=score, reason=reason, direction=d, second_parallax=s,
-                          precision=precision)
+                          precision=precision, retried=retried)
+
+
+@dataclass(frozen=True)
+class _Answer:
+    """The finest level's answer that :func:`retry_rejected` adds to: the
+    parallax ``t`` (the mean of both searches where they agree), ``score``,
+    ``curvature``, round trip ``lr`` and the accepted pixels ``good``."""
+
+    t: np.ndarray
+    score: np.ndarray
+    curvature: np.ndarray
+    lr: np.ndarray
+    good: np.ndarray
+
+
+def retry_rejected(search, answer: _Answer, s: np.ndarray, good_b: np.ndarray, d: np.ndarray,
+                   searchable: np.ndarray, matching: MatchingConfig) -> tuple[_Answer, np.ndarray]:
+    """The finest level's ``searchable`` pixels (textured, in the first
+    image) that were rejected, searched again
+    ``matching.retries`` times from the predictions of
+    :data:`RETRY_HYPOTHESES` in turn (:func:`hypothesis_field`; the second
+    image's field from the opposite extreme, its parallax running the other
+    way), both ways and with the same checks; a pixel that passes them takes
+    the new match, and accepted pixels keep theirs, so a retry only adds.
+
+    ``search(t0, s0)`` runs both searches of the level from the predictions
+    ``t0`` and ``s0`` and returns their :func:`search_level` answers;
+    ``answer`` is the level's answer so far, ``s`` and ``good_b`` the
+    second image's field and its good pixels. Returns the answer with the
+    pixels the retries added, and the second image's field with its own.
+    """
+    t, score, curvature, lr, good = (np.array(a) for a in (answer.t, answer.score, answer.curvature, answer.lr,
+                                                             answer.good))
+    s, good_b = s.copy(), good_b.copy()
+    opposite = {"lowest": "highest", "highest": "lowest", "nearest": "nearest"}
+    min_score, lr_tolerance = matching.min_score, matching.lr_tolerance
+    for i in range(matching.retries):
+        if not (searchable & ~good).any():
+            break
+        which = RETRY_HYPOTHESES[i % len(RETRY_HYPOTHESES)]
+        (nt, nscore, ninterior, nvalid, _, ncurvature), (ns, nscore_b, ninterior_b, nvalid_b, ntextured_b, _) = \
+            search(hypothesis_field(t, good, which), hypothesis_field(s, good_b, opposite[which]))
+        new_b = ~good_b & nvalid_b & ntextured_b & ninterior_b & (nscore_b >= min_score)
+        s = np.where(new_b, ns, s)
+        good_b |= new_b
+        nlr, ns_back = round_trip(nt, s, d)
+        new = ~good & searchable & nvalid & ninterior & (nscore >= min_score) & (nlr <= lr_tolerance)
+        t = np.where(new, both_ways(nt, ns_back, np.ones(nt.shape, bool)), t)
+        score = np.where(new, nscore, score)
+        curvature = np.where(new, ncurvature, curvature)
+        lr = np.where(new, nlr, lr)
+        good |= new
+    return _Answer(t, score, curvature, lr, good), s
 
 
 def grid_points(shape: tuple[int, int], step: int, origin: tuple[float, float] = (0.0, 0.0)

@@ -71,7 +71,9 @@ class MatchResult:
     ``tie1``, ``tie2`` (T, 2) the tie points given (or found, when none were);
     ``precision`` (N,) the 1-sigma precision of each ``uv2`` along its
     epipolar line, in pixels of the second image
-    (:func:`~stereo.match.epipolar.precision_along`).
+    (:func:`~stereo.match.epipolar.precision_along`); ``retried`` (N,)
+    whether each match was found by a retry (which the GCPs are not moved
+    onto, :class:`~stereo.match.dense.DenseMatches`).
     """
 
     M_I: np.ndarray
@@ -91,6 +93,7 @@ class MatchResult:
     tie1: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
     tie2: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
     precision: np.ndarray = field(default_factory=lambda: np.empty(0))
+    retried: np.ndarray = field(default_factory=lambda: np.empty(0, bool))
 
 
 def prepare(image: np.ndarray, name: str, matching: MatchingConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -274,7 +277,8 @@ def match_pair(
 
     ok = dense.reason == 0
     check_matched_share(int(ok.sum()), int(np.count_nonzero(dense.reason != REJECT_OUTSIDE)))
-    Q, M_I, uv2 = refit_geometry(dense.uv1[ok], dense.uv2[ok], dense.across[ok], dense.near_step[ok], config)
+    Q, M_I, uv2 = refit_geometry(dense.uv1[ok], dense.uv2[ok], dense.across[ok], (dense.near_step | dense.retried)[ok],
+                                 config)
     clock.lap("refit")
 
     # Interest points of level 0 share the dense stage's fields: an interest
@@ -307,7 +311,7 @@ def match_pair(
         rejected_uv1=dense.uv1[rejected], rejected_reason=reasons,
         interest=interest, interest_accepted=interest_ok, tiepoints_used=geometry.tiepoints_used,
         counts=counts, timings=clock.timings, warnings=notes, across=dense.across[ok], tie1=tie1, tie2=tie2,
-        precision=dense.precision[ok],
+        precision=dense.precision[ok], retried=dense.retried[ok],
     )
 
 

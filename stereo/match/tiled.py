@@ -232,7 +232,7 @@ class TileTask:
     gcp_uv2: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
 
 
-MATCH_FIELDS = ("uv1", "uv2", "across", "score", "reason", "near_step", "precision")
+MATCH_FIELDS = ("uv1", "uv2", "across", "score", "reason", "near_step", "precision", "retried")
 
 
 def match_tile(task: TileTask) -> dict:
@@ -263,7 +263,7 @@ def match_tile(task: TileTask) -> dict:
                              region=(c0 - a0, r0 - b0, c1 - a0, r1 - b0), coarse_radius=coarse,
                              parallax_reach=tile.reach)
         dense = DenseMatches(dense.uv1 + [a0, b0], dense.uv2 + [p0, q0], dense.across + [p0, q0], dense.score,
-                             dense.reason, dense.near_step, dense.precision)
+                             dense.reason, dense.near_step, dense.precision, dense.retried)
     else:
         dense = DenseMatches.empty()
     np.savez(task.out, **{name: getattr(dense, name) for name in MATCH_FIELDS})
@@ -301,16 +301,17 @@ class KeptMatches:
     score: np.ndarray
     near_step: np.ndarray
     precision: np.ndarray
+    retried: np.ndarray
 
     @classmethod
     def of(cls, dense: DenseMatches, keep: np.ndarray) -> KeptMatches:
         return cls(dense.uv1[keep], dense.uv2[keep], dense.across[keep], dense.score[keep], dense.near_step[keep],
-                   dense.precision[keep])
+                   dense.precision[keep], dense.retried[keep])
 
     @classmethod
     def concatenate(cls, parts: list[KeptMatches]) -> KeptMatches:
         return cls(*(np.concatenate([getattr(p, name) for p in parts])
-                     for name in ("uv1", "uv2", "across", "score", "near_step", "precision")))
+                     for name in ("uv1", "uv2", "across", "score", "near_step", "precision", "retried")))
 
 
 def kept_matches(dense: DenseMatches, every: int, gcp_uv1: np.ndarray, gcp_uv2: np.ndarray
@@ -321,10 +322,11 @@ def kept_matches(dense: DenseMatches, every: int, gcp_uv1: np.ndarray, gcp_uv2: 
     the second."""
     ok = np.flatnonzero(dense.reason == 0)
     near = np.zeros(len(ok), bool)
+    first = ~dense.retried[ok]  # the GCPs are moved onto the first searches' matches (DenseMatches)
     for clicks, uv in ((gcp_uv1, dense.uv1[ok]), (gcp_uv2, dense.uv2[ok])):
         if len(clicks) and len(uv):
             near |= np.isfinite(cKDTree(clicks).query(uv, distance_upper_bound=GCP_NEIGHBOURHOOD_PX)[0])
-    return KeptMatches.of(dense, ok[::every]), KeptMatches.of(dense, ok[near])
+    return KeptMatches.of(dense, ok[::every]), KeptMatches.of(dense, ok[near & first])
 
 
 @dataclass(frozen=True)
@@ -399,7 +401,7 @@ def match_files(paths: tuple[str, str], tie1: np.ndarray | None, tie2: np.ndarra
     check_matched_share(accepted, sum(r["overlap"] for r in results))
     sample = KeptMatches.concatenate([r["sample"] for r in results])
     near = KeptMatches.concatenate([r["near_gcps"] for r in results])
-    Q, M_I, uv2 = refit_geometry(sample.uv1, sample.uv2, sample.across, sample.near_step, config)
+    Q, M_I, uv2 = refit_geometry(sample.uv1, sample.uv2, sample.across, sample.near_step | sample.retried, config)
     near = replace(near, uv2=onto_epipolar_lines(Q, near.uv1, near.uv2))
     clock.lap("refit")
 
@@ -420,7 +422,8 @@ def match_files(paths: tuple[str, str], tie1: np.ndarray | None, tie2: np.ndarra
         M_I=M_I, Q=Q, uv1=sample.uv1, uv2=uv2, score=sample.score, rejected_uv1=empty,
         rejected_reason=np.empty(0, dtype=object), interest=empty, interest_accepted=np.empty(0, bool),
         tiepoints_used=geometry.tiepoints_used, counts=counts, timings=clock.timings, warnings=notes,
-        across=sample.across, tie1=geometry.tie1, tie2=geometry.tie2, precision=sample.precision)
+        across=sample.across, tie1=geometry.tie1, tie2=geometry.tie2, precision=sample.precision,
+        retried=sample.retried)
     return TiledMatch(M_I, Q, tiles, files, result, near, coarse, clock.timings)
 
 

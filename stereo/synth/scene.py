@@ -422,8 +422,8 @@ def _check_seen_overlap(measured: dict, spec: SynthSpec) -> None:
     """A pair whose views truly see less than :data:`MIN_SEEN_OVERLAP` of
     each other's ground is refused: the overlap asked for is met on a plane,
     and relief high for the flying height can move the footprints apart
-    (a corpus draw of hills at 40 degrees off nadir and base-to-height 0.6
-    kept 1 % of an overlap of 0.7), which leaves no pair to match."""
+    (a draw of scripts/bench_corpus.py kept almost none of the overlap it
+    asked for), which leaves no pair to match."""
     for name, share in measured["overlap"].items():
         seen = min(share, measured["overlap_of_other"][name])
         if seen < MIN_SEEN_OVERLAP:

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from stereo.match.epipolar import _peak_fit, direction_field, offset_across, search_level
+from stereo.match.epipolar import _peak_fit, direction_field, hypothesis_field, offset_across, search_level
 
 from .synthetic import texture
 
@@ -76,3 +76,25 @@ def test_peak_fit_takes_the_first_largest_score_and_its_neighbours(K):
     assert np.array_equal(bend, 2 * centre - left - right)
     ends = (expected == 0) | (expected == K - 1)
     assert (offset[ends] == 0).all() and (np.abs(offset) <= 0.5).all()
+
+
+def test_hypothesis_fields_take_the_lowest_highest_and_nearest_good_parallax():
+    """Good pixels: a ground at 2 px, a roof at 9 px and the ground again at
+    3 px, between rejected bands. Each column against a direct count over
+    its 11 px square: ``lowest`` and ``highest`` take the extreme good value
+    there, the nearest good one where the square holds none."""
+    t = np.full((40, 120), 50.0, np.float32)  # the rejected pixels' own answers, never used
+    good = np.zeros(t.shape, bool)
+    for c0, c1, value in ((0, 30, 2.0), (45, 60, 9.0), (85, 100, 3.0)):
+        good[:, c0:c1], t[:, c0:c1] = True, value
+    row, ok = t[0], good[0]
+    cols = np.arange(t.shape[1])
+    nearest = row[ok][np.abs(cols[:, None] - cols[ok][None, :]).argmin(axis=1)]
+    for which, pick in (("lowest", np.min), ("highest", np.max)):
+        expected = np.array([pick(row[max(0, c - 5):c + 6][ok[max(0, c - 5):c + 6]])
+                             if ok[max(0, c - 5):c + 6].any() else nearest[c] for c in cols])
+        field = hypothesis_field(t, good, which, size=11)
+        assert np.array_equal(field, np.broadcast_to(expected, t.shape)), which
+    assert np.array_equal(hypothesis_field(t, good, "nearest")[20], nearest)
+    with pytest.raises(ValueError):
+        hypothesis_field(t, good, "median")

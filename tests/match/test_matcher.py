@@ -106,15 +106,16 @@ def test_survives_a_tie_point_200_px_wrong():
 
 
 @pytest.mark.parametrize(
-    ("config", "least_density", "most_bad"),
+    ("config", "least_density", "most_bad", "most_bad_first"),
     [
-        # measured 76.9 % dense, 4.3 % of errors > 2 px
-        (None, 0.74, 0.055),
-        # a 9 px window and a wider search: 78.2 %, 3.8 %
-        ("close_range.yaml", 0.74, 0.05),
+        # measured 84.0 % dense, 5.7 % of errors > 2 px; without the retries' matches 4.5 % (77.8 % dense
+        # before the retries): a fifth of those are wrong, on this indoor scene's occlusions
+        (None, 0.81, 0.062, 0.05),
+        # a 9 px window and a wider search: 84.4 %, 5.2 % (4.1 % without the retries')
+        ("close_range.yaml", 0.81, 0.058, 0.046),
     ],
 )
-def test_motorcycle_density_and_errors(config, least_density, most_bad):
+def test_motorcycle_density_and_errors(config, least_density, most_bad, most_bad_first):
     """Middlebury's motorcycle (rectified): disparity errors against its ground truth, at half size."""
     left, right, disp = data.stereo_motorcycle()
     g1 = cv2.resize(cv2.cvtColor(left, cv2.COLOR_RGB2GRAY), None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
@@ -134,6 +135,7 @@ def test_motorcycle_density_and_errors(config, least_density, most_bad):
     density = result.counts["accepted"] / result.counts["grid_points"]
     assert density > least_density
     assert np.mean(err > 2) < most_bad
+    assert np.mean(err[~result.retried[known]] > 2) < most_bad_first
     assert np.median(np.abs(result.uv1[:, 1] - result.uv2[:, 1])) < 0.2
 
 

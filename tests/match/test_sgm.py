@@ -1,13 +1,16 @@
 """Semi-global aggregation at discontinuities: the recursion against a direct
-reading of its equation, the zones, and less fattening at a parallax step."""
+reading of its equation, the zones, and less fattening at a parallax step;
+and the finest level's retries beside a tall step."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import cv2
 import numpy as np
 import yaml
 
-from stereo.config import load_config
+from stereo.config import Config, MatchingConfig, load_config
 from stereo.match.pipeline import match_pair
 from stereo.match.sgm import aggregate, discontinuity_zone
 
@@ -123,3 +126,26 @@ def test_census_costs_fatten_less_than_ncc_costs(tmp_path):
     bad_census, _, n_census = errors_near_the_edges(5, tmp_path, refine=0)
     assert bad_census < 0.9 * bad_ncc, (bad_census, bad_ncc)
     assert n_census > 0.95 * n_ncc
+
+
+def test_retries_match_more_of_the_ground_beside_a_tall_step():
+    """A square 24 px nearer than the plane: beside it the coarse levels'
+    windows blend both and the finest search starts in the wrong basin.
+    Searched again from the neighbours' lowest, highest and nearest
+    parallax, more of the ground both images see is matched right (measured
+    87.3 % to 89.0 %), with no more wrong matches among all (3.3 %)."""
+    image1, image2, disp, _, hidden, tie1, tie2 = step_pair(near=30.0)
+    seen = ~hidden
+    figures = []
+    for retries in (0, 3):
+        matching = replace(MatchingConfig(), grid_step=1, retries=retries)
+        result = match_pair(image1, image2, tie1, tie2, Config(matching=matching))
+        cols, rows = result.uv1[:, 0].astype(int), result.uv1[:, 1].astype(int)
+        err = np.abs(result.uv1[:, 0] - result.uv2[:, 0] - disp[rows, cols])
+        right = np.zeros(seen.shape, bool)
+        right[rows[err <= 1.0], cols[err <= 1.0]] = True
+        figures.append(((right & seen).sum() / seen.sum(), np.mean(err > 1.0), int(result.retried.sum())))
+    (right0, bad0, retried0), (right3, bad3, retried3) = figures
+    assert retried0 == 0 and retried3 > 300
+    assert right3 > right0 + 0.01
+    assert bad3 < bad0 + 0.003

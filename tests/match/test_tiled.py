@@ -114,7 +114,10 @@ def test_tiled_matches_equal_the_whole_image_matches(urban_both):
     assert len(pairs) > 0.9 * len(whole.uv1)
     a, b = np.array(pairs).T
     diff = np.linalg.norm(whole.uv2[a] - every.uv2[b], axis=1)
-    assert np.median(diff) < 0.1 and np.mean(diff > 1.0) < 0.02
+    # The retries' matches hang on their neighbourhoods, which tiles cut: the first searches' agree closer.
+    first = ~whole.retried[a] & ~every.retried[b]
+    assert np.median(diff[first]) < 0.1 and np.mean(diff[first] > 1.0) < 0.02
+    assert np.median(diff) < 0.1 and np.mean(diff > 1.0) < 0.04
     # Q refitted to the sample puts the whole image's matches on its lines as well.
     from stereo.geometry.residuals import epipolar_distance
     assert np.median(epipolar_distance(tiled.Q, whole.uv1, whole.uv2)) < 0.1

@@ -169,6 +169,32 @@ def _refined_near_steps(fields: ParallaxFields, zone: np.ndarray, image1: np.nda
     return replace(fields, parallax=parallax)
 
 
+Frame = tuple[tuple[int, int, int, int], tuple[int, int]]  # a window (col0, row0, col1, row1) of an image of a shape
+
+
+def seal_cuts(mask: np.ndarray, window: tuple[int, int, int, int], shape: tuple[int, int], band: int) -> np.ndarray:
+    """``mask`` of the ``window`` (col0, row0, col1, row1) of an image of
+    ``shape`` (rows, cols), with the ``band`` px along each side of the
+    window that cuts through the image set to 0 (sides on the image's own
+    edges are left as they are). The finest level's windows may reach past
+    the target's edge, where they see it mirrored
+    (:data:`~stereo.match.epipolar.SEARCH_CORE`): past a cut the image goes
+    on, and a tile must match there as the whole image does, with whole
+    windows inside what it read."""
+    c0, r0, c1, r1 = window
+    h, w = shape
+    sealed = mask.copy()
+    if c0 > 0:
+        sealed[:, :band] = False
+    if r0 > 0:
+        sealed[:band, :] = False
+    if c1 < w:
+        sealed[:, max(0, sealed.shape[1] - band):] = False
+    if r1 < h:
+        sealed[max(0, sealed.shape[0] - band):, :] = False
+    return sealed
+
+
 def match_region(
     image1: np.ndarray,
     mask1: np.ndarray,
@@ -183,6 +209,7 @@ def match_region(
     region: tuple[int, int, int, int] | None = None,
     coarse_radius: int | None = None,
     parallax_reach: float = 0.0,
+    frames: tuple[Frame, Frame] | None = None,
 ) -> DenseMatches:
     """Dense epipolar matches of the grid points of ``region`` = (col0, row0,
     col1, row1) of the first image (default: all of it), on the grid, with
@@ -196,6 +223,9 @@ def match_region(
     same context as for the whole image; the second image's window is where
     ``M_I`` takes the tile and its margin, widened by ``parallax_reach`` px
     (how far the parallax goes off ``M_I`` there: the search reads that far).
+    ``frames``: where ``image1`` and ``image2`` lie in their whole images
+    when they are windows of them (a tile read by window), for the cut edges
+    (:func:`seal_cuts`); default: they are the whole images.
     """
     window, min_size, grid_step = matching.window, matching.pyramid_min_size, matching.grid_step
     semi_global = semi_global_settings(matching)
@@ -213,6 +243,9 @@ def match_region(
     levels = pyramid_depth(crop1.shape, min_size)
     pyr1, pyr2 = build_pyramid(crop1, levels), build_pyramid(crop2, levels)
     masks1, masks2 = mask_pyramid(cmask1, levels), mask_pyramid(cmask2, levels)
+    (f1, shape1), (f2, shape2) = frames or (((0, 0, w1, h1), (h1, w1)), ((0, 0, *image2.shape[::-1]), image2.shape))
+    masks1[0] = seal_cuts(masks1[0], (f1[0] + a0, f1[1] + b0, f1[0] + a1, f1[1] + b1), shape1, window // 2)
+    masks2[0] = seal_cuts(masks2[0], (f2[0] + p0, f2[1] + q0, f2[0] + p1, f2[1] + q1), shape2, window // 2)
     t0 = _coarse_prediction(seed_uv - [a0, b0], seed_t, pyr1[-1].shape, levels - 1)
     fields = match_fields(pyr1, masks1, pyr2, masks2, M_tile, e_tile, t0, matching, coarse_radius)
     refine = semi_global is not None and semi_global.refine_window

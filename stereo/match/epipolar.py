@@ -194,12 +194,27 @@ def along_lines(base: XYW, step: XYW, t: np.ndarray, out: tuple[np.ndarray, np.n
     return np.divide(x, w, out=x), np.divide(y, w, out=y)
 
 
+# At the finest level a searched window counts where its central
+# SEARCH_CORE x SEARCH_CORE pixels lie inside the target; beyond the
+# target's edge it sees the target mirrored (as the reference's windows see
+# theirs), which correlates with nothing and lowers the score as the window
+# leaves the image. Whole windows inside cost a band of half a window along
+# every edge of the overlap, where the DEMs of the easy corpus scenes lost
+# most of what they missed; 3 and 5 were compared there and on the sample
+# pairs (scripts/bench_corpus.py, scripts/bench_run.py). Coarser levels,
+# which only predict, keep whole windows. A tile's cut edges are not the
+# image's: match_region seals them (stereo.match.dense).
+SEARCH_CORE = 3
+
+
 def _candidates(ref: _Reference, small: _SmallWindowCost | None, target: np.ndarray, target_mask: np.ndarray,
-                H: np.ndarray | None, d: np.ndarray, t0: np.ndarray, radius: int
+                H: np.ndarray | None, d: np.ndarray, t0: np.ndarray, radius: int, core: int | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """:func:`search_level`'s candidates ``t0 + k``: the NCC planes (K, h, w)
     of ``ref``'s windows, whether each window lies inside the target (K, h,
-    w; uint8 0/1) and the ``small`` windows' cost planes (None without)."""
+    w; uint8 0/1; with ``core``, whether its central ``core`` px do, the
+    target mirrored beyond its edges, :data:`SEARCH_CORE`) and the ``small``
+    windows' cost planes (None without)."""
     h, w = t0.shape
     u, v = np.arange(w, dtype=np.float32)[None, :], np.arange(h, dtype=np.float32)[:, None]
     base, step = epipolar_lines(H, u, v, d[..., 0], d[..., 1])
@@ -213,9 +228,12 @@ def _candidates(ref: _Reference, small: _SmallWindowCost | None, target: np.ndar
     for i, k in enumerate(range(-radius, radius + 1)):
         np.add(t0, np.float32(k), out=t)
         pu, pv = along_lines(base, step, t, planes[:3])
-        cv2.remap(target, pu, pv, cv2.INTER_LINEAR, dst=b, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        if core is None:
+            cv2.remap(target, pu, pv, cv2.INTER_LINEAR, dst=b, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        else:
+            cv2.remap(target, pu, pv, cv2.INTER_LINEAR, dst=b, borderMode=cv2.BORDER_REFLECT)
         cv2.remap(mask, pu, pv, cv2.INTER_NEAREST, dst=m, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        _ncc(ref, b, _inside(m, ref.size, inside[i]), scores[i], planes[3:7])
+        _ncc(ref, b, _inside(m, ref.size if core is None else min(core, ref.size), inside[i]), scores[i], planes[3:7])
         if small is not None:
             small(b, m, costs[i])
     return scores, inside, costs
@@ -232,6 +250,7 @@ def search_level(
     window: int,
     min_texture: float,
     semi_global: SemiGlobal | None = None,
+    core: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """1-D search of every pixel of ``reference`` along ``d`` in ``target``
     (seen through ``H``), over ``t0 + k`` for integer ``|k| <= radius``.
@@ -243,16 +262,17 @@ def search_level(
 
     Returns ``t`` with a sub-pixel parabola fit (h, w), the score of the
     ``window``-px window at the chosen candidate, whether the peak is interior
-    to the search range, whether the chosen window was fully inside the
-    target, whether the reference window is textured (its grey values,
-    normalised to [0, 1], have a standard deviation above ``min_texture``),
+    to the search range, whether the chosen window was inside the target
+    (with ``core``, its central ``core`` px, :func:`_candidates`), whether
+    the reference window is textured (its grey values, normalised to [0, 1],
+    have a standard deviation above ``min_texture``),
     and the curvature of the window's score at the chosen candidate
     (``2 s_k - s_{k-1} - s_{k+1}``, per px squared; 0 at the range's ends),
     which with the score gives the match's precision (:func:`precision_along`).
     """
     ref = _Reference.of(reference, window)
     small = None if semi_global is None else _SmallWindowCost.of(reference, semi_global)
-    scores, inside, costs = _candidates(ref, small, target, target_mask, H, d, t0, radius)
+    scores, inside, costs = _candidates(ref, small, target, target_mask, H, d, t0, radius, core)
     valids = inside.view(bool)
     best, offset, centre, curvature = _peak_fit(scores)
     textured = ref.std > min_texture
@@ -651,11 +671,12 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
         win = window if level == 0 else max(5, window - 2 * level)
         radius = coarse_radius if level == levels - 1 else matching.search_radius
         mask2 = masks2[level].astype(np.float32)
+        core = SEARCH_CORE if level == 0 else None
         forward = pool.submit(search_level, pyr1[level], pyr2[level], mask2, M, d, t, radius, win, min_texture,
-                              semi_global)
+                              semi_global, core)
         warped, wmask = warp_to_first(pyr2[level], masks2[level], M, shape)
         backward = pool.submit(search_level, warped, pyr1[level], masks1[level].astype(np.float32), None, d, s, radius,
-                               win, min_texture, semi_global)
+                               win, min_texture, semi_global, core)
         t, score, interior, valid, textured, curvature = forward.result()
         s, score_b, interior_b, valid_b, textured_b, _ = backward.result()
         if level > 0:
@@ -674,9 +695,9 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
 
         def search(t0: np.ndarray, s0: np.ndarray):
             forward = pool.submit(search_level, pyr1[0], pyr2[0], mask2, M, d, t0, RETRY_RADIUS, win, min_texture,
-                                  semi_global)
+                                  semi_global, SEARCH_CORE)
             backward = pool.submit(search_level, warped, pyr1[0], masks1[0].astype(np.float32), None, d, s0,
-                                   RETRY_RADIUS, win, min_texture, semi_global)
+                                   RETRY_RADIUS, win, min_texture, semi_global, SEARCH_CORE)
             return forward.result(), backward.result()
 
         again, s = retry_rejected(search, _Answer(t, score, curvature, lr, good), s, good_b, d,

@@ -247,11 +247,13 @@ def match_tile(task: TileTask) -> dict:
     c0, r0, c1, r1 = tile.region
     with ImageSource(task.paths[0]) as source:
         grey1 = source.read(slice(b0, b1), slice(a0, a1))
+        shape1 = source.shape
     mask1 = task.radiometry[0].mask(grey1)
     img1 = task.radiometry[0].normalize(grey1, mask1)
     if p1 - p0 >= task.matching.window and q1 - q0 >= task.matching.window:
         with ImageSource(task.paths[1]) as source:
             grey2 = source.read(slice(q0, q1), slice(p0, p1))
+            shape2 = source.shape
         mask2 = task.radiometry[1].mask(grey2)
         img2 = task.radiometry[1].normalize(grey2, mask2)
         M_tile = _translation(-p0, -q0) @ task.M_I @ _translation(a0, b0)
@@ -261,7 +263,7 @@ def match_tile(task: TileTask) -> dict:
         coarse = coarse_search_radius(task.seed_uv, task.seed_t, levels - 1, task.matching)
         dense = match_region(img1, mask1, img2, mask2, M_tile, e_tile, seeds, task.seed_t, task.matching,
                              region=(c0 - a0, r0 - b0, c1 - a0, r1 - b0), coarse_radius=coarse,
-                             parallax_reach=tile.reach)
+                             parallax_reach=tile.reach, frames=((tile.window1, shape1), (tile.window2, shape2)))
         dense = DenseMatches(dense.uv1 + [a0, b0], dense.uv2 + [p0, q0], dense.across + [p0, q0], dense.score,
                              dense.reason, dense.near_step, dense.precision, dense.retried)
     else:

@@ -22,7 +22,7 @@ from stereo.match.pyramid import (
     pyramid_depth,
 )
 
-from .synthetic import make_pair
+from .synthetic import make_pair, texture
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
@@ -306,3 +306,30 @@ def test_the_two_searches_give_the_same_matches_in_two_threads_as_in_one(monkeyp
     assert len(alone.uv1) > 1000
     assert np.array_equal(alone.uv1, together.uv1) and np.array_equal(alone.uv2, together.uv2)
     assert np.array_equal(alone.Q, together.Q)
+
+
+def test_matches_reach_the_second_images_edge():
+    """The second image is the first shifted 24 px: the finest level's
+    windows may reach past its edge (stereo.match.epipolar.SEARCH_CORE), so
+    matches come within a pixel or two of it, not half a window, and are as
+    right as the others."""
+    tex = texture(320, 7)
+    img1 = np.round(tex[20:276, 0:256] * 200 + 20).astype(np.float32)
+    img2 = np.round(tex[20:276, 24:280] * 200 + 20).astype(np.float32)
+    tie1 = np.array([[60.0, 40], [220, 50], [70, 210], [230, 220], [150, 128]])
+    result = match_pair(img1, img2, tie1, tie1 - [24, 0])
+    err = np.hypot(result.uv2[:, 0] - (result.uv1[:, 0] - 24), result.uv2[:, 1] - result.uv1[:, 1])
+    edge = result.uv2[:, 0] < 4  # within half a window of the edge
+    assert edge.sum() > 100 and result.uv2[:, 0].min() < 2
+    assert err[edge].max() < 0.3 and np.median(err) < 0.02
+
+
+def test_seal_cuts_closes_only_the_sides_that_cut_the_image():
+    from stereo.match.dense import seal_cuts
+
+    mask = np.ones((20, 30), bool)
+    whole = seal_cuts(mask, (0, 0, 30, 20), (20, 30), 5)  # the whole image: nothing is a cut
+    assert whole.all() and mask.all()
+    # Left and bottom cut; the top and the right on the image's edges.
+    inner = seal_cuts(np.ones((20, 50), bool), (10, 0, 60, 20), (50, 60), 5)
+    assert not inner[:, :5].any() and not inner[15:, :].any() and inner[:15, 5:].all()

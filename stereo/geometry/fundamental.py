@@ -2,10 +2,11 @@
 
 ``Q`` maps the first image to the second: ``u2^T Q u1 = 0`` for every match
 and ``Q u1`` is the epipolar line of ``u1`` in the second image. This module
-owns its estimation from matches (linear 8-point, 7-point, robust) and its
-epipoles. Every estimator works on points normalised in each image and
-returns ``Q`` in pixel coordinates with unit Frobenius norm, its entry of
-largest magnitude positive.
+owns its estimation from matches (linear 8-point, 7-point, robust, and the
+affine ``Q`` of cameras far from the ground) and its epipoles. Every
+estimator works on points normalised in each image and returns ``Q`` in
+pixel coordinates with unit Frobenius norm, its entry of largest magnitude
+positive.
 """
 
 from __future__ import annotations
@@ -138,6 +139,67 @@ def fundamental_from_matches(uv1, uv2, equal_singular_values: bool = False) -> n
         Q = (U * np.array([m, m, 0.0])) @ Vt
     return _canonical(Q)
 
+
+
+def fundamental_affine_from_matches(uv1, uv2) -> np.ndarray:
+    """The affine ``Q`` (parallel epipolar lines in both images) from ``N >= 4``
+    matches: the Gold Standard algorithm of Hartley and Zisserman,
+    *Multiple View Geometry* (2nd ed.), algorithm 14.1.
+
+    ``Q = [[0, 0, a], [0, 0, b], [c, d, e]]``, so that ``u2^T Q u1 = a u' +
+    b v' + c u + d v + e``: the matches are points ``(u', v', u, v)`` of a
+    hyperplane in 4-D, whose normal ``(a, b, c, d)`` is the direction of least
+    spread of the centred points (their smallest singular vector), ``e``
+    putting the centroid on it. It minimises the sum of squared distances of
+    the matches to their lines over both images; the points are scaled by one
+    common factor for the SVD, which leaves that minimum unchanged.
+
+    It needs half the matches of the projective ``Q`` and holds where the
+    epipoles lie far outside the images (satellite and high aerial views):
+    from four or five tie points alone it gives lines right to a few px
+    whenever the parallax off their affine fit exceeds their error.
+
+    Parameters
+    ----------
+    uv1, uv2 : (N, 2) array_like
+        Matched points, ``u2^T Q u1 = 0``.
+
+    Returns
+    -------
+    Q : (3, 3) array
+        Rank 2 (epipoles at infinity), unit Frobenius norm, entry of largest
+        magnitude positive.
+
+    Raises
+    ------
+    NotEnoughMatchesError
+        Fewer than 4 correspondences.
+    InputError
+        Shapes differ, or NaN/inf coordinates.
+    DegenerateError
+        Coincident points, or matches related by an affine map with no
+        parallax off it, where any direction of the lines fits alike (the
+        two smallest singular values of the centred points within a factor
+        ``CONDITION_MIN_RATIO``).
+    """
+    a, b = as_point_pairs(uv1, uv2, 4)
+    X = np.column_stack([b, a])  # (N, 4): (u', v', u, v)
+    centroid = X.mean(axis=0)
+    spread = np.sqrt(np.mean(np.sum((X - centroid) ** 2, axis=1)))
+    if not spread > 1e-12 * max(1.0, float(np.abs(centroid).max())):
+        raise DegenerateError("Q: the matches coincide; an affine Q needs 4 or more spread matches")
+    _, s, vt = np.linalg.svd((X - centroid) / spread)
+    if s[2] <= RANK_TOL * s[0] or s[2] < CONDITION_MIN_RATIO * s[3]:
+        raise DegenerateError(
+            f"Q: the {len(a)} matches do not single out the direction of affine epipolar lines (no parallax "
+            "off an affine map between the images stands out of their noise)"
+        )
+    normal = vt[3]
+    Q = np.zeros((3, 3))
+    Q[:2, 2] = normal[:2]
+    Q[2, :2] = normal[2:]
+    Q[2, 2] = -normal @ centroid
+    return _canonical(Q)
 
 # A root of the cubic with |imag| at most this fraction of its modulus (or of 1)
 # is real; the imaginary part of a real double root is about sqrt(eps) ~ 1e-8.

@@ -1,6 +1,7 @@
 """Tests of Q: the linear 8-point (002 eq. (9), 000 eq. (4)), the 7-point
-solver (000 section 3), the robust estimator and the epipoles, against
-synthetic projective cameras."""
+solver (000 section 3), the robust estimator, the affine Q (Hartley and
+Zisserman, algorithm 14.1) and the epipoles, against synthetic projective
+and affine cameras."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from stereo.geometry.fundamental import (
     _EpipolarScorer,
     epipolar_matrix,
     epipoles,
+    fundamental_affine_from_matches,
     fundamental_from_matches_7pt,
     fundamental_from_matches,
     fundamental_from_matches_robust,
@@ -328,3 +330,65 @@ def test_onto_epipolar_lines_gives_the_nearest_point_of_each_line(scene_factory)
     np.testing.assert_allclose(step[:, 0] * line[:, 1] - step[:, 1] * line[:, 0], 0, atol=1e-9)
     distance = np.abs(np.einsum("ij,ij->i", np.column_stack([moved, np.ones(50)]), line))
     np.testing.assert_allclose(np.hypot(*step.T), distance, rtol=1e-9)
+
+
+# --- fundamental_affine_from_matches --------------------------------------------------------------
+
+
+def affine_scene(n, seed, noise=0.0):
+    """Matches of points in a 100 m box with 30 m of relief seen by two affine
+    cameras (rotated, scaled, sheared views from far away), images about 1000
+    px across: exact ``uv1``, ``uv2`` and ``uv2`` with ``noise`` px."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform([-50, -50, 0], [50, 50, 30], (n, 3))
+    cams = []
+    for _ in range(2):
+        A = rng.normal(0, 1, (2, 3)) + np.array([[8, 0, 0], [0, 8, 0]])
+        A[:, 2] = rng.uniform(-4, 4, 2)  # the relief moves points by up to 120 px
+        cams.append(np.vstack([np.column_stack([A, rng.uniform(300, 700, 2)]), [0, 0, 0, 1]]))
+    Xh = np.column_stack([X, np.ones(n)])
+    uv = [(Xh @ P.T)[:, :2] for P in cams]
+    return uv[0], uv[1], uv[1] + rng.normal(0, noise, uv[1].shape), cams
+
+
+def affine_truth(P1, P2):
+    """``Q = [e2]_x P2 P1^+`` with ``e2 = P2 C1``, ``C1`` the first camera's centre (at infinity)."""
+    C1 = np.linalg.svd(P1)[2][-1]
+    Q = skew(P2 @ C1) @ P2 @ np.linalg.pinv(P1)
+    return Q / np.linalg.norm(Q)
+
+
+@pytest.mark.parametrize("n", [4, 5, 50])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_affine_exact_from_affine_cameras(n, seed):
+    uv1, uv2, _, (P1, P2) = affine_scene(n + 200, seed)
+    Q = fundamental_affine_from_matches(uv1[:n], uv2[:n])
+    assert same_up_to_scale(Q, affine_truth(P1, P2)) < 1e-8
+    assert np.max(epipolar_distance(Q, uv1[n:], uv2[n:])) < 1e-6
+    assert Q[0, 0] == Q[0, 1] == Q[1, 0] == Q[1, 1] == 0.0
+    e1, e2 = epipoles(Q)
+    assert abs(e1[2]) < 1e-12 and abs(e2[2]) < 1e-12  # parallel lines: both epipoles at infinity
+
+
+def test_affine_noisy_held_back_rms():
+    """0.5 px of noise on 100 matches: the lines of 200 held-back exact
+    matches err by a small part of a pixel."""
+    uv1, uv2, noisy, _ = affine_scene(300, 3, noise=0.5)
+    Q = fundamental_affine_from_matches(uv1[:100], noisy[:100])
+    assert rms(epipolar_distance(Q, uv1[100:], uv2[100:])) < 0.15
+
+
+def test_affine_without_parallax_is_degenerate():
+    """Matches related by one affine map (a plane, or no relief) leave the
+    lines' direction free."""
+    rng = np.random.default_rng(5)
+    uv1 = rng.uniform(0, 1000, (20, 2))
+    uv2 = uv1 @ np.array([[0.9, 0.2], [-0.1, 1.1]]).T + [30.0, -12.0]
+    with pytest.raises(DegenerateError, match="direction of affine epipolar lines"):
+        fundamental_affine_from_matches(uv1, uv2)
+
+
+def test_affine_needs_four_matches():
+    uv1, uv2, _, _ = affine_scene(3, 0)
+    with pytest.raises(NotEnoughMatchesError):
+        fundamental_affine_from_matches(uv1, uv2)

@@ -1,9 +1,9 @@
 """The sparse stage: matches spread over the overlap that fix the first ``Q``
 and ``M_I`` (002 sections 2.1 and 2.2), and the checks that it did.
 
-Owns the choice between the two ways in. The first is 002's: ``M_I`` from the
-user's tie points, then unconstrained hierarchical correlation of interest
-points through it (:mod:`stereo.match.bootstrap`). Unless that gives
+Owns the choice between the three ways in. The first is 002's: ``M_I`` from
+the user's tie points, then unconstrained hierarchical correlation of
+interest points through it (:mod:`stereo.match.bootstrap`). Unless that gives
 :data:`STRONG_SPARSE_INLIERS` matches agreeing on ``Q``, the second, SIFT
 features (:mod:`stereo.match.features`), is matched too: a few hundred
 correlation matches can agree on a ``Q`` that is right where they are and
@@ -12,10 +12,16 @@ small 2-D search around the tie points' ``M_I`` reaches only in part), and
 the tie points alone do not show it. When each way's ``Q`` explains the
 other's matches, ``Q`` is fitted to both sets; otherwise the way whose ``Q``
 explains more of the other's matches is kept. The tie points are the check
-of either way: a ``Q`` that puts them far from their lines is not used, and
-when no way gives another, the error names the figures, since a wrong first
-``Q`` makes every later stage wrong. Figures of the corpus scenes that
-decided this: ``scripts/bench_corpus.py``, BENCHMARKS.md.
+of either way: a ``Q`` that puts them far from their lines is not used.
+Where neither gives a ``Q`` they agree with (relief large for the image
+scale, whose steep slopes neither correlate through one plane nor keep their
+SIFT descriptors between the views), the third way starts from the epipolar
+lines of the tie points alone and refines them by rounds of epipolar
+matching (:mod:`stereo.match.affine_bootstrap`); it is the last, since its
+start assumes epipoles far from the images and it costs several dense
+passes. When no way gives a ``Q``, the error names the figures of each, since
+a wrong first ``Q`` makes every later stage wrong. Figures of the corpus
+scenes that decided this: ``scripts/bench_corpus.py``, BENCHMARKS.md.
 
 Where a pair comes without tie points, :func:`automatic_tiepoints` finds
 them: SIFT matches that agree on a robust ``Q``, one per cell of a coarse
@@ -36,6 +42,7 @@ from stereo.geometry.checks import in_line
 from stereo.geometry.fundamental import fundamental_from_matches_robust
 from stereo.geometry.homography import homography_from_matches_compatible
 from stereo.geometry.residuals import epipolar_distance
+from stereo.match.affine_bootstrap import affine_bootstrap
 from stereo.match.bootstrap import TiePointWarning, bootstrap_homography, hierarchical_match, level_half
 from stereo.match.features import FeatureMatches, feature_matches
 
@@ -80,8 +87,8 @@ class SparseStage:
     ``inliers`` (N,) of ``Q``; ``M_I`` compatible with ``Q``; the tie
     points used for ``M_I`` (``tiepoints_used``) and their distances to
     their lines under ``Q`` (``tie_px``); ``source`` ``"correlation"``,
-    ``"sift"`` or ``"correlation+sift"`` (``Q`` fitted to both sets);
-    ``notes`` for the report."""
+    ``"sift"``, ``"correlation+sift"`` (``Q`` fitted to both sets) or
+    ``"tie-lines"`` (the third way); ``notes`` for the report."""
 
     uv1: np.ndarray
     uv2: np.ndarray
@@ -136,6 +143,12 @@ def _by_features(pyr1, masks1, pyr2, masks2, tie1, tie2, config: Config,
     return _fit(found.uv1, found.uv2, tie1, tie2, np.ones(len(tie1), bool), config, "sift", [])
 
 
+def _by_tie_lines(pyr1, masks1, pyr2, masks2, tie1, tie2, config: Config) -> tuple[SparseStage, int]:
+    """The third way's answer and its number of rounds."""
+    uv1, uv2, rounds = affine_bootstrap(pyr1, masks1, pyr2, masks2, tie1, tie2, config)
+    return _fit(uv1, uv2, tie1, tie2, np.ones(len(tie1), bool), config, "tie-lines", []), rounds
+
+
 def _summary(stage: SparseStage) -> str:
     median, largest = _tie_figure(stage.tie_px, stage.tiepoints_used)
     return (f"{len(stage.uv1)} matches, {int(stage.inliers.sum())} agree on Q, which puts the tie points "
@@ -147,10 +160,10 @@ def sparse_stage(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: list[np
                  features: FeatureMatches | None = None) -> SparseStage:
     """The first ``Q`` and ``M_I`` of a pair (module docstring): by
     correlation from the tie points, else by SIFT features (``features``
-    when they were found already); ``points[l]`` the interest points of
-    pyramid level ``l``. Raises
-    :class:`~stereo.errors.NotEnoughMatchesError` naming both ways' figures
-    when neither gives a ``Q`` that the tie points agree with."""
+    when they were found already), else from the tie points' epipolar
+    lines; ``points[l]`` the interest points of pyramid level ``l``. Raises
+    :class:`~stereo.errors.NotEnoughMatchesError` naming each way's figures
+    when none gives a ``Q`` that the tie points agree with."""
     figures = []
     first = second = None
     try:
@@ -169,6 +182,16 @@ def sparse_stage(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: list[np
         figures.append(f"SIFT features: {_summary(second)}")
     sound = [c for c in (first, second) if c is not None and _agrees(c.tie_px, c.tiepoints_used)]
     if not sound:
+        tried = "; ".join(figures)
+        try:
+            third, rounds = _by_tie_lines(pyr1, masks1, pyr2, masks2, tie1, tie2, config)
+        except (NotEnoughMatchesError, DegenerateError) as exc:
+            figures.append(f"the tie points' epipolar lines: {first_line(exc)}")
+        else:
+            figures.append(f"the tie points' epipolar lines: {_summary(third)}")
+            if third.inliers.sum() >= MIN_SPARSE_INLIERS and _agrees(third.tie_px, third.tiepoints_used):
+                return _noted(third, f"sparse matching: {tried}; used the tie points' epipolar lines, refined in "
+                                     f"{rounds} rounds ({_summary(third)})")
         raise NotEnoughMatchesError("sparse matching: " + "; ".join(figures) + "; the tie points may be wrong, or "
                                     "the images may not overlap or show the same ground")
     if len(sound) == 1:

@@ -110,7 +110,7 @@ CORPUS = (
     D("hills", 101, 512, 10, 15, 0, 1.0, 0.3, 8, 0.3, 1.0),
     D("hills", 102, 640, 30, 30, 45, 1.2, 0.5, 16, 0.5, 0.5),
     D("hills", 103, 768, 60, 20, 90, 0.8, 0.15, 8, 0.2, 0.5),
-    D("hills", 104, 512, 100, 40, 135, 1.5, 0.6, 8, 1.0, 1.0),
+    D("hills", 104, 512, 100, 35, 135, 1.5, 0.6, 8, 1.0, 1.0),
     D("hills", 105, 640, 150, 25, 180, 0.7, 0.3, 16, 0.3, 0.4),
     D("hills", 106, 768, 200, 35, -60, 1.3, 0.4, 8, 0.1, 0.5),
     D("hills", 107, 768, 300, 30, 20, 1.0, 0.5, 8, 0.3, 0.5),
@@ -479,9 +479,12 @@ def summary(rows: list[Row]) -> dict:
     for r in rows:
         verdicts[r.ours.get("verdict") or "none"] = verdicts.get(r.ours.get("verdict") or "none", 0) + 1
     out["verdicts"] = verdicts
-    better = 0
+    better = None  # not counted without the baseline (--no-baseline)
     for r in rows:
+        if r.opencv.get("status") == "not run":
+            continue
         a, b = r.figures("ours"), r.figures("opencv")
+        better = better or 0
         if a is not None and (b is None or (a["nmad_m"] < b["nmad_m"] and a["completeness"] > b["completeness"])):
             better += 1
     out["ours_better_in_both"] = better
@@ -500,7 +503,9 @@ def summary_rows(s: dict) -> list[list[str]]:
             ("median s per Mpx (left image)", "s_per_mpx_median", ".1f"))
     rows = [[label, cell("ours", key, fmt), cell("opencv", key, fmt)] for label, key, fmt in keys]
     rows.append(["verdicts", ", ".join(f"{k} {v}" for k, v in sorted(s["verdicts"].items())), "-"])
-    rows.append(["better than OpenCV in NMAD and completeness", f"{s['ours_better_in_both']} of {s['scenes']}", "-"])
+    better = s["ours_better_in_both"]
+    rows.append(["better than OpenCV in NMAD and completeness", "-" if better is None else f"{better} of {s['scenes']}",
+                 "-"])
     return rows
 
 

@@ -13,8 +13,10 @@ candidate ``t`` the second image is resampled through ``M_I`` with
 ``cv2.remap`` and the normalised cross-correlation of every pixel's window is
 formed from box-filtered products, coarse to fine over the pyramid; then the
 same search from the second image back to the first, and the round-trip test;
-last, each match's sub-pixel offset across its line, so that ``Q`` can be
-estimated again from matches that measure both directions.
+then, at the finest level, the rejected pixels searched again from their
+accepted neighbours' parallax (:func:`retry_rejected`); last, each match's
+sub-pixel offset across its line, so that ``Q`` can be estimated again from
+matches that measure both directions.
 """
 
 from __future__ import annotations
@@ -192,12 +194,27 @@ def along_lines(base: XYW, step: XYW, t: np.ndarray, out: tuple[np.ndarray, np.n
     return np.divide(x, w, out=x), np.divide(y, w, out=y)
 
 
+# At the finest level a searched window counts where its central
+# SEARCH_CORE x SEARCH_CORE pixels lie inside the target; beyond the
+# target's edge it sees the target mirrored (as the reference's windows see
+# theirs), which correlates with nothing and lowers the score as the window
+# leaves the image. Whole windows inside cost a band of half a window along
+# every edge of the overlap, where the DEMs of the easy corpus scenes lost
+# most of what they missed; 3 and 5 were compared there and on the sample
+# pairs (scripts/bench_corpus.py, scripts/bench_run.py). Coarser levels,
+# which only predict, keep whole windows. A tile's cut edges are not the
+# image's: match_region seals them (stereo.match.dense).
+SEARCH_CORE = 3
+
+
 def _candidates(ref: _Reference, small: _SmallWindowCost | None, target: np.ndarray, target_mask: np.ndarray,
-                H: np.ndarray | None, d: np.ndarray, t0: np.ndarray, radius: int
+                H: np.ndarray | None, d: np.ndarray, t0: np.ndarray, radius: int, core: int | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """:func:`search_level`'s candidates ``t0 + k``: the NCC planes (K, h, w)
     of ``ref``'s windows, whether each window lies inside the target (K, h,
-    w; uint8 0/1) and the ``small`` windows' cost planes (None without)."""
+    w; uint8 0/1; with ``core``, whether its central ``core`` px do, the
+    target mirrored beyond its edges, :data:`SEARCH_CORE`) and the ``small``
+    windows' cost planes (None without)."""
     h, w = t0.shape
     u, v = np.arange(w, dtype=np.float32)[None, :], np.arange(h, dtype=np.float32)[:, None]
     base, step = epipolar_lines(H, u, v, d[..., 0], d[..., 1])
@@ -211,9 +228,12 @@ def _candidates(ref: _Reference, small: _SmallWindowCost | None, target: np.ndar
     for i, k in enumerate(range(-radius, radius + 1)):
         np.add(t0, np.float32(k), out=t)
         pu, pv = along_lines(base, step, t, planes[:3])
-        cv2.remap(target, pu, pv, cv2.INTER_LINEAR, dst=b, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        if core is None:
+            cv2.remap(target, pu, pv, cv2.INTER_LINEAR, dst=b, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        else:
+            cv2.remap(target, pu, pv, cv2.INTER_LINEAR, dst=b, borderMode=cv2.BORDER_REFLECT)
         cv2.remap(mask, pu, pv, cv2.INTER_NEAREST, dst=m, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        _ncc(ref, b, _inside(m, ref.size, inside[i]), scores[i], planes[3:7])
+        _ncc(ref, b, _inside(m, ref.size if core is None else min(core, ref.size), inside[i]), scores[i], planes[3:7])
         if small is not None:
             small(b, m, costs[i])
     return scores, inside, costs
@@ -230,6 +250,7 @@ def search_level(
     window: int,
     min_texture: float,
     semi_global: SemiGlobal | None = None,
+    core: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """1-D search of every pixel of ``reference`` along ``d`` in ``target``
     (seen through ``H``), over ``t0 + k`` for integer ``|k| <= radius``.
@@ -241,16 +262,17 @@ def search_level(
 
     Returns ``t`` with a sub-pixel parabola fit (h, w), the score of the
     ``window``-px window at the chosen candidate, whether the peak is interior
-    to the search range, whether the chosen window was fully inside the
-    target, whether the reference window is textured (its grey values,
-    normalised to [0, 1], have a standard deviation above ``min_texture``),
+    to the search range, whether the chosen window was inside the target
+    (with ``core``, its central ``core`` px, :func:`_candidates`), whether
+    the reference window is textured (its grey values, normalised to [0, 1],
+    have a standard deviation above ``min_texture``),
     and the curvature of the window's score at the chosen candidate
     (``2 s_k - s_{k-1} - s_{k+1}``, per px squared; 0 at the range's ends),
     which with the score gives the match's precision (:func:`precision_along`).
     """
     ref = _Reference.of(reference, window)
     small = None if semi_global is None else _SmallWindowCost.of(reference, semi_global)
-    scores, inside, costs = _candidates(ref, small, target, target_mask, H, d, t0, radius)
+    scores, inside, costs = _candidates(ref, small, target, target_mask, H, d, t0, radius, core)
     valids = inside.view(bool)
     best, offset, centre, curvature = _peak_fit(scores)
     textured = ref.std > min_texture
@@ -459,6 +481,45 @@ def smooth_fill(t: np.ndarray, good: np.ndarray, size: int = 5) -> np.ndarray:
     return cv2.medianBlur(filled.astype(np.float32), size if size <= 5 else 5)
 
 
+# The retries' predictions (:func:`retry_rejected`), in turn: the lowest and
+# the highest accepted parallax within RETRY_NEIGHBOURHOOD px of a pixel,
+# then the nearest accepted one. Rejected pixels are mostly ones whose
+# prediction fell in the wrong basin beside an occlusion, a wall or the
+# image's edge, where the coarse windows blended two surfaces: the ground
+# beside a wall takes the lowest parallax around it, a roof the highest
+# (the side of the step the prediction missed). The neighbourhood was
+# chosen among 15, 31 and 61 px on corpus scenes (scripts/bench_corpus.py).
+RETRY_HYPOTHESES = ("lowest", "highest", "nearest")
+RETRY_NEIGHBOURHOOD = 31
+# A retry searches this far (px) around its prediction, a neighbour's
+# parallax: as far as the first search gains nothing more on those scenes,
+# and 2 px loses some. The retries run only where more than
+# RETRY_MIN_SHARE of the pixels the second image covers were rejected:
+# each costs about as much as the finest level's first search, for a few
+# pixels on pairs that match almost whole (sample_pairs/hills).
+RETRY_RADIUS = 3
+RETRY_MIN_SHARE = 0.03
+
+
+def hypothesis_field(t: np.ndarray, good: np.ndarray, which: str, size: int = RETRY_NEIGHBOURHOOD) -> np.ndarray:
+    """A prediction of the parallax at every pixel from the ``good`` pixels
+    of ``t``: their ``"lowest"`` or ``"highest"`` value within the ``size``-px
+    square around it (the nearest where the square holds none), or the
+    ``"nearest"`` (:func:`smooth_fill`)."""
+    nearest = smooth_fill(t, good)
+    if which == "nearest":
+        return nearest
+    if which not in ("lowest", "highest"):
+        raise ValueError(f"hypothesis_field: which must be 'lowest', 'highest' or 'nearest', got {which!r}")
+    big = np.float32(1e30)
+    square = np.ones((size, size), np.uint8)
+    if which == "lowest":
+        extreme = cv2.erode(np.where(good, t, big).astype(np.float32), square, borderValue=float(big))
+    else:
+        extreme = cv2.dilate(np.where(good, t, -big).astype(np.float32), square, borderValue=-float(big))
+    return np.where(np.abs(extreme) < big / 2, extreme, nearest).astype(np.float32)
+
+
 def upsample_field(t: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """A parallax field of level ``l + 1`` on the grid of level ``l``, in
     level-``l`` pixels: pixel ``i`` of level ``l`` is at ``i / 2`` one level up."""
@@ -547,6 +608,7 @@ class ParallaxFields:
     direction: np.ndarray
     second_parallax: np.ndarray
     precision: np.ndarray
+    retried: np.ndarray
 
 
 def match_fields(
@@ -609,11 +671,12 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
         win = window if level == 0 else max(5, window - 2 * level)
         radius = coarse_radius if level == levels - 1 else matching.search_radius
         mask2 = masks2[level].astype(np.float32)
+        core = SEARCH_CORE if level == 0 else None
         forward = pool.submit(search_level, pyr1[level], pyr2[level], mask2, M, d, t, radius, win, min_texture,
-                              semi_global)
+                              semi_global, core)
         warped, wmask = warp_to_first(pyr2[level], masks2[level], M, shape)
         backward = pool.submit(search_level, warped, pyr1[level], masks1[level].astype(np.float32), None, d, s, radius,
-                               win, min_texture, semi_global)
+                               win, min_texture, semi_global, core)
         t, score, interior, valid, textured, curvature = forward.result()
         s, score_b, interior_b, valid_b, textured_b, _ = backward.result()
         if level > 0:
@@ -624,6 +687,25 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
             s = smooth_fill(s, good_b)
     lr, s_back = round_trip(t, s, d)
     t = both_ways(t, s_back, lr <= lr_tolerance)
+    retried = np.zeros(t.shape, bool)
+    good = valid & textured & interior & (score >= min_score) & (lr <= lr_tolerance) & (masks1[0] > 0)
+    covered = np.count_nonzero(valid & textured & (masks1[0] > 0))
+    if matching.retries and np.count_nonzero(good) < (1.0 - RETRY_MIN_SHARE) * covered:
+        good_b = valid_b & textured_b & interior_b & (score_b >= min_score) & (wmask > 0)
+
+        def search(t0: np.ndarray, s0: np.ndarray):
+            forward = pool.submit(search_level, pyr1[0], pyr2[0], mask2, M, d, t0, RETRY_RADIUS, win, min_texture,
+                                  semi_global, SEARCH_CORE)
+            backward = pool.submit(search_level, warped, pyr1[0], masks1[0].astype(np.float32), None, d, s0,
+                                   RETRY_RADIUS, win, min_texture, semi_global, SEARCH_CORE)
+            return forward.result(), backward.result()
+
+        again, s = retry_rejected(search, _Answer(t, score, curvature, lr, good), s, good_b, d,
+                                  textured & (masks1[0] > 0), matching)
+        t, score, curvature, lr = again.t, again.score, again.curvature, again.lr
+        retried = again.good & ~good
+        interior |= retried
+        valid |= retried
     precision = precision_along(score, curvature, parallax_laplacian(t), window)
     reason = np.zeros(t.shape, np.uint8)
     reason[lr > lr_tolerance] = REJECT_LR
@@ -632,7 +714,60 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
     reason[~valid | ~masks1[0]] = REJECT_OUTSIDE
     p = offset_across(pyr1[0], pyr2[0], masks2[0].astype(np.float32), M, d, t, window)
     return ParallaxFields(parallax=t, across=p, score=score, reason=reason, direction=d, second_parallax=s,
-                          precision=precision)
+                          precision=precision, retried=retried)
+
+
+@dataclass(frozen=True)
+class _Answer:
+    """The finest level's answer that :func:`retry_rejected` adds to: the
+    parallax ``t`` (the mean of both searches where they agree), ``score``,
+    ``curvature``, round trip ``lr`` and the accepted pixels ``good``."""
+
+    t: np.ndarray
+    score: np.ndarray
+    curvature: np.ndarray
+    lr: np.ndarray
+    good: np.ndarray
+
+
+def retry_rejected(search, answer: _Answer, s: np.ndarray, good_b: np.ndarray, d: np.ndarray,
+                   searchable: np.ndarray, matching: MatchingConfig) -> tuple[_Answer, np.ndarray]:
+    """The finest level's ``searchable`` pixels (textured, in the first
+    image) that were rejected, searched again
+    ``matching.retries`` times from the predictions of
+    :data:`RETRY_HYPOTHESES` in turn (:func:`hypothesis_field`; the second
+    image's field from the opposite extreme, its parallax running the other
+    way), both ways and with the same checks; a pixel that passes them takes
+    the new match, and accepted pixels keep theirs, so a retry only adds.
+
+    ``search(t0, s0)`` runs both searches of the level from the predictions
+    ``t0`` and ``s0`` and returns their :func:`search_level` answers;
+    ``answer`` is the level's answer so far, ``s`` and ``good_b`` the
+    second image's field and its good pixels. Returns the answer with the
+    pixels the retries added, and the second image's field with its own.
+    """
+    t, score, curvature, lr, good = (np.array(a) for a in (answer.t, answer.score, answer.curvature, answer.lr,
+                                                             answer.good))
+    s, good_b = s.copy(), good_b.copy()
+    opposite = {"lowest": "highest", "highest": "lowest", "nearest": "nearest"}
+    min_score, lr_tolerance = matching.min_score, matching.lr_tolerance
+    for i in range(matching.retries):
+        if not (searchable & ~good).any():
+            break
+        which = RETRY_HYPOTHESES[i % len(RETRY_HYPOTHESES)]
+        (nt, nscore, ninterior, nvalid, _, ncurvature), (ns, nscore_b, ninterior_b, nvalid_b, ntextured_b, _) = \
+            search(hypothesis_field(t, good, which), hypothesis_field(s, good_b, opposite[which]))
+        new_b = ~good_b & nvalid_b & ntextured_b & ninterior_b & (nscore_b >= min_score)
+        s = np.where(new_b, ns, s)
+        good_b |= new_b
+        nlr, ns_back = round_trip(nt, s, d)
+        new = ~good & searchable & nvalid & ninterior & (nscore >= min_score) & (nlr <= lr_tolerance)
+        t = np.where(new, both_ways(nt, ns_back, np.ones(nt.shape, bool)), t)
+        score = np.where(new, nscore, score)
+        curvature = np.where(new, ncurvature, curvature)
+        lr = np.where(new, nlr, lr)
+        good |= new
+    return _Answer(t, score, curvature, lr, good), s
 
 
 def grid_points(shape: tuple[int, int], step: int, origin: tuple[float, float] = (0.0, 0.0)

@@ -44,6 +44,8 @@ corpus scenes that decided this: ``scripts/bench_corpus.py``, BENCHMARKS.md.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -202,6 +204,9 @@ def affine_bootstrap(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: lis
     :class:`~stereo.errors.DegenerateError` when the tie points do not
     determine the lines."""
     m, g = config.matching, config.geometry
+    # The retries of rejected pixels (matching.retries) fill the DEM with
+    # less precise matches; the rounds need the first searches' only.
+    first_searches = replace(m, retries=0)
     level = feature_level(pyr1, ROUNDS_MAX_PIXELS)
     k = 2.0**-level
     img1, mask1, img2, mask2 = pyr1[level], masks1[level], pyr2[level], masks2[level]
@@ -214,7 +219,7 @@ def affine_bootstrap(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: lis
     radius = tie_search_radius(seed_t, coarsest, m.search_radius)
     for rounds in range(1, MAX_ROUNDS + 1):
         with listening(_in_round(rounds)):
-            dense = match_region(img1, mask1, img2, mask2, M, e1, seed_uv, seed_t, m, coarse_radius=radius)
+            dense = match_region(img1, mask1, img2, mask2, M, e1, seed_uv, seed_t, first_searches, coarse_radius=radius)
         ok = np.flatnonzero(dense.reason == 0)
         if len(ok) < 8:
             raise NotEnoughMatchesError(f"round {rounds}: {len(ok)} grid points matched along the tie points' "

@@ -6,8 +6,12 @@
 # (scripts/bench_match.py); on the aerial pairs the default is better (urban,
 # hills) or about as good (the Pleiades pair): python scripts/bench_run.py
 # --config configs/close_range.yaml. The figures of both are in BENCHMARKS.md.
+# No retries of rejected pixels: behind the objects of such scenes much is
+# hidden from one view, and a fifth of what the retries matched on the
+# motorcycle was wrong.
 #   stereo run <pair> --out <dir> --config configs/close_range.yaml
 
 matching:
   window: 9
   search_radius: 8
+  retries: 0

@@ -111,8 +111,8 @@ def test_survives_a_tie_point_200_px_wrong():
         # measured 84.0 % dense, 5.7 % of errors > 2 px; without the retries' matches 4.5 % (77.8 % dense
         # before the retries): a fifth of those are wrong, on this indoor scene's occlusions
         (None, 0.81, 0.062, 0.05),
-        # a 9 px window and a wider search: 84.4 %, 5.2 % (4.1 % without the retries')
-        ("close_range.yaml", 0.81, 0.058, 0.046),
+        # a 9 px window, a wider search and no retries: 79.3 %, 4.0 %
+        ("close_range.yaml", 0.77, 0.045, 0.045),
     ],
 )
 def test_motorcycle_density_and_errors(config, least_density, most_bad, most_bad_first):

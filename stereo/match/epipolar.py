@@ -200,11 +200,14 @@ def along_lines(base: XYW, step: XYW, t: np.ndarray, out: tuple[np.ndarray, np.n
 # theirs), which correlates with nothing and lowers the score as the window
 # leaves the image. Whole windows inside cost a band of half a window along
 # every edge of the overlap, where the DEMs of the easy corpus scenes lost
-# most of what they missed; 3 and 5 were compared there and on the sample
-# pairs (scripts/bench_corpus.py, scripts/bench_run.py). Coarser levels,
-# which only predict, keep whole windows. A tile's cut edges are not the
-# image's: match_region seals them (stereo.match.dense).
-SEARCH_CORE = 3
+# most of what they missed (scripts/bench_corpus.py). Of 3, 5 and 7, the
+# smaller cores reach a little farther, but their matches within two pixels
+# of the edge, less precise, moved the GCPs of the small sample pairs and
+# with them the orientation (sample_pairs/quick by tiles against whole,
+# sample_pairs/hills; scripts/bench_run.py). Coarser levels, which only
+# predict, keep whole windows. A tile's cut edges are not the image's:
+# match_region seals them (stereo.match.dense).
+SEARCH_CORE = 7
 
 
 def _candidates(ref: _Reference, small: _SmallWindowCost | None, target: np.ndarray, target_mask: np.ndarray,
@@ -494,9 +497,10 @@ RETRY_NEIGHBOURHOOD = 31
 # A retry searches this far (px) around its prediction, a neighbour's
 # parallax: as far as the first search gains nothing more on those scenes,
 # and 2 px loses some. The retries run only where more than
-# RETRY_MIN_SHARE of the pixels the second image covers were rejected:
-# each costs about as much as the finest level's first search, for a few
-# pixels on pairs that match almost whole (sample_pairs/hills).
+# RETRY_MIN_SHARE of the pixels the second image covers (half a window
+# inside its edges) were rejected: each costs about as much as the finest
+# level's first search, for a few pixels on pairs that match almost whole
+# (sample_pairs/hills).
 RETRY_RADIUS = 3
 RETRY_MIN_SHARE = 0.03
 
@@ -689,8 +693,11 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
     t = both_ways(t, s_back, lr <= lr_tolerance)
     retried = np.zeros(t.shape, bool)
     good = valid & textured & interior & (score >= min_score) & (lr <= lr_tolerance) & (masks1[0] > 0)
-    covered = np.count_nonzero(valid & textured & (masks1[0] > 0))
-    if matching.retries and np.count_nonzero(good) < (1.0 - RETRY_MIN_SHARE) * covered:
+    # The share rejected is counted half a window inside the part the
+    # second image covers: along its edges windows reach past it and score
+    # lower (SEARCH_CORE), on every pair alike.
+    inner = cv2.erode((valid & textured & (masks1[0] > 0)).astype(np.uint8), np.ones((win, win), np.uint8)) > 0
+    if matching.retries and np.count_nonzero(good & inner) < (1.0 - RETRY_MIN_SHARE) * np.count_nonzero(inner):
         good_b = valid_b & textured_b & interior_b & (score_b >= min_score) & (wmask > 0)
 
         def search(t0: np.ndarray, s0: np.ndarray):

@@ -311,7 +311,7 @@ def test_the_two_searches_give_the_same_matches_in_two_threads_as_in_one(monkeyp
 def test_matches_reach_the_second_images_edge():
     """The second image is the first shifted 24 px: the finest level's
     windows may reach past its edge (stereo.match.epipolar.SEARCH_CORE), so
-    matches come within a pixel or two of it, not half a window, and are as
+    matches come within 3 px of it, not half a window (5 px), and are as
     right as the others."""
     tex = texture(320, 7)
     img1 = np.round(tex[20:276, 0:256] * 200 + 20).astype(np.float32)
@@ -319,8 +319,8 @@ def test_matches_reach_the_second_images_edge():
     tie1 = np.array([[60.0, 40], [220, 50], [70, 210], [230, 220], [150, 128]])
     result = match_pair(img1, img2, tie1, tie1 - [24, 0])
     err = np.hypot(result.uv2[:, 0] - (result.uv1[:, 0] - 24), result.uv2[:, 1] - result.uv1[:, 1])
-    edge = result.uv2[:, 0] < 4  # within half a window of the edge
-    assert edge.sum() > 100 and result.uv2[:, 0].min() < 2
+    edge = result.uv2[:, 0] < 4.5  # closer than half a window (5 px) to the edge
+    assert edge.sum() > 100 and result.uv2[:, 0].min() < 3.5
     assert err[edge].max() < 0.3 and np.median(err) < 0.02
 
 

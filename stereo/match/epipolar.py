@@ -510,9 +510,8 @@ def hypothesis_field(t: np.ndarray, good: np.ndarray, which: str, size: int = RE
     of ``t``: their ``"lowest"`` or ``"highest"`` value within the ``size``-px
     square around it (the nearest where the square holds none), or the
     ``"nearest"`` (:func:`smooth_fill`)."""
-    nearest = smooth_fill(t, good)
     if which == "nearest":
-        return nearest
+        return smooth_fill(t, good)
     if which not in ("lowest", "highest"):
         raise ValueError(f"hypothesis_field: which must be 'lowest', 'highest' or 'nearest', got {which!r}")
     big = np.float32(1e30)
@@ -521,7 +520,10 @@ def hypothesis_field(t: np.ndarray, good: np.ndarray, which: str, size: int = RE
         extreme = cv2.erode(np.where(good, t, big).astype(np.float32), square, borderValue=float(big))
     else:
         extreme = cv2.dilate(np.where(good, t, -big).astype(np.float32), square, borderValue=-float(big))
-    return np.where(np.abs(extreme) < big / 2, extreme, nearest).astype(np.float32)
+    none = np.abs(extreme) >= big / 2
+    if none.any():  # the nearest, a distance transform of the level, only where a square holds no good pixel
+        extreme[none] = smooth_fill(t, good)[none]
+    return extreme
 
 
 def upsample_field(t: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -692,27 +694,28 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
     lr, s_back = round_trip(t, s, d)
     t = both_ways(t, s_back, lr <= lr_tolerance)
     retried = np.zeros(t.shape, bool)
-    good = valid & textured & interior & (score >= min_score) & (lr <= lr_tolerance) & (masks1[0] > 0)
-    # The share rejected is counted half a window inside the part the
-    # second image covers: along its edges windows reach past it and score
-    # lower (SEARCH_CORE), on every pair alike.
-    inner = cv2.erode((valid & textured & (masks1[0] > 0)).astype(np.uint8), np.ones((win, win), np.uint8)) > 0
-    if matching.retries and np.count_nonzero(good & inner) < (1.0 - RETRY_MIN_SHARE) * np.count_nonzero(inner):
-        good_b = valid_b & textured_b & interior_b & (score_b >= min_score) & (wmask > 0)
+    if matching.retries:
+        good = valid & textured & interior & (score >= min_score) & (lr <= lr_tolerance) & (masks1[0] > 0)
+        # The share rejected is counted half a window inside the part the
+        # second image covers: along its edges windows reach past it and
+        # score lower (SEARCH_CORE), on every pair alike.
+        inner = cv2.erode((valid & textured & (masks1[0] > 0)).astype(np.uint8), np.ones((win, win), np.uint8)) > 0
+        if np.count_nonzero(good & inner) < (1.0 - RETRY_MIN_SHARE) * np.count_nonzero(inner):
+            good_b = valid_b & textured_b & interior_b & (score_b >= min_score) & (wmask > 0)
 
-        def search(t0: np.ndarray, s0: np.ndarray):
-            forward = pool.submit(search_level, pyr1[0], pyr2[0], mask2, M, d, t0, RETRY_RADIUS, win, min_texture,
-                                  semi_global, SEARCH_CORE)
-            backward = pool.submit(search_level, warped, pyr1[0], masks1[0].astype(np.float32), None, d, s0,
-                                   RETRY_RADIUS, win, min_texture, semi_global, SEARCH_CORE)
-            return forward.result(), backward.result()
+            def search(t0: np.ndarray, s0: np.ndarray):
+                forward = pool.submit(search_level, pyr1[0], pyr2[0], mask2, M, d, t0, RETRY_RADIUS, win, min_texture,
+                                      semi_global, SEARCH_CORE)
+                backward = pool.submit(search_level, warped, pyr1[0], masks1[0].astype(np.float32), None, d, s0,
+                                       RETRY_RADIUS, win, min_texture, semi_global, SEARCH_CORE)
+                return forward.result(), backward.result()
 
-        again, s = retry_rejected(search, _Answer(t, score, curvature, lr, good), s, good_b, d,
-                                  textured & (masks1[0] > 0), matching)
-        t, score, curvature, lr = again.t, again.score, again.curvature, again.lr
-        retried = again.good & ~good
-        interior |= retried
-        valid |= retried
+            again, s = retry_rejected(search, _Answer(t, score, curvature, lr, good), s, good_b, d,
+                                      textured & (masks1[0] > 0), matching)
+            t, score, curvature, lr = again.t, again.score, again.curvature, again.lr
+            retried = again.good & ~good
+            interior |= retried
+            valid |= retried
     precision = precision_along(score, curvature, parallax_laplacian(t), window)
     reason = np.zeros(t.shape, np.uint8)
     reason[lr > lr_tolerance] = REJECT_LR
@@ -769,7 +772,7 @@ def retry_rejected(search, answer: _Answer, s: np.ndarray, good_b: np.ndarray, d
         good_b |= new_b
         nlr, ns_back = round_trip(nt, s, d)
         new = ~good & searchable & nvalid & ninterior & (nscore >= min_score) & (nlr <= lr_tolerance)
-        t = np.where(new, both_ways(nt, ns_back, np.ones(nt.shape, bool)), t)
+        t = np.where(new, both_ways(nt, ns_back, new), t)
         score = np.where(new, nscore, score)
         curvature = np.where(new, ncurvature, curvature)
         lr = np.where(new, nlr, lr)

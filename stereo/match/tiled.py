@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 
 import numpy as np
@@ -307,13 +308,11 @@ class KeptMatches:
 
     @classmethod
     def of(cls, dense: DenseMatches, keep: np.ndarray) -> KeptMatches:
-        return cls(dense.uv1[keep], dense.uv2[keep], dense.across[keep], dense.score[keep], dense.near_step[keep],
-                   dense.precision[keep], dense.retried[keep])
+        return cls(*(getattr(dense, f.name)[keep] for f in dataclass_fields(cls)))
 
     @classmethod
     def concatenate(cls, parts: list[KeptMatches]) -> KeptMatches:
-        return cls(*(np.concatenate([getattr(p, name) for p in parts])
-                     for name in ("uv1", "uv2", "across", "score", "near_step", "precision", "retried")))
+        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclass_fields(cls)))
 
 
 def kept_matches(dense: DenseMatches, every: int, gcp_uv1: np.ndarray, gcp_uv2: np.ndarray

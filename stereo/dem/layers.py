@@ -1,7 +1,8 @@
 """The DEM stage: grid the points, fill small holes, filter, write the layers.
 
 Owns :func:`fill_holes` (the narrow gaps: edge-keeping values next to the
-data, harmonic interpolation beyond), :func:`median_filter` (NaN-aware),
+data, harmonic interpolation beyond), :func:`planar_on_slopes` (the
+triangulation's planes in place of both on slopes), :func:`median_filter` (NaN-aware),
 :func:`smooth` (NaN-aware Gaussian smoothing), :func:`make_dem` (the whole
 stage, giving a :class:`DemProduct`; the stage on a window of the grid is
 :func:`make_dem_window`, its fill and filters :func:`fill_dem` and
@@ -23,6 +24,7 @@ from scipy.sparse.linalg import cg, spsolve
 
 from stereo.config import DemConfig
 from stereo.dem.grid import Window, grid_for_points, rasterize
+from stereo.dem.tin import tin_at_centres
 from stereo.dem.uncertainty import error_layer
 from stereo.errors import InputError
 from stereo.io.geotiff import GeoGrid, write_geotiff
@@ -51,6 +53,16 @@ _CG_MAX_ITERS = 2000
 # square around the cell span more than STEP_CELLS cell sides of height.
 NEAREST_PX = 2
 STEP_CELLS = 2.0
+# Where the ground slopes more than TIN_MIN_SLOPE (m/m, the gradient of the
+# filled grid smoothed over TIN_SLOPE_SIGMA cells), a cell of at most TIN_MAX_COUNT points takes
+# the elevation of the points' triangulation at its centre (planar_on_slopes);
+# triangles steeper than TIN_MAX_SLOPE are walls, not ground: the cells they
+# cover and their neighbours keep the fill.
+# scripts/bench_corpus.py decides the three (figures in BENCHMARKS.md).
+TIN_MIN_SLOPE = 0.3
+TIN_SLOPE_SIGMA = 2.0
+TIN_MAX_SLOPE = 5.0
+TIN_MAX_COUNT = 2
 MEDIAN_SIZES = (0, 3, 5)  # the sizes median_filter takes (OpenCV's float median has 3 and 5)
 
 
@@ -313,6 +325,41 @@ def _nearest_median(dem: np.ndarray, reach: int, step: float) -> tuple[np.ndarra
     return near, cv2.medianBlur(nearest, 2 * reach + 1).astype(np.float64) + ref
 
 
+def planar_on_slopes(dem: np.ndarray, count: np.ndarray, xyz: np.ndarray, grid: GeoGrid, window: Window,
+                     max_px: int) -> np.ndarray:
+    """``dem`` (the window's filled grid of per-cell medians, ``count``
+    points per cell) with the valid cells on slopes steeper than
+    :data:`TIN_MIN_SLOPE` that hold at most :data:`TIN_MAX_COUNT` points set
+    to the elevation at their centre of the Delaunay triangulation of the
+    points ``xyz`` (:func:`stereo.dem.tin.tin_at_centres`, triangles with
+    edges up to the widest filled gap, ``2 (max_px + 1)`` cells, and slopes
+    up to :data:`TIN_MAX_SLOPE`), but for the cells within one of a steeper
+    triangle (a wall).
+
+    A cell's few points lie anywhere in it, up to the slope times half a
+    cell off its centre's elevation, and the harmonic fill between them
+    keeps each one's offset as a dimple around it: on the steep scenes of
+    ``scripts/bench_corpus.py``, the exact matches (the truth's) gridded
+    this way have about half the height error of the matched DEM. The
+    triangles' planes pass through the points, so a slope costs them
+    nothing. On flatter ground the offsets
+    are below the matches' noise, which the harmonic fill averages over more
+    points than a triangle's three; and beside walls the triangles that bridge
+    a step make ramps, and those beside it spread the matches that blend the
+    roof with the ground, where the fill's edge-keeping values
+    (:func:`fill_holes`) take one side and vote the blends out: there the
+    fill stays."""
+    if max_px == 0 or not np.isfinite(dem).any():
+        return dem
+    tin, walls = tin_at_centres(xyz, grid, window, 2.0 * (max_px + 1), TIN_MAX_SLOPE)
+    beside_walls = cv2.dilate(walls.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    gy, gx = np.gradient(smooth(dem, TIN_SLOPE_SIGMA).astype(np.float64), grid.resolution)
+    with np.errstate(invalid="ignore"):
+        sloped = np.hypot(gx, gy) > TIN_MIN_SLOPE
+    use = sloped & ~beside_walls & np.isfinite(tin) & np.isfinite(dem) & (count <= TIN_MAX_COUNT)
+    return np.where(use, tin, dem).astype(dem.dtype)
+
+
 def median_filter(dem, size: int) -> np.ndarray:
     """NaN-aware median filter: each valid cell becomes the median of the
     valid cells of the ``size``-square around it (the lower of the two middle
@@ -466,6 +513,8 @@ def make_dem_window(xyz, grid: GeoGrid, window: Window, dem: DemConfig | None = 
         raster = (rasterize(xyz, grid, sigma, window) if subset is None
                   else rasterize(xyz[subset], grid, None if sigma is None else np.asarray(sigma)[subset], window))
         filled_dem, filled = fill_dem(raster.dem, grid.resolution, dem.fill_max_px)
+        filled_dem = planar_on_slopes(filled_dem, raster.count, xyz if subset is None else xyz[subset], grid, window,
+                                      dem.fill_max_px)
         err = error_layer(raster.dem, raster.error, np.isfinite(filled_dem), orientation_sigma)
         return filled_dem, raster.count, err, filled
 

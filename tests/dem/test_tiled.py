@@ -113,13 +113,15 @@ def test_with_the_fill_converged_the_tiled_elevations_are_make_dems_to_a_float32
 
 def test_a_halo_too_narrow_for_the_fill_shows(tmp_path, monkeypatch):
     """The check above can fail: with a halo of one opening's width the
-    harmonic fill, cut off at the halo's edge, errs by centimetres."""
+    harmonic fill, cut off at the halo's edge, errs by more than it allows
+    (by millimetres: on the scene's slopes the triangles' planes, which the
+    cut does not reach, replace most of the fill)."""
     xyz, sigma, reliable = scene()
     monkeypatch.setattr(layers_module, "_CG_RTOL", CONVERGED)
     monkeypatch.setattr(tiled_module, "halo_cells", lambda dem: dem.fill_max_px + 1)
     whole = make_dem(xyz, 1.0, CONFIG, sigma=sigma, reliable=reliable, orientation_sigma=ORIENTATION, epsg=32633)
     _, files = tiled(tmp_path, xyz, sigma, reliable, "narrow")
-    assert np.nanmax(np.abs(files["dem"] - whole.dem)) > 0.01
+    assert np.nanmax(np.abs(files["dem"] - whole.dem)) > 2 * (2 * 2.0**-12)
 
 
 def test_at_the_default_tolerance_the_tiled_dem_is_as_close_to_the_converged_one_as_make_dems(runs):

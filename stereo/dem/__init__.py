@@ -1,7 +1,9 @@
 """The elevation grid: 3-D world points to a north-up DEM and its layers.
 
 :mod:`stereo.dem.grid` bins the points into cells (per-cell medians);
-:mod:`stereo.dem.layers` fills small holes, filters, and writes the GeoTIFFs;
+:mod:`stereo.dem.tin` interpolates the points' triangulation at cell centres;
+:mod:`stereo.dem.layers` fills small holes, takes the triangles' planes on
+slopes, filters, and writes the GeoTIFFs;
 :mod:`stereo.dem.tiled` does it all tile by tile from an on-disk point store.
 """
 

@@ -2,13 +2,14 @@
 
 Owns :func:`fill_holes` (the narrow gaps: edge-keeping values next to the
 data, harmonic interpolation beyond), :func:`planar_on_slopes` (the
-triangulation's planes in place of both on slopes), :func:`median_filter` (NaN-aware),
-:func:`smooth` (NaN-aware Gaussian smoothing), :func:`make_dem` (the whole
-stage, giving a :class:`DemProduct`; the stage on a window of the grid is
-:func:`make_dem_window`, its fill and filters :func:`fill_dem` and
+triangulation's planes in place of both on slopes), :func:`median_filter`
+(NaN-aware), :func:`smooth` (NaN-aware Gaussian smoothing), :func:`make_dem`
+(the whole stage, giving a :class:`DemProduct`; the stage on a window of the
+grid is :func:`make_dem_window`, its fill and filters :func:`fill_dem` and
 :func:`filter_dem`) and :func:`write_layers` (its four GeoTIFFs on one grid,
-as :func:`layer_arrays` and :func:`layer_specs` give them). The points-to-cells step is :mod:`stereo.dem.grid`,
-the error layer :mod:`stereo.dem.uncertainty`.
+as :func:`layer_arrays` and :func:`layer_specs` give them). The
+points-to-cells step is :mod:`stereo.dem.grid`, the triangulation
+:mod:`stereo.dem.tin`, the error layer :mod:`stereo.dem.uncertainty`.
 """
 
 from __future__ import annotations
@@ -54,11 +55,11 @@ _CG_MAX_ITERS = 2000
 NEAREST_PX = 2
 STEP_CELLS = 2.0
 # Where the ground slopes more than TIN_MIN_SLOPE (m/m, the gradient of the
-# filled grid smoothed over TIN_SLOPE_SIGMA cells), a cell of at most TIN_MAX_COUNT points takes
-# the elevation of the points' triangulation at its centre (planar_on_slopes);
-# triangles steeper than TIN_MAX_SLOPE are walls, not ground: the cells they
-# cover and their neighbours keep the fill.
-# scripts/bench_corpus.py decides the three (figures in BENCHMARKS.md).
+# filled grid smoothed over TIN_SLOPE_SIGMA cells), a cell of at most
+# TIN_MAX_COUNT points takes the elevation of the points' triangulation at its
+# centre (planar_on_slopes); triangles steeper than TIN_MAX_SLOPE are walls,
+# not ground: the cells they cover and their neighbours keep the fill.
+# scripts/bench_corpus.py decides the four (figures in BENCHMARKS.md).
 TIN_MIN_SLOPE = 0.3
 TIN_SLOPE_SIGMA = 2.0
 TIN_MAX_SLOPE = 5.0
@@ -342,13 +343,12 @@ def planar_on_slopes(dem: np.ndarray, count: np.ndarray, xyz: np.ndarray, grid: 
     ``scripts/bench_corpus.py``, the exact matches (the truth's) gridded
     this way have about half the height error of the matched DEM. The
     triangles' planes pass through the points, so a slope costs them
-    nothing. On flatter ground the offsets
-    are below the matches' noise, which the harmonic fill averages over more
-    points than a triangle's three; and beside walls the triangles that bridge
-    a step make ramps, and those beside it spread the matches that blend the
-    roof with the ground, where the fill's edge-keeping values
-    (:func:`fill_holes`) take one side and vote the blends out: there the
-    fill stays."""
+    nothing. On flatter ground the offsets are below the matches' noise,
+    which the harmonic fill averages over more points than a triangle's
+    three; and beside walls the triangles that bridge a step make ramps, and
+    those beside it spread the matches that blend the roof with the ground,
+    where the fill's edge-keeping values (:func:`fill_holes`) take one side
+    and vote the blends out: there the fill stays."""
     if max_px == 0 or not np.isfinite(dem).any():
         return dem
     tin, walls = tin_at_centres(xyz, grid, window, 2.0 * (max_px + 1), TIN_MAX_SLOPE)

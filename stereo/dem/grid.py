@@ -3,7 +3,8 @@
 Owns :func:`grid_for_points` and :func:`grid_for_bounds` (a north-up
 :class:`~stereo.io.geotiff.GeoGrid` over the points, or over their bounding
 box, its edges on multiples of the resolution), :class:`Window` (a
-rectangle of a grid's cells) and :func:`rasterize` (per cell of a grid or
+rectangle of a grid's cells), :func:`cell_index` (the window's cell of each
+point) and :func:`rasterize` (per cell of a grid or
 of a window of it the point count, the median elevation and the median
 per-point error, as a :class:`Raster`).
 
@@ -161,7 +162,7 @@ def grid_for_bounds(bounds, resolution: float, epsg: int | None = None, max_cell
     return GeoGrid(x_min, y_max, res, width, height, epsg)
 
 
-def _cell_index(xyz: np.ndarray, grid: GeoGrid, window: Window) -> tuple[np.ndarray, np.ndarray]:
+def cell_index(xyz: np.ndarray, grid: GeoGrid, window: Window) -> tuple[np.ndarray, np.ndarray]:
     """Flat index ``row * width + col`` in ``window`` of the points inside
     it, and the boolean mask of those points. The cell is the one of the
     whole grid, so that a window's cells hold exactly the points they hold
@@ -231,7 +232,7 @@ def rasterize(xyz, grid: GeoGrid, error=None, window: Window | None = None) -> R
         if not np.all(np.isfinite(error)):
             raise InputError(f"error: {int(np.count_nonzero(~np.isfinite(error)))} values are NaN or infinite")
     window = window or Window.of(grid)
-    cell, inside = _cell_index(xyz, grid, window)
+    cell, inside = cell_index(xyz, grid, window)
     ncells = window.width * window.height
     counts = np.bincount(cell, minlength=ncells)
     occupied = counts > 0

@@ -24,7 +24,7 @@ from scipy import ndimage, sparse
 from scipy.sparse.linalg import cg, spsolve
 
 from stereo.config import DemConfig
-from stereo.dem.grid import Window, grid_for_points, rasterize
+from stereo.dem.grid import Window, cell_index, grid_for_points, rasterize
 from stereo.dem.tin import tin_at_centres
 from stereo.dem.uncertainty import error_layer
 from stereo.errors import InputError
@@ -64,6 +64,10 @@ TIN_MIN_SLOPE = 0.3
 TIN_SLOPE_SIGMA = 2.0
 TIN_MAX_SLOPE = 5.0
 TIN_MAX_COUNT = 2
+# The points within this many cells of such a cell are triangulated: the
+# triangles over a cell's centre are those of all the points' triangulation
+# but where a wide gap lies within this reach.
+TIN_POINT_MARGIN = 4
 MEDIAN_SIZES = (0, 3, 5)  # the sizes median_filter takes (OpenCV's float median has 3 and 5)
 
 
@@ -351,12 +355,20 @@ def planar_on_slopes(dem: np.ndarray, count: np.ndarray, xyz: np.ndarray, grid: 
     and vote the blends out: there the fill stays."""
     if max_px == 0 or not np.isfinite(dem).any():
         return dem
-    tin, walls = tin_at_centres(xyz, grid, window, 2.0 * (max_px + 1), TIN_MAX_SLOPE)
-    beside_walls = cv2.dilate(walls.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
     gy, gx = np.gradient(smooth(dem, TIN_SLOPE_SIGMA).astype(np.float64), grid.resolution)
     with np.errstate(invalid="ignore"):
-        sloped = np.hypot(gx, gy) > TIN_MIN_SLOPE
-    use = sloped & ~beside_walls & np.isfinite(tin) & np.isfinite(dem) & (count <= TIN_MAX_COUNT)
+        sloped = (np.hypot(gx, gy) > TIN_MIN_SLOPE) & (count <= TIN_MAX_COUNT)
+    if not sloped.any():
+        return dem
+    # Only the points near those cells are triangulated (the triangulation
+    # takes most of the stage's time; flat ground needs none of it).
+    side = 2 * TIN_POINT_MARGIN + 1
+    near = cv2.dilate(sloped.astype(np.uint8), np.ones((side, side), np.uint8)).astype(bool)
+    cell, inside = cell_index(xyz, grid, window)
+    pick = np.flatnonzero(inside)[near.ravel()[cell]]
+    tin, walls = tin_at_centres(xyz[pick], grid, window, 2.0 * (max_px + 1), TIN_MAX_SLOPE)
+    beside_walls = cv2.dilate(walls.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    use = sloped & ~beside_walls & np.isfinite(tin) & np.isfinite(dem)
     return np.where(use, tin, dem).astype(dem.dtype)
 
 

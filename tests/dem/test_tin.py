@@ -121,3 +121,18 @@ def test_no_fill_no_triangulation():
     raster = rasterize(xyz, grid)
     out = planar_on_slopes(raster.dem, raster.count, xyz, grid, Window.of(grid), 0)
     np.testing.assert_array_equal(out, raster.dem)
+
+
+def test_only_the_points_near_slopes_are_triangulated_and_the_planes_are_those_of_all_the_points():
+    grid = _grid()
+    window = Window.of(grid)
+    # Steep west of 30 m, gentle east of it, continuous along the fold.
+    fold = lambda x, y: 900.0 + 1.2 * np.minimum(x - X0, 30) + 0.05 * np.maximum(x - X0 - 30, 0)  # noqa: E731
+    xyz = _sparse(fold)
+    raster = rasterize(xyz, grid, window=window)
+    filled, _ = fill_dem(raster.dem, RES, 12)
+    out = planar_on_slopes(filled, raster.count, xyz, grid, window, 12)
+    every, _ = tin_at_centres(xyz, grid, window, 26.0, TIN_MAX_SLOPE)
+    changed = np.isfinite(filled) & (out != filled)
+    assert changed[:, :50].mean() > 0.8 and not changed[:, 75:].any()
+    np.testing.assert_allclose(out[changed], every[changed].astype(np.float32), rtol=0, atol=1e-4)

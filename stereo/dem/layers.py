@@ -68,6 +68,9 @@ TIN_MAX_COUNT = 2
 # triangles over a cell's centre are those of all the points' triangulation
 # but where a wide gap lies within this reach.
 TIN_POINT_MARGIN = 4
+# The median filter of those cells is taken of the grid less its trend, the
+# grid smoothed over this many cells (filter_dem; scripts/bench_corpus.py).
+MEDIAN_TREND_SIGMA = 2.0
 MEDIAN_SIZES = (0, 3, 5)  # the sizes median_filter takes (OpenCV's float median has 3 and 5)
 
 
@@ -331,7 +334,7 @@ def _nearest_median(dem: np.ndarray, reach: int, step: float) -> tuple[np.ndarra
 
 
 def planar_on_slopes(dem: np.ndarray, count: np.ndarray, xyz: np.ndarray, grid: GeoGrid, window: Window,
-                     max_px: int) -> np.ndarray:
+                     max_px: int) -> tuple[np.ndarray, np.ndarray]:
     """``dem`` (the window's filled grid of per-cell medians, ``count``
     points per cell) with the valid cells on slopes steeper than
     :data:`TIN_MIN_SLOPE` that hold at most :data:`TIN_MAX_COUNT` points set
@@ -339,7 +342,7 @@ def planar_on_slopes(dem: np.ndarray, count: np.ndarray, xyz: np.ndarray, grid: 
     points ``xyz`` (:func:`stereo.dem.tin.tin_at_centres`, triangles with
     edges up to the widest filled gap, ``2 (max_px + 1)`` cells, and slopes
     up to :data:`TIN_MAX_SLOPE`), but for the cells within one of a steeper
-    triangle (a wall).
+    triangle (a wall); and the bool mask of the cells it set.
 
     A cell's few points lie anywhere in it, up to the slope times half a
     cell off its centre's elevation, and the harmonic fill between them
@@ -353,13 +356,14 @@ def planar_on_slopes(dem: np.ndarray, count: np.ndarray, xyz: np.ndarray, grid: 
     those beside it spread the matches that blend the roof with the ground,
     where the fill's edge-keeping values (:func:`fill_holes`) take one side
     and vote the blends out: there the fill stays."""
+    none = np.zeros(dem.shape, bool)
     if max_px == 0 or not np.isfinite(dem).any():
-        return dem
+        return dem, none
     gy, gx = np.gradient(smooth(dem, TIN_SLOPE_SIGMA).astype(np.float64), grid.resolution)
     with np.errstate(invalid="ignore"):
         sloped = (np.hypot(gx, gy) > TIN_MIN_SLOPE) & (count <= TIN_MAX_COUNT)
     if not sloped.any():
-        return dem
+        return dem, none
     # Only the points near those cells are triangulated (the triangulation
     # takes most of the stage's time; flat ground needs none of it).
     side = 2 * TIN_POINT_MARGIN + 1
@@ -369,7 +373,7 @@ def planar_on_slopes(dem: np.ndarray, count: np.ndarray, xyz: np.ndarray, grid: 
     tin, walls = tin_at_centres(xyz[pick], grid, window, 2.0 * (max_px + 1), TIN_MAX_SLOPE)
     beside_walls = cv2.dilate(walls.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
     use = sloped & ~beside_walls & np.isfinite(tin) & np.isfinite(dem)
-    return np.where(use, tin, dem).astype(dem.dtype)
+    return np.where(use, tin, dem).astype(dem.dtype), use
 
 
 def median_filter(dem, size: int) -> np.ndarray:
@@ -441,10 +445,26 @@ def fill_dem(dem, resolution: float, max_px: int) -> tuple[np.ndarray, np.ndarra
     return fill_holes(dem, max_px, NEAREST_PX, STEP_CELLS * resolution)
 
 
-def filter_dem(dem, median_px: int, smooth_sigma: float) -> np.ndarray:
+def filter_dem(dem, median_px: int, smooth_sigma: float, planar: np.ndarray | None = None) -> np.ndarray:
     """The DEM stage's filters of a filled grid: :func:`median_filter`, then
-    :func:`smooth`; float32."""
-    return smooth(median_filter(dem, median_px), smooth_sigma).astype(np.float32)
+    :func:`smooth`; float32.
+
+    At the cells whose whole median square is ``planar`` (the cells
+    :func:`planar_on_slopes` set), the median is taken of the grid less
+    its trend (the grid smoothed over :data:`MEDIAN_TREND_SIGMA` cells,
+    :func:`smooth`), and the trend added back: on a slope that curves, the
+    median of the heights cuts the ridges and fills the valleys, the median
+    of what is left once the curve is taken off removes the noise only.
+    Elsewhere the trend would carry a step's smear into the median, which
+    keeps steps as they are; a square reaching one cell past the planar ones
+    cost the towns of ``scripts/bench_corpus.py`` up to 1 % of their NMAD."""
+    plain = median_filter(dem, median_px)
+    if planar is not None and median_px:
+        inner = cv2.erode(planar.astype(np.uint8), np.ones((median_px, median_px), np.uint8)).astype(bool)
+        if inner.any():
+            trend = smooth(dem, MEDIAN_TREND_SIGMA)
+            plain = np.where(inner, trend + median_filter(dem - trend, median_px), plain)
+    return smooth(plain, smooth_sigma).astype(np.float32)
 
 
 def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, sigma=None, orientation_sigma: float = 0.0,
@@ -518,25 +538,27 @@ def make_dem_window(xyz, grid: GeoGrid, window: Window, dem: DemConfig | None = 
     xyz = np.asarray(xyz)
 
     def layers(subset: np.ndarray | None) -> tuple[np.ndarray, ...]:
-        """Elevation (filled), count, error and filled mask of ``subset``'s points (None: all)."""
+        """Elevation (filled), count, error, filled mask and planar mask (:func:`planar_on_slopes`) of
+        ``subset``'s points (None: all)."""
         if len(xyz) == 0 or (subset is not None and not subset.any()):
             return (np.full(window.shape, np.nan), np.zeros(window.shape, np.int32),
-                    np.full(window.shape, np.nan, np.float32), np.zeros(window.shape, bool))
+                    np.full(window.shape, np.nan, np.float32), np.zeros(window.shape, bool),
+                    np.zeros(window.shape, bool))
         raster = (rasterize(xyz, grid, sigma, window) if subset is None
                   else rasterize(xyz[subset], grid, None if sigma is None else np.asarray(sigma)[subset], window))
         filled_dem, filled = fill_dem(raster.dem, grid.resolution, dem.fill_max_px)
-        filled_dem = planar_on_slopes(filled_dem, raster.count, xyz if subset is None else xyz[subset], grid, window,
-                                      dem.fill_max_px)
+        filled_dem, planar = planar_on_slopes(filled_dem, raster.count, xyz if subset is None else xyz[subset], grid,
+                                              window, dem.fill_max_px)
         err = error_layer(raster.dem, raster.error, np.isfinite(filled_dem), orientation_sigma)
-        return filled_dem, raster.count, err, filled
+        return filled_dem, raster.count, err, filled, planar
 
     every = layers(None)
     if reliable is not None and not np.all(reliable):
         first = layers(np.asarray(reliable, bool))
         use_first = np.isfinite(first[0])
         every = tuple(np.where(use_first, a, b) for a, b in zip(first, every))
-    elevation, count, err, filled = every
-    elevation = filter_dem(elevation, dem.median_px, dem.smooth_sigma)
+    elevation, count, err, filled, planar = every
+    elevation = filter_dem(elevation, dem.median_px, dem.smooth_sigma, planar)
     return DemProduct(
         grid=window.grid(grid), dem=elevation, count=count.astype(np.int32),
         error=err.astype(np.float32), filled=filled.astype(np.uint8),

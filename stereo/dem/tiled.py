@@ -38,8 +38,8 @@ import numpy as np
 
 from stereo.config import DemConfig
 from stereo.dem.grid import Window, grid_for_bounds
-from stereo.dem.layers import (LAYER_FILES, NEAREST_PX, TIN_SLOPE_SIGMA, DemProduct, layer_arrays, layer_specs,
-                               make_dem_window)
+from stereo.dem.layers import (LAYER_FILES, MEDIAN_TREND_SIGMA, NEAREST_PX, TIN_SLOPE_SIGMA, DemProduct, layer_arrays,
+                               layer_specs, make_dem_window)
 from stereo.dem.uncertainty import STEP_WINDOW, WINDOW
 from stereo.errors import InputError, InputFileError, NotEnoughMatchesError
 from stereo.io.geotiff import GeoGrid, GeoTiffBlockWriter
@@ -123,14 +123,17 @@ def halo_cells(dem: DemConfig) -> int:
     :func:`~stereo.dem.layers.planar_on_slopes` (four Gaussian sigmas of
     :data:`~stereo.dem.layers.TIN_SLOPE_SIGMA`, one cell beside the walls;
     its triangles are shorter than the opening's width) plus the filters' (half
-    the median's square, four Gaussian sigmas as ``scipy.ndimage`` truncates
+    the median's square and the reach of its trend on the planar cells, four
+    Gaussian sigmas of :data:`~stereo.dem.layers.MEDIAN_TREND_SIGMA` and
+    half the square again; four Gaussian sigmas as ``scipy.ndimage`` truncates
     it), and at least the error layer's (its :data:`~stereo.dem.uncertainty.WINDOW`
     and :data:`~stereo.dem.uncertainty.STEP_WINDOW` squares about the nearest
     measured cell, within the opening's radius of a filled cell)."""
     side = dem.fill_max_px + 1
     planar = int(4.0 * TIN_SLOPE_SIGMA + 0.5) + 1
     fill = max(FILL_REACH_FACTOR * side, side + 5 * NEAREST_PX) + planar if dem.fill_max_px else 0
-    filters = dem.median_px // 2 + int(4.0 * dem.smooth_sigma + 0.5)
+    trend = int(4.0 * MEDIAN_TREND_SIGMA + 0.5) + dem.median_px // 2 if dem.median_px else 0
+    filters = dem.median_px // 2 + trend + int(4.0 * dem.smooth_sigma + 0.5)
     error = side // 2 + 2 * (WINDOW + STEP_WINDOW)
     return max(fill + filters, error)
 

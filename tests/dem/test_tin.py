@@ -8,7 +8,7 @@ from scipy import ndimage
 from stereo.config import DemConfig
 from stereo.dem import make_dem
 from stereo.dem.grid import Window, grid_for_bounds, rasterize
-from stereo.dem.layers import TIN_MAX_SLOPE, TIN_MIN_SLOPE, fill_dem, planar_on_slopes
+from stereo.dem.layers import TIN_MAX_SLOPE, TIN_MIN_SLOPE, fill_dem, filter_dem, planar_on_slopes
 from stereo.dem.tin import tin_at_centres
 
 X0, Y0 = 512_340.0, 4_203_120.0
@@ -74,7 +74,7 @@ def test_long_and_steep_triangles_are_left_out():
     # The DEM stage keeps the fill beside the wall, where the fill keeps the step.
     raster = rasterize(xyz, grid)
     filled, _ = fill_dem(raster.dem, RES, 12)
-    out = planar_on_slopes(filled, raster.count, xyz, grid, Window.of(grid), 12)
+    out, _ = planar_on_slopes(filled, raster.count, xyz, grid, Window.of(grid), 12)
     beside = ndimage.binary_dilation(walls, np.ones((3, 3), bool))
     np.testing.assert_array_equal(out[beside], filled[beside])
     # And the planes elsewhere on either side, where the smoothed grid's slope reaches TIN_MIN_SLOPE.
@@ -106,8 +106,9 @@ def test_on_gentle_ground_and_in_dense_cells_the_medians_stay():
         xyz = _sparse(surface, per_cell=per_cell)
         raster = rasterize(xyz, grid, window=window)
         filled, _ = fill_dem(raster.dem, RES, 12)
-        out = planar_on_slopes(filled, raster.count, xyz, grid, window, 12)
+        out, planar = planar_on_slopes(filled, raster.count, xyz, grid, window, 12)
         changed = np.isfinite(filled) & (out != filled)
+        assert not (changed & ~planar).any()
         if surface is gentle:
             assert TIN_MIN_SLOPE > 0.11 and not changed.any()
         else:
@@ -119,8 +120,9 @@ def test_no_fill_no_triangulation():
     grid = _grid()
     xyz = _sparse(steep)
     raster = rasterize(xyz, grid)
-    out = planar_on_slopes(raster.dem, raster.count, xyz, grid, Window.of(grid), 0)
+    out, planar = planar_on_slopes(raster.dem, raster.count, xyz, grid, Window.of(grid), 0)
     np.testing.assert_array_equal(out, raster.dem)
+    assert not planar.any()
 
 
 def test_only_the_points_near_slopes_are_triangulated_and_the_planes_are_those_of_all_the_points():
@@ -131,8 +133,30 @@ def test_only_the_points_near_slopes_are_triangulated_and_the_planes_are_those_o
     xyz = _sparse(fold)
     raster = rasterize(xyz, grid, window=window)
     filled, _ = fill_dem(raster.dem, RES, 12)
-    out = planar_on_slopes(filled, raster.count, xyz, grid, window, 12)
+    out, _ = planar_on_slopes(filled, raster.count, xyz, grid, window, 12)
     every, _ = tin_at_centres(xyz, grid, window, 26.0, TIN_MAX_SLOPE)
     changed = np.isfinite(filled) & (out != filled)
     assert changed[:, :50].mean() > 0.8 and not changed[:, 75:].any()
     np.testing.assert_allclose(out[changed], every[changed].astype(np.float32), rtol=0, atol=1e-4)
+
+
+def test_on_a_curved_slope_the_median_is_taken_off_the_trend():
+    """The median filter of the cells whose square is planar works on the grid less its smoothed trend: a
+    curve's ridge stays where the plain median of the heights cuts it."""
+    grid = _grid()
+    window = Window.of(grid)
+    curved = lambda x, y: 900.0 + 1.0 * (y - Y0) + 4.0 * np.cos((x - X0) / 3.0)  # noqa: E731
+    xyz = _sparse(curved)
+    raster = rasterize(xyz, grid, window=window)
+    filled, _ = fill_dem(raster.dem, RES, 12)
+    out, planar = planar_on_slopes(filled, raster.count, xyz, grid, window, 12)
+    truth = _truth(curved, grid)
+    inner = ndimage.binary_erosion(planar, np.ones((5, 5), bool), border_value=1)
+    assert inner.mean() > 0.5
+    detrended = filter_dem(out, 5, 0.0, planar)
+    plain = filter_dem(out, 5, 0.0)
+    err_detrended = np.abs(detrended - truth)[inner]
+    err_plain = np.abs(plain - truth)[inner]
+    assert np.percentile(err_detrended, 90) < 0.5 * np.percentile(err_plain, 90)
+    # Outside the planar cells the plain median stays.
+    np.testing.assert_array_equal(detrended[~inner], plain[~inner])

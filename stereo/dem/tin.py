@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import Delaunay, QhullError
 
-from stereo.dem.grid import Window
+from stereo.dem.grid import Window, cell_index
 from stereo.io.geotiff import GeoGrid
 
 # Triangles are rasterised in groups by the side of their bounding box in
@@ -40,10 +40,10 @@ def tin_at_centres(xyz: np.ndarray, grid: GeoGrid, window: Window, max_edge_cell
     """
     out = np.full(window.shape, np.nan)
     steep = np.zeros(window.shape, bool)
-    col = (xyz[:, 0] - grid.x_min) / grid.resolution - window.col0 - 0.5
-    row = (grid.y_max - xyz[:, 1]) / grid.resolution - window.row0 - 0.5
-    inside = (col >= -0.5) & (col < window.width - 0.5) & (row >= -0.5) & (row < window.height - 0.5)
-    col, row, z = col[inside], row[inside], xyz[inside, 2].astype(float)
+    _, inside = cell_index(xyz, grid, window)
+    col = (xyz[inside, 0] - grid.x_min) / grid.resolution - window.col0 - 0.5
+    row = (grid.y_max - xyz[inside, 1]) / grid.resolution - window.row0 - 0.5
+    z = xyz[inside, 2].astype(float)
     if len(z) < 3:
         return out, steep
     ref = float(np.median(z))
@@ -65,20 +65,31 @@ def tin_at_centres(xyz: np.ndarray, grid: GeoGrid, window: Window, max_edge_cell
     slope = np.where(det != 0, np.hypot(gx, gy) / grid.resolution, np.inf)
     short = (edges <= max_edge_cells) & (c1 >= c0) & (r1 >= r0)
     side = np.maximum(c1 - c0, r1 - r0) + 1
-    for target, chosen in ((out, short & (slope <= max_slope)), (steep, short & (slope > max_slope))):
-        for k in np.unique(side[chosen]).astype(int):
-            group = np.flatnonzero(chosen & (side == k))
-            dr, dc = (a.ravel() for a in np.mgrid[0:k, 0:k])
-            for part in np.array_split(group, max(1, len(group) * k * k // _CANDIDATES)):
-                _rasterise(target, part, c0, r0, dc, dr, tc, tr, tz)
+    boxes = (side, c0, r0, tc, tr, window.shape)
+    for rows, cols, tri, weights in _covers(short & (slope <= max_slope), *boxes):
+        out[rows, cols] = np.sum(weights * tz[tri], axis=1)  # on a shared edge, either side's equal value
+    for rows, cols, _, _ in _covers(short & (slope > max_slope), *boxes):
+        steep[rows, cols] = True
     return out + ref, steep
 
 
-def _rasterise(out: np.ndarray, part: np.ndarray, c0, r0, dc, dr, tc, tr, tz) -> None:
-    """Write into ``out`` the linear interpolation of the triangles ``part``
-    (vertices ``tc``, ``tr``, values ``tz``) at the cell centres of their
-    bounding boxes (first centre ``c0``, ``r0``, offsets ``dc``, ``dr``) that
-    they cover; a centre on a shared edge gets either side's equal value."""
+def _covers(chosen: np.ndarray, side, c0, r0, tc, tr, shape: tuple[int, int]):
+    """:func:`_covered` of the ``chosen`` triangles, in groups by the side of
+    their bounding boxes (``side`` cells), each at most :data:`_CANDIDATES`
+    candidate centres."""
+    for k in np.unique(side[chosen]).astype(int):
+        group = np.flatnonzero(chosen & (side == k))
+        dr, dc = (a.ravel() for a in np.mgrid[0:k, 0:k])
+        for part in np.array_split(group, max(1, len(group) * k * k // _CANDIDATES)):
+            yield _covered(part, c0, r0, dc, dr, tc, tr, shape)
+
+
+def _covered(part: np.ndarray, c0, r0, dc, dr, tc, tr, shape: tuple[int, int]):
+    """The cell centres (rows, cols) of a grid of ``shape`` that the
+    triangles ``part`` (vertices ``tc``, ``tr``) cover, among those of their
+    bounding boxes (first centre ``c0``, ``r0``, offsets ``dc``, ``dr``):
+    with the triangle covering each (index into ``tc``) and its barycentric
+    weights there (n, 3)."""
     cc = c0[part, None] + dc[None, :]
     rr = r0[part, None] + dr[None, :]
     (xa, xb, xc), (ya, yb, yc) = tc[part].T, tr[part].T
@@ -90,11 +101,7 @@ def _rasterise(out: np.ndarray, part: np.ndarray, c0, r0, dc, dr, tc, tr, tz) ->
     lc = 1.0 - la - lb
     eps = -1e-9
     hit = ok[:, None] & (la >= eps) & (lb >= eps) & (lc >= eps)
-    hit &= (cc >= 0) & (cc < out.shape[1]) & (rr >= 0) & (rr < out.shape[0])
-    where = rr[hit].astype(np.intp), cc[hit].astype(np.intp)
-    if out.dtype == bool:
-        out[where] = True
-        return
-    za, zb, zc = tz[part].T
-    value = la * za[:, None] + lb * zb[:, None] + lc * zc[:, None]
-    out[where] = value[hit]
+    hit &= (cc >= 0) & (cc < shape[1]) & (rr >= 0) & (rr < shape[0])
+    tri = np.broadcast_to(part[:, None], hit.shape)[hit]
+    return (rr[hit].astype(np.intp), cc[hit].astype(np.intp), tri,
+            np.column_stack([la[hit], lb[hit], lc[hit]]))

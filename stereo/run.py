@@ -212,16 +212,22 @@ def orient_views(matches: ViewMatches, gcps: GroundObservations, config: Config,
     and the GCP observations they were fitted to (moved onto the match fields
     with ``gcp.refine_with_matches``: ``fields``, ``{pair name: (uv_a,
     uv_b)}``, by default every match of ``matches.pairs``)."""
-    uv = gcps.uv
+    uv, ties = gcps.uv, None
     if config.gcp.refine_with_matches:
         index = {name: i for i, name in enumerate(matches.views)}
         fields = fields or {name: _first_searches(m) for name, m in matches.pairs.items()}
         fields = [((index[a], index[b]), *fields[name], matches.pairs[name].Q)
                   for name, (a, b) in ((name, name.split("_")) for name in matches.pairs)]
-        uv = refine_gcp_observations(gcps.ids, gcps.view, gcps.uv, fields, config.matching.grid_step)
+        uv, ties = refine_gcp_observations(gcps.ids, gcps.view, gcps.uv, fields, config.matching.grid_step)
+        # Three views orient without the ties: on synthetic triplets (stereo
+        # synth --views 3 over hills, urban and mountain, nine seeds, and
+        # scripts/bench_run.py's) they made six of nine DEMs worse, whether
+        # tied to the pairs' fields or to the triples' tracks; the pairs of
+        # the same scenes gained on five, lost on two.
+        ties = ties if len(matches.views) == 2 else None
     try:
-        orientation = orient_cameras(list(matches.cameras), list(matches.uv), replace(gcps, uv=uv), config.gcp,
-                                     seed=config.geometry.seed)
+        orientation = orient_cameras(list(matches.cameras), list(matches.uv), replace(gcps, uv=uv, ties=ties),
+                                     config.gcp, seed=config.geometry.seed)
     except (DegenerateError, NotEnoughMatchesError) as exc:
         raise type(exc)(f"{exc}{_blunders_named(gcps, matches.views)}") from None
     return orientation, uv
@@ -309,12 +315,16 @@ def dem_resolution(xyz: np.ndarray, orientation: Orientation, pair: Pair, config
 def orientation_height_m(orientation: Orientation, points: WorldPoints) -> float:
     """The GCPs' RMS residual (px) in height: times the kept points' median
     height per pixel along the epipolar lines, the error layer's
-    orientation term (:mod:`stereo.dem.uncertainty`)."""
+    orientation term (:mod:`stereo.dem.uncertainty`). A GCP held to the
+    match field counts only its residual off it
+    (:attr:`~stereo.recon.orientation.Orientation.gcp_height_residual_px`)."""
     per_px = points.height_per_px[points.keep]
     per_px = per_px[np.isfinite(per_px)]
     if not len(per_px):
         return 0.0
-    return float(np.sqrt(np.mean(orientation.gcp_residual_px**2)) * np.median(per_px))
+    residual = orientation.gcp_height_residual_px
+    residual = orientation.gcp_residual_px if residual is None else residual
+    return float(np.sqrt(np.mean(residual**2)) * np.median(per_px))
 
 
 def _check_grid_size(xyz: np.ndarray, resolution: float, where: str, key: str | None, gsd: float,

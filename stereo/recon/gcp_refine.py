@@ -19,6 +19,12 @@ field cannot be trusted. Accurate clicks (real data measured to a few
 hundredths of a pixel) then barely move, and a GCP whose weight would be
 small (:data:`MIN_FIELD_WEIGHT`) keeps its clicks.
 
+A pair moved onto the field is then known far better on the matched surface
+than along it, and says so: :func:`refine_observations` returns it as a
+tie (:class:`~stereo.recon.orientation.SurfaceTies`), whose weight is the
+ratio of the two errors, ``s_c / s_f`` (:func:`tie_weight`), for the
+orientation's bundle adjustment.
+
 With three images (002 section 4, :func:`refine_gcp_observations`) a GCP
 may be clicked in any two or all three. Each GCP is refined once, by the
 first pair of images (in the order given, left-right first) in which it is
@@ -35,6 +41,7 @@ from scipy.spatial import cKDTree
 
 from stereo.geometry.residuals import epipolar_distance
 from stereo.match.threeway import field_at
+from stereo.recon.orientation import SurfaceTies
 
 # The local affine match field is fitted to the matches within about this
 # radius (px) of a GCP, however dense the grid: a fixed number of neighbours
@@ -68,6 +75,12 @@ FIELD_FLOOR_PX = 0.05
 # Chosen on scripts/bench_run.py's pairs; its figures are in BENCHMARKS.md.
 MIN_FIELD_WEIGHT = 0.1
 
+# A tie's weight, s_c / s_f, is never more than this: the field's error at
+# the GCP is more than its local fit's residual says once that residual is
+# at its floor. Of 4, 10 and 30 on scripts/bench_corpus.py's scenes, 4 lost
+# some of the gain and 30 gave the same DEMs as 10 (figures in BENCHMARKS.md).
+MAX_TIE_WEIGHT = 10.0
+
 
 def neighbour_count(tree: cKDTree, points: np.ndarray) -> int:
     """Number of matches within about ``FIT_RADIUS_PX`` of a point, from the
@@ -79,9 +92,10 @@ def neighbour_count(tree: cKDTree, points: np.ndarray) -> int:
 
 
 def refine_pairs(uv_left: np.ndarray, uv_right: np.ndarray, match1: np.ndarray, match2: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Observation pairs ``(G, 2)``, ``(G, 2)`` moved onto the match field,
-    whether each could be, and the RMS residual (px) of each local fit.
+    whether each could be, the RMS residual (px) of each local fit and its
+    derivative ``J`` (G, 2, 2).
 
     For each GCP clicked at ``uv_left`` and ``uv_right``, fit ``m(x) = m0 +
     J (x - uv_left)`` to the dense matches ``match1 -> match2`` within about
@@ -91,7 +105,8 @@ def refine_pairs(uv_left: np.ndarray, uv_right: np.ndarray, match1: np.ndarray, 
     too few matches close by keeps its clicks.
     """
     if len(uv_left) == 0 or len(match1) < MIN_NEIGHBOURS:
-        return uv_left.copy(), uv_right.copy(), np.zeros(len(uv_left), bool), np.full(len(uv_left), np.inf)
+        return (uv_left.copy(), uv_right.copy(), np.zeros(len(uv_left), bool), np.full(len(uv_left), np.inf),
+                np.zeros((len(uv_left), 2, 2)))
     tree = cKDTree(match1)
     k = min(neighbour_count(tree, match1), len(match1))
     dist, idx = tree.query(uv_left, k=k)
@@ -109,7 +124,7 @@ def refine_pairs(uv_left: np.ndarray, uv_right: np.ndarray, match1: np.ndarray, 
     d = np.linalg.solve(lhs, rhs[..., None])[..., 0]
     left = uv_left + d
     right = m0 + np.einsum("gij,gj->gi", J, d)
-    return np.where(ok[:, None], left, uv_left), np.where(ok[:, None], right, uv_right), ok, fit_rms
+    return np.where(ok[:, None], left, uv_left), np.where(ok[:, None], right, uv_right), ok, fit_rms, J
 
 
 def click_noise(Q: np.ndarray, uv_a: np.ndarray, uv_b: np.ndarray) -> float:
@@ -135,37 +150,55 @@ def field_weight(click_sigma: float, fit_rms: np.ndarray, usable: np.ndarray, mo
     return np.where(usable & (w >= MIN_FIELD_WEIGHT), w, 0.0)
 
 
+def tie_weight(weight: np.ndarray) -> np.ndarray:
+    """How many times better a pair moved onto the field by ``weight`` (of
+    :func:`field_weight`, ``s_c^2 / (s_c^2 + s_f^2)``) is known on the
+    matched surface than along it: ``s_c / s_f = sqrt(w / (1 - w))``, at most
+    :data:`MAX_TIE_WEIGHT`."""
+    w = np.asarray(weight, dtype=float)
+    with np.errstate(divide="ignore"):
+        ratio = np.sqrt(w / np.maximum(1.0 - w, 0.0))
+    return np.minimum(ratio, MAX_TIE_WEIGHT)
+
+
 def _move(a: np.ndarray, b: np.ndarray, new_a: np.ndarray, new_b: np.ndarray) -> np.ndarray:
     """The larger of the two moves (px) of each pair onto the field."""
     return np.maximum(np.linalg.norm(new_a - a, axis=1), np.linalg.norm(new_b - b, axis=1))
 
 
 def refine_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, match1: np.ndarray,
-                        match2: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                        match2: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, SurfaceTies]:
     """GCP observations (``view`` 0 = left, 1 = right) with the pairs of the
     GCPs seen in both images moved towards the match field by the weight
     of :func:`field_weight`, ``s_c`` the clicks' noise (from their
     epipolar distances under ``Q``) and ``s_f`` the field's (its local fit
-    residual); returns the new ``uv`` and the weight of each observation."""
+    residual); returns the new ``uv``, the weight of each observation, and
+    the pairs that moved far enough onto the field to be known better on it
+    than along it (:func:`tie_weight` over 1) as ties, indices into ``uv``."""
     left = np.flatnonzero(view == 0)
     right = np.flatnonzero(view == 1)
     _, li, ri = np.intersect1d(ids[left], ids[right], assume_unique=True, return_indices=True)
     li, ri = left[li], right[ri]
     weight = np.zeros(len(uv))
     if len(li) == 0:
-        return uv.copy(), weight
-    new_l, new_r, ok, fit_rms = refine_pairs(uv[li], uv[ri], match1, match2)
+        return uv.copy(), weight, SurfaceTies.none()
+    new_l, new_r, ok, fit_rms, J = refine_pairs(uv[li], uv[ri], match1, match2)
     click_sigma = click_noise(Q, uv[li], uv[ri])
-    w = field_weight(click_sigma, fit_rms, ok, _move(uv[li], uv[ri], new_l, new_r))[:, None]
+    w = field_weight(click_sigma, fit_rms, ok, _move(uv[li], uv[ri], new_l, new_r))
     out = uv.copy()
-    out[li] = uv[li] + w * (new_l - uv[li])
-    out[ri] = uv[ri] + w * (new_r - uv[ri])
-    weight[li] = weight[ri] = w[:, 0]
-    return out, weight
+    out[li] = uv[li] + w[:, None] * (new_l - uv[li])
+    out[ri] = uv[ri] + w[:, None] * (new_r - uv[ri])
+    weight[li] = weight[ri] = w
+    tie = tie_weight(w)
+    tied = tie > 1.0
+    return out, weight, SurfaceTies(li[tied], ri[tied], J[tied], tie[tied])
 
 
-def refine_gcp_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, fields, step: int) -> np.ndarray:
-    """GCP observations ``uv`` (M, 2) moved towards the match fields.
+def refine_gcp_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, fields, step: int
+                            ) -> tuple[np.ndarray, SurfaceTies]:
+    """GCP observations ``uv`` (M, 2) moved towards the match fields, and the
+    pairs of them tied to the fields (:func:`refine_observations`; the
+    refining pairs', not the further views').
 
     Parameters
     ----------
@@ -183,17 +216,20 @@ def refine_gcp_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, f
 
     Returns
     -------
-    (M, 2) array
+    (M, 2) array, SurfaceTies
     """
     out = np.array(uv, dtype=float, copy=True)
     refined: dict = {}  # GCP id -> the pair of views (a, b) that refined it
+    ties = []
     for (a, b), uv_a, uv_b, Q in fields:
         both = [g for g in np.intersect1d(ids[view == a], ids[view == b]).tolist() if g not in refined]
         sel = np.isin(view, (a, b)) & np.isin(ids, both)
         if not sel.any():
             continue
-        moved, _ = refine_observations(ids[sel], np.where(view[sel] == a, 0, 1), uv[sel], uv_a, uv_b, Q)
+        moved, _, tied = refine_observations(ids[sel], np.where(view[sel] == a, 0, 1), uv[sel], uv_a, uv_b, Q)
         out[sel] = moved
+        index = np.flatnonzero(sel)
+        ties.append(SurfaceTies(index[tied.first], index[tied.second], tied.jacobian, tied.weight))
         refined.update(dict.fromkeys(both, (a, b)))
     by_pair = {pair: (uv_a, uv_b, Q) for pair, uv_a, uv_b, Q in fields}
     # Clicks in a further view k, grouped by (a, k): a the first view of the refining pair.
@@ -206,10 +242,10 @@ def refine_gcp_observations(ids: np.ndarray, view: np.ndarray, uv: np.ndarray, f
         rows_a = np.array([np.flatnonzero((view == a) & (ids == ids[i]))[0] for i in rows])
         uv_a, uv_k, Q = by_pair[(a, k)]
         target = field_at(uv_a, uv_k, step, out[rows_a])
-        _, _, ok, fit_rms = refine_pairs(out[rows_a], uv[rows_k], uv_a, uv_k)
+        _, _, ok, fit_rms, _ = refine_pairs(out[rows_a], uv[rows_k], uv_a, uv_k)
         click = click_noise(Q, uv[rows_a], uv[rows_k])
         finite = np.all(np.isfinite(target), axis=1)
         move = np.where(finite, np.linalg.norm(np.nan_to_num(target) - uv[rows_k], axis=1), np.inf)
         w = field_weight(click, fit_rms, ok & finite, move)
         out[rows_k] = uv[rows_k] + w[:, None] * (np.nan_to_num(target) - uv[rows_k])
-    return out
+    return out, SurfaceTies.joined(ties)

@@ -12,6 +12,14 @@ minimising the image reprojection error of the GCPs and the matches together
 image and world frames. GCPs whose residual, predicted by the ``H`` of the
 others, stands far above the others' are flagged as blunders, and can be
 dropped.
+
+A GCP whose two observations were moved onto the dense match field
+(:mod:`stereo.recon.gcp_refine`) is known far better on the matched surface
+than along it: the field measures its parallax to a few hundredths of a
+pixel, the clicks its position to a few tenths. Its observations then enter
+the adjustment with that error model (:class:`SurfaceTies`), so that the
+cameras put the GCP on the surface the DEM is made of and let it slide
+along it, instead of trading its height against its position.
 """
 
 from __future__ import annotations
@@ -20,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse import coo_matrix, csr_matrix, identity, vstack
 
 from stereo.config import GcpConfig
 from stereo.errors import NotEnoughMatchesError, StereoError
@@ -47,15 +55,56 @@ MIN_BLUNDER_PX = 1.0
 
 
 @dataclass(frozen=True)
+class SurfaceTies:
+    """Pairs of GCP observations that lie on the dense match field: per tie
+    the index of the observation in the field's ``first`` view and in its
+    ``second``, the field's local derivative ``jacobian`` (T, 2, 2), d
+    ``uv_second`` / d ``uv_first`` (px per px), and ``weight`` (T,), how many
+    times better the pair's place on the surface is known than its position.
+
+    In the adjustment the second observation's residual ``r_2`` is replaced
+    by ``weight (r_2 - jacobian r_1)``: zero when the cameras move both
+    projections of the GCP along the field together, large when they take it
+    off the surface, ``r_1`` the first observation's residual (which keeps its
+    own weight, the clicks' position)."""
+
+    first: np.ndarray
+    second: np.ndarray
+    jacobian: np.ndarray
+    weight: np.ndarray
+
+    @classmethod
+    def none(cls) -> SurfaceTies:
+        return cls(np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2, 2)), np.zeros(0))
+
+    @classmethod
+    def joined(cls, parts: list[SurfaceTies]) -> SurfaceTies:
+        if not parts:
+            return cls.none()
+        return cls(*(np.concatenate([getattr(t, name) for t in parts])
+                     for name in ("first", "second", "jacobian", "weight")))
+
+    def among(self, keep: np.ndarray) -> SurfaceTies:
+        """The ties whose two observations are both ``keep`` (bool over the
+        observations), their indices counted among those kept."""
+        index = np.cumsum(keep) - 1
+        both = keep[self.first] & keep[self.second]
+        return SurfaceTies(index[self.first[both]], index[self.second[both]], self.jacobian[both],
+                           self.weight[both])
+
+
+@dataclass(frozen=True)
 class GroundObservations:
     """The GCP observations in the views of a run: per observation the GCP's
     ``ids``, surveyed ``xyz`` (metres), ``view`` (index into the run's views)
-    and clicked ``uv`` (px)."""
+    and clicked ``uv`` (px); ``ties``: those that lie on a match field
+    (:class:`SurfaceTies`; None: none)."""
 
     ids: np.ndarray
     xyz: np.ndarray
     view: np.ndarray
     uv: np.ndarray
+    ties: SurfaceTies | None = None
 
 
 @dataclass(frozen=True)
@@ -70,7 +119,11 @@ class Orientation:
     ``gcp_residual_px`` and ``gcp_residual_m`` (the pixel residual times the
     local ground sample distance) under the refined cameras, and under the
     linear ``H`` (``gcp_residual_linear_px``); ``blunder_ids`` flagged,
-    ``dropped_ids`` left out of the solution.
+    ``dropped_ids`` left out of the solution; ``gcp_height_residual_px``,
+    per observation the part of its residual that moves the model's heights:
+    for the two observations of a tied GCP (:class:`SurfaceTies`) their
+    projections' distance off the match field, ``|r_2 - J r_1|`` (sliding
+    along the surface moves no height), for the others their residual.
     """
 
     P1: np.ndarray
@@ -86,6 +139,7 @@ class Orientation:
     bundle_cost_px: float
     projective_cameras: tuple = ()
     absolute_cameras: tuple = ()
+    gcp_height_residual_px: np.ndarray | None = None
 
 
 def ground_sample_distance(P: np.ndarray, X: np.ndarray) -> np.ndarray:
@@ -145,16 +199,41 @@ def find_blunders(cameras: list[np.ndarray], ids: np.ndarray, xyz: np.ndarray, v
     return found
 
 
+def _tie_mixing(ties: SurfaceTies | None, gcp_view: np.ndarray, scale: np.ndarray) -> csr_matrix:
+    """The (2G, 2G) map from the GCP observations' residuals (normalised,
+    two rows each) to those the adjustment minimises: the identity but for
+    the ``ties``' second observations, whose rows become ``weight (r_2 -
+    jacobian r_1)`` (:class:`SurfaceTies`); ``scale`` (V,) is each image's
+    normalising scale, which the jacobian, in pixels, is converted by."""
+    n = 2 * len(gcp_view)
+    if ties is None or not len(ties.first):
+        return identity(n, format="csr")
+    first, second, w = ties.first, ties.second, ties.weight
+    block = -(w * scale[gcp_view[second]] / scale[gcp_view[first]])[:, None, None] * ties.jacobian  # (T, 2, 2)
+    rows = 2 * second[:, None, None] + np.arange(2)[None, :, None]
+    cols = 2 * first[:, None, None] + np.arange(2)[None, None, :]
+    diagonal = np.ones(n)
+    diagonal[(2 * second[:, None] + np.arange(2)).ravel()] = np.repeat(w, 2)
+    mixing = coo_matrix((np.concatenate([diagonal, block.ravel()]),
+                         (np.concatenate([np.arange(n), np.broadcast_to(rows, block.shape).ravel()]),
+                          np.concatenate([np.arange(n), np.broadcast_to(cols, block.shape).ravel()]))),
+                        shape=(n, n))
+    return mixing.tocsr()
+
+
 def _bundle(A: list[np.ndarray], world: np.ndarray, gcp_view: np.ndarray, gcp_uv: np.ndarray,
-            *uvs: np.ndarray) -> tuple[list[np.ndarray], float]:
+            *uvs: np.ndarray, ties: SurfaceTies | None = None) -> tuple[list[np.ndarray], float]:
     """Refine the absolute cameras ``A`` (V of them) over GCP observations and matches.
 
     ``uvs``: one (M, 2) array of the matches' image points per camera, NaN
     rows where a camera does not see a match (each is seen by two or more).
     Everything is normalised (world by the GCPs' similarity, each image by
     its points'), the cameras have unit norm, and a gauge residual holds that
-    norm; the match points are free. Returns the cameras and the final RMS
-    reprojection error in pixels.
+    norm; the match points are free. The GCP observations of ``ties``
+    (indices into ``gcp_view``) lie on the match field: their residuals are
+    those of :func:`_tie_mixing`. Returns the cameras and the final RMS
+    reprojection error in pixels (of the matches and of the GCPs as
+    observed, not as tied).
     """
     V = len(A)
     seen = [np.all(np.isfinite(uv), axis=1) for uv in uvs]
@@ -171,6 +250,7 @@ def _bundle(A: list[np.ndarray], world: np.ndarray, gcp_view: np.ndarray, gcp_uv
     X0 = apply_transform(Tw, rays_least_squares(A, uvs, world.mean(axis=0))[0])
     n_g, n_m = len(wn), len(uvs[0])
     n_cam = 12 * V
+    mixing = _tie_mixing(ties, gcp_view, scale)
 
     def residuals(p: np.ndarray) -> np.ndarray:
         cams = p[:n_cam].reshape(V, 3, 4)
@@ -181,7 +261,7 @@ def _bundle(A: list[np.ndarray], world: np.ndarray, gcp_view: np.ndarray, gcp_uv
             rg[sel] = project(cams[k], wn[sel]) - gn[sel]
         rm = [(project(cams[k], X[seen[k]]) - m[k]).ravel() for k in range(V)]
         gauge = np.linalg.norm(cams.reshape(V, 12), axis=1) - 1.0
-        return np.concatenate([rg.ravel(), *rm, gauge])
+        return np.concatenate([mixing @ rg.ravel(), *rm, gauge])
 
     # The sparse Jacobian in closed form (finite differences over its pattern
     # took half of the adjustment's time on hills): a GCP residual depends on
@@ -211,9 +291,10 @@ def _bundle(A: list[np.ndarray], world: np.ndarray, gcp_view: np.ndarray, gcp_uv
         rows.append(np.repeat(r0 + np.arange(V), 12))
         cols.append(np.arange(n_cam))
         vals.append((cams.reshape(V, 12) / np.linalg.norm(cams.reshape(V, 12), axis=1, keepdims=True)).ravel())
-        return coo_matrix((np.concatenate([v.ravel() for v in vals]),
+        full = coo_matrix((np.concatenate([v.ravel() for v in vals]),
                            (np.concatenate([r.ravel() for r in rows]), np.concatenate([c.ravel() for c in cols]))),
                           shape=shape).tocsr()
+        return vstack([mixing @ full[: 2 * n_g], full[2 * n_g:]], format="csr")
 
     p0 = np.concatenate([c.ravel() for c in C] + [X0.ravel()])
     f_scale = HUBER_PX * float(scale.mean())
@@ -221,7 +302,10 @@ def _bundle(A: list[np.ndarray], world: np.ndarray, gcp_view: np.ndarray, gcp_uv
                         method="trf", tr_solver="lsmr", max_nfev=60)
     cams = fit.x[:n_cam].reshape(V, 3, 4)
     refined = [np.linalg.inv(T[k]) @ cams[k] @ Tw for k in range(V)]
-    rg = fit.fun[: 2 * n_g].reshape(-1, 2)
+    rg = np.empty((n_g, 2))
+    for k in range(V):
+        sel = gcp_view == k
+        rg[sel] = project(cams[k], wn[sel]) - gn[sel]
     px = [rg[gcp_view == k] / scale[k] for k in range(V)]
     r0 = 2 * n_g
     for k in range(V):
@@ -280,7 +364,8 @@ def orient_cameras(cameras: list[np.ndarray], uvs: list[np.ndarray], observation
     third camera resected in their frame); ``uvs``: V (M, 2) arrays of the
     matches' image points, NaN rows where a view does not see a match;
     ``observations.view`` (index into ``cameras``) says which image each GCP
-    observation is in, any of them. GCPs are flagged as blunders at
+    observation is in, any of them; ``observations.ties`` enter the bundle
+    adjustment as :class:`SurfaceTies` say. GCPs are flagged as blunders at
     ``gcp.blunder_factor`` robust sigmas; with ``gcp.reject_blunders`` the
     flagged GCPs are dropped and everything is solved again once. ``seed``
     picks the matches of the bundle adjustment (:data:`BUNDLE_MATCHES`).
@@ -302,7 +387,8 @@ def orient_cameras(cameras: list[np.ndarray], uvs: list[np.ndarray], observation
         H = absolute_transform_from_gcps(cameras, gcp_xyz[keep], gcp_view[keep], gcp_uv[keep])
         A = [P @ H for P in cameras]
         linear_px = _gcp_residuals(A, gcp_xyz, gcp_view, gcp_uv)
-        A, cost = _bundle(A, gcp_xyz[keep], gcp_view[keep], gcp_uv[keep], *picked)
+        ties = None if observations.ties is None else observations.ties.among(keep)
+        A, cost = _bundle(A, gcp_xyz[keep], gcp_view[keep], gcp_uv[keep], *picked, ties=ties)
         res_px = _gcp_residuals(A, gcp_xyz, gcp_view, gcp_uv)
         blunders = find_blunders(cameras, gcp_ids[keep], gcp_xyz[keep], gcp_view[keep], gcp_uv[keep],
                                  gcp.blunder_factor)
@@ -311,10 +397,26 @@ def orient_cameras(cameras: list[np.ndarray], uvs: list[np.ndarray], observation
         dropped = blunders
         keep = ~np.isin(gcp_ids, blunders)
     gsd = np.stack([ground_sample_distance(a, gcp_xyz) for a in A])[gcp_view, np.arange(len(gcp_view))]
+    height_px = _height_residuals(A, gcp_xyz, gcp_view, gcp_uv, observations.ties)
     return Orientation(cameras[0], cameras[1], H, A[0], A[1], res_px, res_px * gsd, linear_px, blunders, dropped,
-                       cost, tuple(cameras), tuple(A))
+                       cost, tuple(cameras), tuple(A), height_px)
+
+
+def _gcp_offsets(A: list[np.ndarray], xyz: np.ndarray, view: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Projection minus observation (G, 2) of every GCP observation, px."""
+    return np.stack([project(a, xyz) for a in A])[view, np.arange(len(view))] - uv
 
 
 def _gcp_residuals(A: list[np.ndarray], xyz: np.ndarray, view: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    proj = np.stack([project(a, xyz) for a in A])[view, np.arange(len(view))]
-    return np.linalg.norm(proj - uv, axis=1)
+    return np.linalg.norm(_gcp_offsets(A, xyz, view, uv), axis=1)
+
+
+def _height_residuals(A: list[np.ndarray], xyz: np.ndarray, view: np.ndarray, uv: np.ndarray,
+                      ties: SurfaceTies | None) -> np.ndarray:
+    """:attr:`Orientation.gcp_height_residual_px`."""
+    r = _gcp_offsets(A, xyz, view, uv)
+    out = np.linalg.norm(r, axis=1)
+    if ties is not None and len(ties.first):
+        off = r[ties.second] - np.einsum("tij,tj->ti", ties.jacobian, r[ties.first])
+        out[ties.first] = out[ties.second] = np.linalg.norm(off, axis=1)
+    return out

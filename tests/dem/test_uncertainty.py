@@ -122,7 +122,10 @@ def test_dem_error_predicts_the_real_error(urban_run):
     s = sigma[scored]
     assert np.all(np.isfinite(s)) and np.all(s > 0) and scored.sum() > 20000
     within = [100.0 * np.mean(error <= k * s) for k in (1, 2, 3)]
-    assert 50.0 <= within[0] <= 85.0, within
+    # Conservative on this pair since its GCPs are held to the match field
+    # (stereo.recon.orientation.SurfaceTies): its DEM got better than the
+    # calibration scenes' did, and the layer's constants are theirs.
+    assert 50.0 <= within[0] <= 90.0, within
     assert within[1] >= 85.0 and within[2] >= 93.0, within
     assert stats.spearmanr(s, error).statistic >= 0.2
 

@@ -8,7 +8,8 @@ from stereo.recon.gcp_refine import MIN_FIELD_WEIGHT, field_weight, refine_obser
 
 def field(x):
     """A smooth, non-affine match field standing in for the dense matches."""
-    return np.column_stack([1.1 * x[:, 0] + 0.2 * x[:, 1] + 3 * np.sin(x[:, 0] / 80), -0.15 * x[:, 0] + 0.95 * x[:, 1] + 20])
+    return np.column_stack([1.1 * x[:, 0] + 0.2 * x[:, 1] + 3 * np.sin(x[:, 0] / 80),
+                            -0.15 * x[:, 0] + 0.95 * x[:, 1] + 20])
 
 
 def test_refined_pairs_lie_on_the_field_and_halve_the_error():
@@ -19,7 +20,7 @@ def test_refined_pairs_lie_on_the_field_and_halve_the_error():
     true_right = field(true_left)
     left = true_left + rng.normal(0, 0.3, true_left.shape)
     right = true_right + rng.normal(0, 0.3, true_right.shape)
-    new_left, new_right, ok, fit_rms = refine_pairs(left, right, m1, m2)
+    new_left, new_right, ok, fit_rms, _ = refine_pairs(left, right, m1, m2)
     assert fit_rms.max() < 0.05
     assert ok.all()
     np.testing.assert_allclose(new_right, field(new_left), atol=0.01)  # on the field
@@ -48,11 +49,11 @@ def test_noisy_clicks_move_onto_the_field_accurate_ones_stay():
     g = np.stack(np.meshgrid(np.arange(0, 500, 2.0), np.arange(0, 500, 2.0)), -1).reshape(-1, 2)
     m1, m2 = g, rectified_field(g)
     ids, view, uv, truth = clicks(0.3)
-    out, weight = refine_observations(ids, view, uv, m1, m2, Q_RECTIFIED)
+    out, weight, _ = refine_observations(ids, view, uv, m1, m2, Q_RECTIFIED)
     assert weight.min() > 0.8
     assert np.sqrt(np.mean((out - truth) ** 2)) < 0.8 * np.sqrt(np.mean((uv - truth) ** 2))
     ids, view, uv, truth = clicks(0.005)
-    out, weight = refine_observations(ids, view, uv, m1, m2, Q_RECTIFIED)
+    out, weight, _ = refine_observations(ids, view, uv, m1, m2, Q_RECTIFIED)
     assert weight.max() < 0.1
     assert np.abs(out - uv).max() < 0.02
 
@@ -64,7 +65,7 @@ def test_gcps_seen_once_or_far_from_matches_keep_their_clicks():
     uv = np.array([[20.0, 30.0], [400.0, 400.0], [50.0, 50.0], [0, 0], [0, 0]])
     uv[3] = rectified_field(uv[:1])[0] + [0.5, 0.3]
     uv[4] = rectified_field(uv[1:2])[0]
-    out, weight = refine_observations(ids, view, uv, g, rectified_field(g), Q_RECTIFIED)
+    out, weight, _ = refine_observations(ids, view, uv, g, rectified_field(g), Q_RECTIFIED)
     assert weight[0] > 0.5 and weight[3] == weight[0]
     assert weight[[1, 2, 4]].tolist() == [0.0, 0.0, 0.0]  # b is far from any match, c seen once
     np.testing.assert_array_equal(out[[1, 2, 4]], uv[[1, 2, 4]])
@@ -78,7 +79,7 @@ def test_a_discontinuity_keeps_the_clicks():
     ids, view, uv, _ = clicks(0.3, n=12)
     uv[:12] = np.column_stack([np.full(12, 100.5), np.linspace(40, 160, 12)])
     uv[12:] = rectified_field(uv[:12]) + np.random.default_rng(3).normal(0, 0.3, (12, 2))
-    out, weight = refine_observations(ids, view, uv, g, m2, Q_RECTIFIED)
+    out, weight, _ = refine_observations(ids, view, uv, g, m2, Q_RECTIFIED)
     assert weight.max() == 0.0 and np.array_equal(out, uv)  # not even a little: the field is off by 15 px there
 
 
@@ -90,7 +91,7 @@ def test_a_gcp_off_the_matched_surface_keeps_its_clicks():
     ids, view, uv, truth = clicks(0.3)
     bump = 8.0 * np.exp(-np.sum((g - truth[0]) ** 2, axis=1) / (2 * 12.0**2))
     m2 = rectified_field(g) + np.column_stack([bump, 0 * bump])
-    out, weight = refine_observations(ids, view, uv, g, m2, Q_RECTIFIED)
+    out, weight, _ = refine_observations(ids, view, uv, g, m2, Q_RECTIFIED)
     assert weight[0] == weight[12] == 0.0
     np.testing.assert_array_equal(out[[0, 12]], uv[[0, 12]])
     far = np.linalg.norm(truth[1:12] - truth[0], axis=1) > 40.0
@@ -117,5 +118,5 @@ def test_the_fit_spans_the_same_ground_at_any_grid_step(spacing):
     ids, view, uv, _ = clicks(0.3, n=12)
     uv[:12] = np.column_stack([np.full(12, 103.0), np.linspace(40, 160, 12)])
     uv[12:] = rectified_field(uv[:12]) - [15.0, 0.0] + np.random.default_rng(3).normal(0, 0.3, (12, 2))
-    _, weight = refine_observations(ids, view, uv, g, m2, Q_RECTIFIED)
+    _, weight, _ = refine_observations(ids, view, uv, g, m2, Q_RECTIFIED)
     assert weight.max() < 0.05

@@ -1,11 +1,14 @@
 """Absolute orientation against synthetic truth: cameras, GCP residuals, blunders, filters."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from stereo.config import GcpConfig
 from stereo.geometry import project
-from stereo.recon.orientation import GroundObservations, _projection_jacobian, orient
+from stereo.recon.gcp_refine import MAX_TIE_WEIGHT, field_weight, tie_weight
+from stereo.recon.orientation import GroundObservations, SurfaceTies, _projection_jacobian, orient
 from stereo.recon.points import world_points
 from tests.truth import true_fundamental
 
@@ -90,3 +93,80 @@ def test_filters_remove_points_behind_and_far_off(scene_factory):
     assert pts.removed["outside_height_range"] >= 5
     assert pts.keep[5:].mean() > 0.99
     assert sum(pts.removed.values()) >= 5
+
+
+def surface_scene(scene_factory, seed=7, n_tied=8, n_clicked=4, noise_px=0.3):
+    """Matches and GCPs on a smooth terrain seen by the cameras of a scene.
+    ``n_tied`` GCPs were moved onto the match field (as by
+    stereo.recon.gcp_refine): their two observations lie on it, slid along
+    the surface by the clicks' noise ``noise_px``, with the field's
+    derivative there; ``n_clicked`` more, beyond the matches' reach, keep
+    their two clicks, each off by that noise."""
+    cams = scene_factory(n=10, seed=seed, offset=(5e5, 4.2e6, 300.0)).P
+    rng = np.random.default_rng(seed)
+
+    def ground(xy):
+        x, y = xy[:, 0] - 5e5, xy[:, 1] - 4.2e6
+        return np.column_stack([xy, 300.0 + 15.0 * np.sin(x / 9.0) * np.cos(y / 11.0) + 0.2 * x])
+
+    X = ground(np.array([5e5, 4.2e6]) + rng.uniform(-45, 45, (3000, 2)))
+    uv1, uv2 = project(cams[0], X), project(cams[1], X)
+    n = n_tied + n_clicked
+    gcp = ground(np.array([5e5, 4.2e6]) + rng.uniform(-40, 40, (n, 2)))
+    gsd = 0.1  # metres: about 1000 px over the scene's 100 m
+    slid = ground(gcp[:n_tied, :2] + rng.normal(0.0, noise_px * gsd, (n_tied, 2)))
+
+    def field(u):  # the match field at first-image points u: the second image's view of the ground under them
+        xy = slid[:, :2].copy()
+        for _ in range(20):  # Newton steps on the ground's projection
+            d = 1e-4
+            base = project(cams[0], ground(xy))
+            jac = np.stack([(project(cams[0], ground(xy + [d, 0.0])) - base) / d,
+                            (project(cams[0], ground(xy + [0.0, d])) - base) / d], axis=2)
+            xy = xy + np.linalg.solve(jac, (u - base)[..., None])[..., 0]
+        return project(cams[1], ground(xy))
+
+    u1 = project(cams[0], slid)
+    step = 1e-3
+    jacobian = np.stack([(field(u1 + [step, 0.0]) - field(u1 - [step, 0.0])) / (2 * step),
+                         (field(u1 + [0.0, step]) - field(u1 - [0.0, step])) / (2 * step)], axis=2)
+    clicked = [project(P, gcp[n_tied:]) + rng.normal(0.0, noise_px, (n_clicked, 2)) for P in cams]
+    uv = np.concatenate([u1, clicked[0], project(cams[1], slid), clicked[1]])
+    ids = np.tile(np.arange(n).astype(str), 2)
+    obs = GroundObservations(ids, np.concatenate([gcp, gcp]), np.repeat([0, 1], n), uv)
+    ties = SurfaceTies(np.arange(n_tied), n + np.arange(n_tied), jacobian, np.full(n_tied, MAX_TIE_WEIGHT))
+    return cams, X, uv1, uv2, obs, ties
+
+
+def test_gcps_tied_to_the_match_field_give_better_heights(scene_factory):
+    errors = {False: [], True: []}
+    for seed in range(7, 13):
+        cams, X, uv1, uv2, obs, ties = surface_scene(scene_factory, seed=seed)
+        for tied in (False, True):
+            o = orient(true_fundamental(*cams), uv1, uv2, replace(obs, ties=ties if tied else None), GcpConfig())
+            z = world_points(o.A1, o.A2, uv1, uv2, obs.xyz).xyz[:, 2]
+            errors[tied].append(np.sqrt(np.mean((z - X[:, 2]) ** 2)))
+    # The tied GCPs' heights are right, their positions off along the
+    # surface; held to it, they outweigh the clicked ones' noisy parallaxes.
+    assert all(t < u for t, u in zip(errors[True], errors[False], strict=True))
+    assert np.mean(errors[True]) < 0.7 * np.mean(errors[False])
+
+
+def test_surface_ties_among_the_kept_observations():
+    ties = SurfaceTies(np.array([0, 1, 2]), np.array([3, 4, 5]), np.arange(12.0).reshape(3, 2, 2),
+                       np.array([2.0, 3.0, 4.0]))
+    keep = np.array([True, False, True, True, True, False])
+    kept = ties.among(keep)
+    np.testing.assert_array_equal(kept.first, [0])  # only the tie (0, 3) has both observations kept
+    np.testing.assert_array_equal(kept.second, [2])
+    np.testing.assert_array_equal(kept.weight, [2.0])
+    joined = SurfaceTies.joined([ties, kept])
+    assert len(joined.first) == 4 and joined.jacobian.shape == (4, 2, 2)
+    assert len(SurfaceTies.joined([]).first) == 0
+
+
+def test_tie_weight_is_the_ratio_of_the_clicks_error_to_the_fields():
+    click, fld = 0.6, np.array([0.05, 0.2, 0.6, 2.0])
+    w = field_weight(click, fld, np.ones(4, bool))
+    np.testing.assert_allclose(tie_weight(w[:3]), np.minimum(click / fld[:3], MAX_TIE_WEIGHT))
+    assert tie_weight(np.array([1.0]))[0] == MAX_TIE_WEIGHT

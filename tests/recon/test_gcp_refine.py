@@ -49,13 +49,23 @@ def test_noisy_clicks_move_onto_the_field_accurate_ones_stay():
     g = np.stack(np.meshgrid(np.arange(0, 500, 2.0), np.arange(0, 500, 2.0)), -1).reshape(-1, 2)
     m1, m2 = g, rectified_field(g)
     ids, view, uv, truth = clicks(0.3)
-    out, weight, _ = refine_observations(ids, view, uv, m1, m2, Q_RECTIFIED)
+    out, weight, ties = refine_observations(ids, view, uv, m1, m2, Q_RECTIFIED)
     assert weight.min() > 0.8
     assert np.sqrt(np.mean((out - truth) ** 2)) < 0.8 * np.sqrt(np.mean((uv - truth) ** 2))
+    # Moved onto the field, every pair is tied to it, with the field's derivative there.
+    assert len(ties.first) == 12 and np.all(view[ties.first] == 0) and np.all(ids[ties.first] == ids[ties.second])
+    assert np.all(ties.weight > 2.0)
+    step = 1e-3
+    for i, j in zip(ties.first, ties.jacobian, strict=True):
+        x = out[i][None, :]
+        numeric = np.column_stack([(rectified_field(x + [step, 0]) - rectified_field(x - [step, 0]))[0],
+                                   (rectified_field(x + [0, step]) - rectified_field(x - [0, step]))[0]]) / (2 * step)
+        np.testing.assert_allclose(j, numeric, atol=0.01)
     ids, view, uv, truth = clicks(0.005)
-    out, weight, _ = refine_observations(ids, view, uv, m1, m2, Q_RECTIFIED)
+    out, weight, ties = refine_observations(ids, view, uv, m1, m2, Q_RECTIFIED)
     assert weight.max() < 0.1
     assert np.abs(out - uv).max() < 0.02
+    assert len(ties.first) == 0  # the clicks are the better measure: nothing to tie
 
 
 def test_gcps_seen_once_or_far_from_matches_keep_their_clicks():

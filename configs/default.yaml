@@ -35,6 +35,7 @@ gcp:                 # absolute orientation from ground control (002 section 2.5
 dem:                 # the elevation grid
   resolution: null   # cell size in metres; null: pair.yaml's dem_resolution, else the median ground sample distance
   fill_max_px: 12    # holes up to this many cells across are filled by interpolation (flagged in dem_filled.tif); >= 0
+  edge_fill_px: 6    # the band along the images' edges that no window fits is filled this far from the data (flagged in dem_filled.tif); 0: off; >= 0
   median_px: 5      # median filter of the grid, in cells: 0 (off), 3 or 5; keeps steps, removes the matches' noise
   smooth_sigma: 0.0  # Gaussian smoothing of the grid in cells; 0 turns it off
 

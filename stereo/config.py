@@ -134,6 +134,7 @@ class DemConfig(_Section):
 
     resolution: float | None = _param(None, _greater(0.0))
     fill_max_px: int = _param(12, _at_least(0))
+    edge_fill_px: int = _param(6, _at_least(0))
     median_px: int = _param(5, _one_of(0, 3, 5))
     smooth_sigma: float = _param(0.0, _at_least(0.0))
 

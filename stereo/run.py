@@ -25,6 +25,7 @@ from stereo import __version__
 from stereo.budget import TilingPlan, parse_memory, plan_tiling
 from stereo.config import Config, asdict, load_config
 from stereo.dem import LAYER_FILES, DemProduct, make_dem, write_layers
+from stereo.dem.footprint import ViewFootprint
 from stereo.dem.grid import MAX_CELLS, grid_shape
 from stereo.errors import (
     ConfigError,
@@ -293,7 +294,15 @@ def grid_points(points: WorldPoints, matches: ViewMatches, orientation: Orientat
     _check_grid_size(xyz, resolution, where, key, gsd)
     return make_dem(xyz, resolution, config.dem, sigma=points.sigma[kept],
                     orientation_sigma=orientation_height_m(orientation, points), reliable=matches.reliable[kept],
-                    epsg=epsg)
+                    epsg=epsg, footprint=view_footprint(orientation, matches.views, pair, epsg))
+
+
+def view_footprint(orientation: Orientation, views: tuple[str, ...], pair: Pair, epsg: int | None) -> ViewFootprint:
+    """The run's absolute cameras and image sizes, for a DEM in EPSG ``epsg``
+    (the fill's band along the images' edges, :mod:`stereo.dem.footprint`)."""
+    images = dict(zip(pair.views, pair.images, strict=True))
+    sizes = tuple((images[name].width, images[name].height) for name in views)
+    return ViewFootprint(tuple(orientation.absolute_cameras), sizes, epsg, pair.crs_epsg)
 
 
 def dem_resolution(xyz: np.ndarray, orientation: Orientation, pair: Pair, config: Config,

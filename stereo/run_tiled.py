@@ -110,7 +110,8 @@ def run_tiled(pair: Pair, config: Config, out: Path, *, force: bool, protect: tu
             try:
                 dem = make_dem_tiled(store, resolution, config.dem, orientation_sigma=orientation_sigma, epsg=epsg,
                                      out_dir=tmp, nodata=options.nodata, tile_cells=DEM_TILE_CELLS,
-                                     executor=executor)
+                                     executor=executor,
+                                     footprint=whole.view_footprint(orientation, matches.views, pair, epsg))
             finally:
                 store.close()
             lap("dem")

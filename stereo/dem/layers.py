@@ -24,6 +24,7 @@ from scipy import ndimage, sparse
 from scipy.sparse.linalg import cg, spsolve
 
 from stereo.config import DemConfig
+from stereo.dem.footprint import ViewFootprint
 from stereo.dem.grid import Window, cell_index, grid_for_points, rasterize
 from stereo.dem.tin import tin_at_centres
 from stereo.dem.uncertainty import error_layer
@@ -210,8 +211,10 @@ def _harmonic_fill(values: np.ndarray, unknown: np.ndarray) -> np.ndarray:
     return out
 
 
-def fill_holes(dem, max_px: int, nearest_px: int = 0, step: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Fill the gaps of ``dem`` that are at most ``max_px`` cells wide.
+def fill_holes(dem, max_px: int, nearest_px: int = 0, step: float = 0.0, reach: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Fill the gaps of ``dem`` that are at most ``max_px`` cells wide, and
+    the empty cells of ``reach`` (bool, the grid's shape) however wide.
 
     An empty (NaN) cell stays empty when it lies in a disc of ``max_px + 1``
     cells across of empty cells, the grid's exterior counting as empty (the
@@ -274,6 +277,11 @@ def fill_holes(dem, max_px: int, nearest_px: int = 0, step: float = 0.0) -> tupl
     step : float
         Least span of the nearest values, in elevation units, that calls
         for them.
+    reach : (height, width) bool array or None
+        Empty cells filled even where they lie in a wide hole or outside the
+        footprint (the band along the images' edges that the windows do not
+        fit, :func:`edge_reach`), when connected to a valid cell through
+        cells that are filled.
 
     Returns
     -------
@@ -291,9 +299,11 @@ def fill_holes(dem, max_px: int, nearest_px: int = 0, step: float = 0.0) -> tupl
         raise InputError(f"fill_holes: step must be a number >= 0, got {step!r}")
     empty = ~np.isfinite(dem)
     none = np.zeros(dem.shape, dtype=bool)
-    if max_px == 0 or not empty.any() or empty.all():
+    if (max_px == 0 and reach is None) or not empty.any() or empty.all():
         return dem.copy(), none
     gap = empty & ~_wide_empty(empty, int(max_px) + 1)
+    if reach is not None:
+        gap |= empty & np.asarray(reach, bool)
     # Only gaps that reach a valid cell have a value to take.
     labels, n = ndimage.label(gap)
     anchored = np.zeros(n + 1, dtype=bool)
@@ -438,11 +448,36 @@ def smooth(dem, sigma: float) -> np.ndarray:
     return out.astype(dem.dtype)
 
 
-def fill_dem(dem, resolution: float, max_px: int) -> tuple[np.ndarray, np.ndarray]:
+def edge_reach(dem: np.ndarray, grid: GeoGrid, footprint: ViewFootprint | None, cells: int) -> np.ndarray | None:
+    """The empty cells of ``dem`` (on ``grid``) within ``cells`` of a valid
+    one that the images see but the correlation windows cannot match, at
+    the height of the nearest valid cell
+    (:meth:`~stereo.dem.footprint.ViewFootprint.edge_band`); None without a
+    ``footprint`` or with ``cells`` 0.
+
+    The band is half a window wide, about as many cells as pixels at the
+    usual cell of one ground sample (the default of ``dem.edge_fill_px``).
+    On ``scripts/bench_corpus.py``'s scenes it raised the completeness of
+    nearly every scene, most the easy ones that were short of OpenCV's only
+    there, for about a percent of their NMAD (figures in BENCHMARKS.md)."""
+    empty = ~np.isfinite(dem)
+    if footprint is None or cells == 0 or not empty.any() or empty.all():
+        return None
+    distance, (ri, ci) = ndimage.distance_transform_edt(empty, return_indices=True)
+    rows, cols = np.nonzero(empty & (distance <= cells))
+    reach = np.zeros(dem.shape, bool)
+    if len(rows):
+        x, y = grid.colrow_to_xy(cols, rows)
+        reach[rows, cols] = footprint.edge_band(np.column_stack([x, y, dem[ri[rows, cols], ci[rows, cols]]]))
+    return reach
+
+
+def fill_dem(dem, resolution: float, max_px: int, reach: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """:func:`fill_holes` as the DEM stage runs it on a grid of
     ``resolution`` metres: edge-keeping values within :data:`NEAREST_PX`
-    cells of the data beside steps of more than :data:`STEP_CELLS` cell sides."""
-    return fill_holes(dem, max_px, NEAREST_PX, STEP_CELLS * resolution)
+    cells of the data beside steps of more than :data:`STEP_CELLS` cell
+    sides, and the cells of ``reach`` (:func:`edge_reach`) filled too."""
+    return fill_holes(dem, max_px, NEAREST_PX, STEP_CELLS * resolution, reach)
 
 
 def filter_dem(dem, median_px: int, smooth_sigma: float, planar: np.ndarray | None = None) -> np.ndarray:
@@ -468,7 +503,7 @@ def filter_dem(dem, median_px: int, smooth_sigma: float, planar: np.ndarray | No
 
 
 def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, sigma=None, orientation_sigma: float = 0.0,
-             reliable=None, epsg: int | None = None) -> DemProduct:
+             reliable=None, epsg: int | None = None, footprint: ViewFootprint | None = None) -> DemProduct:
     """The DEM stage: :func:`~stereo.dem.grid.grid_for_points`, then
     :func:`make_dem_window` over the whole grid.
 
@@ -481,7 +516,7 @@ def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, sigma=None
     dem : DemConfig or None
         ``fill_max_px``, ``median_px`` and ``smooth_sigma`` (None: the
         defaults); its ``resolution`` is the caller's to resolve.
-    sigma, orientation_sigma, reliable
+    sigma, orientation_sigma, reliable, footprint
         As for :func:`make_dem_window`.
     epsg : int or None
         CRS of the grid.
@@ -489,11 +524,12 @@ def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, sigma=None
     xyz = np.asarray(xyz)
     grid = grid_for_points(xyz, resolution, epsg)
     return make_dem_window(xyz, grid, Window.of(grid), dem, sigma=sigma, orientation_sigma=orientation_sigma,
-                           reliable=reliable)
+                           reliable=reliable, footprint=footprint)
 
 
 def make_dem_window(xyz, grid: GeoGrid, window: Window, dem: DemConfig | None = None, *, sigma=None,
-                    orientation_sigma: float = 0.0, reliable=None) -> DemProduct:
+                    orientation_sigma: float = 0.0, reliable=None, footprint: ViewFootprint | None = None
+                    ) -> DemProduct:
     """The DEM stage on the cells ``window`` of ``grid``:
     :func:`~stereo.dem.grid.rasterize` (per-cell medians), :func:`fill_dem`,
     :func:`~stereo.dem.uncertainty.error_layer` and :func:`filter_dem`, with
@@ -533,6 +569,10 @@ def make_dem_window(xyz, grid: GeoGrid, window: Window, dem: DemConfig | None = 
         term (:func:`~stereo.dem.uncertainty.error_terms`).
     reliable : (N,) bool array or None
         The points gridded first; None (or all true): every point alike.
+    footprint : ViewFootprint or None
+        The run's cameras and images: the fill also covers the band along
+        the images' edges that they see and the windows cannot match, up to
+        ``dem.edge_fill_px`` cells from the data (:func:`edge_reach`); None: not.
     """
     dem = dem or DemConfig()
     xyz = np.asarray(xyz)
@@ -546,7 +586,8 @@ def make_dem_window(xyz, grid: GeoGrid, window: Window, dem: DemConfig | None = 
                     np.zeros(window.shape, bool))
         raster = (rasterize(xyz, grid, sigma, window) if subset is None
                   else rasterize(xyz[subset], grid, None if sigma is None else np.asarray(sigma)[subset], window))
-        filled_dem, filled = fill_dem(raster.dem, grid.resolution, dem.fill_max_px)
+        reach = edge_reach(raster.dem, window.grid(grid), footprint, dem.edge_fill_px)
+        filled_dem, filled = fill_dem(raster.dem, grid.resolution, dem.fill_max_px, reach)
         filled_dem, planar = planar_on_slopes(filled_dem, raster.count, xyz if subset is None else xyz[subset], grid,
                                               window, dem.fill_max_px)
         err = error_layer(raster.dem, raster.error, np.isfinite(filled_dem), orientation_sigma)

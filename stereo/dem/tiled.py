@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from stereo.config import DemConfig
+from stereo.dem.footprint import ViewFootprint
 from stereo.dem.grid import Window, grid_for_bounds
 from stereo.dem.layers import (LAYER_FILES, MEDIAN_TREND_SIGMA, NEAREST_PX, TIN_SLOPE_SIGMA, DemProduct, layer_arrays,
                                layer_specs, make_dem_window)
@@ -132,6 +133,7 @@ def halo_cells(dem: DemConfig) -> int:
     side = dem.fill_max_px + 1
     planar = int(4.0 * TIN_SLOPE_SIGMA + 0.5) + 1
     fill = max(FILL_REACH_FACTOR * side, side + 5 * NEAREST_PX) + planar if dem.fill_max_px else 0
+    fill = max(fill, FILL_REACH_FACTOR * dem.edge_fill_px)  # the band along the images' edges (edge_reach)
     trend = int(4.0 * MEDIAN_TREND_SIGMA + 0.5) + dem.median_px // 2 if dem.median_px else 0
     filters = dem.median_px // 2 + trend + int(4.0 * dem.smooth_sigma + 0.5)
     error = side // 2 + 2 * (WINDOW + STEP_WINDOW)
@@ -250,6 +252,7 @@ class DemTile:
     core: Window
     dem: DemConfig
     orientation_sigma: float
+    footprint: ViewFootprint | None = None
 
 
 def make_tile(tile: DemTile) -> tuple[Window, dict[str, np.ndarray]]:
@@ -259,7 +262,8 @@ def make_tile(tile: DemTile) -> tuple[Window, dict[str, np.ndarray]]:
     window, core, grid = tile.window, tile.core, tile.grid
     xyz, values = tile.view.read_box(*_box(window, grid))
     product = make_dem_window(xyz, grid, window, tile.dem, sigma=values.get("sigma"),
-                              orientation_sigma=tile.orientation_sigma, reliable=values.get("reliable"))
+                              orientation_sigma=tile.orientation_sigma, reliable=values.get("reliable"),
+                              footprint=tile.footprint)
     own = (slice(core.row0 - window.row0, core.row0 - window.row0 + core.height),
            slice(core.col0 - window.col0, core.col0 - window.col0 + core.width))
     return core, {name: getattr(product, name)[own] for name in ("dem", "count", "error", "filled")}
@@ -267,7 +271,8 @@ def make_tile(tile: DemTile) -> tuple[Window, dict[str, np.ndarray]]:
 
 def make_dem_tiled(store: PointStore, resolution: float, dem: DemConfig | None = None, *,
                    orientation_sigma: float = 0.0, epsg: int | None = None, out_dir, nodata: float = math.nan,
-                   tile_cells: int = TILE_CELLS, preview_max: int = PREVIEW_MAX, executor=None) -> TiledDem:
+                   tile_cells: int = TILE_CELLS, preview_max: int = PREVIEW_MAX, executor=None,
+                   footprint: ViewFootprint | None = None) -> TiledDem:
     """The DEM stage over the points of ``store``, tile by tile, written to
     ``out_dir`` as :func:`~stereo.dem.layers.write_layers` writes it.
 
@@ -289,7 +294,7 @@ def make_dem_tiled(store: PointStore, resolution: float, dem: DemConfig | None =
         Cell side, metres.
     dem : DemConfig or None
         ``fill_max_px``, ``median_px`` and ``smooth_sigma`` (None: the defaults).
-    orientation_sigma : float
+    orientation_sigma, footprint
         As for :func:`~stereo.dem.layers.make_dem_window`.
     epsg : int or None
         CRS of the grid.
@@ -341,7 +346,7 @@ def make_dem_tiled(store: PointStore, resolution: float, dem: DemConfig | None =
     try:
         writers = [GeoTiffBlockWriter(paths[name], grid, spec.dtype, spec.nodata, description=spec.description,
                                       unit=spec.unit) for name, spec in specs.items()]
-        tasks = [DemTile(store.view(), grid, _with_halo(core, grid, halo), core, dem, orientation_sigma)
+        tasks = [DemTile(store.view(), grid, _with_halo(core, grid, halo), core, dem, orientation_sigma, footprint)
                  for core in _tiles(grid, tile_cells)]
         for core, cells in _made(tasks, executor):
             for array, writer in zip(layer_arrays(**cells).values(), writers):

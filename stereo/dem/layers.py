@@ -448,11 +448,14 @@ def smooth(dem, sigma: float) -> np.ndarray:
     return out.astype(dem.dtype)
 
 
-def edge_reach(dem: np.ndarray, grid: GeoGrid, footprint: ViewFootprint | None, cells: int) -> np.ndarray | None:
+def edge_reach(dem: np.ndarray, grid: GeoGrid, footprint: ViewFootprint | None, cells: int, max_px: int
+               ) -> np.ndarray | None:
     """The empty cells of ``dem`` (on ``grid``) within ``cells`` of a valid
     one that the images see but the correlation windows cannot match, at
     the height of the nearest valid cell
-    (:meth:`~stereo.dem.footprint.ViewFootprint.edge_band`); None without a
+    (:meth:`~stereo.dem.footprint.ViewFootprint.edge_band`), among those
+    that the fill of gaps up to ``max_px`` cells wide leaves (only they are
+    projected: the others are most of a sparse grid's cells); None without a
     ``footprint`` or with ``cells`` 0.
 
     The band is half a window wide, about as many cells as pixels at the
@@ -464,7 +467,7 @@ def edge_reach(dem: np.ndarray, grid: GeoGrid, footprint: ViewFootprint | None, 
     if footprint is None or cells == 0 or not empty.any() or empty.all():
         return None
     distance, (ri, ci) = ndimage.distance_transform_edt(empty, return_indices=True)
-    rows, cols = np.nonzero(empty & (distance <= cells))
+    rows, cols = np.nonzero(_wide_empty(empty, max_px + 1) & (distance <= cells))
     reach = np.zeros(dem.shape, bool)
     if len(rows):
         x, y = grid.colrow_to_xy(cols, rows)
@@ -586,7 +589,7 @@ def make_dem_window(xyz, grid: GeoGrid, window: Window, dem: DemConfig | None = 
                     np.zeros(window.shape, bool))
         raster = (rasterize(xyz, grid, sigma, window) if subset is None
                   else rasterize(xyz[subset], grid, None if sigma is None else np.asarray(sigma)[subset], window))
-        reach = edge_reach(raster.dem, window.grid(grid), footprint, dem.edge_fill_px)
+        reach = edge_reach(raster.dem, window.grid(grid), footprint, dem.edge_fill_px, dem.fill_max_px)
         filled_dem, filled = fill_dem(raster.dem, grid.resolution, dem.fill_max_px, reach)
         filled_dem, planar = planar_on_slopes(filled_dem, raster.count, xyz if subset is None else xyz[subset], grid,
                                               window, dem.fill_max_px)

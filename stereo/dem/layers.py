@@ -1,7 +1,9 @@
 """The DEM stage: grid the points, fill small holes, filter, write the layers.
 
 Owns :func:`fill_holes` (the narrow gaps: edge-keeping values next to the
-data, harmonic interpolation beyond), :func:`planar_on_slopes` (the
+data, harmonic interpolation beyond), :func:`edge_reach` (the band along
+the images' edges that no correlation window fits, filled too; which cells
+the images see is :mod:`stereo.dem.footprint`'s), :func:`planar_on_slopes` (the
 triangulation's planes in place of both on slopes), :func:`median_filter`
 (NaN-aware), :func:`smooth` (NaN-aware Gaussian smoothing), :func:`make_dem`
 (the whole stage, giving a :class:`DemProduct`; the stage on a window of the

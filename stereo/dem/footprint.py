@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereo.geometry.projection import project
+from stereo.geometry.projection import inside_image, project
 from stereo.io.crs import reproject_xy
 
 # The band (px) along an image's edge where the correlation windows of the
@@ -47,12 +47,9 @@ class ViewFootprint:
             xyz = reproject_xy(xyz, self.grid_epsg, self.world_epsg)
         seen = np.zeros(len(xyz), int)
         near_edge = np.zeros(len(xyz), bool)
-        for P, (width, height) in zip(self.cameras, self.sizes, strict=True):
+        for P, size in zip(self.cameras, self.sizes, strict=True):
             uv = project(np.asarray(P, dtype=float), xyz)
-            with np.errstate(invalid="ignore"):
-                margin = np.minimum.reduce([uv[:, 0] + 0.5, uv[:, 1] + 0.5, width - 0.5 - uv[:, 0],
-                                            height - 0.5 - uv[:, 1]])
-                inside = margin >= 0.0
+            inside = inside_image(uv, size)
             seen += inside
-            near_edge |= inside & (margin <= EDGE_BAND_PX)
+            near_edge |= inside & ~inside_image(uv, size, EDGE_BAND_PX)
         return (seen >= 2) & near_edge

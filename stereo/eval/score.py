@@ -36,10 +36,10 @@ from stereo.io.crs import reproject_xy
 from stereo.io.geotiff import GeoGrid, read_geotiff
 from stereo.io.pairfolder import read_pair
 from stereo.io.run_geometry import read_run_fundamental
-from stereo.geometry.projection import project
+from stereo.geometry.projection import inside_image, project
 from stereo.synth.raycast import RayCaster
 from stereo.synth.terrain import Heightfield
-from stereo.synth.visibility import inside_image, visible
+from stereo.synth.visibility import visible
 
 # A truth cell is seen when the ray through its projection first meets the
 # surface within this fraction of a cell of its centre.

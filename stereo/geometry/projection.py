@@ -1,10 +1,10 @@
 """Points through a camera and through a homography: the two maps every stage applies.
 
 Owns :func:`project` (space points to pixels through a 3x4 camera ``P``,
-002 eq. (2)) and :func:`apply_homography` (image points through a 3x3 ``H``
-such as ``M_I``, 002 eq. (1)). Neither checks its arguments: they run on
-millions of points inside loops; the estimators that make ``P`` and ``H``
-check theirs.
+002 eq. (2)), :func:`apply_homography` (image points through a 3x3 ``H``
+such as ``M_I``, 002 eq. (1)) and :func:`inside_image` (which image points
+fall in an image). None checks its arguments: they run on millions of
+points inside loops; the estimators that make ``P`` and ``H`` check theirs.
 """
 
 from __future__ import annotations
@@ -51,3 +51,11 @@ def apply_homography(H: np.ndarray | None, u: np.ndarray, v: np.ndarray) -> tupl
         return u, v
     w = H[2, 0] * u + H[2, 1] * v + H[2, 2]
     return (H[0, 0] * u + H[0, 1] * v + H[0, 2]) / w, (H[1, 0] * u + H[1, 1] * v + H[1, 2]) / w
+
+
+def inside_image(uv: np.ndarray, size: tuple[int, int], margin: float = 0.0) -> np.ndarray:
+    """``(N,)`` bool: ``uv`` within ``margin`` pixels of the image edges
+    (``size`` = (width, height); the edges are at -0.5 and W - 0.5)."""
+    w, h = size
+    u, v = uv[:, 0], uv[:, 1]
+    return (u >= margin - 0.5) & (u <= w - 0.5 - margin) & (v >= margin - 0.5) & (v <= h - 0.5 - margin)

@@ -252,19 +252,12 @@ def _bundle(A: list[np.ndarray], world: np.ndarray, gcp_view: np.ndarray, gcp_uv
     n_cam = 12 * V
     mixing = _tie_mixing(ties, gcp_view, scale)
 
-    def gcp_offsets(cams: np.ndarray) -> np.ndarray:
-        rg = np.empty((n_g, 2))
-        for k in range(V):
-            sel = gcp_view == k
-            rg[sel] = project(cams[k], wn[sel]) - gn[sel]
-        return rg
-
     def residuals(p: np.ndarray) -> np.ndarray:
         cams = p[:n_cam].reshape(V, 3, 4)
         X = p[n_cam:].reshape(-1, 3)
         rm = [(project(cams[k], X[seen[k]]) - m[k]).ravel() for k in range(V)]
         gauge = np.linalg.norm(cams.reshape(V, 12), axis=1) - 1.0
-        return np.concatenate([mixing @ gcp_offsets(cams).ravel(), *rm, gauge])
+        return np.concatenate([mixing @ _gcp_offsets(cams, wn, gcp_view, gn).ravel(), *rm, gauge])
 
     # The sparse Jacobian in closed form (finite differences over its pattern
     # took half of the adjustment's time on hills): a GCP residual depends on
@@ -305,7 +298,7 @@ def _bundle(A: list[np.ndarray], world: np.ndarray, gcp_view: np.ndarray, gcp_uv
                         method="trf", tr_solver="lsmr", max_nfev=60)
     cams = fit.x[:n_cam].reshape(V, 3, 4)
     refined = [np.linalg.inv(T[k]) @ cams[k] @ Tw for k in range(V)]
-    rg = gcp_offsets(cams)
+    rg = _gcp_offsets(cams, wn, gcp_view, gn)
     px = [rg[gcp_view == k] / scale[k] for k in range(V)]
     r0 = 2 * n_g
     for k in range(V):

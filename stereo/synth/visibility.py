@@ -11,16 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from stereo.geometry.projection import project
+from stereo.geometry.projection import inside_image, project
 from stereo.synth.raycast import RayCaster
-
-
-def inside_image(uv: np.ndarray, size: tuple[int, int], margin: float = 0.0) -> np.ndarray:
-    """``(N,)`` bool: ``uv`` within ``margin`` pixels of the image edges
-    (``size`` = (width, height); the edges are at -0.5 and W - 0.5)."""
-    w, h = size
-    u, v = uv[:, 0], uv[:, 1]
-    return (u >= margin - 0.5) & (u <= w - 0.5 - margin) & (v >= margin - 0.5) & (v <= h - 0.5 - margin)
 
 
 def visible(caster: RayCaster, P, size: tuple[int, int], X, tolerance: float, margin: float = 0.0) -> np.ndarray:

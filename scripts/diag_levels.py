@@ -26,8 +26,10 @@ Run: ``python scripts/diag_levels.py PAIR [PAIR ...] [--config FILE]``.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from contextlib import contextmanager
+from pathlib import Path
 
 import numpy as np
 
@@ -41,6 +43,7 @@ from stereo.io.geotiff import read_geotiff
 from stereo.io.pairfolder import read_pair
 from stereo.run import with_pair_overrides
 from stereo.synth.raycast import RayCaster
+from stereo.synth.scene import SynthSpec, prepare_pair
 from stereo.synth.terrain import Heightfield
 from stereo.synth.visibility import visible
 
@@ -84,12 +87,27 @@ def observed_dense_stage(record: list):
         pipeline.match_region = originals[0]
 
 
+def rendered_surface(pair) -> RayCaster:
+    """The surface the images were rendered from: made again from ``truth/scene.json``'s spec when the pair has one
+    and its cameras are the pair's, else the truth DEM. The truth DEM holds that surface's heights at its cell
+    centres only; its bilinear surface departs from the rendered one by tenths of a pixel over steep, curved relief,
+    as much as the matches' own error there."""
+    scene_file = Path(pair.folder) / "truth" / "scene.json"
+    if scene_file.is_file():
+        spec = json.loads(scene_file.read_text()).get("spec")
+        if spec is not None:
+            prepared = prepare_pair(SynthSpec(**spec))
+            if all(np.allclose(prepared.cameras[v], pair.truth_cameras[v]) for v in ("left", "right")):
+                return prepared.caster
+    return RayCaster(Heightfield(*read_geotiff(pair.truth_dem)))
+
+
 def true_correspondences(pair) -> tuple[np.ndarray, np.ndarray]:
     """``(h, w, 2)`` true second-image positions of every first-image pixel, and ``(h, w)`` whether both true
     cameras see it."""
     h, w = pair.left.data.shape
     P1, P2 = pair.truth_cameras["left"], pair.truth_cameras["right"]
-    caster = RayCaster(Heightfield(*read_geotiff(pair.truth_dem)))
+    caster = rendered_surface(pair)
     rows, cols = np.mgrid[0:h, 0:w]
     X = caster.cast_pixels(P1, np.column_stack([cols.ravel(), rows.ravel()]).astype(float))
     hit = np.all(np.isfinite(X), axis=1)

@@ -2,8 +2,8 @@
 """Where the coarse-to-fine search loses a synthetic pair's true parallax, level by level, printed; not a test.
 
 For each pair folder with truth (``stereo synth``: ``truth/dem.tif`` and ``truth/cameras.json``), the true
-correspondence of every first-image pixel is found by casting its ray into the truth DEM (the renderer's own
-:class:`~stereo.synth.raycast.RayCaster`), over the pixels both true cameras see. The matcher then runs
+correspondence of every first-image pixel is found by casting its ray into the surface the images were rendered from
+(:func:`rendered_surface`), over the pixels both true cameras see. The matcher then runs
 (:func:`stereo.match.pipeline.match_pair`) with its dense stage observed, and for every forward search of the last
 dense pass (the finest level's retries included) the script prints:
 

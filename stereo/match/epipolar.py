@@ -14,8 +14,7 @@ candidate ``t`` the second image is resampled through ``M_I`` with
 formed from box-filtered products, coarse to fine over the pyramid; then the
 same search from the second image back to the first, and the round-trip test;
 then, at the finest level, the rejected pixels searched again from their
-accepted neighbours' parallax (:func:`retry_rejected`), the faint ones among
-them (:func:`faint_windows`) once more with wider windows; last, each match's
+accepted neighbours' parallax (:func:`retry_rejected`); last, each match's
 sub-pixel offset across its line, so that ``Q`` can be estimated again from
 matches that measure both directions.
 """
@@ -323,12 +322,10 @@ CURVATURE_BIAS_PX2 = 2.0
 PRECISION_SCALE = 1.8
 
 
-def precision_along(score: np.ndarray, curvature: np.ndarray, laplacian: np.ndarray, window: int | np.ndarray
-                    ) -> np.ndarray:
+def precision_along(score: np.ndarray, curvature: np.ndarray, laplacian: np.ndarray, window: int) -> np.ndarray:
     """The 1-sigma precision (px) of each parallax along its epipolar line,
     from what the search measured: the score ``rho`` and ``curvature`` ``c``
-    of the correlation peak, and the Laplacian of the parallax field;
-    ``window`` is the windows' side (px), one for all or each pixel's.
+    of the correlation peak, and the Laplacian of the parallax field.
 
     Noise: for a window of ``n = window**2`` pixels with grey-value noise of
     standard deviation ``sigma_n`` in both images, ``1 - rho`` is about
@@ -506,31 +503,6 @@ RETRY_NEIGHBOURHOOD = 31
 # (sample_pairs/hills).
 RETRY_RADIUS = 3
 RETRY_MIN_SHARE = 0.03
-# Faint windows: those whose grey-value contrast (standard deviation) is
-# below FAINT_CONTRAST times the median of the image's textured windows. Cast
-# shadows, haze and smooth fields are faint, and there the window's noise, not
-# the scene's geometry, is what keeps the NCC under min_score: on the
-# Pleiades pair most of the grid points still rejected after the retries lie
-# in the shadows of its cliffs, and a window FAINT_WINDOW_FACTOR times as wide
-# (less 1 px, to stay odd) gathers enough signal to match them. Elsewhere a
-# rejected pixel sits beside a step or on a slope that a wider window
-# straddles more, and matched with one it lowers the corpus's accuracy, so the
-# wider retries are kept to the faint pixels (their contrast is half the
-# median of the accepted ones on the Pleiades pair and nearly the median on
-# the corpus's mountains); the ratio and the factor are chosen on
-# scripts/bench_run.py's Pleiades pair and scripts/bench_corpus.py.
-FAINT_CONTRAST = 0.45
-FAINT_WINDOW_FACTOR = 2
-
-
-def faint_windows(image: np.ndarray, window: int, textured: np.ndarray) -> np.ndarray:
-    """``(h, w)`` bool: the ``textured`` pixels whose ``window``-px window of
-    ``image`` has a standard deviation below :data:`FAINT_CONTRAST` times the
-    median of the ``textured`` windows'."""
-    if not textured.any():
-        return np.zeros(image.shape, bool)
-    std = _Reference.of(image, window).std
-    return textured & (std < FAINT_CONTRAST * np.median(std[textured]))
 
 
 def hypothesis_field(t: np.ndarray, good: np.ndarray, which: str, size: int = RETRY_NEIGHBOURHOOD) -> np.ndarray:
@@ -722,7 +694,6 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
     lr, s_back = round_trip(t, s, d)
     t = both_ways(t, s_back, lr <= lr_tolerance)
     retried = np.zeros(t.shape, bool)
-    windows = np.full(t.shape, window, np.float32)  # each match's window side, for its precision
     if matching.retries:
         good = valid & textured & interior & (score >= min_score) & (lr <= lr_tolerance) & (masks1[0] > 0)
         # The share rejected is counted half a window inside the part the
@@ -732,29 +703,20 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
         if np.count_nonzero(good & inner) < (1.0 - RETRY_MIN_SHARE) * np.count_nonzero(inner):
             good_b = valid_b & textured_b & interior_b & (score_b >= min_score) & (wmask > 0)
 
-            def search(t0: np.ndarray, s0: np.ndarray, size: int = win):
-                forward = pool.submit(search_level, pyr1[0], pyr2[0], mask2, M, d, t0, RETRY_RADIUS, size, min_texture,
+            def search(t0: np.ndarray, s0: np.ndarray):
+                forward = pool.submit(search_level, pyr1[0], pyr2[0], mask2, M, d, t0, RETRY_RADIUS, win, min_texture,
                                       semi_global, SEARCH_CORE)
                 backward = pool.submit(search_level, warped, pyr1[0], masks1[0].astype(np.float32), None, d, s0,
-                                       RETRY_RADIUS, size, min_texture, semi_global, SEARCH_CORE)
+                                       RETRY_RADIUS, win, min_texture, semi_global, SEARCH_CORE)
                 return forward.result(), backward.result()
 
-            searchable = textured & (masks1[0] > 0)
-            again, s, good_b = retry_rejected(search, _Answer(t, score, curvature, lr, good), s, good_b, d, searchable,
-                                              matching)
-            faint = faint_windows(pyr1[0], win, searchable)
-            if (faint & ~again.good).any():
-                wide = FAINT_WINDOW_FACTOR * win - 1
-                before = again.good
-                # The second image's field keeps its own windows' matches: the
-                # wide ones serve only the round trip of the faint pixels.
-                again, _, _ = retry_rejected(lambda t0, s0: search(t0, s0, wide), again, s, good_b, d, faint, matching)
-                windows = np.where(again.good & ~before, wide, windows)
+            again, s = retry_rejected(search, _Answer(t, score, curvature, lr, good), s, good_b, d,
+                                      textured & (masks1[0] > 0), matching)
             t, score, curvature, lr = again.t, again.score, again.curvature, again.lr
             retried = again.good & ~good
             interior |= retried
             valid |= retried
-    precision = precision_along(score, curvature, parallax_laplacian(t), windows)
+    precision = precision_along(score, curvature, parallax_laplacian(t), window)
     reason = np.zeros(t.shape, np.uint8)
     reason[lr > lr_tolerance] = REJECT_LR
     reason[(score < min_score) | ~interior] = REJECT_SCORE
@@ -779,7 +741,7 @@ class _Answer:
 
 
 def retry_rejected(search, answer: _Answer, s: np.ndarray, good_b: np.ndarray, d: np.ndarray,
-                   searchable: np.ndarray, matching: MatchingConfig) -> tuple[_Answer, np.ndarray, np.ndarray]:
+                   searchable: np.ndarray, matching: MatchingConfig) -> tuple[_Answer, np.ndarray]:
     """The finest level's ``searchable`` pixels (textured, in the first
     image) that were rejected, searched again
     ``matching.retries`` times from the predictions of
@@ -792,8 +754,7 @@ def retry_rejected(search, answer: _Answer, s: np.ndarray, good_b: np.ndarray, d
     ``t0`` and ``s0`` and returns their :func:`search_level` answers;
     ``answer`` is the level's answer so far, ``s`` and ``good_b`` the
     second image's field and its good pixels. Returns the answer with the
-    pixels the retries added, and the second image's field and good pixels
-    with its own.
+    pixels the retries added, and the second image's field with its own.
     """
     t, score, curvature, lr, good = (np.array(a) for a in (answer.t, answer.score, answer.curvature, answer.lr,
                                                              answer.good))
@@ -816,7 +777,7 @@ def retry_rejected(search, answer: _Answer, s: np.ndarray, good_b: np.ndarray, d
         curvature = np.where(new, ncurvature, curvature)
         lr = np.where(new, nlr, lr)
         good |= new
-    return _Answer(t, score, curvature, lr, good), s, good_b
+    return _Answer(t, score, curvature, lr, good), s
 
 
 def grid_points(shape: tuple[int, int], step: int, origin: tuple[float, float] = (0.0, 0.0)

@@ -110,13 +110,18 @@ def prepare(image: np.ndarray, name: str, matching: MatchingConfig) -> tuple[np.
 
 
 def _refit_q(uv1: np.ndarray, uv2: np.ndarray, near_step: np.ndarray, config: Config) -> tuple[np.ndarray, np.ndarray]:
-    """Robust ``Q`` from many matches: RANSAC on a deterministic subsample,
+    """Robust ``Q`` from many matches: RANSAC on a deterministic subsample of
+    those not ``near_step`` (of all when fewer than :data:`MIN_SMOOTH_MATCHES`),
     then the linear fit (002 eq. (9)) on every match within the threshold,
     leaving out those ``near_step`` (N,) when enough remain
     (:data:`MIN_SMOOTH_MATCHES`). Returns ``Q`` and the inliers (N,)."""
     g = config.geometry
     rng = np.random.default_rng(g.seed)
-    sub = rng.choice(len(uv1), MAX_RANSAC_MATCHES, replace=False) if len(uv1) > MAX_RANSAC_MATCHES else slice(None)
+    # RANSAC samples the matches the fit may use, so that those near steps
+    # (and the retries' added matches) leave Q alone, as they leave its fit.
+    smooth = np.flatnonzero(~near_step)
+    pool = smooth if len(smooth) >= MIN_SMOOTH_MATCHES else np.arange(len(uv1))
+    sub = rng.choice(pool, MAX_RANSAC_MATCHES, replace=False) if len(pool) > MAX_RANSAC_MATCHES else pool
     Q, _ = fundamental_from_matches_robust(uv1[sub], uv2[sub], g.ransac_threshold_px, g.ransac_confidence,
                                            g.ransac_max_iters, g.seed)
     inliers = epipolar_distance(Q, uv1, uv2) <= g.ransac_threshold_px

@@ -295,6 +295,24 @@ def test_q_is_refitted_from_the_matches_away_from_steps():
         np.allclose(Q_few / np.linalg.norm(Q_few), -Q_all / np.linalg.norm(Q_all), atol=1e-9)
 
 
+def test_matches_near_steps_leave_q_alone():
+    """Q from the matches with those near steps (or found by retries) among them is Q from the others alone: RANSAC
+    samples only the matches its fit may use. A tenth of the others lie about 1 px from their lines, at the inlier
+    threshold, so that a different sample would move which of them the fit takes in."""
+    from stereo.match.pipeline import _refit_q
+
+    uv1, uv2, near_step, F, _ = _pair_on_true_lines(6000, 3000, 2.0, seed=5)
+    line = np.column_stack([uv1, np.ones(len(uv1))]) @ F.T
+    normal = line[:, :2] / np.linalg.norm(line[:, :2], axis=1, keepdims=True)
+    rng = np.random.default_rng(6)
+    edge = np.flatnonzero(~near_step)[::10]
+    uv2[edge] += rng.uniform(0.9, 1.1, (len(edge), 1)) * rng.choice([-1.0, 1.0], (len(edge), 1)) * normal[edge]
+    config = Config()
+    Q_with, _ = _refit_q(uv1, uv2, near_step, config)
+    Q_without, _ = _refit_q(uv1[~near_step], uv2[~near_step], np.zeros(int((~near_step).sum()), bool), config)
+    assert np.array_equal(Q_with, Q_without)
+
+
 def test_the_two_searches_give_the_same_matches_in_two_threads_as_in_one(monkeypatch):
     import stereo.match.epipolar as epipolar
 

@@ -90,8 +90,8 @@ def observed_dense_stage(record: list):
 def rendered_surface(pair) -> RayCaster:
     """The surface the images were rendered from: made again from ``truth/scene.json``'s spec when the pair has one
     and its cameras are the pair's, else the truth DEM. The truth DEM holds that surface's heights at its cell
-    centres only; its bilinear surface departs from the rendered one by tenths of a pixel over steep, curved relief,
-    as much as the matches' own error there."""
+    centres only, and between them its bilinear surface departs from the rendered one, most over steep, curved
+    relief, where the matches' errors are measured."""
     scene_file = Path(pair.folder) / "truth" / "scene.json"
     if scene_file.is_file():
         spec = json.loads(scene_file.read_text()).get("spec")

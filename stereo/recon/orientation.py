@@ -24,7 +24,7 @@ along it, instead of trading its height against its position.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -81,8 +81,7 @@ class SurfaceTies:
     def joined(cls, parts: list[SurfaceTies]) -> SurfaceTies:
         if not parts:
             return cls.none()
-        return cls(*(np.concatenate([getattr(t, name) for t in parts])
-                     for name in ("first", "second", "jacobian", "weight")))
+        return cls(*(np.concatenate([getattr(t, f.name) for t in parts]) for f in fields(cls)))
 
     def among(self, keep: np.ndarray) -> SurfaceTies:
         """The ties whose two observations are both ``keep`` (bool over the

@@ -18,10 +18,11 @@ from scipy.spatial import cKDTree
 
 from stereo.config import MatchingConfig
 from stereo.geometry.projection import apply_homography
+from stereo.match.bandwidth import blurred, gaussian_kernel, pair_blur
 from stereo.match.epipolar import ParallaxFields, fields_to_matches, grid_points, match_fields, warp_to_first
 from stereo.match.pyramid import build_pyramid, mask_pyramid, pyramid_depth
 from stereo.match.sgm import semi_global_settings
-from stereo.match.slanted import slanted_measure, step_zone, with_backward
+from stereo.match.slanted import shaped_measure, slanted_measure, step_zone, with_backward
 
 
 @dataclass(frozen=True)
@@ -169,6 +170,23 @@ def _refined_near_steps(fields: ParallaxFields, zone: np.ndarray, image1: np.nda
     return replace(fields, parallax=parallax)
 
 
+def _shaped_away_from_steps(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, image2: np.ndarray,
+                            mask2: np.ndarray, H: np.ndarray, matching: MatchingConfig, origin: tuple[int, int]
+                            ) -> ParallaxFields:
+    """``fields`` with the parallax of the accepted grid points outside the
+    step ``zone`` measured again by :func:`stereo.match.slanted.shaped_measure`
+    with windows along the field smoothed by ``matching.window_shape_sigma``."""
+    valid = fields.reason == 0
+    rows, cols = grid_points(fields.parallax.shape, matching.grid_step, origin)
+    keep = valid[rows, cols] & ~zone[rows, cols]
+    rows, cols = rows[keep], cols[keep]
+    parallax = fields.parallax.copy()
+    parallax[rows, cols] = shaped_measure(image1, valid, image2, mask2.astype(np.float32), H, fields.direction,
+                                          fields.parallax, rows, cols, matching.window, matching.window_shape_sigma,
+                                          matching.min_score)
+    return replace(fields, parallax=parallax)
+
+
 Frame = tuple[tuple[int, int, int, int], tuple[int, int]]  # a window (col0, row0, col1, row1) of an image of a shape
 
 
@@ -210,6 +228,7 @@ def match_region(
     coarse_radius: int | None = None,
     parallax_reach: float = 0.0,
     frames: tuple[Frame, Frame] | None = None,
+    first_blur: np.ndarray | None = None,
 ) -> DenseMatches:
     """Dense epipolar matches of the grid points of ``region`` = (col0, row0,
     col1, row1) of the first image (default: all of it), on the grid, with
@@ -225,7 +244,10 @@ def match_region(
     (how far the parallax goes off ``M_I`` there: the search reads that far).
     ``frames``: where ``image1`` and ``image2`` lie in their whole images
     when they are windows of them (a tile read by window), for the cut edges
-    (:func:`seal_cuts`); default: they are the whole images.
+    (:func:`seal_cuts`); default: they are the whole images. ``first_blur``:
+    the covariance (2, 2) of the blur that brings the first image's finest
+    level to the second's resolution (:mod:`stereo.match.bandwidth`), one
+    for all the tiles of a pair; default: measured on this tile.
     """
     window, min_size, grid_step = matching.window, matching.pyramid_min_size, matching.grid_step
     semi_global = semi_global_settings(matching)
@@ -244,6 +266,9 @@ def match_region(
     pyr1, pyr2 = build_pyramid(crop1, levels), build_pyramid(crop2, levels)
     masks1, masks2 = mask_pyramid(cmask1, levels), mask_pyramid(cmask2, levels)
     (f1, shape1), (f2, shape2) = frames or (((0, 0, w1, h1), (h1, w1)), ((0, 0, *image2.shape[::-1]), image2.shape))
+    if first_blur is None:
+        first_blur = pair_blur(crop1, cmask1, crop2, cmask2, M_tile)
+    pyr1[0] = blurred(pyr1[0], masks1[0], gaussian_kernel(first_blur))
     masks1[0] = seal_cuts(masks1[0], (f1[0] + a0, f1[1] + b0, f1[0] + a1, f1[1] + b1), shape1, window // 2)
     masks2[0] = seal_cuts(masks2[0], (f2[0] + p0, f2[1] + q0, f2[0] + p1, f2[1] + q1), shape2, window // 2)
     t0 = _coarse_prediction(seed_uv - [a0, b0], seed_t, pyr1[-1].shape, levels - 1)
@@ -253,6 +278,8 @@ def match_region(
     if refine:
         fields = _refined_near_steps(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, matching,
                                      (a0, b0))
+    if matching.window_shape_sigma > 0:
+        fields = _shaped_away_from_steps(fields, zone, pyr1[0], pyr2[0], masks2[0], M_tile, matching, (a0, b0))
     uv1, uv2, across, score, reason, precision = fields_to_matches(fields, M_I, grid_step, origin=(a0, b0))
     rows, cols = grid_points(fields.parallax.shape, grid_step, (a0, b0))  # fields_to_matches' order
     near_step, retried = zone[rows, cols], fields.retried[rows, cols]

@@ -20,6 +20,7 @@ from stereo.errors import InputError, NotEnoughMatchesError
 from stereo.geometry.fundamental import epipoles, fundamental_from_matches, fundamental_from_matches_robust
 from stereo.geometry.homography import homography_from_matches_compatible
 from stereo.geometry.residuals import epipolar_distance, onto_epipolar_lines
+from stereo.match.bandwidth import pair_blur
 from stereo.match.bootstrap import check_tiepoints
 from stereo.match.dense import DenseMatches, coarse_search_radius, match_region, predicted_parallax
 from stereo.match.epipolar import REJECT_OUTSIDE, REJECT_REASONS
@@ -272,11 +273,12 @@ def match_pair(
 
     regions = _tiles(img1.shape, tile)
     coarse = coarse_search_radius(geometry.seed_uv, geometry.seed_t, levels - 1, m)
+    first_blur = pair_blur(img1, mask1, img2, mask2, geometry.M_I)
     parts = []
     for i, region in enumerate(regions):
         with listening(_within_tile(i, len(regions))):
             parts.append(match_region(img1, mask1, img2, mask2, geometry.M_I, geometry.epipole1, geometry.seed_uv,
-                                      geometry.seed_t, m, region=region, coarse_radius=coarse))
+                                      geometry.seed_t, m, region=region, coarse_radius=coarse, first_blur=first_blur))
     dense = DenseMatches.concatenate(parts)
     clock.lap("dense_matching")
 

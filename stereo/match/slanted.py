@@ -1,4 +1,6 @@
-"""Sub-pixel parallax near parallax steps from slanted, same-surface windows.
+"""Sub-pixel parallax from windows that follow the surface: slanted,
+same-surface windows near parallax steps, windows along the smoothed field
+elsewhere (:func:`shaped_measure`).
 
 Where the parallax jumps within a window (walls, roof edges, the ground
 beside them), the semi-global second choice finds the right whole candidate
@@ -280,6 +282,57 @@ def slanted_measure(
         two_planes[chunk] = ok & ~single
         slope[chunk] = coef[:, 1:]
     return Slanted(out, two_planes, slope)
+
+
+def smoothed_field(t: np.ndarray, valid: np.ndarray, sigma: float) -> np.ndarray:
+    """``t`` smoothed by a Gaussian of ``sigma`` px over its ``valid``
+    pixels (a normalised convolution); ``t`` itself where no valid pixel is
+    near."""
+    num = cv2.GaussianBlur(np.where(valid, t, 0.0).astype(np.float32), (0, 0), sigma)
+    den = cv2.GaussianBlur(valid.astype(np.float32), (0, 0), sigma)
+    near = den > 1e-3
+    return np.where(near, num / np.where(near, den, 1.0), t).astype(np.float32)
+
+
+def shaped_measure(reference: np.ndarray, valid: np.ndarray, target: np.ndarray, target_mask: np.ndarray,
+                   H: np.ndarray | None, d: np.ndarray, t: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+                   window: int, sigma: float, min_score: float) -> np.ndarray:
+    """The parallax at the pixels ``rows``, ``cols`` of the field ``t``
+    measured again with windows of ``window`` px whose pixels are sampled in
+    the second image along the field itself, smoothed by a Gaussian of
+    ``sigma`` px over its ``valid`` pixels (:func:`smoothed_field`), shifted
+    by -1, 0 and +1 px (:func:`shifted_ncc`): the parabola's vertex, where
+    the middle shift scores highest, at least ``min_score``, and the window
+    stays inside the second image; ``t``'s own value elsewhere. The images
+    and ``H``, ``d`` are as for :func:`slanted_measure`.
+
+    Away from steps the surface still bends within a window: over steep
+    hills and mountains a square window's pixels lie up to a pixel or more
+    off the centre's parallax, the NCC's peak flattens over that spread and
+    its vertex wanders within it. With the pixels sampled where their own
+    parallaxes put them, the measurement recovers most of what the window
+    loses (``scripts/error_budget.py``'s ceiling of windows that know their
+    shapes). A plane per window follows the bends less well than the
+    smoothed field does, and the field unsmoothed carries its own noise
+    into the shape; ``sigma`` trades the two (``scripts/bench_corpus.py``).
+    """
+    h, w = t.shape
+    du, dv, _, _ = _offsets(window // 2)
+    centre = len(du) // 2
+    shape_flat = smoothed_field(t, valid, sigma).ravel()
+    ref_flat = reference.ravel()
+    d_u, d_v = np.ascontiguousarray(d[..., 0]).ravel(), np.ascontiguousarray(d[..., 1]).ravel()
+    out = t[rows, cols].astype(np.float32)
+    for start in range(0, len(rows), _CHUNK):
+        chunk = slice(start, start + _CHUNK)
+        flat, inside = _gather(rows[chunk], cols[chunk], du, dv, (h, w))
+        shape = shape_flat.take(flat)
+        r, c = np.divmod(flat, w)
+        lines = epipolar_lines(H, c.astype(np.float32), r.astype(np.float32), d_u.take(flat), d_v.take(flat))
+        (left, middle, right), stays = shifted_ncc(ref_flat.take(flat), target, target_mask, lines, shape, inside)
+        ok = stays & (middle >= left) & (middle >= right) & (middle >= min_score)
+        out[chunk] = np.where(ok, shape[:, centre] + parabola_offset(left, middle, right), out[chunk])
+    return out
 
 
 def with_backward(forward: Slanted, rows: np.ndarray, cols: np.ndarray, d: np.ndarray, warped: np.ndarray,

@@ -39,6 +39,7 @@ from stereo.errors import InputError
 from stereo.geometry.residuals import onto_epipolar_lines
 from stereo.io.images import IMAGE_TILE, ImageSource
 from stereo.io.pyramid_strips import pyr_down_strips
+from stereo.match.bandwidth import SAMPLE_SIDE, pair_blur
 from stereo.match.bootstrap import check_tiepoints
 from stereo.match.dense import (
     DenseMatches,
@@ -216,8 +217,9 @@ def plan_tiles(shape1: tuple[int, int], shape2: tuple[int, int], geometry: PairG
 class TileTask:
     """What a worker needs to match one tile: the two image files and their
     radiometries, the geometry (``M_I``, the epipole, the seeds), the
-    matching config, the file to write the matches to, and which accepted
-    matches to return (:func:`kept_matches`: ``every``, the GCP clicks)."""
+    matching config, the file to write the matches to, which accepted
+    matches to return (:func:`kept_matches`: ``every``, the GCP clicks), and
+    the first image's blur, one for all tiles (:func:`central_blur`)."""
 
     tile: Tile
     paths: tuple[str, str]
@@ -231,6 +233,7 @@ class TileTask:
     every: int = 1
     gcp_uv1: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
     gcp_uv2: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+    first_blur: np.ndarray = field(default_factory=lambda: np.zeros((2, 2)))
 
 
 MATCH_FIELDS = ("uv1", "uv2", "across", "score", "reason", "near_step", "precision", "retried")
@@ -264,7 +267,8 @@ def match_tile(task: TileTask) -> dict:
         coarse = coarse_search_radius(task.seed_uv, task.seed_t, levels - 1, task.matching)
         dense = match_region(img1, mask1, img2, mask2, M_tile, e_tile, seeds, task.seed_t, task.matching,
                              region=(c0 - a0, r0 - b0, c1 - a0, r1 - b0), coarse_radius=coarse,
-                             parallax_reach=tile.reach, frames=((tile.window1, shape1), (tile.window2, shape2)))
+                             parallax_reach=tile.reach, frames=((tile.window1, shape1), (tile.window2, shape2)),
+                             first_blur=task.first_blur)
         dense = DenseMatches(dense.uv1 + [a0, b0], dense.uv2 + [p0, q0], dense.across + [p0, q0], dense.score,
                              dense.reason, dense.near_step, dense.precision, dense.retried)
     else:
@@ -362,6 +366,25 @@ def check_image(coarse: CoarseImage, name: str, matching: MatchingConfig, shape:
         raise InputError(f"{name}: the image is blank (no texture to match)")
 
 
+def central_blur(paths: tuple[str, str], radiometry: tuple[Radiometry, Radiometry], M_I: np.ndarray) -> np.ndarray:
+    """The first image's blur (:func:`stereo.match.bandwidth.pair_blur`) for
+    the pair of image files ``paths``, measured on the first image's central
+    window and the part of the second image ``M_I`` takes it to, read from
+    the files at full resolution."""
+    with ImageSource(paths[0]) as src1, ImageSource(paths[1]) as src2:
+        (h1, w1), shape2 = src1.shape, src2.shape
+        b0, a0 = max(0, (h1 - SAMPLE_SIDE) // 2), max(0, (w1 - SAMPLE_SIDE) // 2)
+        window1 = (a0, b0, min(w1, a0 + SAMPLE_SIDE), min(h1, b0 + SAMPLE_SIDE))
+        p0, q0, p1, q1 = second_window(window1, M_I, 0.0, shape2)
+        if p1 - p0 < 2 or q1 - q0 < 2:
+            return np.zeros((2, 2))
+        grey1 = src1.read(slice(window1[1], window1[3]), slice(window1[0], window1[2]))
+        grey2 = src2.read(slice(q0, q1), slice(p0, p1))
+    mask1, mask2 = radiometry[0].mask(grey1), radiometry[1].mask(grey2)
+    M = _translation(-p0, -q0) @ M_I @ _translation(a0, b0)
+    return pair_blur(radiometry[0].normalize(grey1, mask1), mask1, radiometry[1].normalize(grey2, mask2), mask2, M)
+
+
 def match_files(paths: tuple[str, str], tie1: np.ndarray | None, tie2: np.ndarray | None, config: Config,
                 tile_px: int, cache: Path, executor=None, gcp_uv: tuple[np.ndarray, np.ndarray] | None = None,
                 names: tuple[str, str] = ("first image", "second image")) -> TiledMatch:
@@ -387,13 +410,15 @@ def match_files(paths: tuple[str, str], tie1: np.ndarray | None, tie2: np.ndarra
     geometry = coarse_geometry(*coarse, tie1, tie2, config)
     clock.lap("sparse_matching")
 
+    first_blur = central_blur(paths, (coarse[0].radiometry, coarse[1].radiometry), geometry.M_I)
     tiles = plan_tiles(shape1, shape2, geometry, m, tile_px)
     grid_points = math.ceil(shape1[0] / m.grid_step) * math.ceil(shape1[1] / m.grid_step)
     every = max(1, grid_points // SAMPLE_MATCHES)
     gcp_uv = gcp_uv or (np.empty((0, 2)), np.empty((0, 2)))
     files = [str(Path(cache) / f"tile_{t.index:05d}.npz") for t in tiles]
     tasks = [TileTask(t, (str(paths[0]), str(paths[1])), (coarse[0].radiometry, coarse[1].radiometry),
-                      geometry.M_I, geometry.epipole1, geometry.seed_uv, geometry.seed_t, m, f, every, *gcp_uv)
+                      geometry.M_I, geometry.epipole1, geometry.seed_uv, geometry.seed_t, m, f, every, *gcp_uv,
+                      first_blur)
              for t, f in zip(tiles, files)]
     results = _run_tiles(tasks, executor)
     clock.lap("dense_matching")

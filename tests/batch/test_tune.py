@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[2]
 QUICK = ROOT / "sample_pairs" / "quick"
 EXAMPLE = ROOT / "configs" / "tune_space_example.yaml"
 # Four points whose NMADs on the quick pair differ by 0.04 m or more (0.63 to 0.91 m).
-SPACE_4 = "matching.window: [5, 11]\nmatching.min_score: [0.3, 0.8]\n"
+SPACE_4 = "matching.window: [5, 11]\nmatching.min_score: [0.3, 0.9]\n"
 
 
 def test_lists_ranges_and_nesting_make_one_grid():

@@ -175,3 +175,62 @@ def test_the_zone_is_near_steps_not_on_slopes():
     assert not np.any(zone[:, ~near])
     valid[:, STEP_COL:] = False  # a step to rejected pixels is no step
     assert not np.any(slanted.step_zone(truth, valid, 9))
+
+
+def _bending() -> np.ndarray:
+    """A surface that bends within a window: up to 0.8 px of parallax off
+    the window's own plane across 11 px."""
+    v, u = np.mgrid[0:SIZE, 0:SIZE].astype(np.float32)
+    return (4.0 + 2.0 * np.sin(u / 5.0) * np.cos(v / 7.0)).astype(np.float32)
+
+
+def _measure_bending(sigma: float, field_noise: float = 0.25):
+    truth = _bending()
+    reference, target, d = _pair(truth)
+    rng = np.random.default_rng(2)
+    noisy = (truth + rng.uniform(-field_noise, field_noise, truth.shape)).astype(np.float32)
+    rows, cols = np.mgrid[10 : SIZE - 10 : 2, 10 : SIZE - 10 : 2]
+    rows, cols = rows.ravel(), cols.ravel()
+    valid = np.ones(truth.shape, bool)
+    mask = np.ones(target.shape, np.float32)
+    t = slanted.shaped_measure(reference, valid, target, mask, np.eye(3), d, noisy, rows, cols, 11, sigma, 0.6)
+    return t, noisy[rows, cols], truth[rows, cols]
+
+
+def test_windows_along_the_field_measure_a_bending_surface():
+    """Where the surface bends within the window, windows sampled along the
+    smoothed field come far closer to the truth than the field they start
+    from, and than windows that follow one plane each: the slanted stage's
+    plane, fitted to the same field, leaves the bend's part off the plane."""
+    shaped, before, exact = _measure_bending(2.0)
+    err_before, err_shaped = np.abs(before - exact), np.abs(shaped - exact)
+    truth = _bending()
+    reference, target, d = _pair(truth)
+    rng = np.random.default_rng(2)
+    noisy = (truth + rng.uniform(-0.25, 0.25, truth.shape)).astype(np.float32)
+    rows, cols = np.mgrid[10 : SIZE - 10 : 2, 10 : SIZE - 10 : 2]
+    planes = slanted_parallax(reference, np.ones(truth.shape, bool), target, np.ones(target.shape, np.float32),
+                              np.eye(3), d, noisy, rows.ravel(), cols.ravel(), 11)
+    err_planes = np.abs(planes - exact)
+    assert np.median(err_shaped) < 0.07
+    assert np.median(err_shaped) < 0.4 * np.median(err_before)
+    assert np.median(err_shaped) < 0.6 * np.median(err_planes)
+
+
+def test_the_smoothing_trades_the_fields_noise_against_the_bends():
+    """A smoothing much wider than the bends loses them; none at all keeps
+    the field's noise in the windows' shapes: both measure worse than the
+    default's sigma."""
+    errors = {sigma: np.median(np.abs(t - exact)) for sigma in (0.3, 3.0, 12.0)
+              for t, _, exact in [_measure_bending(sigma, field_noise=0.4)]}
+    assert errors[3.0] < errors[0.3] and errors[3.0] < errors[12.0]
+
+
+def test_windows_along_the_field_keep_the_parallax_given_without_correlation():
+    truth = _bending()
+    reference, _, d = _pair(truth)
+    unrelated = cv2.GaussianBlur(np.random.default_rng(1).random((SIZE, SIZE + 32), np.float32), (0, 0), 1.0)
+    rows, cols = np.mgrid[10 : SIZE - 10 : 4, 10 : SIZE - 10 : 4]
+    t = slanted.shaped_measure(reference, np.ones(truth.shape, bool), unrelated, np.ones(unrelated.shape, np.float32),
+                               np.eye(3), d, truth, rows.ravel(), cols.ravel(), 11, 3.0, 0.6)
+    assert np.mean(t == truth[rows.ravel(), cols.ravel()]) > 0.95

@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 
 from stereo.config import MatchingConfig
 from stereo.geometry.projection import apply_homography
-from stereo.match.bandwidth import blurred, gaussian_kernel, pair_blur
+from stereo.match.bandwidth import blurred, gaussian_kernel
 from stereo.match.epipolar import ParallaxFields, fields_to_matches, grid_points, match_fields, warp_to_first
 from stereo.match.pyramid import build_pyramid, mask_pyramid, pyramid_depth
 from stereo.match.sgm import semi_global_settings
@@ -228,7 +228,7 @@ def match_region(
     coarse_radius: int | None = None,
     parallax_reach: float = 0.0,
     frames: tuple[Frame, Frame] | None = None,
-    first_blur: np.ndarray | None = None,
+    first_blur: np.ndarray,
 ) -> DenseMatches:
     """Dense epipolar matches of the grid points of ``region`` = (col0, row0,
     col1, row1) of the first image (default: all of it), on the grid, with
@@ -246,8 +246,9 @@ def match_region(
     when they are windows of them (a tile read by window), for the cut edges
     (:func:`seal_cuts`); default: they are the whole images. ``first_blur``:
     the covariance (2, 2) of the blur that brings the first image's finest
-    level to the second's resolution (:mod:`stereo.match.bandwidth`), one
-    for all the tiles of a pair; default: measured on this tile.
+    level to the second's resolution (:func:`stereo.match.bandwidth.pair_blur`,
+    one for all the tiles of a pair); a tile matched on one level (smaller
+    than twice ``matching.pyramid_min_size``) is not blurred.
     """
     window, min_size, grid_step = matching.window, matching.pyramid_min_size, matching.grid_step
     semi_global = semi_global_settings(matching)
@@ -266,9 +267,8 @@ def match_region(
     pyr1, pyr2 = build_pyramid(crop1, levels), build_pyramid(crop2, levels)
     masks1, masks2 = mask_pyramid(cmask1, levels), mask_pyramid(cmask2, levels)
     (f1, shape1), (f2, shape2) = frames or (((0, 0, w1, h1), (h1, w1)), ((0, 0, *image2.shape[::-1]), image2.shape))
-    if first_blur is None:
-        first_blur = pair_blur(crop1, cmask1, crop2, cmask2, M_tile)
-    pyr1[0] = blurred(pyr1[0], masks1[0], gaussian_kernel(first_blur))
+    if levels > 1:  # a level 0 that is the coarsest searches widely, and needs all its detail
+        pyr1[0] = blurred(pyr1[0], masks1[0], gaussian_kernel(first_blur))
     masks1[0] = seal_cuts(masks1[0], (f1[0] + a0, f1[1] + b0, f1[0] + a1, f1[1] + b1), shape1, window // 2)
     masks2[0] = seal_cuts(masks2[0], (f2[0] + p0, f2[1] + q0, f2[0] + p1, f2[1] + q1), shape2, window // 2)
     t0 = _coarse_prediction(seed_uv - [a0, b0], seed_t, pyr1[-1].shape, levels - 1)

@@ -314,7 +314,14 @@ def shaped_measure(reference: np.ndarray, valid: np.ndarray, target: np.ndarray,
     loses (``scripts/error_budget.py``'s ceiling of windows that know their
     shapes). A plane per window follows the bends less well than the
     smoothed field does, and the field unsmoothed carries its own noise
-    into the shape; ``sigma`` trades the two (``scripts/bench_corpus.py``).
+    into the shape; ``sigma`` trades the two.
+
+    It is off by default (``matching.window_shape_sigma`` 0): it lowers the
+    height error of most of the synthetic corpus, smooth hills most, but
+    it measures the first image's side only, where the field it replaces is
+    the mean of both searches, and the real Pleiades triplet's buildings
+    and trees are no smooth surface: its DEMs got worse with it, at every
+    sigma tried (``scripts/bench_run.py``, ``scripts/bench_corpus.py``).
     """
     h, w = t.shape
     du, dv, _, _ = _offsets(window // 2)

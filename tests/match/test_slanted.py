@@ -221,9 +221,9 @@ def test_the_smoothing_trades_the_fields_noise_against_the_bends():
     """A smoothing much wider than the bends loses them; none at all keeps
     the field's noise in the windows' shapes: both measure worse than the
     default's sigma."""
-    errors = {sigma: np.median(np.abs(t - exact)) for sigma in (0.3, 3.0, 12.0)
+    errors = {sigma: np.median(np.abs(t - exact)) for sigma in (0.3, 1.0, 12.0)
               for t, _, exact in [_measure_bending(sigma, field_noise=0.4)]}
-    assert errors[3.0] < errors[0.3] and errors[3.0] < errors[12.0]
+    assert errors[1.0] < 0.5 * errors[0.3] and errors[1.0] < 0.5 * errors[12.0]
 
 
 def test_windows_along_the_field_keep_the_parallax_given_without_correlation():

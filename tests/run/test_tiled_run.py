@@ -21,7 +21,9 @@ from stereo.io.ply import read_ply
 
 ROOT = Path(__file__).resolve().parents[2]
 QUICK = ROOT / "sample_pairs" / "quick"
-TILE = 96
+# Tiles of two pyramid levels, as real ones have: the finest level is blurred to the second image's resolution
+# only below a coarser one (stereo.match.dense.match_region), and 96 px tiles have one.
+TILE = 128
 
 
 def cli(*args):
@@ -50,7 +52,7 @@ def test_a_tiled_run_writes_the_contract(runs):
     _, whole, tiled = runs
     assert sorted(p.name for p in tiled.iterdir()) == sorted(p.name for p in whole.iterdir())
     report = json.loads((tiled / "report.json").read_text())
-    assert report["tiling"]["tile_px"] == TILE and report["counts"]["tiles"] == 9
+    assert report["tiling"]["tile_px"] == TILE and report["counts"]["tiles"] == 4
     assert report["quality"]["verdict"] == "good"
     header = (tiled / "matches.csv").read_text().splitlines()
     assert header[0] == "u_left,v_left,u_right,v_right,score"

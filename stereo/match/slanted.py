@@ -317,11 +317,11 @@ def shaped_measure(reference: np.ndarray, valid: np.ndarray, target: np.ndarray,
     into the shape; ``sigma`` trades the two.
 
     It is off by default (``matching.window_shape_sigma`` 0): it lowers the
-    height error of most of the synthetic corpus, smooth hills most, but
-    it measures the first image's side only, where the field it replaces is
-    the mean of both searches, and the real Pleiades triplet's buildings
-    and trees are no smooth surface: its DEMs got worse with it, at every
-    sigma tried (``scripts/bench_run.py``, ``scripts/bench_corpus.py``).
+    height error of most of the synthetic corpus, smooth hills most, but the
+    real Pleiades triplet's DEMs, whose buildings and trees are no smooth
+    surface, got worse with it at every sigma tried, and as much when the
+    second image's field was measured the same way and averaged in
+    (``scripts/bench_run.py``, ``scripts/bench_corpus.py``).
     """
     h, w = t.shape
     du, dv, _, _ = _offsets(window // 2)

@@ -21,7 +21,7 @@ from stereo.eval import score_dem
 ROOT = Path(__file__).resolve().parents[2]
 QUICK = ROOT / "sample_pairs" / "quick"
 EXAMPLE = ROOT / "configs" / "tune_space_example.yaml"
-# Four points whose NMADs on the quick pair differ by 0.04 m or more (0.63 to 0.91 m).
+# Four points whose NMADs on the quick pair differ by more than 0.02 m (0.35 to 0.48 m).
 SPACE_4 = "matching.window: [5, 11]\nmatching.window_shape_sigma: [1, 4]\n"
 
 

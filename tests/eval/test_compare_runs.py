@@ -46,6 +46,19 @@ def test_lost_cells_score_as_before_on_the_common_ground(two_runs):
     assert row["nmad_a"] != pytest.approx(own_a, rel=1e-6)
 
 
+def test_the_cells_one_run_alone_has_are_scored(two_runs):
+    pairs, a, b = two_runs / "pairs", two_runs / "a", two_runs / "b"
+    (row,), _ = compare_runs.compare(pairs, a, b)
+    assert row["added"] == 0 and np.isnan(row["nmad_added"])
+    have_a, have_b = compare_runs.coverage(pairs / "s1", a / "s1", b / "s1")
+    west = score_dem(pairs / "s1", a / "s1", cells=have_a & ~have_b)
+    assert row["lost"] == west["cells_scored"] > 0.3 * row["cells"]
+    assert row["nmad_lost"] == pytest.approx(west["nmad_m"], rel=1e-9)
+    (back,), _ = compare_runs.compare(pairs, b, a)
+    assert (back["added"], back["lost"]) == (row["lost"], 0)
+    assert back["nmad_added"] == pytest.approx(row["nmad_lost"], rel=1e-9)
+
+
 def test_noise_shows_on_the_common_ground(two_runs, capsys):
     assert compare_runs.main([str(two_runs / "a"), str(two_runs / "c"), "--pairs", str(two_runs / "pairs")]) == 0
     (row,), _ = compare_runs.compare(two_runs / "pairs", two_runs / "a", two_runs / "c")

@@ -29,7 +29,12 @@ HEIGHT_MARGIN_MIN_M = 20.0
 
 # Statistical outlier filter: a point whose mean distance to its
 # OUTLIER_NEIGHBOURS nearest neighbours exceeds the median of that distance by
-# OUTLIER_SIGMAS robust sigmas is isolated.
+# OUTLIER_SIGMAS robust sigmas is isolated. Where the spacings hardly vary
+# (flat ground seen square-on) this also takes the edges of the matched
+# regions; they are kept out on purpose: beside the holes of hard scenes they
+# are much worse than the rest (a floor of twice the median spacing kept them;
+# the cells it added on the Pleiades pair and mountain_b8 were far worse than
+# the others: scripts/compare_runs.py scores such added cells).
 OUTLIER_NEIGHBOURS = 8
 OUTLIER_SIGMAS = 6.0
 

@@ -1,8 +1,9 @@
 # Close-range scenes with large parallax jumps (objects in front of a wall):
-# the keys that differ from configs/default.yaml. A smaller window spreads a
-# nearer surface less far over its background, and the wider search reaches
+# the keys that differ from configs/default.yaml. The wider search reaches
 # across jumps that the coarser levels have blurred; the dense stage takes
-# longer. On Middlebury's motorcycle it is denser with fewer large errors
+# longer. (It also had a window of 9 px, smaller than the default's 11, which
+# spreads a nearer surface less far over its background; 9 is now the
+# default.) On Middlebury's motorcycle it is denser with fewer large errors
 # (scripts/bench_match.py); on the aerial pairs the default is better (urban,
 # hills) or about as good (the Pleiades pair): python scripts/bench_run.py
 # --config configs/close_range.yaml. The figures of both are in BENCHMARKS.md.
@@ -12,6 +13,5 @@
 #   stereo run <pair> --out <dir> --config configs/close_range.yaml
 
 matching:
-  window: 9
   search_radius: 8
   retries: 0

@@ -82,7 +82,7 @@ class MatchingConfig(_Section):
 
     section: ClassVar[str] = "matching"
 
-    window: int = _param(11, _odd_at_least(3))
+    window: int = _param(9, _odd_at_least(3))
     min_score: float = _param(0.6, _open_between(-1.0, 1.0))
     lr_tolerance: float = _param(1.0, _greater(0.0))
     min_texture: float = _param(0.003, _at_least(0.0))

@@ -3,7 +3,7 @@
 # may override keys too. Unknown keys and out-of-range values are rejected.
 
 matching:            # hierarchical area correlation (002 sections 2, 2.1, 3)
-  window: 11         # correlation window side in pixels; odd, >= 3
+  window: 9          # correlation window side in pixels; odd, >= 3
   min_score: 0.6     # least normalised cross-correlation to accept a match; in (-1, 1)
   lr_tolerance: 1.0  # left-right check: max round-trip distance in pixels; > 0
   min_texture: 0.003 # a dense window is textureless below this grey-value standard deviation (images scaled to [0, 1]); >= 0

@@ -20,8 +20,9 @@ from stereo.geometry.projection import inside_image, project
 from stereo.io.crs import reproject_xy
 
 # The band (px) along an image's edge where the correlation windows of the
-# dense search do not fit: half the default 11 px window, and the two or
-# three pixels more whose windows, mirrored past the edge, score too low.
+# dense search do not fit: half the default window (9 px; 11 when the band
+# was measured), and the pixels more whose windows, mirrored past the edge,
+# score too low.
 # On scripts/bench_corpus.py's easy scenes the DEM missed 30-75 % of the
 # ground seen within 6 px of an edge, and almost none further in.
 EDGE_BAND_PX = 8.0

@@ -74,13 +74,13 @@ def test_the_wheel_ships_the_default_file():
 
 def test_config_quiet_only_checks_and_verbose_names_the_changed_keys(tmp_path, capsys):
     config = tmp_path / "c.yaml"
-    config.write_text("matching:\n  window: 9\n")
+    config.write_text("matching:\n  window: 7\n")
     assert main(["config", str(config), "--quiet"]) == 0
     assert capsys.readouterr() == ("", "")
     assert main(["config", str(config), "--verbose"]) == 0
     out, err = capsys.readouterr()
-    assert yaml.safe_load(out)["matching"]["window"] == 9
-    assert err.splitlines() == [f"stereo: read {config}", "stereo:   matching.window: 11 -> 9"]
+    assert yaml.safe_load(out)["matching"]["window"] == 7
+    assert err.splitlines() == [f"stereo: read {config}", "stereo:   matching.window: 9 -> 7"]
     config.write_text("matching:\n  window: 4\n")
     assert main(["config", str(config), "--quiet"]) == 2
     assert "matching.window" in capsys.readouterr().err

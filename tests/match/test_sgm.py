@@ -90,11 +90,13 @@ def step_pair(size=200, near=14.0, far=6.0):
     return to8(image1), to8(image2), disp, square, hidden, tie1, tie2
 
 
-def errors_near_the_edges(discontinuity_window, tmp_path, bin_px=500_000, cost="census", refine=9):
+def errors_near_the_edges(discontinuity_window, tmp_path, bin_px=500_000, cost="census", refine=9, window=None):
     image1, image2, disp, square, hidden, tie1, tie2 = step_pair()
-    path = tmp_path / f"c{discontinuity_window}_{bin_px}_{cost}_{refine}.yaml"
+    path = tmp_path / f"c{discontinuity_window}_{bin_px}_{cost}_{refine}_{window}.yaml"
     matching = {"discontinuity_window": discontinuity_window, "discontinuity_bin_px": bin_px, "grid_step": 1,
                 "discontinuity_cost": cost, "discontinuity_refine_window": refine}
+    if window is not None:
+        matching["window"] = window
     path.write_text(yaml.safe_dump({"matching": matching}))
     result = match_pair(image1, image2, tie1, tie2, load_config(path))
     cols, rows = result.uv1[:, 0].astype(int), result.uv1[:, 1].astype(int)
@@ -121,9 +123,12 @@ def test_semi_global_choice_fattens_a_step_less(tmp_path):
 def test_census_costs_fatten_less_than_ncc_costs(tmp_path):
     """The zones' census costs against their NCC costs, all else equal, at
     the square's edges: 0.116 to 0.097 here, without the slanted refinement
-    after them (with it, 0.109 to 0.094: it mends some of either's errors)."""
-    bad_ncc, _, n_ncc = errors_near_the_edges(5, tmp_path, cost="ncc", refine=0)
-    bad_census, _, n_census = errors_near_the_edges(5, tmp_path, refine=0)
+    after them (with it, 0.109 to 0.094: it mends some of either's errors).
+    With the 11 px window the choice was made with: the default's 9 px
+    window spreads the square less far beyond its edges, which leaves the
+    zones' cost less to mend (0.101 to 0.095)."""
+    bad_ncc, _, n_ncc = errors_near_the_edges(5, tmp_path, cost="ncc", refine=0, window=11)
+    bad_census, _, n_census = errors_near_the_edges(5, tmp_path, refine=0, window=11)
     assert bad_census < 0.9 * bad_ncc, (bad_census, bad_ncc)
     assert n_census > 0.95 * n_ncc
 

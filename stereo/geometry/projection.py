@@ -2,8 +2,9 @@
 
 Owns :func:`project` (space points to pixels through a 3x4 camera ``P``,
 002 eq. (2)), :func:`apply_homography` (image points through a 3x3 ``H``
-such as ``M_I``, 002 eq. (1)) and :func:`inside_image` (which image points
-fall in an image). None checks its arguments: they run on millions of
+such as ``M_I``, 002 eq. (1)), :func:`translation` (the homography that
+shifts image points, to move ``M_I`` between windows of the images) and
+:func:`inside_image` (which image points fall in an image). None checks its arguments: they run on millions of
 points inside loops; the estimators that make ``P`` and ``H`` check theirs.
 """
 
@@ -51,6 +52,11 @@ def apply_homography(H: np.ndarray | None, u: np.ndarray, v: np.ndarray) -> tupl
         return u, v
     w = H[2, 0] * u + H[2, 1] * v + H[2, 2]
     return (H[0, 0] * u + H[0, 1] * v + H[0, 2]) / w, (H[1, 0] * u + H[1, 1] * v + H[1, 2]) / w
+
+
+def translation(du: float, dv: float) -> np.ndarray:
+    """The homography (3, 3) that adds ``(du, dv)`` to image points."""
+    return np.array([[1.0, 0.0, du], [0.0, 1.0, dv], [0.0, 0.0, 1.0]])
 
 
 def inside_image(uv: np.ndarray, size: tuple[int, int], margin: float = 0.0) -> np.ndarray:

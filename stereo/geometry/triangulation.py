@@ -18,6 +18,7 @@ import numpy as np
 from stereo.errors import DegenerateError, InputError
 from stereo.geometry.cameras import conditioning_frame
 from stereo.geometry.checks import as_matrix, as_point_pairs
+from stereo.geometry.projection import translation
 
 # Two rays are parallel to working precision when the sine of their angle is below this.
 _PARALLEL_TOL = 1e-14
@@ -170,7 +171,7 @@ def _balanced_camera(P: np.ndarray, centre: np.ndarray) -> tuple[np.ndarray, np.
     it changes nothing in the solution; it balances the camera for
     :func:`~stereo.geometry.cameras.conditioning_frame`.
     """
-    T = np.array([[1.0, 0.0, -centre[0]], [0.0, 1.0, -centre[1]], [0.0, 0.0, 1.0]])
+    T = translation(-centre[0], -centre[1])
     P = T @ P
     norms = np.linalg.norm(P, axis=1)
     if not np.all(norms > 0):

@@ -36,7 +36,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from stereo.geometry.projection import apply_homography
+from stereo.geometry.projection import apply_homography, translation
 from stereo.match.epipolar import warp_to_first
 
 # The largest footprint scale c (the module's docstring) the measurement
@@ -144,16 +144,21 @@ def first_image_blur(image1: np.ndarray, mask1: np.ndarray, warped2: np.ndarray,
     return c * c * shape
 
 
+def central_window(shape: tuple[int, int]) -> tuple[int, int, int, int]:
+    """(col0, row0, col1, row1): the central window, at most
+    :data:`SAMPLE_SIDE` px a side, of an image of ``shape`` (rows, columns)."""
+    h, w = shape
+    r0, c0 = max(0, (h - SAMPLE_SIDE) // 2), max(0, (w - SAMPLE_SIDE) // 2)
+    return c0, r0, min(w, c0 + SAMPLE_SIDE), min(h, r0 + SAMPLE_SIDE)
+
+
 def pair_blur(image1: np.ndarray, mask1: np.ndarray, image2: np.ndarray, mask2: np.ndarray, M: np.ndarray
               ) -> np.ndarray:
-    """:func:`first_image_blur` measured on the central window (at most
-    :data:`SAMPLE_SIDE` px a side) of ``image1``, with ``image2`` and ``M``
-    the map from ``image1``'s pixels to ``image2``'s (either may be a window
-    of its whole image)."""
-    h, w = image1.shape
-    r0, c0 = max(0, (h - SAMPLE_SIDE) // 2), max(0, (w - SAMPLE_SIDE) // 2)
-    r1, c1 = min(h, r0 + SAMPLE_SIDE), min(w, c0 + SAMPLE_SIDE)
-    shift = np.array([[1.0, 0.0, c0], [0.0, 1.0, r0], [0.0, 0.0, 1.0]])
-    warped, warped_mask = warp_to_first(image2, mask2, np.asarray(M, float) @ shift, (r1 - r0, c1 - c0))
+    """:func:`first_image_blur` measured on the :func:`central_window` of
+    ``image1``, with ``image2`` and ``M`` the map from ``image1``'s pixels to
+    ``image2``'s (either may be a window of its whole image)."""
+    c0, r0, c1, r1 = central_window(image1.shape)
+    warped, warped_mask = warp_to_first(image2, mask2, np.asarray(M, float) @ translation(c0, r0),
+                                        (r1 - r0, c1 - c0))
     J = local_jacobian(M, (c0 + c1 - 1) / 2.0, (r0 + r1 - 1) / 2.0)
     return first_image_blur(image1[r0:r1, c0:c1], mask1[r0:r1, c0:c1], warped, warped_mask > 0, J)

@@ -17,7 +17,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from stereo.config import MatchingConfig
-from stereo.geometry.projection import apply_homography
+from stereo.geometry.projection import apply_homography, translation
 from stereo.match.bandwidth import blurred, gaussian_kernel
 from stereo.match.epipolar import ParallaxFields, fields_to_matches, grid_points, match_fields, warp_to_first
 from stereo.match.pyramid import build_pyramid, mask_pyramid, pyramid_depth
@@ -118,10 +118,6 @@ def second_window(window1: tuple[int, int, int, int], M_I: np.ndarray, widen: fl
     m2 = int(np.ceil(widen * scale))
     return (int(np.clip(np.floor(cu.min()) - m2, 0, w2)), int(np.clip(np.floor(cv.min()) - m2, 0, h2)),
             int(np.clip(np.ceil(cu.max()) + m2, 0, w2)), int(np.clip(np.ceil(cv.max()) + m2, 0, h2)))
-
-
-def _translation(du: float, dv: float) -> np.ndarray:
-    return np.array([[1.0, 0.0, du], [0.0, 1.0, dv], [0.0, 0.0, 1.0]])
 
 
 def predicted_parallax(uv1: np.ndarray, uv2: np.ndarray, M_I: np.ndarray, epipole1: np.ndarray) -> np.ndarray:
@@ -261,8 +257,8 @@ def match_region(
     if p1 - p0 < window or q1 - q0 < window:
         return DenseMatches.empty()
     crop2, cmask2 = image2[q0:q1, p0:p1], mask2[q0:q1, p0:p1]
-    M_tile = _translation(-p0, -q0) @ M_I @ _translation(a0, b0)
-    e_tile = _translation(-a0, -b0) @ epipole1
+    M_tile = translation(-p0, -q0) @ M_I @ translation(a0, b0)
+    e_tile = translation(-a0, -b0) @ epipole1
     levels = pyramid_depth(crop1.shape, min_size)
     pyr1, pyr2 = build_pyramid(crop1, levels), build_pyramid(crop2, levels)
     masks1, masks2 = mask_pyramid(cmask1, levels), mask_pyramid(cmask2, levels)

@@ -36,10 +36,11 @@ from scipy.spatial import cKDTree
 
 from stereo.config import Config, MatchingConfig
 from stereo.errors import InputError
+from stereo.geometry.projection import translation
 from stereo.geometry.residuals import onto_epipolar_lines
 from stereo.io.images import IMAGE_TILE, ImageSource
 from stereo.io.pyramid_strips import pyr_down_strips
-from stereo.match.bandwidth import SAMPLE_SIDE, pair_blur
+from stereo.match.bandwidth import central_window, pair_blur
 from stereo.match.bootstrap import check_tiepoints
 from stereo.match.dense import (
     DenseMatches,
@@ -176,10 +177,6 @@ class Tile:
         return (a1 - a0) * (b1 - b0) + max(0, p1 - p0) * max(0, q1 - q0)
 
 
-def _translation(du: float, dv: float) -> np.ndarray:
-    return np.array([[1.0, 0.0, du], [0.0, 1.0, dv], [0.0, 0.0, 1.0]])
-
-
 def plan_tiles(shape1: tuple[int, int], shape2: tuple[int, int], geometry: PairGeometry, matching: MatchingConfig,
                tile_px: int) -> list[Tile]:
     """Square tiles of ``tile_px`` px over the first image, row by row, with
@@ -260,8 +257,8 @@ def match_tile(task: TileTask) -> dict:
             shape2 = source.shape
         mask2 = task.radiometry[1].mask(grey2)
         img2 = task.radiometry[1].normalize(grey2, mask2)
-        M_tile = _translation(-p0, -q0) @ task.M_I @ _translation(a0, b0)
-        e_tile = _translation(-a0, -b0) @ task.epipole1
+        M_tile = translation(-p0, -q0) @ task.M_I @ translation(a0, b0)
+        e_tile = translation(-a0, -b0) @ task.epipole1
         seeds = task.seed_uv - [a0, b0]
         levels = pyramid_depth(img1.shape, task.matching.pyramid_min_size)
         coarse = coarse_search_radius(task.seed_uv, task.seed_t, levels - 1, task.matching)
@@ -372,16 +369,14 @@ def central_blur(paths: tuple[str, str], radiometry: tuple[Radiometry, Radiometr
     window and the part of the second image ``M_I`` takes it to, read from
     the files at full resolution."""
     with ImageSource(paths[0]) as src1, ImageSource(paths[1]) as src2:
-        (h1, w1), shape2 = src1.shape, src2.shape
-        b0, a0 = max(0, (h1 - SAMPLE_SIDE) // 2), max(0, (w1 - SAMPLE_SIDE) // 2)
-        window1 = (a0, b0, min(w1, a0 + SAMPLE_SIDE), min(h1, b0 + SAMPLE_SIDE))
-        p0, q0, p1, q1 = second_window(window1, M_I, 0.0, shape2)
+        a0, b0, a1, b1 = central_window(src1.shape)
+        p0, q0, p1, q1 = second_window((a0, b0, a1, b1), M_I, 0.0, src2.shape)
         if p1 - p0 < 2 or q1 - q0 < 2:
             return np.zeros((2, 2))
-        grey1 = src1.read(slice(window1[1], window1[3]), slice(window1[0], window1[2]))
+        grey1 = src1.read(slice(b0, b1), slice(a0, a1))
         grey2 = src2.read(slice(q0, q1), slice(p0, p1))
     mask1, mask2 = radiometry[0].mask(grey1), radiometry[1].mask(grey2)
-    M = _translation(-p0, -q0) @ M_I @ _translation(a0, b0)
+    M = translation(-p0, -q0) @ M_I @ translation(a0, b0)
     return pair_blur(radiometry[0].normalize(grey1, mask1), mask1, radiometry[1].normalize(grey2, mask2), mask2, M)
 
 

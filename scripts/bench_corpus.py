@@ -550,6 +550,8 @@ def main() -> None:
             + benchmarks_md.table(HEADER, table_rows(rows)) + "\n\nSummary:\n\n"
             + benchmarks_md.table(["", "ours", "OpenCV"], summary_rows(s)))
     name = "bench_corpus.py" + (" --slice" if args.slice else " --mountains" if args.mountains else "")
+    if args.config:
+        name += f" --config {Path(args.config).name}"
     benchmarks_md.write_section(name, body, args, wall)
 
 

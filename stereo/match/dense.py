@@ -19,10 +19,17 @@ from scipy.spatial import cKDTree
 from stereo.config import MatchingConfig
 from stereo.geometry.projection import apply_homography, translation
 from stereo.match.bandwidth import blurred, gaussian_kernel
-from stereo.match.epipolar import ParallaxFields, fields_to_matches, grid_points, match_fields, warp_to_first
+from stereo.match.epipolar import (
+    ParallaxFields,
+    fields_to_matches,
+    grid_points,
+    match_fields,
+    round_trip,
+    warp_to_first,
+)
 from stereo.match.pyramid import build_pyramid, mask_pyramid, pyramid_depth
 from stereo.match.sgm import semi_global_settings
-from stereo.match.slanted import shaped_measure, slanted_measure, step_zone, with_backward
+from stereo.match.slanted import bending, shaped_measure, slanted_measure, step_zone, with_backward
 
 
 @dataclass(frozen=True)
@@ -68,6 +75,12 @@ class DenseMatches:
 COARSE_PERCENTILE = 99.0
 MAX_COARSE_RADIUS = 12
 SEED_NEIGHBOURS = 7  # seeds that predict a parallax (_coarse_prediction), and each other (leave-one-out)
+# With matching.window_shape_sigma, the grid points whose smoothed field departs
+# from a plane over a window by more than this (RMS, px) are measured again with
+# shaped windows: on the smooth sample pair hills the field's own noise bends it
+# by less at nearly every point, where shaped windows measure worse; mountains
+# bend by several times more (scripts/error_budget.py).
+BEND_PX = 0.05
 
 
 def coarse_search_radius(seed_uv: np.ndarray, seed_t: np.ndarray, level: int, matching: MatchingConfig) -> int:
@@ -166,21 +179,47 @@ def _refined_near_steps(fields: ParallaxFields, zone: np.ndarray, image1: np.nda
     return replace(fields, parallax=parallax)
 
 
-def _shaped_away_from_steps(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, image2: np.ndarray,
-                            mask2: np.ndarray, H: np.ndarray, matching: MatchingConfig, origin: tuple[int, int]
-                            ) -> ParallaxFields:
-    """``fields`` with the parallax of the accepted grid points outside the
-    step ``zone`` measured again by :func:`stereo.match.slanted.shaped_measure`
-    with windows along the field smoothed by ``matching.window_shape_sigma``."""
+def _shaped_where_bending(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, mask1: np.ndarray,
+                          image2: np.ndarray, mask2: np.ndarray, H: np.ndarray, matching: MatchingConfig,
+                          origin: tuple[int, int]) -> ParallaxFields:
+    """``fields`` with the parallax of the accepted grid points outside the step
+    ``zone`` where the field bends (:func:`stereo.match.slanted.bending`
+    above :data:`BEND_PX` over a ``matching.window``) measured again both
+    ways by :func:`stereo.match.slanted.shaped_measure` with windows along
+    the field smoothed by ``matching.window_shape_sigma``: the first image's
+    windows along its field, the second image's (warped through ``H``)
+    along its own, and where the round trip closes within
+    ``matching.lr_tolerance``, the mean of the two (as
+    :func:`stereo.match.epipolar.both_ways` takes them for the rest of the
+    field), else the first's alone; each where its shaped window correlates
+    better than the square one.
+
+    Both ways because one way only, a shaped measurement replaces the
+    square windows' mean of both ways by a single measurement, which on
+    ``hills`` errs more (``scripts/error_budget.py``)."""
+    sigma, window, d = matching.window_shape_sigma, matching.window, fields.direction
     valid = fields.reason == 0
     rows, cols = grid_points(fields.parallax.shape, matching.grid_step, origin)
-    keep = valid[rows, cols] & ~zone[rows, cols]
+    keep = (valid & ~zone & (bending(fields.parallax, valid, sigma, window) > BEND_PX))[rows, cols]
     rows, cols = rows[keep], cols[keep]
-    parallax = fields.parallax.copy()
-    parallax[rows, cols] = shaped_measure(image1, valid, image2, mask2.astype(np.float32), H, fields.direction,
-                                          fields.parallax, rows, cols, matching.window, matching.window_shape_sigma,
-                                          matching.min_score)
-    return replace(fields, parallax=parallax)
+    if rows.size == 0:
+        return fields
+    forward, taken = shaped_measure(image1, valid, image2, mask2.astype(np.float32), H, d, fields.parallax, rows,
+                                    cols, window, sigma, matching.min_score)
+    rows, cols, forward = rows[taken], cols[taken], forward[taken]
+    warped, warped_mask = warp_to_first(image2, mask2, H, image1.shape)
+    s = fields.second_parallax
+    valid_b = np.isfinite(s) & (warped_mask > 0)
+    s = np.where(valid_b, s, 0.0).astype(np.float32)
+    back_rows, back_cols = np.nonzero(valid_b & (bending(s, valid_b, sigma, window) > BEND_PX))
+    s[back_rows, back_cols] = shaped_measure(warped, valid_b, image1, mask1.astype(np.float32), None, d, s,
+                                             back_rows, back_cols, window, sigma, matching.min_score)[0]
+    t = fields.parallax.copy()
+    t[rows, cols] = forward
+    lr, s_back = round_trip(t, np.where(valid_b, s, np.nan).astype(np.float32), d)
+    closes = lr[rows, cols] <= matching.lr_tolerance
+    t[rows, cols] = np.where(closes, 0.5 * (forward - s_back[rows, cols]), forward)
+    return replace(fields, parallax=t)
 
 
 Frame = tuple[tuple[int, int, int, int], tuple[int, int]]  # a window (col0, row0, col1, row1) of an image of a shape
@@ -275,7 +314,8 @@ def match_region(
         fields = _refined_near_steps(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, matching,
                                      (a0, b0))
     if matching.window_shape_sigma > 0:
-        fields = _shaped_away_from_steps(fields, zone, pyr1[0], pyr2[0], masks2[0], M_tile, matching, (a0, b0))
+        fields = _shaped_where_bending(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, matching,
+                                       (a0, b0))
     uv1, uv2, across, score, reason, precision = fields_to_matches(fields, M_I, grid_step, origin=(a0, b0))
     rows, cols = grid_points(fields.parallax.shape, grid_step, (a0, b0))  # fields_to_matches' order
     near_step, retried = zone[rows, cols], fields.retried[rows, cols]

@@ -187,12 +187,14 @@ def _row_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def shifted_ncc(a: np.ndarray, target: np.ndarray, target_mask: np.ndarray, lines, plane: np.ndarray,
-                support: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+                support: np.ndarray, shifts: tuple[float, ...] = (-1.0, 0.0, 1.0)
+                ) -> tuple[list[np.ndarray], np.ndarray]:
     """The NCCs (N,) over ``support`` (N, P) of the windows' values ``a``
     (N, P) with ``target`` sampled along ``plane`` (N, P) on the epipolar
-    ``lines`` (:func:`epipolar_lines` of the windows' pixels) shifted by -1,
-    0 and +1 px, and whether the support stays inside ``target_mask`` at
-    every shift. N must stay under cv2.remap's 32767 rows."""
+    ``lines`` (:func:`epipolar_lines` of the windows' pixels) shifted by
+    each of ``shifts`` (px; -1, 0 and +1 by default), and whether the
+    support stays inside ``target_mask`` at every shift. N must stay under
+    cv2.remap's 32767 rows."""
     base, step = lines
     weight = support.astype(np.float32)
     count = weight.sum(axis=1)
@@ -201,7 +203,7 @@ def shifted_ncc(a: np.ndarray, target: np.ndarray, target_mask: np.ndarray, line
     mean_a = wa.sum(axis=1) / n
     var_a = _row_dot(wa, a) / n - mean_a**2
     scores, stays = [], np.ones(len(a), bool)
-    for shift in (-1.0, 0.0, 1.0):
+    for shift in shifts:
         x, y = along_lines(base, step, plane + np.float32(shift))
         b = cv2.remap(target, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         m = cv2.remap(target_mask, x, y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
@@ -294,34 +296,55 @@ def smoothed_field(t: np.ndarray, valid: np.ndarray, sigma: float) -> np.ndarray
     return np.where(near, num / np.where(near, den, 1.0), t).astype(np.float32)
 
 
+def bending(t: np.ndarray, valid: np.ndarray, sigma: float, window: int) -> np.ndarray:
+    """How far the field ``t``, smoothed by a Gaussian of ``sigma`` px over
+    its ``valid`` pixels (:func:`smoothed_field`), departs from a plane over
+    each ``window`` x ``window`` square: the RMS (px, (h, w)) of its
+    residuals from their least-squares plane there, from box means of the
+    field, its square and its products with the pixel coordinates."""
+    f = smoothed_field(t, valid, sigma).astype(np.float64)
+    h, w = f.shape
+    rows, cols = np.mgrid[0:h, 0:w].astype(np.float64)
+
+    def mean(a: np.ndarray) -> np.ndarray:
+        return cv2.boxFilter(a, cv2.CV_64F, (window, window), borderType=cv2.BORDER_REFLECT)
+
+    m = mean(f)
+    along_cols = mean(f * cols) - m * cols
+    along_rows = mean(f * rows) - m * rows
+    spread = (window * window - 1) / 12.0  # the variance of a window's pixel coordinates
+    residual = mean(f * f) - m * m - (along_cols**2 + along_rows**2) / spread
+    return np.sqrt(np.maximum(residual, 0.0)).astype(np.float32)
+
+
 def shaped_measure(reference: np.ndarray, valid: np.ndarray, target: np.ndarray, target_mask: np.ndarray,
                    H: np.ndarray | None, d: np.ndarray, t: np.ndarray, rows: np.ndarray, cols: np.ndarray,
-                   window: int, sigma: float, min_score: float) -> np.ndarray:
+                   window: int, sigma: float, min_score: float) -> tuple[np.ndarray, np.ndarray]:
     """The parallax at the pixels ``rows``, ``cols`` of the field ``t``
     measured again with windows of ``window`` px whose pixels are sampled in
     the second image along the field itself, smoothed by a Gaussian of
     ``sigma`` px over its ``valid`` pixels (:func:`smoothed_field`), shifted
     by -1, 0 and +1 px (:func:`shifted_ncc`): the parabola's vertex, where
-    the middle shift scores highest, at least ``min_score``, and the window
-    stays inside the second image; ``t``'s own value elsewhere. The images
-    and ``H``, ``d`` are as for :func:`slanted_measure`.
+    the middle shift scores highest, at least ``min_score`` and higher than
+    the square window at the same centre's parallax (every pixel at it), and
+    the window stays inside the second image; ``t``'s own value elsewhere.
+    Returns those parallaxes (N,) and whether each took the shaped window's
+    (N,). The images and ``H``, ``d`` are as for :func:`slanted_measure`.
 
     Away from steps the surface still bends within a window: over steep
     hills and mountains a square window's pixels lie up to a pixel or more
     off the centre's parallax, the NCC's peak flattens over that spread and
     its vertex wanders within it. With the pixels sampled where their own
-    parallaxes put them, the measurement recovers most of what the window
+    parallaxes put them, the measurement recovers part of what the window
     loses (``scripts/error_budget.py``'s ceiling of windows that know their
     shapes). A plane per window follows the bends less well than the
     smoothed field does, and the field unsmoothed carries its own noise
-    into the shape; ``sigma`` trades the two.
-
-    It is off by default (``matching.window_shape_sigma`` 0): it lowers the
-    height error of most of the synthetic corpus, smooth hills most, but the
-    real Pleiades triplet's DEMs, whose buildings and trees are no smooth
-    surface, got worse with it at every sigma tried, and as much when the
-    second image's field was measured the same way and averaged in
-    (``scripts/bench_run.py``, ``scripts/bench_corpus.py``).
+    into the shape; ``sigma`` trades the two. On flat or planar ground the
+    shape is the field's noise alone and the shaped window measures worse
+    than the square one (on the smooth ``hills``; shaped windows everywhere
+    also made the real Pleiades triplet worse): the square window's score
+    at the same parallax decides, since a shape that follows the ground
+    makes the views agree better and one made of noise hardly does.
     """
     h, w = t.shape
     du, dv, _, _ = _offsets(window // 2)
@@ -330,16 +353,21 @@ def shaped_measure(reference: np.ndarray, valid: np.ndarray, target: np.ndarray,
     ref_flat = reference.ravel()
     d_u, d_v = np.ascontiguousarray(d[..., 0]).ravel(), np.ascontiguousarray(d[..., 1]).ravel()
     out = t[rows, cols].astype(np.float32)
+    taken = np.zeros(len(rows), bool)
     for start in range(0, len(rows), _CHUNK):
         chunk = slice(start, start + _CHUNK)
         flat, inside = _gather(rows[chunk], cols[chunk], du, dv, (h, w))
         shape = shape_flat.take(flat)
         r, c = np.divmod(flat, w)
         lines = epipolar_lines(H, c.astype(np.float32), r.astype(np.float32), d_u.take(flat), d_v.take(flat))
-        (left, middle, right), stays = shifted_ncc(ref_flat.take(flat), target, target_mask, lines, shape, inside)
-        ok = stays & (middle >= left) & (middle >= right) & (middle >= min_score)
+        a = ref_flat.take(flat)
+        (left, middle, right), stays = shifted_ncc(a, target, target_mask, lines, shape, inside)
+        square = np.broadcast_to(shape[:, centre : centre + 1], shape.shape)
+        (square_score,), _ = shifted_ncc(a, target, target_mask, lines, square, inside, (0.0,))
+        ok = stays & (middle >= left) & (middle >= right) & (middle >= min_score) & (middle > square_score)
         out[chunk] = np.where(ok, shape[:, centre] + parabola_offset(left, middle, right), out[chunk])
-    return out
+        taken[chunk] = ok
+    return out, taken
 
 
 def with_backward(forward: Slanted, rows: np.ndarray, cols: np.ndarray, d: np.ndarray, warped: np.ndarray,

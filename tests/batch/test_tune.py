@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[2]
 QUICK = ROOT / "sample_pairs" / "quick"
 EXAMPLE = ROOT / "configs" / "tune_space_example.yaml"
 # Four points whose NMADs on the quick pair differ by more than 0.02 m (0.35 to 0.48 m).
-SPACE_4 = "matching.window: [5, 11]\nmatching.window_shape_sigma: [1, 4]\n"
+SPACE_4 = "matching.window: [5, 11]\ndem.median_px: [0, 5]\n"
 
 
 def test_lists_ranges_and_nesting_make_one_grid():
@@ -94,7 +94,7 @@ def test_tune_picks_the_configuration_the_truth_says_is_best(tuned):
     for trial in points:
         assert trial.objective == pytest.approx(truth[trial.id])
     assert sorted(truth.values())[1] - min(truth.values()) > 0.01  # the choice was not a coin toss
-    # The base config (window 11, window_shape_sigma 0) is not a point: it ran as the reference.
+    # The base config (window 9, median 5) is not a point: it ran as the reference.
     assert result.base.id == "base" and result.base.objective is not None
 
 
@@ -106,7 +106,7 @@ def test_tune_writes_a_leaderboard_a_ready_config_and_a_plot(tuned):
     assert next(r["trial"] for r in rows if r["trial"] != "base") == result.best.id
     values = [float(r["objective"]) for r in rows]
     assert values == sorted(values)  # best first
-    for key in ("matching.window", "matching.window_shape_sigma", "completeness_pct", "nmad_m", "lr_agreement_pct",
+    for key in ("matching.window", "dem.median_px", "completeness_pct", "nmad_m", "lr_agreement_pct",
                 "roughness_m", "gcp_rms_m"):
         assert key in rows[0]
     best = load_config(result.files["best"])

@@ -116,3 +116,15 @@ def test_an_integer_for_a_float_field_becomes_a_float():
     dem = DemConfig(smooth_sigma=1, resolution=2)
     assert isinstance(dem.smooth_sigma, float) and isinstance(dem.resolution, float)
     assert dem == DemConfig(smooth_sigma=1.0, resolution=2.0)
+
+
+def test_the_shipped_configs_load():
+    """Each config of configs/ (but the tuning space, which is no config)
+    loads; the scene-type ones change only their own keys."""
+    files = sorted(p for p in (ROOT / "configs").glob("*.yaml") if p.name not in ("default.yaml",
+                                                                                     "tune_space_example.yaml"))
+    assert {p.name for p in files} >= {"close_range.yaml", "steep_terrain.yaml"}
+    for path in files:
+        assert load_config(path) != Config()
+    assert load_config(ROOT / "configs" / "steep_terrain.yaml") == Config().replace(
+        {"matching.window_shape_sigma": 1.0})

@@ -351,3 +351,27 @@ def test_seal_cuts_closes_only_the_sides_that_cut_the_image():
     # Left and bottom cut; the top and the right on the image's edges.
     inner = seal_cuts(np.ones((20, 50), bool), (10, 0, 60, 20), (50, 60), 5)
     assert not inner[:, :5].any() and not inner[15:, :].any() and inner[:15, 5:].all()
+
+
+def _shaped_errors(max_disp: float) -> tuple[np.ndarray, np.ndarray]:
+    """The true errors of the matches of one pair, with square windows and
+    with windows along the field (``matching.window_shape_sigma`` 1)."""
+    pair = make_pair(256, 30.0, 1.2, perspective=0.3, seed=1, max_disp=max_disp)
+    errors = []
+    for sigma in (0.0, 1.0):
+        result = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2,
+                            Config().replace({"matching.window_shape_sigma": sigma}))
+        errors.append(pair.true_match_error(result.uv1, result.uv2))
+    return errors[0], errors[1]
+
+
+def test_windows_along_the_field_where_it_bends_and_square_ones_elsewhere():
+    """Where the parallax bends within the windows (a bump of 40 px over the
+    256 px pair), windows along the field lower the matches' median error;
+    where it hardly bends (6 px), the square windows' matches are kept (to
+    the Q refitted from them, which moves them by less than 0.001 px)."""
+    square, shaped = _shaped_errors(40.0)
+    assert len(shaped) == len(square)
+    assert np.median(shaped) < 0.93 * np.median(square)
+    square, shaped = _shaped_errors(6.0)
+    assert np.mean(np.abs(shaped - square) < 1e-3) > 0.95

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from stereo.match import slanted
+from stereo.match import dense, slanted
 from stereo.match.slanted import slanted_parallax
 
 from .synthetic import texture
@@ -193,7 +193,7 @@ def _measure_bending(sigma: float, field_noise: float = 0.25):
     rows, cols = rows.ravel(), cols.ravel()
     valid = np.ones(truth.shape, bool)
     mask = np.ones(target.shape, np.float32)
-    t = slanted.shaped_measure(reference, valid, target, mask, np.eye(3), d, noisy, rows, cols, 11, sigma, 0.6)
+    t, _ = slanted.shaped_measure(reference, valid, target, mask, np.eye(3), d, noisy, rows, cols, 11, sigma, 0.6)
     return t, noisy[rows, cols], truth[rows, cols]
 
 
@@ -231,6 +231,45 @@ def test_windows_along_the_field_keep_the_parallax_given_without_correlation():
     reference, _, d = _pair(truth)
     unrelated = cv2.GaussianBlur(np.random.default_rng(1).random((SIZE, SIZE + 32), np.float32), (0, 0), 1.0)
     rows, cols = np.mgrid[10 : SIZE - 10 : 4, 10 : SIZE - 10 : 4]
-    t = slanted.shaped_measure(reference, np.ones(truth.shape, bool), unrelated, np.ones(unrelated.shape, np.float32),
-                               np.eye(3), d, truth, rows.ravel(), cols.ravel(), 11, 3.0, 0.6)
+    t, taken = slanted.shaped_measure(reference, np.ones(truth.shape, bool), unrelated,
+                                      np.ones(unrelated.shape, np.float32), np.eye(3), d, truth, rows.ravel(),
+                                      cols.ravel(), 11, 3.0, 0.6)
     assert np.mean(t == truth[rows.ravel(), cols.ravel()]) > 0.95
+    assert np.array_equal(t == truth[rows.ravel(), cols.ravel()], ~taken)
+
+
+def test_on_flat_ground_the_square_window_decides():
+    """Where the ground is flat the shape is the field's noise alone: the
+    square window at the centre's parallax correlates better nearly
+    everywhere, and the few shaped answers taken are no worse than the
+    field was."""
+    truth = np.full((SIZE, SIZE), 4.0, np.float32)
+    reference, target, d = _pair(truth)
+    noisy = (truth + np.random.default_rng(4).normal(0.0, 0.15, truth.shape)).astype(np.float32)
+    rows, cols = (a.ravel() for a in np.mgrid[10 : SIZE - 10 : 2, 10 : SIZE - 10 : 2])
+    t, taken = slanted.shaped_measure(reference, np.ones(truth.shape, bool), target, np.ones(target.shape, np.float32),
+                                      np.eye(3), d, noisy, rows, cols, 11, 1.0, 0.6)
+    assert np.mean(taken) < 0.5
+    assert np.median(np.abs(t - 4.0)[taken]) <= np.median(np.abs(noisy[rows, cols] - 4.0))
+
+
+def test_bending_is_the_rms_off_the_windows_plane():
+    """The box-filter bending equals a least-squares plane's RMS residual
+    over each window of the smoothed field, is nil on a plane and exceeds
+    the dense stage's threshold on a surface that bends within a window."""
+    truth = _bending()
+    valid = np.ones(truth.shape, bool)
+    valid[::7, ::5] = False
+    b = slanted.bending(truth, valid, 1.0, 9)
+    f = slanted.smoothed_field(truth, valid, 1.0).astype(np.float64)
+    off = np.arange(-4, 5)
+    dv, du = (a.ravel() for a in np.meshgrid(off, off, indexing="ij"))
+    design = np.column_stack([np.ones(81), du, dv])
+    for r, c in [(20, 30), (41, 17), (60, 60)]:
+        z = f[r + dv, c + du]
+        residual = z - design @ np.linalg.lstsq(design, z, rcond=None)[0]
+        assert abs(b[r, c] - np.sqrt(np.mean(residual**2))) < 1e-4
+    v, u = np.mgrid[0:SIZE, 0:SIZE].astype(np.float32)
+    plane = (3.0 + 0.4 * u - 0.25 * v).astype(np.float32)
+    assert np.max(slanted.bending(plane, np.ones(plane.shape, bool), 1.0, 9)[8:-8, 8:-8]) < 1e-3
+    assert np.median(b[8:-8, 8:-8]) > dense.BEND_PX

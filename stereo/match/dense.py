@@ -77,9 +77,10 @@ MAX_COARSE_RADIUS = 12
 SEED_NEIGHBOURS = 7  # seeds that predict a parallax (_coarse_prediction), and each other (leave-one-out)
 # With matching.window_shape_sigma, the grid points whose smoothed field departs
 # from a plane over a window by more than this (RMS, px) are measured again with
-# shaped windows: on the smooth sample pair hills the field's own noise bends it
-# by less at nearly every point, where shaped windows measure worse; mountains
-# bend by several times more (scripts/error_budget.py).
+# shaped windows. On the smooth sample pair hills the field's own noise bends it
+# by less at most points, and shaped windows measure it worse; the corpus's
+# mountains bend by several times more. At this threshold scripts/error_budget.py
+# finds hills' matches as they were and the mountains' better.
 BEND_PX = 0.05
 
 

@@ -159,13 +159,14 @@ def _coarse_prediction(seed_uv: np.ndarray, seed_t: np.ndarray, shape: tuple[int
 
 
 def _refined_near_steps(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, mask1: np.ndarray,
-                        image2: np.ndarray, mask2: np.ndarray, H: np.ndarray, matching: MatchingConfig,
-                        origin: tuple[int, int]) -> ParallaxFields:
+                        image2: np.ndarray, mask2: np.ndarray, H: np.ndarray, warped2: tuple[np.ndarray, np.ndarray],
+                        matching: MatchingConfig, origin: tuple[int, int]) -> ParallaxFields:
     """``fields`` with the parallax of the grid points in the step ``zone``
     measured again by :func:`stereo.match.slanted.slanted_measure` in the
     first image, and with two planes, in the second image too
-    (:func:`stereo.match.slanted.with_backward`), in windows of
-    ``matching.discontinuity_refine_window`` px."""
+    (:func:`stereo.match.slanted.with_backward`; ``warped2``: the second
+    image and its mask on the first's grid, :func:`warp_to_first`), in
+    windows of ``matching.discontinuity_refine_window`` px."""
     valid = fields.reason == 0
     rows, cols = grid_points(fields.parallax.shape, matching.grid_step, origin)
     keep = zone[rows, cols]
@@ -173,7 +174,7 @@ def _refined_near_steps(fields: ParallaxFields, zone: np.ndarray, image1: np.nda
     window = matching.discontinuity_refine_window
     forward = slanted_measure(image1, valid, image2, mask2.astype(np.float32), H, fields.direction, fields.parallax,
                               rows, cols, window)
-    warped, warped_mask = warp_to_first(image2, mask2, H, image1.shape)
+    warped, warped_mask = warped2
     parallax = fields.parallax.copy()
     parallax[rows, cols] = with_backward(forward, rows, cols, fields.direction, warped, warped_mask, image1, mask1,
                                          fields.second_parallax, window)
@@ -181,15 +182,15 @@ def _refined_near_steps(fields: ParallaxFields, zone: np.ndarray, image1: np.nda
 
 
 def _shaped_where_bending(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, mask1: np.ndarray,
-                          image2: np.ndarray, mask2: np.ndarray, H: np.ndarray, matching: MatchingConfig,
-                          origin: tuple[int, int]) -> ParallaxFields:
+                          image2: np.ndarray, mask2: np.ndarray, H: np.ndarray, warped2: tuple[np.ndarray, np.ndarray],
+                          matching: MatchingConfig, origin: tuple[int, int]) -> ParallaxFields:
     """``fields`` with the parallax of the accepted grid points outside the step
     ``zone`` where the field bends (:func:`stereo.match.slanted.bending`
     above :data:`BEND_PX` over a ``matching.window``) measured again both
     ways by :func:`stereo.match.slanted.shaped_measure` with windows along
     the field smoothed by ``matching.window_shape_sigma``: the first image's
-    windows along its field, the second image's (warped through ``H``)
-    along its own, and where the round trip closes within
+    windows along its field, the second image's (``warped2``, warped
+    through ``H`` onto the first's grid) along its own, and where the round trip closes within
     ``matching.lr_tolerance``, the mean of the two (as
     :func:`stereo.match.epipolar.both_ways` takes them for the rest of the
     field), else the first's alone; each where its shaped window correlates
@@ -208,7 +209,7 @@ def _shaped_where_bending(fields: ParallaxFields, zone: np.ndarray, image1: np.n
     forward, taken = shaped_measure(image1, valid, image2, mask2.astype(np.float32), H, d, fields.parallax, rows,
                                     cols, window, sigma, matching.min_score)
     rows, cols, forward = rows[taken], cols[taken], forward[taken]
-    warped, warped_mask = warp_to_first(image2, mask2, H, image1.shape)
+    warped, warped_mask = warped2
     s = fields.second_parallax
     valid_b = np.isfinite(s) & (warped_mask > 0)
     s = np.where(valid_b, s, 0.0).astype(np.float32)
@@ -311,12 +312,14 @@ def match_region(
     fields = match_fields(pyr1, masks1, pyr2, masks2, M_tile, e_tile, t0, matching, coarse_radius)
     refine = semi_global is not None and semi_global.refine_window
     zone = step_zone(fields.parallax, fields.reason == 0, semi_global.refine_window if refine else window)
+    if refine or matching.window_shape_sigma > 0:  # both measure the second image on the first's grid too
+        warped2 = warp_to_first(pyr2[0], masks2[0], M_tile, pyr1[0].shape)
     if refine:
-        fields = _refined_near_steps(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, matching,
+        fields = _refined_near_steps(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, warped2, matching,
                                      (a0, b0))
     if matching.window_shape_sigma > 0:
-        fields = _shaped_where_bending(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, matching,
-                                       (a0, b0))
+        fields = _shaped_where_bending(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, warped2,
+                                       matching, (a0, b0))
     uv1, uv2, across, score, reason, precision = fields_to_matches(fields, M_I, grid_step, origin=(a0, b0))
     rows, cols = grid_points(fields.parallax.shape, grid_step, (a0, b0))  # fields_to_matches' order
     near_step, retried = zone[rows, cols], fields.retried[rows, cols]

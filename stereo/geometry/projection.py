@@ -4,8 +4,9 @@ Owns :func:`project` (space points to pixels through a 3x4 camera ``P``,
 002 eq. (2)), :func:`apply_homography` (image points through a 3x3 ``H``
 such as ``M_I``, 002 eq. (1)), :func:`translation` (the homography that
 shifts image points, to move ``M_I`` between windows of the images) and
-:func:`inside_image` (which image points fall in an image). None checks its arguments: they run on millions of
-points inside loops; the estimators that make ``P`` and ``H`` check theirs.
+:func:`inside_image` (which image points fall in an image). None checks
+its arguments: they run on millions of points inside loops; the
+estimators that make ``P`` and ``H`` check theirs.
 """
 
 from __future__ import annotations

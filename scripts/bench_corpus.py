@@ -58,6 +58,7 @@ from stereo.dem import make_dem
 from stereo.errors import ConfigError, StereoError, first_line
 from stereo.eval import score_dem
 from stereo.geometry import project
+from stereo.geometry.projection import inside_image
 from stereo.io.geotiff import read_geotiff, write_geotiff
 from stereo.io.pairfolder import read_pair
 from stereo.memory import keep_freed_memory
@@ -221,17 +222,19 @@ def make_corpus(folder, draws=CORPUS, workers: int = 1) -> dict[str, Path]:
 
 def parallax_range(pair_folder) -> float:
     """Range (px) of the true parallax off the best plane: the right image
-    positions of the truth DEM's cells minus the homography fitted to them
-    (least squares), along the residuals' main direction, from the 0.5th to
-    the 99.5th percentile."""
+    positions of the truth DEM's cells inside both images minus the
+    homography fitted to them (least squares), along the residuals' main
+    direction, from the 0.5th to the 99.5th percentile."""
     pair = read_pair(pair_folder)
     dem, grid = read_geotiff(pair.truth_dem)
     rows, cols = np.nonzero(np.isfinite(dem))
-    step = max(1, len(rows) // 40_000)
-    rows, cols = rows[::step], cols[::step]
     x, y = grid.colrow_to_xy(cols, rows)
     X = np.column_stack([x, y, dem[rows, cols]])
     ul, ur = project(pair.truth_cameras["left"], X), project(pair.truth_cameras["right"], X)
+    both = (inside_image(ul, (pair.left.width, pair.left.height))
+            & inside_image(ur, (pair.right.width, pair.right.height)))
+    step = max(1, int(both.sum()) // 40_000)
+    ul, ur = ul[both][::step], ur[both][::step]
     H, _ = cv2.findHomography(ul, ur, 0)
     mapped = cv2.perspectiveTransform(ul[None].astype(np.float64), H)[0]
     r = ur - mapped

@@ -21,8 +21,8 @@ files: left-right, left-third, right-third, their tie points the triplet's,
 for right-third the GCPs that both images see; GCP rows, truth cameras and
 the reference renamed to the pair's views), all scored on the same cells
 (``stereo eval`` of the triplet folder: the reference DSM's valid cells, or
-the ground the left and right cameras see; for a synthetic triplet also
-against its whole truth DEM, the ground any view sees):
+the ground the left and right cameras see; for a synthetic triplet also on
+all the ground, that the left camera and at least one other see):
 
 * ``../shared/data/pleiades_triplet``: completeness and NMAD both better than
   the best of its three pairs;
@@ -54,7 +54,7 @@ from pathlib import Path
 import numpy as np
 
 from stereo.dem import make_dem
-from stereo.eval import resample_to_grid, score_dem
+from stereo.eval import resample_to_grid, score_dem, visible_cells
 from stereo.io.geotiff import read_geotiff, write_geotiff
 from stereo.io.pairfolder import GroundControl, read_pair, write_pair
 from stereo.memory import keep_freed_memory
@@ -126,6 +126,17 @@ def pair_folder_of_triplet(triplet, a: str, b: str, folder: Path) -> Path:
     return folder
 
 
+def stereo_ground(folder: Path) -> np.ndarray:
+    """The cells of a synthetic triplet's truth that the left camera and at
+    least one other see: the ground a DEM of any of its pairs can be made of
+    (the truth itself reaches further, to what hides that ground)."""
+    pair = read_pair(folder)
+    truth, grid = read_geotiff(pair.truth_dem)
+    sizes = {view: (image.width, image.height) for view, image in zip(pair.views, pair.images)}
+    return np.logical_or.reduce([visible_cells(truth, grid, pair.truth_cameras, sizes, views=("left", view))
+                                 for view in pair.views if view != "left"])
+
+
 def triplet_figures(name: str, folder: Path, base: Path, config: str | None) -> tuple[list, list]:
     """A triplet's run and its three pairs' runs, scored on common cells: the
     rows of the runs' table and of the same-cells table."""
@@ -134,6 +145,7 @@ def triplet_figures(name: str, folder: Path, base: Path, config: str | None) -> 
     for a, b in TRIPLET_PAIRS:
         runs[f"{a}-{b}"] = pair_folder_of_triplet(folder, a, b, base / f"{name}_{a}_{b}")
     truth = read_pair(folder).truth_dem
+    ground = stereo_ground(folder) if truth is not None else None
     figures = {}
     for label, source in runs.items():
         out = base / f"{name}_{label}_out"
@@ -142,7 +154,7 @@ def triplet_figures(name: str, folder: Path, base: Path, config: str | None) -> 
         wall = time.perf_counter() - t
         scores = {"common": score_dem(folder, out)}
         if truth is not None:
-            scores["all ground"] = score_dem(folder, out, ref=truth)
+            scores["all ground"] = score_dem(folder, out, ref=truth, cells=ground)
         figures[label] = scores
         line = ", ".join(f"{mask}: completeness {s['completeness_pct']:.2f} %, NMAD {s['nmad_m']:.3f} m, "
                          f"RMSE {s['rmse_m']:.3f} m, bias {s['bias_m']:+.3f} m" for mask, s in scores.items())
@@ -170,7 +182,7 @@ def triplet_figures(name: str, folder: Path, base: Path, config: str | None) -> 
         for label in runs:
             if label == "triplet":
                 continue
-            both = has["triplet"] & has[label]
+            both = has["triplet"] & has[label] & (ground if mask == "all ground" else True)
             s3 = score_dem(folder, base / f"{name}_triplet_out", ref=reference, cells=both)
             s2 = score_dem(folder, base / f"{name}_{label}_out", ref=reference, cells=both)
             print(f"    on the {s3['cells_scored']} scored cells the triplet and {label} both have: "
@@ -256,7 +268,8 @@ def main() -> None:
                           "report build s"], pair_rows))
     if triplet_rows:
         parts.append("Triplets and their three pairs on the triplet's cells (`common`) and, for a synthetic\n"
-                     "triplet, on the whole truth (`all ground`); NMAD, RMSE, bias in m, wall in s:\n\n"
+                     "triplet, on all the ground the left camera and another see (`all ground`); NMAD, RMSE,\n"
+                     "bias in m, wall in s:\n\n"
                      + benchmarks_md.table(["triplet", "run", "cells", "completeness %", "NMAD", "RMSE", "bias",
                                             "wall"], triplet_rows))
         parts.append("The triplet against each pair on the cells both have (NMAD in m):\n\n" + benchmarks_md.table(

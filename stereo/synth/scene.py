@@ -92,6 +92,12 @@ RENDER_PIXELS = 1 << 20
 # Truth DEM rows made at once: the GeoTIFF's tile (a truth row of a 16384 px
 # pair has some 30000 cells, each made through a few float64 temporaries).
 TRUTH_STRIP_ROWS = 256
+# What truth/dem.tif covers (:func:`_truth_rows`), recorded in scene.json:
+# scenes written when it covered the stereo coverage only render again.
+TRUTH_COVERS = "columns seen by any view"
+# Where along a truth cell's column (0 the lowest ground, 1 its top) it is
+# projected to tell whether a view sees part of it.
+COLUMN_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
 # A relief asked for stays below this fraction of the flying height, so that
 # the terrain stays well below the cameras.
 MAX_RELIEF_OF_HEIGHT = 0.5
@@ -189,13 +195,15 @@ class SynthSpec:
 
     def rendered_in(self, folder) -> bool:
         """Whether the pair folder ``folder`` holds this spec's render: its
-        ``truth/scene.json`` records this spec (compared as JSON holds it), so
-        that a cache of rendered scenes renders only what changed."""
+        ``truth/scene.json`` records this spec (compared as JSON holds it) and
+        the truth's coverage :data:`TRUTH_COVERS`, so that a cache of rendered
+        scenes renders only what changed."""
         try:
-            recorded = json.loads((Path(folder) / "truth" / "scene.json").read_text())["spec"]
+            scene = json.loads((Path(folder) / "truth" / "scene.json").read_text())
+            recorded = scene["spec"]
         except (OSError, ValueError, KeyError, TypeError):
             return False
-        return recorded == json.loads(json.dumps(self.record()))
+        return recorded == json.loads(json.dumps(self.record())) and scene.get("truth_covers") == TRUTH_COVERS
 
 
 @dataclass(frozen=True, eq=False)
@@ -337,14 +345,27 @@ def _truth_dem(terrain: Terrain, truth: GeoGrid, cameras: dict, size: int, exact
                stride: int = 1) -> np.ndarray:
     """The heightfield at the truth cell centres (every ``stride``-th), NaN
     outside the stereo coverage: cells whose centre projects inside the left
-    image and at least one other (the ground a DEM can be made of, and all
-    that is scored)."""
-    return _truth_rows(terrain, truth, cameras, size, exact, 0, truth.height, stride)
+    image and at least one other (the ground a DEM can be made of, over which
+    the relief is measured)."""
+    return _truth_rows(terrain, truth, cameras, size, exact, 0, truth.height, stride, stereo=True)
 
 
 def _truth_rows(terrain: Terrain, truth: GeoGrid, cameras: dict, size: int, exact: bool, r0: int, r1: int,
-                stride: int = 1) -> np.ndarray:
-    """Rows ``r0 .. r1 - 1`` (every ``stride``-th row and column) of :func:`_truth_dem`."""
+                stride: int = 1, stereo: bool = False) -> np.ndarray:
+    """Rows ``r0 .. r1 - 1`` (every ``stride``-th row and column) of the
+    heightfield at the truth cell centres: NaN outside the stereo coverage
+    (:func:`_truth_dem`) with ``stereo``, else outside every view: the truth
+    DEM as written, ``truth/dem.tif``.
+
+    The written truth reaches past the stereo coverage because ``stereo eval``
+    casts rays on it to tell which cells both cameras see. A wall or slope
+    that hides a cell from a camera lies on the ray through the cell's pixel,
+    inside that view, but the cell it stands on may project outside it: a
+    tall building's roof leaves the image while its wall shows. So a cell is
+    kept where its column, from the lowest ground up to its top (sampled at
+    :data:`COLUMN_FRACTIONS` of its height), projects inside some view. Cut at
+    the stereo coverage, the truth lost those occluders, and the cells they
+    hide were scored as seen: up to a tenth of an oblique town's ground."""
     x, _ = truth.colrow_to_xy(np.arange(truth.width), 0.0)
     _, y = truth.colrow_to_xy(0.0, np.arange(truth.height))
     # Relative to the grid centre: UTM-sized products would lose digits.
@@ -357,15 +378,22 @@ def _truth_rows(terrain: Terrain, truth: GeoGrid, cameras: dict, size: int, exac
         col, row = hf.grid.xy_to_colrow(x[None, :], y[:, None])
         dem = bilinear(hf.z, col, row).astype(np.float32)
     x, y = (x - x0)[None, :], (y - y0)[:, None]
-    inside = {}
-    for name, P in cameras.items():
+
+    def inside(P: np.ndarray, z: np.ndarray) -> np.ndarray:
         p = P[:, 3] + P[:, 0] * x0 + P[:, 1] * y0
-        w = P[2, 0] * x + P[2, 1] * y + P[2, 2] * dem + p[2]
-        u = (P[0, 0] * x + P[0, 1] * y + P[0, 2] * dem + p[0]) / w
-        v = (P[1, 0] * x + P[1, 1] * y + P[1, 2] * dem + p[1]) / w
-        inside[name] = (u >= -0.5) & (u <= size - 0.5) & (v >= -0.5) & (v <= size - 0.5)
-    other = np.logical_or.reduce([m for name, m in inside.items() if name != "left"])
-    return np.where(inside["left"] & other, dem, np.float32(np.nan))
+        w = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + p[2]
+        u = (P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + p[0]) / w
+        v = (P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + p[1]) / w
+        return (u >= -0.5) & (u <= size - 0.5) & (v >= -0.5) & (v <= size - 0.5)
+
+    if stereo:
+        seen = {name: inside(P, dem) for name, P in cameras.items()}
+        other = np.logical_or.reduce([m for name, m in seen.items() if name != "left"])
+        return np.where(seen["left"] & other, dem, np.float32(np.nan))
+    lowest = float(np.nanmin(hf.z))
+    column = [lowest + f * (dem - lowest) for f in COLUMN_FRACTIONS]
+    covered = np.logical_or.reduce([inside(P, z) for P in cameras.values() for z in column])
+    return np.where(covered, dem, np.float32(np.nan))
 
 
 def _check_texture_size(truth: GeoGrid) -> None:
@@ -544,6 +572,7 @@ def prepare_pair(spec: SynthSpec, exact: bool | None = None) -> SyntheticPair:
         "texture_cell_m": texture.grid.resolution,
         "radiometry": {name: radiometry[name].as_dict() for name in spec.view_names},
         "gcp_noise_px": spec.gcp_noise,
+        "truth_covers": TRUTH_COVERS,
         "tiepoint_error_px": list(TIEPOINT_ERROR_PX),
         "measured": measured,
     }

@@ -15,8 +15,10 @@ from stereo.geometry.normalize import skew
 from stereo.io.geotiff import GeoGrid, read_geotiff, write_geotiff
 from stereo.io.pairfolder import read_pair
 from stereo.geometry import project
+from stereo.geometry.projection import inside_image
 from stereo.synth.cameras import camera_centre
 from stereo.synth.scene import SynthSpec, render_pair, write_synthetic_pair
+from stereo.synth.visibility import visible
 
 
 def true_q(P_left, P_right) -> np.ndarray:
@@ -108,6 +110,31 @@ def test_visibility_is_the_ground_both_cameras_see(pair_folder):
         assert uv.min() >= -0.5 and uv.max() <= 127.5
     only_left = visible_cells(truth, grid, pair.truth_cameras, sizes, views=("left",))
     assert seen.sum() < only_left.sum() and not (seen & ~only_left).any()
+
+
+def test_visibility_knows_the_occluders_outside_the_stereo_coverage():
+    """Tall buildings seen obliquely: walls show in a view whose roofs lie
+    outside it, and hide ground inside the stereo coverage. The written truth
+    keeps them, so the cells scored as seen are those the rendered scene's
+    own ray caster sees; the truth cut at the stereo coverage (as it once was
+    written) scores a few percent of hidden ground as seen."""
+    pair = render_pair(SynthSpec(terrain="urban", size=192, gsd=0.5, off_nadir=35.0, relief=60.0, seed=3))
+    sizes = {"left": (192, 192), "right": (192, 192)}
+    cameras = {name: pair.cameras[name] for name in sizes}
+    X, Y = pair.truth_grid.cell_centres()
+    XYZ = np.column_stack([X.ravel(), Y.ravel(), np.nan_to_num(pair.truth_dem).ravel()])
+    both = np.logical_and.reduce([inside_image(project(P, XYZ), sizes[name]) for name, P in cameras.items()])
+    cut = np.where(both.reshape(X.shape), pair.truth_dem, np.float32(np.nan))
+
+    def hidden_share(truth):
+        rows, cols = np.nonzero(visible_cells(truth, pair.truth_grid, cameras, sizes))
+        points = np.column_stack([X[rows, cols], Y[rows, cols], pair.truth_dem[rows, cols]])
+        seen = np.logical_and.reduce([visible(pair.caster, P, sizes[name], points, 0.25 * pair.truth_grid.resolution)
+                                      for name, P in cameras.items()])
+        return 1.0 - seen.mean()
+
+    assert hidden_share(pair.truth_dem) < 0.005
+    assert hidden_share(cut) > 0.04
 
 
 def test_resampling_from_another_grid_is_exact_on_a_plane(pair_folder, tmp_path):

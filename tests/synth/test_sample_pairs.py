@@ -57,5 +57,6 @@ def test_sample_pair_is_made_by_its_recorded_command(name):
 
 
 def test_sample_pairs_stay_small():
+    # Most of it is the truth DEMs, which cover every view (the occluders of the stereo coverage too).
     total = sum(p.stat().st_size for p in SAMPLES.rglob("*") if p.is_file())
-    assert total < 6e6
+    assert total < 7e6

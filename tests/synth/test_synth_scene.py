@@ -23,7 +23,7 @@ from stereo.geometry import project
 from stereo.synth.cameras import base_to_height
 from stereo.synth.radiometry import expose, random_radiometry
 from stereo.synth.raycast import RayCaster
-from stereo.synth.scene import SynthSpec, render_pair, render_radiance, write_synthetic_pair
+from stereo.synth.scene import COLUMN_FRACTIONS, SynthSpec, render_pair, render_radiance, write_synthetic_pair
 from stereo.synth.terrain import Heightfield, Terrain
 from stereo.synth.texture import make_texture
 from stereo.synth.visibility import overlap_fraction
@@ -174,17 +174,23 @@ def test_truth_dem_is_the_heightfield_on_its_grid(hills, tmp_path):
     dem, grid = read_geotiff(folder / "truth" / "dem.tif")
     assert grid == hills.truth_grid and grid.resolution == 4.0 and dem.dtype == np.float32
     valid = np.isfinite(dem)
-    assert 0.1 < valid.mean() < 0.9  # NaN outside the stereo coverage
+    assert 0.1 < valid.mean() < 0.9  # NaN outside every view
     X, Y = grid.cell_centres()
     z = hills.terrain.heightfield.sample(X[valid], Y[valid])
     np.testing.assert_allclose(dem[valid], z, atol=1e-4)
-    # Valid cells are those both images cover (a cell's centre inside each image).
-    XYZ = np.column_stack([X.ravel(), Y.ravel(), hills.terrain.heightfield.sample(X, Y).ravel()])
-    both = np.ones(len(XYZ), dtype=bool)
-    for P in hills.cameras.values():
-        uv = project(P, XYZ)
-        both &= np.all((uv >= -0.5) & (uv <= hills.spec.size - 0.5), axis=1)
-    np.testing.assert_array_equal(valid.ravel(), both)
+    # Valid cells are those whose column, from the lowest ground up, some image covers.
+    z = hills.terrain.heightfield.sample(X, Y).ravel()
+    lowest = float(np.nanmin(hills.terrain.heightfield.z))
+
+    def inside(P, height):
+        uv = project(P, np.column_stack([X.ravel(), Y.ravel(), height]))
+        return np.all((uv >= -0.5) & (uv <= hills.spec.size - 0.5), axis=1)
+
+    column = [inside(P, lowest + f * (z - lowest)) for P in hills.cameras.values() for f in COLUMN_FRACTIONS]
+    np.testing.assert_array_equal(valid.ravel(), np.logical_or.reduce(column))
+    tops = [inside(P, z) for P in hills.cameras.values()]
+    assert not (np.logical_or.reduce(tops) & ~valid.ravel()).any()
+    assert np.logical_and.reduce(tops).sum() < 0.9 * valid.sum()  # more than the stereo coverage
     # Every GCP lies on ground the DEM covers.
     xyz = hills.gcps.world_xyz
     col, row = grid.xy_to_colrow(xyz[:, 0], xyz[:, 1])
@@ -235,11 +241,17 @@ def test_later_options_at_their_defaults_leave_the_record_and_command_as_before(
 
 
 def test_relief_sets_the_truth_dems_peak_to_valley():
-    """``--relief 400``: the truth DEM (the ground the images see) spans 400 m
-    from valley to peak; the rest of the scene follows (GCPs on the surface)."""
+    """``--relief 400``: the truth DEM spans 400 m from valley to peak over the
+    ground both images cover; the rest of the scene follows (GCPs on the surface)."""
     pair = render_pair(SynthSpec(terrain="mountain", size=128, gsd=4.0, relief=400.0, focal=6.0, seed=3,
                                  roll_diff=180.0, gcp_noise=1.0))
-    span = float(np.nanmax(pair.truth_dem) - np.nanmin(pair.truth_dem))
+    X, Y = pair.truth_grid.cell_centres()
+    XYZ = np.column_stack([X.ravel(), Y.ravel(), pair.truth_dem.ravel()])
+    both = np.isfinite(XYZ[:, 2])
+    for P in pair.cameras.values():
+        uv = project(P, np.nan_to_num(XYZ))
+        both &= np.all((uv >= -0.5) & (uv <= 127.5), axis=1)
+    span = float(np.ptp(XYZ[both, 2]))
     assert span == pytest.approx(400.0, rel=0.02)
     X = pair.gcps.world_xyz
     np.testing.assert_allclose(X[:, 2], pair.terrain.heightfield.sample(X[:, 0], X[:, 1]), atol=0.005)

@@ -11,6 +11,7 @@ import tifffile
 
 from stereo.errors import ConfigError
 from stereo.geometry import project
+from stereo.geometry.projection import inside_image
 from stereo.io.geotiff import read_geotiff
 from stereo.io.pairfolder import read_pair
 from stereo.synth import scene as scene_module
@@ -93,7 +94,9 @@ def test_large_scene_gcps_are_first_hits_and_the_views_correlate(large):
     # The true correspondences of the truth DEM carry the texture from one view to the other.
     X, Y = large.truth_grid.cell_centres()
     valid = np.isfinite(large.truth_dem)
-    XYZ = np.column_stack([X[valid], Y[valid], large.truth_dem[valid]])[::7]
+    XYZ = np.column_stack([X[valid], Y[valid], large.truth_dem[valid]])
+    XYZ = XYZ[np.logical_and.reduce([inside_image(project(large.cameras[v], XYZ), (256, 256))
+                                     for v in ("left", "right")])][::7]  # the stereo coverage
     grey = {}
     for view in ("left", "right"):
         uv = project(large.cameras[view], XYZ)

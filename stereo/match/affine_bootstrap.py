@@ -219,10 +219,11 @@ def affine_bootstrap(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: lis
     radius = tie_search_radius(seed_t, coarsest, m.search_radius)
     for rounds in range(1, MAX_ROUNDS + 1):
         with listening(_in_round(rounds)):
-            # Unblurred (stereo.match.bandwidth): these rounds find the geometry, and blurred, the first image of a
-            # pair of different scenes matched the second well enough to pass.
+            # Unblurred (stereo.match.bandwidth), and the second image's search on the first's grid only
+            # (stereo.match.epipolar.backward_frame): these rounds find the geometry, and either way the first image
+            # of a pair of different scenes matched the second well enough to pass MIN_MATCHED_SHARE.
             dense = match_region(img1, mask1, img2, mask2, M, e1, seed_uv, seed_t, first_searches, coarse_radius=radius,
-                                 first_blur=np.zeros((2, 2)))
+                                 first_blur=np.zeros((2, 2)), backward_margin=0.0)
         ok = np.flatnonzero(dense.reason == 0)
         if len(ok) < 8:
             raise NotEnoughMatchesError(f"round {rounds}: {len(ok)} grid points matched along the tie points' "

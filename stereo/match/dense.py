@@ -20,6 +20,7 @@ from stereo.config import MatchingConfig
 from stereo.geometry.projection import apply_homography, translation
 from stereo.match.bandwidth import blurred, gaussian_kernel
 from stereo.match.epipolar import (
+    MAX_BACKWARD_MARGIN,
     ParallaxFields,
     fields_to_matches,
     grid_points,
@@ -266,6 +267,7 @@ def match_region(
     parallax_reach: float = 0.0,
     frames: tuple[Frame, Frame] | None = None,
     first_blur: np.ndarray,
+    backward_margin: float = MAX_BACKWARD_MARGIN,
 ) -> DenseMatches:
     """Dense epipolar matches of the grid points of ``region`` = (col0, row0,
     col1, row1) of the first image (default: all of it), on the grid, with
@@ -286,6 +288,8 @@ def match_region(
     level to the second's resolution (:func:`stereo.match.bandwidth.pair_blur`,
     one for all the tiles of a pair); a tile matched on one level (smaller
     than twice ``matching.pyramid_min_size``) is not blurred.
+    ``backward_margin``: how far the second image's search may reach past
+    the first image's edges (:func:`~stereo.match.epipolar.match_fields`).
     """
     window, min_size, grid_step = matching.window, matching.pyramid_min_size, matching.grid_step
     semi_global = semi_global_settings(matching)
@@ -309,7 +313,7 @@ def match_region(
     masks1[0] = seal_cuts(masks1[0], (f1[0] + a0, f1[1] + b0, f1[0] + a1, f1[1] + b1), shape1, window // 2)
     masks2[0] = seal_cuts(masks2[0], (f2[0] + p0, f2[1] + q0, f2[0] + p1, f2[1] + q1), shape2, window // 2)
     t0 = _coarse_prediction(seed_uv - [a0, b0], seed_t, pyr1[-1].shape, levels - 1)
-    fields = match_fields(pyr1, masks1, pyr2, masks2, M_tile, e_tile, t0, matching, coarse_radius)
+    fields = match_fields(pyr1, masks1, pyr2, masks2, M_tile, e_tile, t0, matching, coarse_radius, backward_margin)
     refine = semi_global is not None and semi_global.refine_window
     zone = step_zone(fields.parallax, fields.reason == 0, semi_global.refine_window if refine else window)
     if refine or matching.window_shape_sigma > 0:  # both measure the second image on the first's grid too

@@ -12,7 +12,9 @@ This module owns that 1-D search for whole images at once: for every
 candidate ``t`` the second image is resampled through ``M_I`` with
 ``cv2.remap`` and the normalised cross-correlation of every pixel's window is
 formed from box-filtered products, coarse to fine over the pyramid; then the
-same search from the second image back to the first, and the round-trip test;
+same search from the second image back to the first, on the first image's
+grid widened to where the matches reach past its edges
+(:func:`backward_frame`), and the round-trip test;
 then, at the finest level, the rejected pixels searched again from their
 accepted neighbours' parallax (:func:`retry_rejected`); last, each match's
 sub-pixel offset across its line, so that ``Q`` can be estimated again from
@@ -535,19 +537,103 @@ def upsample_field(t: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return 2.0 * up
 
 
-def round_trip(t: np.ndarray, s: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def round_trip(t: np.ndarray, s: np.ndarray, d: np.ndarray, frame: BackwardFrame | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
     """Distance between ``u`` and its round trip ``w + s(w) d(w)`` with
     ``w = u + t(u) d(u)`` (the left-right check of 002 section 3), and the
-    backward parallax ``s(w)`` there (NaN where ``w`` leaves the field)."""
+    backward parallax ``s(w)`` there (NaN where ``w`` leaves the field).
+    ``s`` and its direction field lie on ``frame`` (default: the first
+    image's own grid, with ``d``)."""
     h, w = t.shape
     v, u = np.mgrid[0:h, 0:w].astype(np.float32)
     wu = u + t * d[..., 0]
     wv = v + t * d[..., 1]
-    s_w = cv2.remap(s, wu, wv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
-    du = cv2.remap(d[..., 0], wu, wv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    dv = cv2.remap(d[..., 1], wu, wv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    d_s = d if frame is None else frame.direction
+    su, sv = (wu, wv) if frame is None else (wu + np.float32(frame.left), wv + np.float32(frame.top))
+    s_w = cv2.remap(s, su, sv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
+    du = cv2.remap(d_s[..., 0], su, sv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    dv = cv2.remap(d_s[..., 1], su, sv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     err = np.hypot(wu + s_w * du - u, wv + s_w * dv - v)
     return np.where(np.isfinite(err), err, np.inf), s_w
+
+
+# The backward search's frame reaches at most this share of the first
+# image's larger side past each of its edges: how far the parallax takes the
+# matches out, on the corpus's steepest scenes, is up to a third of the image.
+MAX_BACKWARD_MARGIN = 0.25
+
+
+@dataclass(frozen=True)
+class BackwardFrame:
+    """The grid of the second image's search at one level: the first image's
+    grid widened by ``left``, ``top``, ``right``, ``bottom`` pixels, so that
+    the matches ``u + t d`` that the parallax takes past the first image's
+    edges can be checked both ways too; ``direction`` is its direction field.
+    Its pixel ``(x, y)`` is the first image's ``(x - left, y - top)``."""
+
+    left: int
+    top: int
+    right: int
+    bottom: int
+    direction: np.ndarray
+
+    @property
+    def to_first(self) -> np.ndarray:
+        """The homography from this grid to the first image's."""
+        return np.array([[1.0, 0.0, -self.left], [0.0, 1.0, -self.top], [0.0, 0.0, 1.0]])
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.direction.shape[:2]
+
+    def crop(self, field: np.ndarray) -> np.ndarray:
+        """``field`` on this grid cut to the first image's."""
+        h, w = self.shape
+        return np.ascontiguousarray(field[self.top:h - self.bottom, self.left:w - self.right])
+
+
+def backward_frame(t: np.ndarray, d: np.ndarray, reach: int, epipole: np.ndarray,
+                   margin: float = MAX_BACKWARD_MARGIN) -> BackwardFrame:
+    """The :class:`BackwardFrame` of a level whose matches are searched at
+    ``u + (t + k) d`` for ``|k| <= reach`` (``t`` the prediction, ``d`` the
+    direction field, on the first image's grid; ``reach`` the search's
+    radius and half its window): as far past each edge as those matches
+    reach, up to ``margin`` (a share) of the larger side. Without it, a match
+    taken past the edge could never pass the left-right check, and the
+    pixels within the parallax's reach of the edges were mostly rejected
+    (and, at the coarse levels, predicted from the nearest accepted pixels
+    further in, often in the wrong basin): a band tens of pixels wide on the
+    corpus's steep scenes, where the GCPs near the edges then kept their
+    clicks (scripts/bench_corpus.py)."""
+    h, w = t.shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    spread = np.abs(d) * np.float32(reach)
+    reach_u, reach_v = u + t * d[..., 0], v + t * d[..., 1]
+    cap = int(np.ceil(margin * max(h, w)))
+
+    def past(amount: float) -> int:
+        return int(min(cap, max(0.0, np.ceil(amount))))
+
+    left = past(-float(np.min(reach_u - spread[..., 0])))
+    right = past(float(np.max(reach_u + spread[..., 0])) - (w - 1))
+    top = past(-float(np.min(reach_v - spread[..., 1])))
+    bottom = past(float(np.max(reach_v + spread[..., 1])) - (h - 1))
+    shape = (h + top + bottom, w + left + right)
+    frame = BackwardFrame(left, top, right, bottom, np.empty((0, 0, 2), np.float32))
+    return BackwardFrame(left, top, right, bottom, direction_field(shape, np.linalg.inv(frame.to_first) @ epipole))
+
+
+def reframe(s: np.ndarray, old: BackwardFrame | None, new: BackwardFrame, scale: int) -> np.ndarray:
+    """The backward field ``s`` of the frame ``old`` (None: the first image's
+    own grid) on the frame ``new`` of the level ``scale`` (1 or 2) times
+    finer, in its pixels; beyond ``old`` the nearest value."""
+    h, w = new.shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    left, top = (0, 0) if old is None else (old.left, old.top)
+    mu = (u - np.float32(new.left)) / np.float32(scale) + np.float32(left)
+    mv = (v - np.float32(new.top)) / np.float32(scale) + np.float32(top)
+    out = cv2.remap(s.astype(np.float32), mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return np.float32(scale) * out
 
 
 def both_ways(t: np.ndarray, s_back: np.ndarray, consistent: np.ndarray) -> np.ndarray:
@@ -604,7 +690,8 @@ class ParallaxFields:
     match is accepted, else one of the ``REJECT_*`` codes; ``direction``
     (``d``): the direction field; ``second_parallax`` (``s``): the second
     image's own search, on the first image's grid through ``M_I``
-    (:func:`warp_to_first`): its pixel ``w`` matches ``w + s(w) d(w)``.
+    (:func:`warp_to_first`; cut to it from the :func:`backward_frame` it
+    was searched on): its pixel ``w`` matches ``w + s(w) d(w)``.
     """
 
     parallax: np.ndarray
@@ -627,6 +714,7 @@ def match_fields(
     t_coarse: np.ndarray,
     matching: MatchingConfig,
     coarse_radius: int | None = None,
+    backward_margin: float = MAX_BACKWARD_MARGIN,
 ) -> ParallaxFields:
     """Coarse-to-fine dense epipolar matching with the left-right check.
 
@@ -641,7 +729,9 @@ def match_fields(
     :func:`stereo.match.sgm.semi_global_settings`). The parallaxes that pass
     the left-right check at level 0 are the mean of both searches'
     (:func:`both_ways`); ``matching.min_score``, ``lr_tolerance`` and
-    ``min_texture`` decide the rejections.
+    ``min_texture`` decide the rejections. The second image's search runs
+    on the first image's grid widened by up to ``backward_margin`` of its
+    larger side past each edge (:func:`backward_frame`; 0: on its grid).
 
     The two searches of a level run in two threads where the first image
     has at most :data:`CONCURRENT_MAX_PIXELS`: numpy and OpenCV release the
@@ -651,19 +741,19 @@ def match_fields(
     """
     with ThreadPoolExecutor(max_workers=2 if pyr1[0].size <= CONCURRENT_MAX_PIXELS else 1) as pool:
         return _match_fields(pool, pyr1, masks1, pyr2, masks2, M_I, epipole1, t_coarse, matching,
-                             coarse_radius or matching.search_radius)
+                             coarse_radius or matching.search_radius, backward_margin)
 
 
 def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: list[np.ndarray],
                   masks2: list[np.ndarray], M_I: np.ndarray, epipole1: np.ndarray, t_coarse: np.ndarray,
-                  matching: MatchingConfig, coarse_radius: int) -> ParallaxFields:
+                  matching: MatchingConfig, coarse_radius: int, backward_margin: float) -> ParallaxFields:
     """:func:`match_fields` with the thread ``pool`` for the two searches."""
     window, min_score = matching.window, matching.min_score
     lr_tolerance, min_texture = matching.lr_tolerance, matching.min_texture
     semi_global = semi_global_settings(matching)
     levels = len(pyr1)
     t = t_coarse.astype(np.float32)
-    s = -t
+    s, frame = -t, None
     for level in range(levels - 1, -1, -1):
         tell(f"level {levels - level} of {levels}")
         S = np.diag([0.5**level, 0.5**level, 1.0])
@@ -671,27 +761,31 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
         e = S @ epipole1
         shape = pyr1[level].shape
         d = direction_field(shape, e)
-        if level < levels - 1:
+        coarsest = level == levels - 1
+        if not coarsest:
             t = upsample_field(t, shape)
-            s = upsample_field(s, shape)
         win = window if level == 0 else max(5, window - 2 * level)
-        radius = coarse_radius if level == levels - 1 else matching.search_radius
+        radius = coarse_radius if coarsest else matching.search_radius
+        # The second image's search runs on the first image's grid widened to
+        # where this level's matches reach (backward_frame).
+        new_frame = backward_frame(t, d, radius + win // 2, e, backward_margin)
+        s, frame = reframe(s, frame, new_frame, 1 if coarsest else 2), new_frame
         mask2 = masks2[level].astype(np.float32)
         core = SEARCH_CORE if level == 0 else None
         forward = pool.submit(search_level, pyr1[level], pyr2[level], mask2, M, d, t, radius, win, min_texture,
                               semi_global, core)
-        warped, wmask = warp_to_first(pyr2[level], masks2[level], M, shape)
-        backward = pool.submit(search_level, warped, pyr1[level], masks1[level].astype(np.float32), None, d, s, radius,
-                               win, min_texture, semi_global, core)
+        warped, wmask = warp_to_first(pyr2[level], masks2[level], M @ frame.to_first, frame.shape)
+        backward = pool.submit(search_level, warped, pyr1[level], masks1[level].astype(np.float32), frame.to_first,
+                               frame.direction, s, radius, win, min_texture, semi_global, core)
         t, score, interior, valid, textured, curvature = forward.result()
         s, score_b, interior_b, valid_b, textured_b, _ = backward.result()
         if level > 0:
-            lr, _ = round_trip(t, s, d)
+            lr, _ = round_trip(t, s, d, frame)
             good = valid & textured & interior & (score >= min_score) & (lr <= max(lr_tolerance, 1.0))
             good_b = valid_b & textured_b & interior_b & (score_b >= min_score) & (wmask > 0)
             t = smooth_fill(t, good)
             s = smooth_fill(s, good_b)
-    lr, s_back = round_trip(t, s, d)
+    lr, s_back = round_trip(t, s, d, frame)
     t = both_ways(t, s_back, lr <= lr_tolerance)
     retried = np.zeros(t.shape, bool)
     if matching.retries:
@@ -706,12 +800,13 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
             def search(t0: np.ndarray, s0: np.ndarray):
                 forward = pool.submit(search_level, pyr1[0], pyr2[0], mask2, M, d, t0, RETRY_RADIUS, win, min_texture,
                                       semi_global, SEARCH_CORE)
-                backward = pool.submit(search_level, warped, pyr1[0], masks1[0].astype(np.float32), None, d, s0,
-                                       RETRY_RADIUS, win, min_texture, semi_global, SEARCH_CORE)
+                backward = pool.submit(search_level, warped, pyr1[0], masks1[0].astype(np.float32), frame.to_first,
+                                       frame.direction, s0, RETRY_RADIUS, win, min_texture, semi_global, SEARCH_CORE)
                 return forward.result(), backward.result()
 
-            again, s = retry_rejected(search, _Answer(t, score, curvature, lr, good), s, good_b, d,
-                                      textured & (masks1[0] > 0), matching)
+            again, s = retry_rejected(search, _Answer(t, score, curvature, lr, good), s, good_b,
+                                      lambda t_, s_: round_trip(t_, s_, d, frame), textured & (masks1[0] > 0),
+                                      matching)
             t, score, curvature, lr = again.t, again.score, again.curvature, again.lr
             retried = again.good & ~good
             interior |= retried
@@ -723,7 +818,7 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
     reason[~textured] = REJECT_TEXTURE
     reason[~valid | ~masks1[0]] = REJECT_OUTSIDE
     p = offset_across(pyr1[0], pyr2[0], masks2[0].astype(np.float32), M, d, t, window)
-    return ParallaxFields(parallax=t, across=p, score=score, reason=reason, direction=d, second_parallax=s,
+    return ParallaxFields(parallax=t, across=p, score=score, reason=reason, direction=d, second_parallax=frame.crop(s),
                           precision=precision, retried=retried)
 
 
@@ -740,7 +835,7 @@ class _Answer:
     good: np.ndarray
 
 
-def retry_rejected(search, answer: _Answer, s: np.ndarray, good_b: np.ndarray, d: np.ndarray,
+def retry_rejected(search, answer: _Answer, s: np.ndarray, good_b: np.ndarray, trip,
                    searchable: np.ndarray, matching: MatchingConfig) -> tuple[_Answer, np.ndarray]:
     """The finest level's ``searchable`` pixels (textured, in the first
     image) that were rejected, searched again
@@ -753,7 +848,8 @@ def retry_rejected(search, answer: _Answer, s: np.ndarray, good_b: np.ndarray, d
     ``search(t0, s0)`` runs both searches of the level from the predictions
     ``t0`` and ``s0`` and returns their :func:`search_level` answers;
     ``answer`` is the level's answer so far, ``s`` and ``good_b`` the
-    second image's field and its good pixels. Returns the answer with the
+    second image's field and its good pixels (on its own grid), ``trip(t,
+    s)`` their :func:`round_trip`. Returns the answer with the
     pixels the retries added, and the second image's field with its own.
     """
     t, score, curvature, lr, good = (np.array(a) for a in (answer.t, answer.score, answer.curvature, answer.lr,
@@ -770,7 +866,7 @@ def retry_rejected(search, answer: _Answer, s: np.ndarray, good_b: np.ndarray, d
         new_b = ~good_b & nvalid_b & ntextured_b & ninterior_b & (nscore_b >= min_score)
         s = np.where(new_b, ns, s)
         good_b |= new_b
-        nlr, ns_back = round_trip(nt, s, d)
+        nlr, ns_back = trip(nt, s)
         new = ~good & searchable & nvalid & ninterior & (nscore >= min_score) & (nlr <= lr_tolerance)
         t = np.where(new, both_ways(nt, ns_back, new), t)
         score = np.where(new, nscore, score)

@@ -7,7 +7,18 @@ import cv2
 import numpy as np
 import pytest
 
-from stereo.match.epipolar import _peak_fit, direction_field, hypothesis_field, offset_across, search_level
+from stereo.config import MatchingConfig
+from stereo.match.epipolar import (
+    MAX_BACKWARD_MARGIN,
+    _peak_fit,
+    backward_frame,
+    direction_field,
+    hypothesis_field,
+    match_fields,
+    offset_across,
+    reframe,
+    search_level,
+)
 
 from .synthetic import texture
 
@@ -98,3 +109,43 @@ def test_hypothesis_fields_take_the_lowest_highest_and_nearest_good_parallax():
     assert np.array_equal(hypothesis_field(t, good, "nearest")[20], nearest)
     with pytest.raises(ValueError):
         hypothesis_field(t, good, "median")
+
+
+def test_matches_taken_past_the_first_images_edge_pass_the_left_right_check():
+    """The second image extends past the first's right edge, where ``M_I``
+    takes it: its content is the first's 18 px on, ``M_I`` a shift of 30, so
+    every pixel's match lies 12 px along the lines, and for the last 12
+    columns outside the first image's grid. The second image's search runs
+    on a frame widened to there (:func:`backward_frame`), so they are checked
+    both ways and accepted like the rest; the first 18 columns, whose matches
+    leave the second image, are not."""
+    tex = texture(200, 7)
+    image1, image2 = tex[20:180, :160], tex[20:180, 18:178]
+    M_I = np.array([[1.0, 0.0, -30.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    ones = np.ones(image1.shape, bool)
+    fields = match_fields([image1], [ones], [image2], [ones], M_I, np.array([1.0, 0.0, 0.0]),
+                          np.zeros(image1.shape, np.float32), MatchingConfig(), 16)
+    half = MatchingConfig().window // 2
+    rows = slice(2 * half, -2 * half)
+    past = fields.reason[rows, 148:160 - half] == 0
+    assert past.mean() > 0.95
+    error = np.abs(fields.parallax[rows, 148:160 - half][past] - 12.0)
+    assert np.median(error) < 0.01 and np.percentile(error, 90) < 0.1 and error.max() < 0.2  # windows cut by the edge
+    assert (fields.reason[rows, : 18 - half] != 0).all()
+    inner = fields.reason[rows, 18 + half: 148] == 0
+    assert inner.mean() > 0.98
+
+
+def test_the_backward_frame_reaches_as_far_as_the_matches_and_no_further():
+    """A field taking every pixel 12 px along +u, searched 5 px around that:
+    the frame widens 17 px to the right only; a field taking them 1000 px
+    stops at MAX_BACKWARD_MARGIN of the larger side."""
+    d = direction_field((40, 100), np.array([1.0, 0.0, 0.0]))
+    frame = backward_frame(np.full((40, 100), 12.0, np.float32), d, 5, np.array([1.0, 0.0, 0.0]))
+    assert (frame.left, frame.top, frame.right, frame.bottom) == (0, 0, 17, 0)
+    assert frame.shape == (40, 117) and frame.crop(np.zeros(frame.shape)).shape == (40, 100)
+    far = backward_frame(np.full((40, 100), 1000.0, np.float32), d, 5, np.array([1.0, 0.0, 0.0]))
+    assert far.right == int(np.ceil(MAX_BACKWARD_MARGIN * 100)) and far.left == 0
+    # reframe: a field of 3 px on the first image's grid, on the frame of a level twice as fine.
+    s = reframe(np.full((20, 50), 3.0, np.float32), None, frame, 2)
+    assert s.shape == frame.shape and np.allclose(s, 6.0)

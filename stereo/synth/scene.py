@@ -225,8 +225,9 @@ class SyntheticPair:
     caster : RayCaster
         On the rendered heightfield.
     truth_dem : (H, W) float32 array or None
-        The heightfield at the truth grid's cell centres, NaN outside every
-        view; None for a pair made by :func:`prepare_pair` (:meth:`truth_strips`).
+        The heightfield at the truth grid's cell centres, NaN where no view
+        sees any of a cell's column (:func:`_truth_rows`); None for a pair
+        made by :func:`prepare_pair` (:meth:`truth_strips`).
     truth_grid : GeoGrid
     gcps : GroundControl
     tiepoints : (uv_left, uv_right)
@@ -354,8 +355,8 @@ def _truth_rows(terrain: Terrain, truth: GeoGrid, cameras: dict, size: int, exac
                 stride: int = 1, stereo: bool = False) -> np.ndarray:
     """Rows ``r0 .. r1 - 1`` (every ``stride``-th row and column) of the
     heightfield at the truth cell centres: NaN outside the stereo coverage
-    (:func:`_truth_dem`) with ``stereo``, else outside every view: the truth
-    DEM as written, ``truth/dem.tif``.
+    (:func:`_truth_dem`) with ``stereo``, else where no view sees any of the
+    cell's column (below): the truth DEM as written, ``truth/dem.tif``.
 
     The written truth reaches past the stereo coverage because ``stereo eval``
     casts rays on it to tell which cells both cameras see. A wall or slope

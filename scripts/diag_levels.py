@@ -65,13 +65,15 @@ def observed_dense_stage(record: list):
         return result
 
     def match_fields(pyr1, masks1, pyr2, masks2, M, *args, **kwargs):
-        current["M"] = M
+        current["M"], current["pyr1"] = M, pyr1
         current["fields"] = originals[1](pyr1, masks1, pyr2, masks2, M, *args, **kwargs)
         return current["fields"]
 
     def search_level(reference, target, target_mask, H, d, t0, radius, window, *args, **kwargs):
         answer = originals[2](reference, target, target_mask, H, d, t0, radius, window, *args, **kwargs)
-        if H is not None and "searches" in current:  # the forward search (the backward one has no homography)
+        # The forward search is the one whose reference is a level of the first image (the backward one's is the
+        # second image warped onto the first's grid, widened: it has a homography too, to that frame).
+        if "searches" in current and any(reference is level for level in current.get("pyr1", ())):
             core = args[2] if len(args) > 2 else kwargs.get("core")
             current["searches"].append(dict(reference=reference, target=target, target_mask=target_mask, H=H, d=d,
                                             t0=t0.copy(), radius=radius, window=window, core=core,

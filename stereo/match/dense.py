@@ -22,6 +22,7 @@ from stereo.match.bandwidth import blurred, gaussian_kernel
 from stereo.match.epipolar import (
     MAX_BACKWARD_MARGIN,
     ParallaxFields,
+    both_ways,
     fields_to_matches,
     grid_points,
     match_fields,
@@ -221,7 +222,7 @@ def _shaped_where_bending(fields: ParallaxFields, zone: np.ndarray, image1: np.n
     t[rows, cols] = forward
     lr, s_back = round_trip(t, np.where(valid_b, s, np.nan).astype(np.float32), d)
     closes = lr[rows, cols] <= matching.lr_tolerance
-    t[rows, cols] = np.where(closes, 0.5 * (forward - s_back[rows, cols]), forward)
+    t[rows, cols] = both_ways(forward, s_back[rows, cols], closes)
     return replace(fields, parallax=t)
 
 

@@ -31,7 +31,7 @@ import numpy as np
 from scipy import ndimage
 
 from stereo.config import MatchingConfig
-from stereo.geometry.projection import apply_homography
+from stereo.geometry.projection import apply_homography, translation
 from stereo.match.census import census, hamming_cost
 from stereo.match.correlate import parabola_offset
 from stereo.match.sgm import SemiGlobal, aggregate, discontinuity_zone, semi_global_settings
@@ -580,7 +580,7 @@ class BackwardFrame:
     @property
     def to_first(self) -> np.ndarray:
         """The homography from this grid to the first image's."""
-        return np.array([[1.0, 0.0, -self.left], [0.0, 1.0, -self.top], [0.0, 0.0, 1.0]])
+        return translation(-self.left, -self.top)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -619,8 +619,7 @@ def backward_frame(t: np.ndarray, d: np.ndarray, reach: int, epipole: np.ndarray
     top = past(-float(np.min(reach_v - spread[..., 1])))
     bottom = past(float(np.max(reach_v + spread[..., 1])) - (h - 1))
     shape = (h + top + bottom, w + left + right)
-    frame = BackwardFrame(left, top, right, bottom, np.empty((0, 0, 2), np.float32))
-    return BackwardFrame(left, top, right, bottom, direction_field(shape, np.linalg.inv(frame.to_first) @ epipole))
+    return BackwardFrame(left, top, right, bottom, direction_field(shape, translation(left, top) @ epipole))
 
 
 def reframe(s: np.ndarray, old: BackwardFrame | None, new: BackwardFrame, scale: int) -> np.ndarray:

@@ -60,7 +60,7 @@ import cv2
 import numpy as np
 
 from stereo.match.correlate import parabola_offset, window_offsets
-from stereo.match.epipolar import along_lines, epipolar_lines
+from stereo.match.epipolar import along_lines, both_ways, epipolar_lines
 
 SUPPORT_PX = 1.0
 MIN_SCORE = 0.9
@@ -407,5 +407,5 @@ def with_backward(forward: Slanted, rows: np.ndarray, cols: np.ndarray, d: np.nd
                            np.where(valid, s, 0.0).astype(np.float32), pr, pc, window)
     s_w = back.t + back.slope[:, 0] * (wu - pc) + back.slope[:, 1] * (wv - pr)
     agree = back.two_planes & (np.abs(t[pick] + s_w) < BACK_AGREE_PX)
-    t[pick] = np.where(agree, 0.5 * (t[pick] - s_w), t[pick])
+    t[pick] = both_ways(t[pick], s_w, agree)
     return t

@@ -280,9 +280,11 @@ class SyntheticPair:
 
     def truth_strips(self):
         """The truth DEM (see ``truth_dem``) by strips of :data:`TRUTH_STRIP_ROWS` rows."""
+        lowest = self.terrain.heightfield.z_range()[0]
         for r0 in range(0, self.truth_grid.height, TRUTH_STRIP_ROWS):
             r1 = min(self.truth_grid.height, r0 + TRUTH_STRIP_ROWS)
-            yield _truth_rows(self.terrain, self.truth_grid, self.cameras, self.spec.size, self.exact, r0, r1)
+            yield _truth_rows(self.terrain, self.truth_grid, self.cameras, self.spec.size, self.exact, r0, r1,
+                              columns_from=lowest)
 
 
 def _footprint_bounds(cameras: dict, size: int, z_lo: float, z_hi: float) -> tuple[float, float, float, float]:
@@ -348,15 +350,16 @@ def _truth_dem(terrain: Terrain, truth: GeoGrid, cameras: dict, size: int, exact
     outside the stereo coverage: cells whose centre projects inside the left
     image and at least one other (the ground a DEM can be made of, over which
     the relief is measured)."""
-    return _truth_rows(terrain, truth, cameras, size, exact, 0, truth.height, stride, stereo=True)
+    return _truth_rows(terrain, truth, cameras, size, exact, 0, truth.height, stride)
 
 
 def _truth_rows(terrain: Terrain, truth: GeoGrid, cameras: dict, size: int, exact: bool, r0: int, r1: int,
-                stride: int = 1, stereo: bool = False) -> np.ndarray:
+                stride: int = 1, columns_from: float | None = None) -> np.ndarray:
     """Rows ``r0 .. r1 - 1`` (every ``stride``-th row and column) of the
     heightfield at the truth cell centres: NaN outside the stereo coverage
-    (:func:`_truth_dem`) with ``stereo``, else where no view sees any of the
-    cell's column (below): the truth DEM as written, ``truth/dem.tif``.
+    (:func:`_truth_dem`), or with ``columns_from`` (the lowest ground, m)
+    where no view sees any of the cell's column from there up (below): the
+    truth DEM as written, ``truth/dem.tif``.
 
     The written truth reaches past the stereo coverage because ``stereo eval``
     casts rays on it to tell which cells both cameras see. A wall or slope
@@ -387,12 +390,11 @@ def _truth_rows(terrain: Terrain, truth: GeoGrid, cameras: dict, size: int, exac
         v = (P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + p[1]) / w
         return (u >= -0.5) & (u <= size - 0.5) & (v >= -0.5) & (v <= size - 0.5)
 
-    if stereo:
+    if columns_from is None:
         seen = {name: inside(P, dem) for name, P in cameras.items()}
         other = np.logical_or.reduce([m for name, m in seen.items() if name != "left"])
         return np.where(seen["left"] & other, dem, np.float32(np.nan))
-    lowest = float(np.nanmin(hf.z))
-    column = [lowest + f * (dem - lowest) for f in COLUMN_FRACTIONS]
+    column = [columns_from + f * (dem - columns_from) for f in COLUMN_FRACTIONS]
     covered = np.logical_or.reduce([inside(P, z) for P in cameras.values() for z in column])
     return np.where(covered, dem, np.float32(np.nan))
 

@@ -488,13 +488,22 @@ def smooth_fill(t: np.ndarray, good: np.ndarray, size: int = 5) -> np.ndarray:
 
 # The retries' predictions (:func:`retry_rejected`), in turn: the lowest and
 # the highest accepted parallax within RETRY_NEIGHBOURHOOD px of a pixel,
-# then the nearest accepted one. Rejected pixels are mostly ones whose
+# then the nearest accepted one, then each search's field from the other's
+# matches (:func:`crossed_field`). Rejected pixels are mostly ones whose
 # prediction fell in the wrong basin beside an occlusion, a wall or the
 # image's edge, where the coarse windows blended two surfaces: the ground
 # beside a wall takes the lowest parallax around it, a roof the highest
 # (the side of the step the prediction missed). The neighbourhood was
 # chosen among 15, 31 and 61 px on corpus scenes (scripts/bench_corpus.py).
-RETRY_HYPOTHESES = ("lowest", "highest", "nearest")
+# The two searches go wrong in different places, so one's matches often
+# hold the basin the other missed (a hole wider than the neighbourhood, a
+# street between tall buildings), and a first image's match that is right
+# but failed the round trip gets a second image's search from it. First in
+# turn, it matches more of the corpus's towns, but beside occlusions, where
+# both searches fatten a near surface alike, it also passes more wrong
+# matches (tests/match/test_sgm.py's step, the motorcycle of
+# scripts/bench_match.py); last, it adds to what the neighbours could not.
+RETRY_HYPOTHESES = ("lowest", "highest", "nearest", "crossed")
 RETRY_NEIGHBOURHOOD = 31
 # A retry searches this far (px) around its prediction, a neighbour's
 # parallax: as far as the first search gains nothing more on those scenes,
@@ -526,6 +535,51 @@ def hypothesis_field(t: np.ndarray, good: np.ndarray, which: str, size: int = RE
     if none.any():  # the nearest, a distance transform of the level, only where a square holds no good pixel
         extreme[none] = smooth_fill(t, good)[none]
     return extreme
+
+
+def _landings(t: np.ndarray, good: np.ndarray, d: np.ndarray, offset: tuple[int, int]
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where the ``good`` matches ``u + t(u) d(u)`` land on a grid whose
+    pixel (0, 0) is ``offset`` (x, y) on ``t``'s: columns, rows (float) and
+    their ``t``."""
+    rows, cols = np.nonzero(good)
+    tu = t[rows, cols]
+    return cols + tu * d[rows, cols, 0] - offset[0], rows + tu * d[rows, cols, 1] - offset[1], tu
+
+
+def crossed_field(t: np.ndarray, good: np.ndarray, d: np.ndarray, shape: tuple[int, int],
+                  offset: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """A prediction of the other search's parallax field from the ``good``
+    matches of ``t`` (direction field ``d``): pixel ``u`` matches ``w = u +
+    t(u) d(u)``, so the other field at ``w`` is ``-t(u)`` (its direction at
+    ``w`` points along the same epipolar line), on the grid of ``shape``
+    whose pixel (0, 0) is ``offset`` (x, y) on ``t``'s; between the matches
+    it lands on, the nearest (:func:`smooth_fill`)."""
+    wu, wv, tu = _landings(t, good, d, offset)
+    wu, wv = np.rint(wu).astype(np.intp), np.rint(wv).astype(np.intp)
+    h, w = shape
+    inside = (wu >= 0) & (wu < w) & (wv >= 0) & (wv < h)
+    field = np.zeros(shape, np.float32)
+    landed = np.zeros(shape, bool)
+    field[wv[inside], wu[inside]] = -tu[inside]
+    landed[wv[inside], wu[inside]] = True
+    return smooth_fill(field, landed)
+
+
+def landed_on(t: np.ndarray, good: np.ndarray, d: np.ndarray, shape: tuple[int, int],
+              offset: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """The pixels of the grid of ``shape`` (pixel (0, 0) at ``offset`` on
+    ``t``'s) that the round trips of the ``good`` matches of ``t`` read
+    (:func:`round_trip` interpolates the other field between the pixels
+    around each match, one where it falls on a pixel)."""
+    wu, wv, _ = _landings(t, good, d, offset)
+    h, w = shape
+    out = np.zeros(shape, bool)
+    for c in (np.floor(wu), np.ceil(wu)):
+        for r in (np.floor(wv), np.ceil(wv)):
+            inside = (c >= 0) & (c < w) & (r >= 0) & (r < h)
+            out[r[inside].astype(np.intp), c[inside].astype(np.intp)] = True
+    return out
 
 
 def upsample_field(t: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -803,9 +857,9 @@ def _match_fields(pool: ThreadPoolExecutor, pyr1: list[np.ndarray], masks1: list
                                        frame.direction, s0, RETRY_RADIUS, win, min_texture, semi_global, SEARCH_CORE)
                 return forward.result(), backward.result()
 
-            again, s = retry_rejected(search, _Answer(t, score, curvature, lr, good), s, good_b,
-                                      lambda t_, s_: round_trip(t_, s_, d, frame), textured & (masks1[0] > 0),
-                                      matching)
+            answered = valid & textured & interior & (score >= min_score) & (masks1[0] > 0)
+            again, s = retry_rejected(search, _Answer(t, score, curvature, lr, good), s, score_b, good_b, d, frame,
+                                      answered, textured & (masks1[0] > 0), matching)
             t, score, curvature, lr = again.t, again.score, again.curvature, again.lr
             retried = again.good & ~good
             interior |= retried
@@ -834,44 +888,76 @@ class _Answer:
     good: np.ndarray
 
 
-def retry_rejected(search, answer: _Answer, s: np.ndarray, good_b: np.ndarray, trip,
-                   searchable: np.ndarray, matching: MatchingConfig) -> tuple[_Answer, np.ndarray]:
+def retry_rejected(search, answer: _Answer, s: np.ndarray, score_b: np.ndarray, good_b: np.ndarray, d: np.ndarray,
+                   frame: BackwardFrame | None, answered: np.ndarray, searchable: np.ndarray, matching: MatchingConfig
+                   ) -> tuple[_Answer, np.ndarray]:
     """The finest level's ``searchable`` pixels (textured, in the first
     image) that were rejected, searched again
     ``matching.retries`` times from the predictions of
     :data:`RETRY_HYPOTHESES` in turn (:func:`hypothesis_field`; the second
     image's field from the opposite extreme, its parallax running the other
-    way), both ways and with the same checks; a pixel that passes them takes
-    the new match, and accepted pixels keep theirs, so a retry only adds.
+    way; ``"crossed"``: each field from the other's matches), both ways and
+    with the same checks; a pixel that passes them takes the new match, and
+    accepted pixels keep theirs, so a retry only adds. The second image's
+    field takes a retry's match where it had none, or where it scores higher
+    and no accepted match's round trip reads it: a first image's match that
+    is right fails the round trip where the second's search went wrong at
+    its end.
 
     ``search(t0, s0)`` runs both searches of the level from the predictions
     ``t0`` and ``s0`` and returns their :func:`search_level` answers;
-    ``answer`` is the level's answer so far, ``s`` and ``good_b`` the
-    second image's field and its good pixels (on its own grid), ``trip(t,
-    s)`` their :func:`round_trip`. Returns the answer with the
-    pixels the retries added, and the second image's field with its own.
+    ``answer`` is the level's answer so far, ``s``, ``score_b`` and
+    ``good_b`` the second image's field, its scores and its good pixels (on
+    ``frame``, None: the first image's grid), ``d`` the first image's
+    direction field, and ``answered`` the first image's pixels whose match
+    passed every check but perhaps the round trip. Returns the answer with
+    the pixels the retries added, and the second image's field with its own.
     """
     t, score, curvature, lr, good = (np.array(a) for a in (answer.t, answer.score, answer.curvature, answer.lr,
                                                              answer.good))
-    s, good_b = s.copy(), good_b.copy()
+    s, score_b, good_b = s.copy(), score_b.copy(), good_b.copy()
     opposite = {"lowest": "highest", "highest": "lowest", "nearest": "nearest"}
     min_score, lr_tolerance = matching.min_score, matching.lr_tolerance
+    d_s, shape_s = (d, t.shape) if frame is None else (frame.direction, frame.shape)
+    to_s = (0, 0) if frame is None else (-frame.left, -frame.top)
+
+    def trip(t_: np.ndarray, s_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return round_trip(t_, s_, d, frame)
+
     for i in range(matching.retries):
         if not (searchable & ~good).any():
             break
         which = RETRY_HYPOTHESES[i % len(RETRY_HYPOTHESES)]
+        if which == "crossed":
+            t0 = crossed_field(s, good_b, d_s, t.shape, (-to_s[0], -to_s[1]))
+            s0 = crossed_field(t, answered, d, shape_s, to_s)
+            # Only where the other's matches land: none land where one image's view is hidden from the other's.
+            reach_t = landed_on(s, good_b, d_s, t.shape, (-to_s[0], -to_s[1]))
+            reach_s = landed_on(t, answered, d, shape_s, to_s)
+        else:
+            t0, s0 = hypothesis_field(t, good, which), hypothesis_field(s, good_b, opposite[which])
+            reach_t = reach_s = True
         (nt, nscore, ninterior, nvalid, _, ncurvature), (ns, nscore_b, ninterior_b, nvalid_b, ntextured_b, _) = \
-            search(hypothesis_field(t, good, which), hypothesis_field(s, good_b, opposite[which]))
-        new_b = ~good_b & nvalid_b & ntextured_b & ninterior_b & (nscore_b >= min_score)
+            search(t0, s0)
+        free = ~good_b | ((nscore_b > score_b) & ~landed_on(t, good, d, shape_s, to_s))
+        new_b = free & reach_s & nvalid_b & ntextured_b & ninterior_b & (nscore_b >= min_score)
         s = np.where(new_b, ns, s)
+        score_b = np.where(new_b, nscore_b, score_b)
         good_b |= new_b
+        # The first image's earlier answers whose round trip closes now.
+        olr, os_back = trip(t, s)
+        closed = ~good & searchable & answered & (olr <= lr_tolerance)
+        t = np.where(closed, both_ways(t, os_back, closed), t)
+        lr = np.where(closed, olr, lr)
+        good |= closed
         nlr, ns_back = trip(nt, s)
-        new = ~good & searchable & nvalid & ninterior & (nscore >= min_score) & (nlr <= lr_tolerance)
+        new = ~good & searchable & reach_t & nvalid & ninterior & (nscore >= min_score) & (nlr <= lr_tolerance)
         t = np.where(new, both_ways(nt, ns_back, new), t)
         score = np.where(new, nscore, score)
         curvature = np.where(new, ncurvature, curvature)
         lr = np.where(new, nlr, lr)
         good |= new
+        answered |= new
     return _Answer(t, score, curvature, lr, good), s
 
 

@@ -10,13 +10,20 @@ import pytest
 from stereo.config import MatchingConfig
 from stereo.match.epipolar import (
     MAX_BACKWARD_MARGIN,
+    RETRY_HYPOTHESES,
+    RETRY_NEIGHBOURHOOD,
+    _Answer,
     _peak_fit,
     backward_frame,
+    crossed_field,
     direction_field,
     hypothesis_field,
+    landed_on,
     match_fields,
     offset_across,
     reframe,
+    retry_rejected,
+    round_trip,
     search_level,
 )
 
@@ -109,6 +116,88 @@ def test_hypothesis_fields_take_the_lowest_highest_and_nearest_good_parallax():
     assert np.array_equal(hypothesis_field(t, good, "nearest")[20], nearest)
     with pytest.raises(ValueError):
         hypothesis_field(t, good, "median")
+
+
+@pytest.mark.parametrize("offset", [(0, 0), (12, -7)])
+def test_a_crossed_field_closes_the_round_trip_of_the_matches_it_comes_from(offset):
+    """A slanted forward field ``t`` (3 to 17 px) towards an epipole off the
+    image: the other search's field predicted from its good matches, on a
+    grid shifted by ``offset``, takes every good pixel back to within half
+    a pixel (the landing spots are rounded to whole pixels) and reads
+    ``-t`` at the matches; the rejected pixels' answers are left out."""
+    h, w = 60, 90
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    t = (3.0 + 0.1 * u + 0.05 * v).astype(np.float32)
+    good = np.ones(t.shape, bool)
+    good[20:30, 40:50] = False
+    t[20:30, 40:50] = 40.0  # a wrong answer, which must not land anywhere
+    d = direction_field(t.shape, np.array([900.0, 200.0, 1.0]))
+    shape = (h + 20, w + 40)
+    s = crossed_field(t, good, d, shape, offset)
+    frame = type("Frame", (), {"left": -offset[0], "top": -offset[1], "direction": direction_field(
+        shape, np.array([900.0 - offset[0], 200.0 - offset[1], 1.0]))})
+    err, s_back = round_trip(t, s, d, frame)
+    wu, wv = u + t * d[..., 0] - offset[0], v + t * d[..., 1] - offset[1]
+    ok = good & (wu >= 1) & (wu <= shape[1] - 2) & (wv >= 1) & (wv <= shape[0] - 2)  # landing inside the grid
+    assert ok.mean() > 0.6
+    assert np.max(err[ok]) < 0.5
+    assert np.max(np.abs(s_back[ok] + t[ok])) < 0.5
+    assert np.min(s) > -17.5  # the wrong answers' -40 is nowhere
+
+
+def test_a_retry_from_the_crossed_fields_passes_a_right_match_whose_round_trip_ended_wrong():
+    """Every first-image pixel's match is right (4 px along the lines); the
+    second image's field is wrong (+6) over a band 60 px wide, wider than
+    the retries' neighbourhood, and over a narrow one, so the matches that
+    end there fail the round trip. The neighbours' hypotheses hold only the
+    wrong +6 in the wide band's middle; the last retry predicts the second
+    field from the first's matches, its search finds -4 there with a score
+    of 0.9, which replaces the band that scored 0.7, so those matches pass.
+    The narrow band scored 0.95, more than any retry's match, and stays."""
+    assert RETRY_HYPOTHESES[-1] == "crossed" and RETRY_NEIGHBOURHOOD < 45
+    shape = (30, 160)
+    d = direction_field(shape, np.array([1.0, 0.0, 0.0]))
+    t = np.full(shape, 4.0, np.float32)
+    s = np.full(shape, -4.0, np.float32)
+    score_b = np.full(shape, 0.8, np.float32)
+    s[:, 30:90], score_b[:, 30:90] = 6.0, 0.7
+    s[:, 120:130], score_b[:, 120:130] = 6.0, 0.95
+    ones = np.ones(shape, bool)
+
+    def search(t0, s0):
+        def one(p0, truth):  # finds the truth within 3 px of the prediction
+            hit = np.abs(p0 - truth) <= 3
+            found = np.where(hit, truth, p0).astype(np.float32)
+            return found, np.where(hit, 0.9, 0.2).astype(np.float32), ones, ones, ones, np.zeros(shape, np.float32)
+        return one(t0, 4.0), one(s0, -4.0)
+
+    lr, _ = round_trip(t, s, d)
+    good = lr <= 1.0
+    assert not good[:, 27:85].any() and not good[:, 117:125].any()
+    answer = _Answer(t, np.full(shape, 0.9, np.float32), np.zeros(shape, np.float32), lr, good)
+    middle = slice(45, 70)  # whose matches lie over 15 px inside the wide band
+    figures = []
+    for retries in (len(RETRY_HYPOTHESES) - 1, len(RETRY_HYPOTHESES)):
+        again, s_new = retry_rejected(search, answer, s, score_b, ones, d, None, ones, ones,
+                                      MatchingConfig(retries=retries))
+        # (the last row's round trip reads the field's edge, NaN beyond it, as every round trip there does)
+        figures.append(again.good[:-1, middle].mean())
+        assert np.allclose(again.t, 4.0) and not again.good[:, 117:125].any() and np.allclose(s_new[:, 120:130], 6.0)
+    assert figures[0] == 0.0 and figures[1] == 1.0
+    assert np.allclose(s_new[:, 31:90], -4.0)
+
+
+def test_landed_on_marks_the_pixels_round_trips_read():
+    """Matches 2.5 px to the right of the good pixels of one row: their round
+    trips read the pixels 2 and 3 px on, in that row only; none of the
+    rejected pixels' matches."""
+    t = np.full((6, 12), 2.5, np.float32)
+    good = np.zeros(t.shape, bool)
+    good[2, 1:4] = True
+    d = direction_field(t.shape, np.array([1.0, 0.0, 0.0]))
+    expected = np.zeros(t.shape, bool)
+    expected[2, 3:7] = True
+    assert np.array_equal(landed_on(t, good, d, t.shape), expected)
 
 
 def test_matches_taken_past_the_first_images_edge_pass_the_left_right_check():

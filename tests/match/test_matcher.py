@@ -108,7 +108,7 @@ def test_survives_a_tie_point_200_px_wrong():
 @pytest.mark.parametrize(
     ("config", "least_density", "most_bad", "most_bad_first"),
     [
-        # measured 84.0 % dense, 5.7 % of errors > 2 px; without the retries' matches 4.5 % (77.8 % dense
+        # measured 85.8 % dense, 6.0 % of errors > 2 px; without the retries' matches 4.5 % (78.5 % dense
         # before the retries): a fifth of those are wrong, on this indoor scene's occlusions
         (None, 0.81, 0.062, 0.05),
         # a 9 px window, a wider search and no retries: 79.3 %, 4.0 %

@@ -137,12 +137,13 @@ def test_retries_match_more_of_the_ground_beside_a_tall_step():
     """A square 24 px nearer than the plane: beside it the coarse levels'
     windows blend both and the finest search starts in the wrong basin.
     Searched again from the neighbours' lowest, highest and nearest
-    parallax, more of the ground both images see is matched right (measured
-    87.3 % to 89.0 %), with no more wrong matches among all (3.3 %)."""
+    parallax, then from the other search's matches (the default retries),
+    more of the ground both images see is matched right (measured 84.9 % to
+    87.3 %), with hardly more wrong matches among all (3.3 to 3.4 %)."""
     image1, image2, disp, _, hidden, tie1, tie2 = step_pair(near=30.0)
     seen = ~hidden
     figures = []
-    for retries in (0, 3):
+    for retries in (0, MatchingConfig().retries):
         matching = replace(MatchingConfig(), grid_step=1, retries=retries)
         result = match_pair(image1, image2, tie1, tie2, Config(matching=matching))
         cols, rows = result.uv1[:, 0].astype(int), result.uv1[:, 1].astype(int)
@@ -150,7 +151,7 @@ def test_retries_match_more_of_the_ground_beside_a_tall_step():
         right = np.zeros(seen.shape, bool)
         right[rows[err <= 1.0], cols[err <= 1.0]] = True
         figures.append(((right & seen).sum() / seen.sum(), np.mean(err > 1.0), int(result.retried.sum())))
-    (right0, bad0, retried0), (right3, bad3, retried3) = figures
-    assert retried0 == 0 and retried3 > 300
-    assert right3 > right0 + 0.01
-    assert bad3 < bad0 + 0.003
+    (right0, bad0, retried0), (right_n, bad_n, retried_n) = figures
+    assert retried0 == 0 and retried_n > 300
+    assert right_n > right0 + 0.01
+    assert bad_n < bad0 + 0.003

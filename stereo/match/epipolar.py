@@ -957,7 +957,7 @@ def retry_rejected(search, answer: _Answer, s: np.ndarray, score_b: np.ndarray, 
         curvature = np.where(new, ncurvature, curvature)
         lr = np.where(new, nlr, lr)
         good |= new
-        answered |= new
+        answered = answered | new
     return _Answer(t, score, curvature, lr, good), s
 
 

@@ -11,6 +11,7 @@ positive.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from stereo.errors import DegenerateError, InputError, NotEnoughMatchesError
@@ -385,73 +386,13 @@ def _required_iterations(inlier_ratio: float, confidence: float, sample: int, ca
     return int(min(cap, np.ceil(np.log1p(-confidence) / np.log1p(-good))))
 
 
-def fundamental_from_matches_robust(
-    uv1,
-    uv2,
-    threshold_px: float = 1.0,
-    confidence: float = 0.999,
-    max_iters: int = 10000,
-    seed: int = 0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """``Q`` and its inliers from matches with outliers: LO-MSAC over 7-point samples.
-
-    RANSAC (with the 7-point solver of 000 section 3 on minimal samples)
-    scored by MSAC, the sum over all points of ``min(d^2, t^2)`` with ``d`` the
-    symmetric epipolar distance of
-    :func:`~stereo.geometry.residuals.epipolar_distance` and
-    ``t = threshold_px``. Each new best hypothesis is polished by local
-    optimisation (the linear 8-point fit on its inliers, repeated while the
-    score improves). The number of draws adapts to the best inlier ratio ``w``:
-    ``log(1 - confidence) / log(1 - w^7)``, at most ``max_iters``. Samples
-    whose 7 points are nearly collinear in either image are skipped. The
-    answer is re-fitted by :func:`fundamental_from_matches` on its inliers and the
-    mask recomputed with the new ``Q``, until the mask stops changing (at most
-    ``ROBUST_REFITS`` times).
-
-    Parameters
-    ----------
-    uv1, uv2 : (N, 2) array_like
-        Matched points, ``N >= 8``.
-    threshold_px : float
-        Inlier threshold on the symmetric epipolar distance, pixels. With
-        Gaussian noise ``sigma`` in both images the distance of a true match is
-        about ``sigma * sqrt(2)`` rms, so ``3 sigma`` keeps about 96 % of the
-        true matches and ``4 sigma`` about 99.5 %.
-    confidence : float
-        Probability in (0, 1) of drawing at least one outlier-free sample.
-    max_iters : int
-        Upper bound on the number of samples.
-    seed : int
-        Seed of :func:`numpy.random.default_rng`; equal seeds give equal answers.
-
-    Returns
-    -------
-    Q : (3, 3) array
-        Unit Frobenius norm, rank 2.
-    inliers : (N,) bool array
-        ``epipolar_distance(Q, uv1, uv2) <= threshold_px``.
-
-    Raises
-    ------
-    NotEnoughMatchesError
-        Fewer than 8 matches, or fewer than 8 inliers found.
-    InputError
-        Shapes differ, NaN/inf coordinates or a parameter out of range.
-    DegenerateError
-        Coincident or collinear points, or inliers that do not determine ``Q``.
-    """
-    a, b = as_point_pairs(uv1, uv2, 8)
-    if not threshold_px > 0:
-        raise InputError(f"threshold_px: must be positive, got {threshold_px}")
-    if not 0.0 < confidence < 1.0:
-        raise InputError(f"confidence: must be in (0, 1), got {confidence}")
-    if max_iters < 1:
-        raise InputError(f"max_iters: must be at least 1, got {max_iters}")
+def _lo_msac_inliers(a: np.ndarray, b: np.ndarray, threshold_px: float, confidence: float, max_iters: int,
+                     seed: int) -> np.ndarray:
+    """Inliers (N,) of the best ``Q`` of LO-MSAC over 7-point samples (all
+    False when none has 8): see :func:`fundamental_from_matches_robust`."""
     n = len(a)
     x1n, T1 = normalize_points(a)
     x2n, T2 = normalize_points(b)
-    require_not_collinear(x1n, "uv1")
-    require_not_collinear(x2n, "uv2")
     rng = np.random.default_rng(seed)
     # Random order, so that the scorer's bail-out block is a random sample.
     order = rng.permutation(n)
@@ -476,7 +417,7 @@ def fundamental_from_matches_robust(
             cost, mask = refit_cost, scorer.sq_distance(refit) <= t2
         return cost, mask
 
-    best_cost, best_mask = np.inf, None
+    best_cost, best_mask = np.inf, np.zeros(n, dtype=bool)
     needed, it = max_iters, 0
     while it < needed:
         it += 1
@@ -493,15 +434,37 @@ def fundamental_from_matches_robust(
             if cost < best_cost:
                 best_cost, best_mask = local_optimum(Q, cost)
                 needed = _required_iterations(np.count_nonzero(best_mask) / n, confidence, 7, max_iters)
-
-    if best_mask is None or np.count_nonzero(best_mask) < 8:
-        found = 0 if best_mask is None else int(np.count_nonzero(best_mask))
-        raise NotEnoughMatchesError(
-            f"Q: only {found} of {n} matches agree on an epipolar geometry within {threshold_px} px; "
-            "at least 8 inliers are needed (raise threshold_px, or check the matches)"
-        )
     mask = np.empty(n, dtype=bool)
     mask[order] = best_mask
+    return mask
+
+
+def _usac_inliers(a: np.ndarray, b: np.ndarray, threshold_px: float, confidence: float, max_iters: int,
+                  seed: int) -> np.ndarray:
+    """Inliers (N,) by ``epipolar_distance <= threshold_px`` of OpenCV USAC's
+    ``Q`` (MAGSAC++ scoring, sigma-consensus local optimisation, its
+    degeneracy test; all False when it finds none)."""
+    params = cv2.UsacParams()
+    params.threshold = float(threshold_px)
+    params.confidence = float(confidence)
+    params.maxIterations = int(max_iters)
+    params.randomGeneratorState = int(seed)
+    params.sampler = cv2.SAMPLING_UNIFORM
+    params.score = cv2.SCORE_METHOD_MAGSAC
+    params.loMethod = cv2.LOCAL_OPTIM_SIGMA
+    params.final_polisher = cv2.NONE_POLISHER
+    Q, _ = cv2.findFundamentalMat(a, b, params)
+    if Q is None or Q.shape != (3, 3):
+        return np.zeros(len(a), dtype=bool)
+    return epipolar_distance(Q, a, b) <= threshold_px
+
+
+def _refit_inliers(a: np.ndarray, b: np.ndarray, mask: np.ndarray,
+                   threshold_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`fundamental_from_matches` on the inliers ``mask`` (N,) and the
+    mask recomputed with the new ``Q``, until the mask stops changing (at most
+    ``ROBUST_REFITS`` times): ``Q`` and its inliers."""
+    n = len(a)
     for _ in range(ROBUST_REFITS):
         Q = fundamental_from_matches(a[mask], b[mask])
         new_mask = epipolar_distance(Q, a, b) <= threshold_px
@@ -515,6 +478,110 @@ def fundamental_from_matches_robust(
         if converged:
             break
     return Q, mask
+
+
+def fundamental_from_matches_robust(
+    uv1,
+    uv2,
+    threshold_px: float = 1.0,
+    confidence: float = 0.999,
+    max_iters: int = 10000,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``Q`` and its inliers from matches with outliers: the better of LO-MSAC and OpenCV's USAC.
+
+    Both search for the ``Q`` of least MSAC cost, the sum over all points of
+    ``min(d^2, t^2)`` with ``d`` the symmetric epipolar distance of
+    :func:`~stereo.geometry.residuals.epipolar_distance` and
+    ``t = threshold_px``:
+
+    - LO-MSAC: RANSAC with the 7-point solver of 000 section 3 on minimal
+      samples, scored by the MSAC cost; each new best hypothesis is polished
+      by local optimisation (the linear 8-point fit on its inliers, repeated
+      while the cost falls). The number of draws adapts to the best inlier
+      ratio ``w``: ``log(1 - confidence) / log(1 - w^7)``, at most
+      ``max_iters``. Samples whose 7 points are nearly collinear in either
+      image are skipped.
+    - OpenCV's USAC (:func:`cv2.findFundamentalMat` with
+      :class:`cv2.UsacParams`): MAGSAC++ scoring with sigma-consensus local
+      optimisation, and a degeneracy test that rejects a ``Q`` whose support
+      is mostly one plane and recovers the epipolar geometry from the matches
+      off it.
+
+    Each answer's inliers are re-fitted by :func:`fundamental_from_matches`
+    and the mask recomputed with the new ``Q``, until the mask stops changing
+    (at most ``ROBUST_REFITS`` times); the re-fit of lower MSAC cost is
+    returned (LO-MSAC's on a tie). Why two: on gentle terrain, where most
+    matches lie near one plane, LO-MSAC can settle on a ``Q`` of the plane's
+    family that keeps the plane's matches and loses the few hundred that carry
+    the relief (the scene h104 of ``scripts/bench_corpus.py``; the test
+    ``test_robust_where_a_plane_dominates``), which USAC's degeneracy test
+    escapes; elsewhere MAGSAC++'s answer re-fits to a worse ``Q`` than
+    LO-MSAC's on some scenes of the corpus (mountains whose matches come from
+    the tie points' epipolar lines), so neither alone is kept.
+
+    Parameters
+    ----------
+    uv1, uv2 : (N, 2) array_like
+        Matched points, ``N >= 8``.
+    threshold_px : float
+        Inlier threshold on the symmetric epipolar distance, pixels. With
+        Gaussian noise ``sigma`` in both images the distance of a true match is
+        about ``sigma * sqrt(2)`` rms, so ``3 sigma`` keeps about 96 % of the
+        true matches and ``4 sigma`` about 99.5 %.
+    confidence : float
+        Probability in (0, 1) of drawing at least one outlier-free sample.
+    max_iters : int
+        Upper bound on the number of samples.
+    seed : int
+        Seed of :func:`numpy.random.default_rng` and of USAC's generator; equal
+        seeds give equal answers.
+
+    Returns
+    -------
+    Q : (3, 3) array
+        Unit Frobenius norm, rank 2.
+    inliers : (N,) bool array
+        ``epipolar_distance(Q, uv1, uv2) <= threshold_px``.
+
+    Raises
+    ------
+    NotEnoughMatchesError
+        Fewer than 8 matches, or fewer than 8 inliers found.
+    InputError
+        Shapes differ, NaN/inf coordinates or a parameter out of range.
+    DegenerateError
+        Coincident or collinear points, or inliers that do not determine ``Q``.
+    """
+    a, b = as_point_pairs(uv1, uv2, 8)
+    if not threshold_px > 0:
+        raise InputError(f"threshold_px: must be positive, got {threshold_px}")
+    if not 0.0 < confidence < 1.0:
+        raise InputError(f"confidence: must be in (0, 1), got {confidence}")
+    if max_iters < 1:
+        raise InputError(f"max_iters: must be at least 1, got {max_iters}")
+    require_not_collinear(normalize_points(a)[0], "uv1")
+    require_not_collinear(normalize_points(b)[0], "uv2")
+    masks = [search(a, b, threshold_px, confidence, max_iters, seed) for search in (_lo_msac_inliers, _usac_inliers)]
+    fits, errors = [], []
+    for mask in masks:
+        if np.count_nonzero(mask) < 8:
+            continue
+        try:
+            fits.append(_refit_inliers(a, b, mask, threshold_px))
+        except (NotEnoughMatchesError, DegenerateError) as err:
+            errors.append(err)
+    if not fits:
+        if errors:
+            raise errors[0]
+        raise NotEnoughMatchesError(
+            f"Q: only {max(int(np.count_nonzero(m)) for m in masks)} of {len(a)} matches agree on an epipolar "
+            f"geometry within {threshold_px} px; at least 8 inliers are needed (raise threshold_px, or check the "
+            "matches)"
+        )
+    t2 = float(threshold_px) ** 2
+    costs = [float(np.fmin(epipolar_distance(Q, a, b) ** 2, t2).sum()) for Q, _ in fits]  # NaN (at an epipole): t2
+    return fits[int(np.argmin(costs))]
 
 
 def epipoles(Q) -> tuple[np.ndarray, np.ndarray]:

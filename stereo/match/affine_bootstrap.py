@@ -33,9 +33,11 @@ level of at most :data:`ROUNDS_MAX_PIXELS`. The sparse stage
 (:mod:`stereo.match.sparse`) fits ``Q`` to the last round's matches and
 checks it as it checks the other ways. Since lines fitted to the tie points
 agree with them whatever the images show, the rounds are checked here too:
-a last round that matched too little of the overlap
-(:data:`MIN_MATCHED_SHARE`) or whose matches still move off the lines
-(:data:`UNSETTLED_PX`) is refused. Where the epipoles are near the images
+a last round whose matches still move off the lines (:data:`UNSETTLED_PX`)
+is refused, and so is one that confirmed too little of the overlap
+(:data:`MIN_CONFIRMED_SHARE`): the share matched along the lines, times the
+share of those the search across them kept, times the share of those on
+the lines of ``Q`` fitted to them. Where the epipoles are near the images
 (strong perspective), the affine start is too far off for the rounds, which
 may then settle on lines that are right only where they matched; a case for
 the other two ways, which the sparse stage tries first. Figures of the
@@ -77,11 +79,14 @@ MAX_ROUNDS = 4
 SETTLED_PX = 0.3
 UNSETTLED_PX = 1.5
 
-# A last round that matched fewer than this share of the grid points in the
-# overlap found no lines: pairs of different scenes, or tie points all wrong,
-# match 1-4 % along the lines their tie points give, the corpus's steepest
-# scenes 11 % and more.
-MIN_MATCHED_SHARE = 0.08
+# A last round that confirmed less than this share of the grid points in the
+# overlap (module docstring) found no lines. Each of the three shares alone
+# overlaps between pairs of different scenes (or tie points all wrong) and
+# the steepest real scenes; their product does not: with every scene of
+# scripts/bench_corpus.py forced through this way, and pairs of different
+# scenes made from them (the right image of another), the threshold sits
+# about halfway (in ratio) between the two sets.
+MIN_CONFIRMED_SHARE = 0.06
 
 # The search across the lines (px of the level searched) reaches as far as
 # the first, affine Q errs on the corpus's scenes whose rounds converge.
@@ -221,7 +226,7 @@ def affine_bootstrap(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: lis
         with listening(_in_round(rounds)):
             # Unblurred (stereo.match.bandwidth), and the second image's search on the first's grid only
             # (stereo.match.epipolar.backward_frame): these rounds find the geometry, and either way the first image
-            # of a pair of different scenes matched the second well enough to pass MIN_MATCHED_SHARE.
+            # of a pair of different scenes matched the second well enough to pass MIN_CONFIRMED_SHARE.
             dense = match_region(img1, mask1, img2, mask2, M, e1, seed_uv, seed_t, first_searches, coarse_radius=radius,
                                  first_blur=np.zeros((2, 2)), backward_margin=0.0)
         ok = np.flatnonzero(dense.reason == 0)
@@ -249,11 +254,16 @@ def affine_bootstrap(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: lis
         seed_uv = uv1[inliers]
         seed_t = predicted_parallax(seed_uv, uv2[inliers], M, e1)
         radius = coarse_search_radius(seed_uv, seed_t, coarsest, m)
-    overlap = int(np.count_nonzero(dense.reason != REJECT_OUTSIDE))
-    if len(ok) < MIN_MATCHED_SHARE * overlap:
-        raise NotEnoughMatchesError(f"round {rounds}: only {len(ok)} of the {overlap} grid points in the overlap "
-                                    f"matched along the lines, need {MIN_MATCHED_SHARE:.0%}")
     if moved > UNSETTLED_PX:
         raise NotEnoughMatchesError(f"after {rounds} rounds the matches still lie {moved:.1f} px (median) off the "
                                     "last epipolar lines: the rounds did not settle")
+    overlap = int(np.count_nonzero(dense.reason != REJECT_OUTSIDE))
+    _, inliers = fundamental_from_matches_robust(uv1, uv2, g.ransac_threshold_px, g.ransac_confidence,
+                                                 g.ransac_max_iters, g.seed)
+    confirmed = len(ok) / max(overlap, 1) * kept.mean() * inliers.mean()
+    if confirmed < MIN_CONFIRMED_SHARE:
+        raise NotEnoughMatchesError(
+            f"round {rounds}: only {confirmed:.1%} of the {overlap} grid points in the overlap matched along the "
+            f"lines ({len(ok) / max(overlap, 1):.1%}), across them ({kept.mean():.0%} of those) and on the lines of Q "
+            f"fitted to them ({inliers.mean():.0%} of those), need {MIN_CONFIRMED_SHARE:.0%}")
     return uv1 / k, uv2 / k, rounds

@@ -5,7 +5,6 @@ and affine cameras."""
 
 from __future__ import annotations
 
-
 import cv2
 import numpy as np
 import pytest
@@ -13,14 +12,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from stereo.errors import DegenerateError, InputError, NotEnoughMatchesError
+from stereo.geometry import project
 from stereo.geometry.fundamental import (
     _cubic_roots,
     _EpipolarScorer,
     epipolar_matrix,
     epipoles,
     fundamental_affine_from_matches,
-    fundamental_from_matches_7pt,
     fundamental_from_matches,
+    fundamental_from_matches_7pt,
     fundamental_from_matches_robust,
 )
 from stereo.geometry.normalize import apply_transform, skew
@@ -224,6 +224,25 @@ def test_robust_with_40_percent_outliers(scene_factory, seed):
     assert np.count_nonzero(mask & true_in) / np.count_nonzero(mask) > 0.95
     assert np.array_equal(mask, epipolar_distance(Q, uv1, uv2) <= 2.0)
     assert np.linalg.svd(Q, compute_uv=False)[2] < 1e-14
+
+
+@pytest.mark.parametrize("seed", [1, 2, 5])
+def test_robust_where_a_plane_dominates(scene_factory, seed):
+    # Gentle terrain: most matches lie near one plane, a few hundred off it
+    # carry the epipolar geometry. LO-MSAC alone settles on a Q of the plane's
+    # family that keeps the plane's matches and loses those off it (the corpus
+    # scene h104 of scripts/bench_corpus.py: 454 of 503 true matches kept, Q
+    # 2 px RMS wrong over the overlap); alone it failed these seeds (0.20-0.31 px).
+    scene = scene_factory(n=1300, seed=seed, relief=30.0)
+    X = scene.X.copy()
+    X[:1000, 2] = 0.5 * scene.X[:1000, 2] / 30.0  # within 0.5 m of the plane z = 0
+    rng = np.random.default_rng(seed)
+    uv1, uv2 = (project(P, X) + rng.normal(0.0, 0.3, (len(X), 2)) for P in scene.P)
+    fit = slice(0, 1200)
+    Q, mask = fundamental_from_matches_robust(uv1[fit], uv2[fit], threshold_px=1.0, seed=seed)
+    check = (project(scene.P[0], X[1200:]), project(scene.P[1], X[1200:]))
+    assert rms(epipolar_distance(Q, *check)) < 0.15
+    assert np.count_nonzero(mask[1000:]) / 200 > 0.95
 
 
 def test_robust_is_deterministic(scene_factory):

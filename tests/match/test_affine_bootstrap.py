@@ -5,6 +5,8 @@ mountain of ``stereo synth`` where correlation and SIFT both fail."""
 
 from __future__ import annotations
 
+import re
+
 import cv2
 import numpy as np
 import pytest
@@ -12,7 +14,13 @@ import pytest
 import stereo.match.sparse as sparse
 from stereo import NotEnoughMatchesError
 from stereo.eval.score import epipolar_rms
-from stereo.match.affine_bootstrap import MAX_TIE_RADIUS, across_search, parallax_gradient, tie_search_radius
+from stereo.match.affine_bootstrap import (
+    MAX_TIE_RADIUS,
+    MIN_CONFIRMED_SHARE,
+    across_search,
+    parallax_gradient,
+    tie_search_radius,
+)
 from stereo.match.pipeline import match_pair
 from stereo.synth.scene import SynthSpec, render_pair
 
@@ -108,4 +116,7 @@ def test_images_of_different_ground_are_refused_by_all_three_ways(steep):
     message = str(caught.value)
     assert message.startswith("sparse matching: correlation through the tie points' M_I: ")
     assert "SIFT features: " in message and "the tie points' epipolar lines: " in message
+    # The third way's refusal names the share of the overlap its rounds confirmed.
+    confirmed = re.search(r"only ([0-9.]+)% of the \d+ grid points in the overlap matched along the lines", message)
+    assert confirmed and float(confirmed.group(1)) < 100 * MIN_CONFIRMED_SHARE
     assert "the tie points may be wrong" in message

@@ -123,8 +123,9 @@ def test_the_shipped_configs_load():
     loads; the scene-type ones change only their own keys."""
     files = sorted(p for p in (ROOT / "configs").glob("*.yaml") if p.name not in ("default.yaml",
                                                                                      "tune_space_example.yaml"))
-    assert {p.name for p in files} >= {"close_range.yaml", "steep_terrain.yaml"}
+    assert {p.name for p in files} >= {"close_range.yaml", "steep_terrain.yaml", "fine_grid.yaml"}
     for path in files:
         assert load_config(path) != Config()
     assert load_config(ROOT / "configs" / "steep_terrain.yaml") == Config().replace(
         {"matching.window_shape_sigma": 1.0})
+    assert load_config(ROOT / "configs" / "fine_grid.yaml") == Config().replace({"matching.grid_step": 1})

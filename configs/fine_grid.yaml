@@ -8,7 +8,7 @@
 # grids fill (walls and roof edges weigh more), those of hills and mountains
 # a little less, and the cells it adds are the hard ones, so the corpus
 # summary's NMAD lines rise. It is not the default for that, and because it
-# takes about half as long again. The figures of both are in BENCHMARKS.md:
+# takes about twice as long. The figures of both are in BENCHMARKS.md:
 #   python scripts/bench_run.py --config configs/fine_grid.yaml
 #   python scripts/bench_corpus.py --corpus DIR --config configs/fine_grid.yaml
 #   stereo run <pair> --out <dir> --config configs/fine_grid.yaml

@@ -564,8 +564,9 @@ def fundamental_from_matches_robust(
     require_not_collinear(normalize_points(b)[0], "uv2")
     masks = [search(a, b, threshold_px, confidence, max_iters, seed) for search in (_lo_msac_inliers, _usac_inliers)]
     fits, errors = [], []
-    for mask in masks:
-        if np.count_nonzero(mask) < 8:
+    for i, mask in enumerate(masks):
+        # Both searches often agree (dense matches): the same inliers re-fit to the same Q.
+        if np.count_nonzero(mask) < 8 or any(np.array_equal(mask, other) for other in masks[:i]):
             continue
         try:
             fits.append(_refit_inliers(a, b, mask, threshold_px))

@@ -245,10 +245,12 @@ def affine_bootstrap(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: lis
                                         "points' epipolar lines, need 8")
         uv1, uv2 = found1[kept], matched[kept]
         moved = float(np.median(epipolar_distance(Q, uv1, uv2)))
+        # Fitted in every round, the last too: its inliers are the confirmed share's third factor.
+        fitted, inliers = fundamental_from_matches_robust(uv1, uv2, g.ransac_threshold_px, g.ransac_confidence,
+                                                          g.ransac_max_iters, g.seed)
         if moved <= SETTLED_PX:
             break
-        Q, inliers = fundamental_from_matches_robust(uv1, uv2, g.ransac_threshold_px, g.ransac_confidence,
-                                                     g.ransac_max_iters, g.seed)
+        Q = fitted
         M = homography_from_matches_compatible(uv1[inliers], uv2[inliers], Q)
         e1, _ = epipoles(Q)
         seed_uv = uv1[inliers]
@@ -258,8 +260,6 @@ def affine_bootstrap(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: lis
         raise NotEnoughMatchesError(f"after {rounds} rounds the matches still lie {moved:.1f} px (median) off the "
                                     "last epipolar lines: the rounds did not settle")
     overlap = int(np.count_nonzero(dense.reason != REJECT_OUTSIDE))
-    _, inliers = fundamental_from_matches_robust(uv1, uv2, g.ransac_threshold_px, g.ransac_confidence,
-                                                 g.ransac_max_iters, g.seed)
     confirmed = len(ok) / max(overlap, 1) * kept.mean() * inliers.mean()
     if confirmed < MIN_CONFIRMED_SHARE:
         raise NotEnoughMatchesError(

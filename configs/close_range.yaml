@@ -9,9 +9,12 @@
 # of both are in BENCHMARKS.md.
 # No retries of rejected pixels: behind the objects of such scenes much is
 # hidden from one view, and a fifth of what the retries matched on the
-# motorcycle was wrong.
+# motorcycle was wrong. No fill points around failed grid points either
+# (matching.fill_points_px: 0): there they lie beside occlusions, and over a
+# quarter of those on the motorcycle are over 2 px wrong.
 #   stereo run <pair> --out <dir> --config configs/close_range.yaml
 
 matching:
   search_radius: 8
   retries: 0
+  fill_points_px: 0

@@ -107,20 +107,25 @@ def motorcycle(config_name: str | None = None) -> list[list[str]]:
     rows, cols = result.uv1[:, 1].astype(int), result.uv1[:, 0].astype(int)
     truth = disp[rows, cols]
     scored = np.isfinite(truth)
-    err = np.abs(result.uv1[:, 0] - result.uv2[:, 0] - truth)[scored]
+    grid = result.measured[scored]  # the grid's matches; the fill points (matching.fill_points_px) apart
+    err_all = np.abs(result.uv1[:, 0] - result.uv2[:, 0] - truth)[scored]
+    err, err_fill = err_all[grid], err_all[~grid]
     step = 2
-    density = len(result.uv1) / result.counts["grid_points"]
+    density = result.counts["accepted"] / result.counts["grid_points"]
+    fill_bad = f"{100 * np.mean(err_fill > 2):.2f} % of {len(err_fill)}" if len(err_fill) else "none"
     print(f"motorcycle (741x500, Middlebury truth), config {config_name or 'default'}")
     print(f"  density            {100 * density:6.1f} %   (accepted grid points / all grid points, step {step})")
     print(f"  error > 1 px       {100 * np.mean(err > 1):6.2f} %")
     print(f"  error > 2 px       {100 * np.mean(err > 2):6.2f} %   (target < 4 % at >= 75 % density)")
     print(f"  median |error|     {np.median(err):6.3f} px")
+    print(f"  fill points > 2 px {fill_bad}")
     print(f"  wall               {wall:6.2f} s")
     name = f"motorcycle ({config_name or 'default'})"
     return [[name, f"density (step {step})", f"{100 * density:.1f} %", ">= 75 %"],
             [name, "disparity error > 1 px", f"{100 * np.mean(err > 1):.2f} %", ""],
             [name, "disparity error > 2 px", f"{100 * np.mean(err > 2):.2f} %", "< 4 %"],
             [name, "median disparity error", f"{np.median(err):.3f} px", ""],
+            [name, "fill points' disparity error > 2 px", fill_bad, ""],
             [name, "match_pair wall", f"{wall:.2f} s", ""]]
 
 

@@ -161,9 +161,13 @@ def q_halves_distance(match: MatchResult, seed: int = 0) -> float | None:
     image with ``M_I u`` (on ``Q``'s line, ``M_I`` being compatible with
     ``Q``). Each point is moved onto the first half-fit's line and measured
     from the second's. None for too few matches; infinite when a half does
-    not determine ``Q`` at all."""
-    uv1, across = match.uv1, match.across
-    if len(across) != len(uv1) or len(uv1) < Q_MIN_MATCHES:
+    not determine ``Q`` at all. Fill points (``match.fill``) are left out:
+    ``Q`` was not fitted to them."""
+    if len(match.across) != len(match.uv1):
+        return None
+    measured = match.measured
+    uv1, across, uv2 = match.uv1[measured], match.across[measured], match.uv2[measured]
+    if len(uv1) < Q_MIN_MATCHES:
         return None
     rng = np.random.default_rng(seed)
     inliers = np.flatnonzero(epipolar_distance(match.Q, uv1, across) <= Q_INLIER_PX)
@@ -179,7 +183,7 @@ def q_halves_distance(match: MatchResult, seed: int = 0) -> float | None:
     rejected = match.rejected_uv1[inside]
     on_line = np.column_stack([rejected, np.ones(len(rejected))]) @ match.M_I.T
     a = np.vstack([uv1, rejected])  # (P, 2)
-    b = np.vstack([match.uv2, on_line[:, :2] / on_line[:, 2:]])
+    b = np.vstack([uv2, on_line[:, :2] / on_line[:, 2:]])
     pick = rng.choice(len(a), Q_COMPARE_POINTS, replace=False) if len(a) > Q_COMPARE_POINTS else slice(None)
     a, b = a[pick], b[pick]
     d = epipolar_distance(fits[1], a, onto_epipolar_lines(fits[0], a, b))
@@ -254,7 +258,8 @@ def _label(name: str, many: bool) -> str:
 
 
 def assess_run(pairs: Mapping[str, MatchResult], views: tuple[str, ...], gcps: GroundObservations,
-               orientation: Orientation, points: WorldPoints, *, seed: int = 0) -> Quality:
+               orientation: Orientation, points: WorldPoints, *, measured: np.ndarray | None = None,
+               seed: int = 0) -> Quality:
     """The verdict of a run from what it has.
 
     Parameters
@@ -272,6 +277,11 @@ def assess_run(pairs: Mapping[str, MatchResult], views: tuple[str, ...], gcps: G
         ``gcps`` and the GCPs dropped.
     points : WorldPoints
         The triangulated points and which survive the filters.
+    measured : (N,) bool array or None
+        The points of grid matches (None: all): the heights' scatter and the
+        share kept leave the fill points out
+        (:attr:`~stereo.match.pipeline.MatchResult.fill`), which are less
+        precise by design and fill the DEM's holes only.
     seed : int
         Picks the random halves of :func:`q_halves_distance`.
     """
@@ -336,7 +346,8 @@ def assess_run(pairs: Mapping[str, MatchResult], views: tuple[str, ...], gcps: G
     figures.update(tiepoint_median_px=tie_worst, matched_share=share_worst, left_right_rejected_share=lr_worst,
                    q_halves_rms_px=q_worst)
 
-    xyz = points.xyz[points.keep]  # the parallax in the first image's pixels, as the heights' scatter
+    measured = np.ones(len(points.keep), bool) if measured is None else measured
+    xyz = points.xyz[points.keep & measured]  # the parallax in the first image's pixels, as the heights' scatter
     sample = xyz[:: max(1, len(xyz) // PARALLAX_SAMPLE)]
     ppm = float(np.median(parallax_per_metre(orientation.A2, orientation.A1, sample))) if len(sample) else None
     figures["parallax_px_per_m"] = ppm
@@ -344,7 +355,7 @@ def assess_run(pairs: Mapping[str, MatchResult], views: tuple[str, ...], gcps: G
     if figures["roughness_px"] is not None and figures["roughness_px"] > ROUGHNESS_SUSPECT_PX:
         flag(SUSPECT, f"neighbouring points' heights scatter by {figures['roughness_px']:.2f} parallax px (NMAD): "
                       "the matches agree only roughly, and the DEM's error is larger still")
-    kept = float(np.mean(points.keep)) if len(points.keep) else None
+    kept = float(np.mean(points.keep[measured])) if measured.any() else None
     figures["points_kept_share"] = kept
     if kept is not None and kept < POINTS_KEPT_SUSPECT:
         flag(SUSPECT, f"only {100 * kept:.0f} % of the triangulated points survive the filters "

@@ -154,7 +154,8 @@ class ViewMatches:
     per view, in one frame; ``uv``: the points' image positions, one (N, 2)
     array per view, NaN rows where a view does not see a point; ``score``
     (N,); ``reliable`` (N,) bool, the points the DEM is made of first (the
-    confirmed triples of three views; every point of a pair); ``triplet``:
+    confirmed triples of three views; a pair's grid matches, not its fill
+    points); ``triplet``:
     the three-view matching, when there is one; ``precision``: one (N,) array
     per view (None for ``left`` of a pair), the 1-sigma precision (px) of each
     view's position along the epipolar line of the point's first view.
@@ -178,6 +179,13 @@ class ViewMatches:
         return self.pairs["left_right"]
 
     @property
+    def measured(self) -> np.ndarray:
+        """(N,) bool: the points of grid matches, not a pair's fill points
+        (:attr:`~stereo.match.pipeline.MatchResult.fill`, which move no
+        geometry and do not enter the self-check)."""
+        return self.first.measured if self.triplet is None else np.ones(len(self.score), bool)
+
+    @property
     def seen(self) -> np.ndarray:
         """(V, N) bool: which views see each point."""
         return np.array([np.all(np.isfinite(uv), axis=1) for uv in self.uv])
@@ -198,7 +206,7 @@ def match_views(pair: Pair, config: Config) -> ViewMatches:
     if pair.third is None:
         m = match_pair(pair.left.data, pair.right.data, *(pair.tiepoints or (None, None)), config, names=names)
         return ViewMatches(pair.views, {"left_right": m}, cameras_from_fundamental(m.Q), (m.uv1, m.uv2), m.score,
-                           np.ones(len(m.score), bool), dict(m.counts), list(m.warnings), dict(m.timings),
+                           m.measured, dict(m.counts), list(m.warnings), dict(m.timings),
                            precision=(None, m.precision))
     t = match_triplet(pair.left.data, pair.right.data, pair.third.data, pair.tiepoints, pair.tiepoints_third,
                       config, names)
@@ -227,7 +235,9 @@ def orient_views(matches: ViewMatches, gcps: GroundObservations, config: Config,
         # the same scenes gained on five, lost on two.
         ties = ties if len(matches.views) == 2 else None
     try:
-        orientation = orient_cameras(list(matches.cameras), list(matches.uv), replace(gcps, uv=uv, ties=ties),
+        measured = matches.measured
+        orientation = orient_cameras(list(matches.cameras), [view_uv[measured] for view_uv in matches.uv],
+                                     replace(gcps, uv=uv, ties=ties),
                                      config.gcp, seed=config.geometry.seed)
     except (DegenerateError, NotEnoughMatchesError) as exc:
         raise type(exc)(f"{exc}{_blunders_named(gcps, matches.views)}") from None
@@ -235,9 +245,10 @@ def orient_views(matches: ViewMatches, gcps: GroundObservations, config: Config,
 
 
 def _first_searches(m: MatchResult) -> tuple[np.ndarray, np.ndarray]:
-    """The matches of ``m`` found by the first searches, not by retries:
-    what the GCPs are moved onto (:class:`~stereo.match.dense.DenseMatches`)."""
-    first = ~m.retried if len(m.retried) == len(m.uv1) else np.ones(len(m.uv1), bool)
+    """The matches of ``m`` found by the first searches on the grid, not by
+    retries nor fill points: what the GCPs are moved onto
+    (:class:`~stereo.match.dense.DenseMatches`)."""
+    first = (~m.retried if len(m.retried) == len(m.uv1) else np.ones(len(m.uv1), bool)) & m.measured
     return m.uv1[first], m.uv2[first]
 
 
@@ -263,7 +274,8 @@ def triangulate_views(orientation: Orientation, matches: ViewMatches, gcps: Grou
     the point closest to all its rays, 002 section 4); too few left is an
     input error."""
     if len(matches.views) == 2:
-        points = world_points(orientation.A1, orientation.A2, *matches.uv, gcps.xyz, matches.precision[1])
+        points = world_points(orientation.A1, orientation.A2, *matches.uv, gcps.xyz, matches.precision[1],
+                              measured=matches.measured)
     else:
         points = world_points_many(orientation.absolute_cameras, matches.uv, gcps.xyz, matches.precision)
     if points.keep.sum() < 3:
@@ -284,7 +296,8 @@ def grid_points(points: WorldPoints, matches: ViewMatches, orientation: Orientat
     messages (``--resolution``), when not the config."""
     kept = points.keep
     xyz = points.xyz[kept]
-    resolution, where, key, gsd = dem_resolution(xyz, orientation, pair, config, resolution_source)
+    resolution, where, key, gsd = dem_resolution(points.xyz[kept & matches.measured], orientation, pair, config,
+                                                 resolution_source)
     pair.check_dem_extent(xyz)
     if epsg is not None and epsg != pair.crs_epsg:
         xyz = reproject_xy(xyz, pair.crs_epsg, epsg)
@@ -451,7 +464,8 @@ def error_summary(dem: DemProduct) -> dict:
 def _residuals(matches: ViewMatches, o: Orientation, points: WorldPoints) -> dict:
     """How well the cameras fit: GCP residuals (refined and linear), the
     bundle's RMS and the median ray-intersection distance (and with three
-    views the triples' median transfer distance); the GCPs flagged."""
+    views the triples' median transfer distance), over the grid's matches
+    (not a pair's fill points); the GCPs flagged."""
     extra = {}
     if matches.triplet is not None:
         extra = {"transfer_median_px": matches.triplet.counts["triple_checks"]["transfer_median_px"]}
@@ -460,7 +474,7 @@ def _residuals(matches: ViewMatches, o: Orientation, points: WorldPoints) -> dic
         "gcp_rms_m": float(np.sqrt(np.mean(o.gcp_residual_m**2))),
         "gcp_rms_linear_px": float(np.sqrt(np.mean(o.gcp_residual_linear_px**2))),
         "bundle_rms_px": o.bundle_cost_px,
-        "ray_error_median_m": float(np.median(points.ray_error[points.keep])),
+        "ray_error_median_m": float(np.median(points.ray_error[points.keep & matches.measured])),
         **extra,
         "blunder_ids": [str(i) for i in o.blunder_ids],
         "dropped_ids": [str(i) for i in o.dropped_ids],
@@ -765,7 +779,8 @@ def _run_pair(pair_folder: str | Path, out: str | Path, config_path: str | Path 
         say(f"warning: {int(np.count_nonzero(dem.dem == options.nodata))} DEM cells equal the nodata value "
             f"{options.nodata:g} and will read as no data; choose another --nodata")
 
-    quality = assess_run(matches.pairs, matches.views, gcps, orientation, points, seed=config.geometry.seed)
+    quality = assess_run(matches.pairs, matches.views, gcps, orientation, points, measured=matches.measured,
+                         seed=config.geometry.seed)
     _say_quality(quality, pair, keep_failed, say)
 
     gcp_table = _gcp_table(gcps, matches.views, orientation, used_uv)

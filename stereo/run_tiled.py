@@ -158,7 +158,7 @@ class PointsTask:
     out: str
 
 
-_POINT_FIELDS = ("xyz", "score", "sigma", "intensity", "rows")
+_POINT_FIELDS = ("xyz", "score", "sigma", "intensity", "fill", "rows")
 
 
 # Every ISOLATION_SAMPLE-th point's neighbour spacing goes back to the parent,
@@ -177,7 +177,8 @@ def tile_points(task: PointsTask) -> dict:
     points = world_points(task.A1, task.A2, kept.uv1, kept.uv2, task.gcp_xyz, kept.precision, isolate=False)
     keep = points.keep
     xyz = points.xyz[keep]
-    spacing = neighbour_spacing(xyz).astype(np.float32)
+    measured = ~kept.fill[keep]
+    spacing = neighbour_spacing(xyz, measured=measured).astype(np.float32)
     if task.crs != task.working_crs and len(xyz):
         xyz = reproject_xy(xyz, task.working_crs, task.crs)
     with ImageSource(task.left) as left:
@@ -185,8 +186,8 @@ def tile_points(task: PointsTask) -> dict:
     rows = format_rows(kept.uv1, kept.uv2, kept.score, "matches.csv")
     np.savez(task.out, xyz=xyz, score=kept.score[keep].astype(np.float32),
              sigma=points.sigma[keep].astype(np.float32), intensity=intensity_from_grey(grey, task.bits),
-             spacing=spacing, rows=np.frombuffer(rows, np.uint8))
-    return {"triangulated": len(keep), "filtered": points.removed, "spacing": spacing[::ISOLATION_SAMPLE]}
+             spacing=spacing, fill=kept.fill[keep], rows=np.frombuffer(rows, np.uint8))
+    return {"triangulated": len(keep), "filtered": points.removed, "spacing": spacing[measured][::ISOLATION_SAMPLE]}
 
 
 def _points_by_tile(tm: TiledMatch, orientation, gcps, pair: Pair, left: Path, epsg: int | None, folder: Path,
@@ -221,7 +222,7 @@ def _points_by_tile(tm: TiledMatch, orientation, gcps, pair: Pair, left: Path, e
                         continue
                     xyz, intensity = data["xyz"][ok], data["intensity"][ok]
                     extra = {"score": data["score"][ok], "sigma": data["sigma"][ok]}
-                    store.append(xyz, sigma=extra["sigma"])
+                    store.append(xyz, sigma=extra["sigma"], reliable=~data["fill"][ok])
                     grey8 = (intensity >> 8).astype(np.uint8)
                     ply.append(xyz, rgb=np.column_stack([grey8, grey8, grey8]), **extra)
                     las.append(xyz, intensity, extra)

@@ -209,9 +209,10 @@ def affine_bootstrap(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: lis
     :class:`~stereo.errors.DegenerateError` when the tie points do not
     determine the lines."""
     m, g = config.matching, config.geometry
-    # The retries of rejected pixels (matching.retries) fill the DEM with
-    # less precise matches; the rounds need the first searches' only.
-    first_searches = replace(m, retries=0)
+    # The retries of rejected pixels (matching.retries) and the fill points
+    # (matching.fill_points_px) fill the DEM with less precise matches; the
+    # rounds need the first searches' grid points only.
+    first_searches = replace(m, retries=0, fill_points_px=0)
     level = feature_level(pyr1, ROUNDS_MAX_PIXELS)
     k = 2.0**-level
     img1, mask1, img2, mask2 = pyr1[level], masks1[level], pyr2[level], masks2[level]

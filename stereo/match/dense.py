@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, replace
 from dataclasses import fields as dataclass_fields
 
+import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -21,6 +22,7 @@ from stereo.geometry.projection import apply_homography, translation
 from stereo.match.bandwidth import blurred, gaussian_kernel
 from stereo.match.epipolar import (
     MAX_BACKWARD_MARGIN,
+    REJECT_OUTSIDE,
     ParallaxFields,
     both_ways,
     fields_to_matches,
@@ -43,10 +45,12 @@ class DenseMatches:
     :func:`~stereo.match.slanted.step_zone`, the 1-sigma precision (N,)
     of ``uv2`` along its epipolar line, in pixels of the second image
     (:func:`~stereo.match.epipolar.precision_along`), and whether each was
-    found by a retry (N,), :func:`~stereo.match.epipolar.retry_rejected`.
+    found by a retry (N,), :func:`~stereo.match.epipolar.retry_rejected`,
+    and whether each is a fill point off the grid (N,), :func:`fill_points`.
     Neither the matches near steps nor those of retries, the less precise,
     move the geometry: ``Q``'s refit leaves both out, and the GCPs are moved
-    onto the first searches' matches only."""
+    onto the first searches' matches only. The fill points move nothing but
+    the DEM's holes (:class:`~stereo.match.pipeline.MatchResult`)."""
 
     uv1: np.ndarray
     uv2: np.ndarray
@@ -56,6 +60,7 @@ class DenseMatches:
     near_step: np.ndarray
     precision: np.ndarray
     retried: np.ndarray
+    fill: np.ndarray
 
     @classmethod
     def concatenate(cls, parts: list[DenseMatches]) -> DenseMatches:
@@ -65,7 +70,7 @@ class DenseMatches:
     def empty(cls) -> DenseMatches:
         """No grid points (a tile whose second window misses the second image)."""
         return cls(np.empty((0, 2)), np.empty((0, 2)), np.empty((0, 2)), np.empty(0), np.empty(0, np.uint8),
-                   np.empty(0, bool), np.empty(0), np.empty(0, bool))
+                   np.empty(0, bool), np.empty(0), np.empty(0, bool), np.empty(0, bool))
 
 
 # The coarsest level's search covers the seeds' parallax as their neighbours
@@ -160,17 +165,46 @@ def _coarse_prediction(seed_uv: np.ndarray, seed_t: np.ndarray, shape: tuple[int
     return t.reshape(shape).astype(np.float32)
 
 
+def fill_points(reason: np.ndarray, rows: np.ndarray, cols: np.ndarray, radius: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns (F,) of the fill points of fields whose reject codes
+    (per pixel) are ``reason``, on a grid ``rows``, ``cols`` (N,): the
+    pixels off the grid whose own match is accepted within ``radius`` px (a
+    square) of a grid point rejected on its score, texture or round trip
+    (not one outside the second image); none for ``radius`` 0.
+
+    Where grid points fail together (steep slopes foreshortened in the first
+    image, walls, roof edges) the pixels between them that match narrow the
+    DEM's holes until ``dem.fill_max_px`` bridges them: on the corpus of
+    ``scripts/bench_corpus.py`` they add as much completeness as a match at
+    every pixel (``configs/fine_grid.yaml``), with fewer points. Those beside
+    the accepted grid points count: leaving them out (only pixels with no
+    accepted grid point around them) loses most of it, and a least score
+    above ``matching.min_score`` for them (0.7, 0.8) trades it for little
+    accuracy. They are the less precise matches of hard ground, so they fill
+    the DEM's holes only and move no geometry."""
+    if radius == 0:
+        return np.empty(0, rows.dtype), np.empty(0, cols.dtype)
+    code = reason[rows, cols]
+    failed = (code != 0) & (code != REJECT_OUTSIDE)
+    seeds = np.zeros(reason.shape, np.uint8)
+    seeds[rows[failed], cols[failed]] = 1
+    near = cv2.dilate(seeds, np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)).astype(bool)
+    near[rows, cols] = False
+    return np.nonzero(near & (reason == 0))
+
+
 def _refined_near_steps(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, mask1: np.ndarray,
                         image2: np.ndarray, mask2: np.ndarray, H: np.ndarray, warped2: tuple[np.ndarray, np.ndarray],
-                        matching: MatchingConfig, origin: tuple[int, int]) -> ParallaxFields:
-    """``fields`` with the parallax of the grid points in the step ``zone``
+                        matching: MatchingConfig, points: tuple[np.ndarray, np.ndarray]) -> ParallaxFields:
+    """``fields`` with the parallax of the ``points`` (rows, cols) in the step ``zone``
     measured again by :func:`stereo.match.slanted.slanted_measure` in the
     first image, and with two planes, in the second image too
     (:func:`stereo.match.slanted.with_backward`; ``warped2``: the second
     image and its mask on the first's grid, :func:`warp_to_first`), in
     windows of ``matching.discontinuity_refine_window`` px."""
     valid = fields.reason == 0
-    rows, cols = grid_points(fields.parallax.shape, matching.grid_step, origin)
+    rows, cols = points
     keep = zone[rows, cols]
     rows, cols = rows[keep], cols[keep]
     window = matching.discontinuity_refine_window
@@ -185,8 +219,8 @@ def _refined_near_steps(fields: ParallaxFields, zone: np.ndarray, image1: np.nda
 
 def _shaped_where_bending(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, mask1: np.ndarray,
                           image2: np.ndarray, mask2: np.ndarray, H: np.ndarray, warped2: tuple[np.ndarray, np.ndarray],
-                          matching: MatchingConfig, origin: tuple[int, int]) -> ParallaxFields:
-    """``fields`` with the parallax of the accepted grid points outside the step
+                          matching: MatchingConfig, points: tuple[np.ndarray, np.ndarray]) -> ParallaxFields:
+    """``fields`` with the parallax of the accepted ``points`` (rows, cols) outside the step
     ``zone`` where the field bends (:func:`stereo.match.slanted.bending`
     above :data:`BEND_PX` over a ``matching.window``) measured again both
     ways by :func:`stereo.match.slanted.shaped_measure` with windows along
@@ -203,7 +237,7 @@ def _shaped_where_bending(fields: ParallaxFields, zone: np.ndarray, image1: np.n
     ``hills`` errs more (``scripts/error_budget.py``)."""
     sigma, window, d = matching.window_shape_sigma, matching.window, fields.direction
     valid = fields.reason == 0
-    rows, cols = grid_points(fields.parallax.shape, matching.grid_step, origin)
+    rows, cols = points
     keep = (valid & ~zone & (bending(fields.parallax, valid, sigma, window) > BEND_PX))[rows, cols]
     rows, cols = rows[keep], cols[keep]
     if rows.size == 0:
@@ -315,19 +349,22 @@ def match_region(
     masks2[0] = seal_cuts(masks2[0], (f2[0] + p0, f2[1] + q0, f2[0] + p1, f2[1] + q1), shape2, window // 2)
     t0 = _coarse_prediction(seed_uv - [a0, b0], seed_t, pyr1[-1].shape, levels - 1)
     fields = match_fields(pyr1, masks1, pyr2, masks2, M_tile, e_tile, t0, matching, coarse_radius, backward_margin)
+    grid_rows, grid_cols = grid_points(fields.parallax.shape, grid_step, (a0, b0))
+    fill_rows, fill_cols = fill_points(fields.reason, grid_rows, grid_cols, matching.fill_points_px)
+    rows, cols = np.concatenate([grid_rows, fill_rows]), np.concatenate([grid_cols, fill_cols])
     refine = semi_global is not None and semi_global.refine_window
     zone = step_zone(fields.parallax, fields.reason == 0, semi_global.refine_window if refine else window)
     if refine or matching.window_shape_sigma > 0:  # both measure the second image on the first's grid too
         warped2 = warp_to_first(pyr2[0], masks2[0], M_tile, pyr1[0].shape)
     if refine:
         fields = _refined_near_steps(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, warped2, matching,
-                                     (a0, b0))
+                                     (rows, cols))
     if matching.window_shape_sigma > 0:
         fields = _shaped_where_bending(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, warped2,
-                                       matching, (a0, b0))
-    uv1, uv2, across, score, reason, precision = fields_to_matches(fields, M_I, grid_step, origin=(a0, b0))
-    rows, cols = grid_points(fields.parallax.shape, grid_step, (a0, b0))  # fields_to_matches' order
+                                       matching, (rows, cols))
+    uv1, uv2, across, score, reason, precision = fields_to_matches(fields, M_I, rows, cols, origin=(a0, b0))
     near_step, retried = zone[rows, cols], fields.retried[rows, cols]
+    fill = np.arange(len(rows)) >= len(grid_rows)
     inside = (uv1[:, 0] >= c0) & (uv1[:, 0] < c1) & (uv1[:, 1] >= r0) & (uv1[:, 1] < r1)
     return DenseMatches(uv1[inside], uv2[inside], across[inside], score[inside], reason[inside], near_step[inside],
-                        precision[inside], retried[inside])
+                        precision[inside], retried[inside], fill[inside])

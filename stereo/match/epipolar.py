@@ -973,16 +973,17 @@ def grid_points(shape: tuple[int, int], step: int, origin: tuple[float, float] =
     return rows.ravel(), cols.ravel()
 
 
-def fields_to_matches(fields: ParallaxFields, M_I: np.ndarray, step: int, origin: tuple[float, float] = (0.0, 0.0)
+def fields_to_matches(fields: ParallaxFields, M_I: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+                      origin: tuple[float, float] = (0.0, 0.0)
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The grid points (:func:`grid_points`) of the first image with their
-    matches in the second: ``uv1``, ``uv2`` (N, 2) on the searched epipolar
+    """The pixels ``rows``, ``cols`` (N,) of the fields (the grid points,
+    :func:`grid_points`, and any others) as points of the first image with
+    their matches in the second: ``uv1``, ``uv2`` (N, 2) on the searched epipolar
     lines, ``across`` (N, 2) the matches moved by the offsets across the
     lines, ``score`` (N,), ``reason`` (N,) and ``precision`` (N,), the
     1-sigma precision of ``uv2`` along its line in pixels of the second image
     (the field's, in the first image's, times the length ``M_I`` gives a
     one-pixel step along the line there)."""
-    rows, cols = grid_points(fields.parallax.shape, step, origin)
     t = fields.parallax[rows, cols].astype(float)
     p = fields.across[rows, cols].astype(float)
     d = fields.direction[rows, cols].astype(float)

@@ -74,7 +74,10 @@ class MatchResult:
     epipolar line, in pixels of the second image
     (:func:`~stereo.match.epipolar.precision_along`); ``retried`` (N,)
     whether each match was found by a retry (which the GCPs are not moved
-    onto, :class:`~stereo.match.dense.DenseMatches`).
+    onto, :class:`~stereo.match.dense.DenseMatches`); ``fill`` (N,) whether
+    each is a fill point off the grid (:func:`~stereo.match.dense.fill_points`):
+    the DEM takes them only where the others leave a hole, and ``Q``, the
+    orientation, the GCPs and the run's self-check leave them out.
     """
 
     M_I: np.ndarray
@@ -95,6 +98,12 @@ class MatchResult:
     tie2: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
     precision: np.ndarray = field(default_factory=lambda: np.empty(0))
     retried: np.ndarray = field(default_factory=lambda: np.empty(0, bool))
+    fill: np.ndarray = field(default_factory=lambda: np.empty(0, bool))
+
+    @property
+    def measured(self) -> np.ndarray:
+        """(N,) bool: the matches on the grid, not fill points."""
+        return ~self.fill if len(self.fill) == len(self.uv1) else np.ones(len(self.uv1), bool)
 
 
 def prepare(image: np.ndarray, name: str, matching: MatchingConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -283,9 +292,12 @@ def match_pair(
     clock.lap("dense_matching")
 
     ok = dense.reason == 0
-    check_matched_share(int(ok.sum()), int(np.count_nonzero(dense.reason != REJECT_OUTSIDE)))
-    Q, M_I, uv2 = refit_geometry(dense.uv1[ok], dense.uv2[ok], dense.across[ok], (dense.near_step | dense.retried)[ok],
-                                 config)
+    grid = ~dense.fill
+    measured = ok & grid
+    check_matched_share(int(measured.sum()), int(np.count_nonzero(grid & (dense.reason != REJECT_OUTSIDE))))
+    Q, M_I, _ = refit_geometry(dense.uv1[measured], dense.uv2[measured], dense.across[measured],
+                               (dense.near_step | dense.retried)[measured], config)
+    uv2 = onto_epipolar_lines(Q, dense.uv1[ok], dense.uv2[ok])
     clock.lap("refit")
 
     # Interest points of level 0 share the dense stage's fields: an interest
@@ -293,14 +305,14 @@ def match_pair(
     interest = points[0]
     step = m.grid_step
     accepted_grid = np.zeros((img1.shape[0] // step + 1, img1.shape[1] // step + 1), bool)
-    cells = np.floor(dense.uv1[ok] / step).astype(int)
+    cells = np.floor(dense.uv1[measured] / step).astype(int)
     accepted_grid[cells[:, 1], cells[:, 0]] = True
     near = np.floor(interest / step).astype(int)
     interest_ok = accepted_grid[near[:, 1], near[:, 0]]
 
     notes += tiepoint_warnings(Q, tie1, tie2, geometry.tiepoints_used)
 
-    rejected = ~ok
+    rejected = ~ok  # fill points are accepted matches
     reasons = np.array([REJECT_REASONS[int(r)] for r in dense.reason[rejected]], dtype=object)
     counts = {
         "pyramid_levels": levels,
@@ -308,9 +320,10 @@ def match_pair(
         "interest_points_level0": int(len(interest)),
         **geometry.counts,
         "dense_coarse_radius_px": int(coarse * 2 ** (levels - 1)),
-        "grid_points": int(len(dense.uv1)),
-        "accepted": int(ok.sum()),
+        "grid_points": int(grid.sum()),
+        "accepted": int(measured.sum()),
         "rejected": {name: int(np.count_nonzero(reasons == name)) for name in REJECT_REASONS.values()},
+        "fill_points": int(dense.fill.sum()),
         "tiles": len(regions),
     }
     return MatchResult(
@@ -318,7 +331,7 @@ def match_pair(
         rejected_uv1=dense.uv1[rejected], rejected_reason=reasons,
         interest=interest, interest_accepted=interest_ok, tiepoints_used=geometry.tiepoints_used,
         counts=counts, timings=clock.timings, warnings=notes, across=dense.across[ok], tie1=tie1, tie2=tie2,
-        precision=dense.precision[ok], retried=dense.retried[ok],
+        precision=dense.precision[ok], retried=dense.retried[ok], fill=dense.fill[ok],
     )
 
 

@@ -3,7 +3,8 @@
 Owns the three-view matching of 002 section 4. The reference (left) image
 is matched with each of the others as for a pair
 (:func:`~stereo.match.pipeline.match_pair`); both dense matchings sample the
-same grid of the left image, so a grid point matched in both is a candidate
+same grid of the left image (without a pair's fill points,
+``matching.fill_points_px``), so a grid point matched in both is a candidate
 triple ``(u, u', u'')``. A triple is checked
 
 * by transfer: ``u''`` must lie close to the point the trifocal tensor
@@ -37,7 +38,7 @@ other two; that is where the third view adds completeness.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import ndimage
@@ -295,6 +296,8 @@ def match_triplet(
     ``names`` name the images in errors.
     """
     config = config or Config()
+    # Tracks are joined on the left image's grid: no fill points off it.
+    config = replace(config, matching=replace(config.matching, fill_points_px=0))
     step = config.matching.grid_step
     seed = config.geometry.seed
     clock = Clock()

@@ -233,7 +233,7 @@ class TileTask:
     first_blur: np.ndarray = field(default_factory=lambda: np.zeros((2, 2)))
 
 
-MATCH_FIELDS = ("uv1", "uv2", "across", "score", "reason", "near_step", "precision", "retried")
+MATCH_FIELDS = ("uv1", "uv2", "across", "score", "reason", "near_step", "precision", "retried", "fill")
 
 
 def match_tile(task: TileTask) -> dict:
@@ -266,16 +266,17 @@ def match_tile(task: TileTask) -> dict:
                              region=(c0 - a0, r0 - b0, c1 - a0, r1 - b0), coarse_radius=coarse,
                              parallax_reach=tile.reach, frames=((tile.window1, shape1), (tile.window2, shape2)),
                              first_blur=task.first_blur)
-        dense = DenseMatches(dense.uv1 + [a0, b0], dense.uv2 + [p0, q0], dense.across + [p0, q0], dense.score,
-                             dense.reason, dense.near_step, dense.precision, dense.retried)
+        dense = replace(dense, uv1=dense.uv1 + [a0, b0], uv2=dense.uv2 + [p0, q0], across=dense.across + [p0, q0])
     else:
         dense = DenseMatches.empty()
     np.savez(task.out, **{name: getattr(dense, name) for name in MATCH_FIELDS})
     sample, near = kept_matches(dense, task.every, task.gcp_uv1, task.gcp_uv2)
-    return {"sample": sample, "near_gcps": near, "grid_points": int(len(dense.uv1)),
-            "accepted": int(np.count_nonzero(dense.reason == 0)),
-            "overlap": int(np.count_nonzero(dense.reason != REJECT_OUTSIDE)),
-            "rejected": {name: int(np.count_nonzero(dense.reason == code)) for code, name in REJECT_REASONS.items()}}
+    grid = ~dense.fill
+    return {"sample": sample, "near_gcps": near, "grid_points": int(grid.sum()),
+            "accepted": int(np.count_nonzero(grid & (dense.reason == 0))),
+            "overlap": int(np.count_nonzero(grid & (dense.reason != REJECT_OUTSIDE))),
+            "rejected": {name: int(np.count_nonzero(dense.reason == code)) for code, name in REJECT_REASONS.items()},
+            "fill_points": int(dense.fill.sum())}
 
 
 def load_tile(path: str | Path) -> DenseMatches:
@@ -306,6 +307,7 @@ class KeptMatches:
     near_step: np.ndarray
     precision: np.ndarray
     retried: np.ndarray
+    fill: np.ndarray
 
     @classmethod
     def of(cls, dense: DenseMatches, keep: np.ndarray) -> KeptMatches:
@@ -318,11 +320,11 @@ class KeptMatches:
 
 def kept_matches(dense: DenseMatches, every: int, gcp_uv1: np.ndarray, gcp_uv2: np.ndarray
                  ) -> tuple[KeptMatches, KeptMatches]:
-    """Of a tile's matches, the accepted ones kept in memory: every
-    ``every``-th (the sample) and those within :data:`GCP_NEIGHBOURHOOD_PX`
-    of a GCP's click, ``gcp_uv1`` (G, 2) in the first image or ``gcp_uv2`` in
-    the second."""
-    ok = np.flatnonzero(dense.reason == 0)
+    """Of a tile's matches on the grid (not its fill points, which move no
+    geometry), the accepted ones kept in memory: every ``every``-th (the
+    sample) and those within :data:`GCP_NEIGHBOURHOOD_PX` of a GCP's click,
+    ``gcp_uv1`` (G, 2) in the first image or ``gcp_uv2`` in the second."""
+    ok = np.flatnonzero((dense.reason == 0) & ~dense.fill)
     near = np.zeros(len(ok), bool)
     first = ~dense.retried[ok]  # the GCPs are moved onto the first searches' matches (DenseMatches)
     for clicks, uv in ((gcp_uv1, dense.uv1[ok]), (gcp_uv2, dense.uv2[ok])):
@@ -434,6 +436,7 @@ def match_files(paths: tuple[str, str], tie1: np.ndarray | None, tie2: np.ndarra
         "grid_points": int(sum(r["grid_points"] for r in results)),
         "accepted": int(accepted),
         "rejected": {name: int(sum(r["rejected"][name] for r in results)) for name in REJECT_REASONS.values()},
+        "fill_points": int(sum(r["fill_points"] for r in results)),
         "tiles": len(tiles),
         "tile_px": int(tile_px),
         "sample_every": int(every),
@@ -444,7 +447,7 @@ def match_files(paths: tuple[str, str], tie1: np.ndarray | None, tie2: np.ndarra
         rejected_reason=np.empty(0, dtype=object), interest=empty, interest_accepted=np.empty(0, bool),
         tiepoints_used=geometry.tiepoints_used, counts=counts, timings=clock.timings, warnings=notes,
         across=sample.across, tie1=geometry.tie1, tie2=geometry.tie2, precision=sample.precision,
-        retried=sample.retried)
+        retried=sample.retried, fill=sample.fill)
     return TiledMatch(M_I, Q, tiles, files, result, near, coarse, clock.timings)
 
 
@@ -471,7 +474,8 @@ def _run_tiles(tasks: list[TileTask], executor) -> list[dict]:
 
 
 def final_matches(path: str | Path, Q: np.ndarray) -> KeptMatches:
-    """A tile's accepted matches (:func:`load_tile`), ``uv2`` moved onto the epipolar lines of ``Q``."""
+    """A tile's accepted matches (:func:`load_tile`), fill points too, ``uv2`` moved onto the epipolar lines of
+    ``Q``."""
     dense = load_tile(path)
     kept = KeptMatches.of(dense, dense.reason == 0)
     return replace(kept, uv2=onto_epipolar_lines(Q, kept.uv1, kept.uv2))

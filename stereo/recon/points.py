@@ -65,21 +65,39 @@ def depth_sign(P: np.ndarray, X: np.ndarray) -> np.ndarray:
     return np.sign(w * np.linalg.det(P[:, :3]))
 
 
-def isolated(xyz: np.ndarray, k: int = OUTLIER_NEIGHBOURS, sigmas: float = OUTLIER_SIGMAS) -> np.ndarray:
-    """Points whose mean distance to their ``k`` nearest neighbours is an
-    outlier among all points' (median + ``sigmas`` x 1.4826 MAD)."""
-    if len(xyz) <= k:
+def isolated(xyz: np.ndarray, k: int = OUTLIER_NEIGHBOURS, sigmas: float = OUTLIER_SIGMAS,
+             measured: np.ndarray | None = None) -> np.ndarray:
+    """Points whose mean distance to their ``k`` nearest neighbours
+    (:func:`neighbour_spacing`) is an outlier among the ``measured`` points'
+    (median + ``sigmas`` x 1.4826 MAD; None: all are)."""
+    measured = np.ones(len(xyz), bool) if measured is None else np.asarray(measured, bool)
+    if np.count_nonzero(measured) <= k:
         return np.zeros(len(xyz), bool)
-    spacing = neighbour_spacing(xyz, k)
-    return spacing > isolation_threshold(spacing, sigmas)
+    spacing = neighbour_spacing(xyz, k, measured)
+    return spacing > isolation_threshold(spacing[measured], sigmas)
 
 
-def neighbour_spacing(xyz: np.ndarray, k: int = OUTLIER_NEIGHBOURS) -> np.ndarray:
-    """(N,) each point's mean distance to its ``k`` nearest neighbours (inf with ``k`` or fewer points)."""
-    if len(xyz) <= k:
-        return np.full(len(xyz), np.inf)
-    centred = xyz - xyz.mean(axis=0)
-    dist, _ = cKDTree(centred).query(centred, k=k + 1, workers=-1)
+def neighbour_spacing(xyz: np.ndarray, k: int = OUTLIER_NEIGHBOURS, measured: np.ndarray | None = None
+                      ) -> np.ndarray:
+    """(N,) each point's mean distance to its ``k`` nearest neighbours (inf
+    with ``k`` or fewer points). With ``measured`` (N,) bool, those points'
+    neighbours are among themselves and the others' (fill points,
+    :attr:`~stereo.match.pipeline.MatchResult.fill`) among all: fill points
+    neither change which measured points are isolated nor the threshold."""
+    measured = np.ones(len(xyz), bool) if measured is None else np.asarray(measured, bool)
+    spacing = np.full(len(xyz), np.inf)
+    if np.count_nonzero(measured) <= k:
+        return spacing
+    centre = xyz[measured].mean(axis=0)
+    spacing[measured] = _spacing_among(xyz[measured] - centre, xyz[measured] - centre, k)
+    if not measured.all():
+        spacing[~measured] = _spacing_among(xyz[~measured] - centre, xyz - centre, k)
+    return spacing
+
+
+def _spacing_among(query: np.ndarray, points: np.ndarray, k: int) -> np.ndarray:
+    """Mean distance of each of ``query`` (points among ``points``) to its ``k`` nearest others."""
+    dist, _ = cKDTree(points).query(query, k=k + 1, workers=-1)
     return dist[:, 1:].mean(axis=1)
 
 
@@ -166,7 +184,8 @@ def height_sigma(cameras, uvs, precision, solve) -> tuple[np.ndarray, np.ndarray
 
 
 def world_points(A1: np.ndarray, A2: np.ndarray, uv1: np.ndarray, uv2: np.ndarray, gcp_xyz: np.ndarray,
-                 precision: np.ndarray | None = None, isolate: bool = True) -> WorldPoints:
+                 precision: np.ndarray | None = None, isolate: bool = True, measured: np.ndarray | None = None
+                 ) -> WorldPoints:
     """Triangulate the matches with the absolute cameras and filter them;
     with ``precision`` (N,), the 1-sigma precision of ``uv2`` along its
     epipolar line (px), each point's height uncertainty too
@@ -176,7 +195,9 @@ def world_points(A1: np.ndarray, A2: np.ndarray, uv1: np.ndarray, uv2: np.ndarra
     points, which are seen: with cameras nearly affine (satellites) the
     centre is so far away that the fitted one may lie beyond infinity, on
     the far side, and the plain sign of the depth says nothing. ``isolate``
-    False leaves the isolation filter (:func:`isolated`) to the caller.
+    False leaves the isolation filter (:func:`isolated`) to the caller;
+    ``measured`` (N,) bool: the grid's matches, whose spacings it judges
+    (None: all; :func:`neighbour_spacing`).
     """
     xyz = _midpoints(A1, A2, uv1, uv2)
     finite = np.all(np.isfinite(xyz), axis=1)
@@ -188,18 +209,20 @@ def world_points(A1: np.ndarray, A2: np.ndarray, uv1: np.ndarray, uv2: np.ndarra
     sensitivity = None
     if precision is not None:
         sensitivity = height_sigma((A1, A2), (uv1, uv2), (None, precision), lambda uvs: _midpoints(A1, A2, *uvs))
-    return _filtered(xyz, err, front, gcp_xyz, sensitivity, isolate)
+    return _filtered(xyz, err, front, gcp_xyz, sensitivity, isolate, measured)
 
 
 def _filtered(xyz: np.ndarray, err: np.ndarray, front: np.ndarray, gcp_xyz: np.ndarray,
-              sensitivity: tuple[np.ndarray, np.ndarray] | None = None, isolate: bool = True) -> WorldPoints:
-    """The height-range and isolation filters on the points in ``front``."""
+              sensitivity: tuple[np.ndarray, np.ndarray] | None = None, isolate: bool = True,
+              measured: np.ndarray | None = None) -> WorldPoints:
+    """The height-range and isolation filters on the points in ``front``
+    (the spacings of ``measured`` ones judged, :func:`isolated`)."""
     lo, hi = float(np.min(gcp_xyz[:, 2])), float(np.max(gcp_xyz[:, 2]))
     margin = max(HEIGHT_MARGIN_FACTOR * (hi - lo), HEIGHT_MARGIN_MIN_M)
     in_range = front & (xyz[:, 2] >= lo - margin) & (xyz[:, 2] <= hi + margin)
     lonely = np.zeros(len(xyz), bool)
     if isolate:
-        lonely[in_range] = isolated(xyz[in_range])
+        lonely[in_range] = isolated(xyz[in_range], measured=None if measured is None else measured[in_range])
     keep = in_range & ~lonely
     removed = {
         "behind_camera": int(np.count_nonzero(~front)),

@@ -11,8 +11,10 @@ import pytest
 from skimage import data
 
 from stereo import InputError, NotEnoughMatchesError, StereoError
-from stereo.config import Config, load_config
+from stereo.config import Config, MatchingConfig, load_config
 from stereo.geometry.residuals import epipolar_distance
+from stereo.match.dense import fill_points
+from stereo.match.epipolar import REJECT_LR, REJECT_OUTSIDE, REJECT_SCORE, grid_points
 from stereo.match.interest import interest_points
 from stereo.match.pipeline import match_pair
 from stereo.match.pyramid import (
@@ -108,8 +110,9 @@ def test_survives_a_tie_point_200_px_wrong():
 @pytest.mark.parametrize(
     ("config", "least_density", "most_bad", "most_bad_first"),
     [
-        # measured 85.8 % dense, 6.0 % of errors > 2 px; without the retries' matches 4.5 % (78.5 % dense
-        # before the retries): a fifth of those are wrong, on this indoor scene's occlusions
+        # measured 85.8 % dense, 6.0 % of the grid's errors > 2 px; without the retries' matches 4.5 % (78.5 %
+        # dense before the retries): a fifth of those are wrong, on this indoor scene's occlusions, and so
+        # are 29 % of the fill points beside its failed grid points (matching.fill_points_px)
         (None, 0.81, 0.062, 0.05),
         # a 9 px window, a wider search and no retries: 79.3 %, 4.0 %
         ("close_range.yaml", 0.77, 0.045, 0.045),
@@ -131,11 +134,13 @@ def test_motorcycle_density_and_errors(config, least_density, most_bad, most_bad
     rows, cols = result.uv1[:, 1].astype(int), result.uv1[:, 0].astype(int)
     truth = d[rows, cols]
     known = truth > 0
+    grid = result.measured[known]
     err = np.abs(result.uv1[:, 0] - result.uv2[:, 0] - truth)[known]
     density = result.counts["accepted"] / result.counts["grid_points"]
     assert density > least_density
-    assert np.mean(err > 2) < most_bad
-    assert np.mean(err[~result.retried[known]] > 2) < most_bad_first
+    assert np.mean(err[grid] > 2) < most_bad
+    assert np.mean(err[grid & ~result.retried[known]] > 2) < most_bad_first
+    assert (config is None) == bool(result.fill.any())  # close_range.yaml takes none
     assert np.median(np.abs(result.uv1[:, 1] - result.uv2[:, 1])) < 0.2
 
 
@@ -375,3 +380,40 @@ def test_windows_along_the_field_where_it_bends_and_square_ones_elsewhere():
     assert np.median(shaped) < 0.93 * np.median(square)
     square, shaped = _shaped_errors(6.0)
     assert np.mean(np.abs(shaped - square) < 1e-3) > 0.95
+
+
+def test_fill_points_are_the_accepted_pixels_around_failed_grid_points():
+    reason = np.zeros((12, 12), np.uint8)
+    rows, cols = grid_points(reason.shape, 2)
+    reason[5, 5] = REJECT_SCORE  # a grid point that failed
+    reason[1, 11] = REJECT_OUTSIDE  # one outside the second image: no fill around it
+    reason[6, 4] = REJECT_LR  # an off-grid pixel that failed too
+    fill_r, fill_c = fill_points(reason, rows, cols, 2)
+    expected = {(r, c) for r in range(3, 8) for c in range(3, 8) if (r % 2, c % 2) != (1, 1) and (r, c) != (6, 4)}
+    assert set(zip(fill_r.tolist(), fill_c.tolist())) == expected
+    assert len(fill_points(reason, rows, cols, 0)[0]) == 0
+
+
+def test_fill_points_match_and_move_no_geometry():
+    pair = make_pair(256, 30.0, 1.0, seed=2)
+    grid_only = Config(matching=MatchingConfig(fill_points_px=0))
+    without = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2, grid_only)
+    result = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2)
+    fill = result.fill
+    assert fill.sum() == result.counts["fill_points"] > 0
+    # the grid's matches, Q and M_I are those of a run without them
+    np.testing.assert_array_equal(result.uv1[~fill], without.uv1)
+    np.testing.assert_array_equal(result.uv2[~fill], without.uv2)
+    np.testing.assert_array_equal(result.Q, without.Q)
+    np.testing.assert_array_equal(result.M_I, without.M_I)
+    assert {k: result.counts[k] for k in ("grid_points", "accepted", "rejected")} == \
+        {k: without.counts[k] for k in ("grid_points", "accepted", "rejected")}
+    # off the grid, beside grid points that failed, and right
+    off_grid = np.any((result.uv1[fill] - 1) % 2 != 0, axis=1)
+    assert off_grid.all()
+    failed = without.rejected_uv1[without.rejected_reason != "outside_second_image"]
+    reach = np.abs(result.uv1[fill][:, None, :] - failed[None, :, :]).max(axis=2).min(axis=1)
+    assert reach.max() <= 2
+    err = pair.true_match_error(result.uv1[fill], result.uv2[fill])
+    assert np.median(err) < 0.2
+    assert np.mean(err > 2.0) < 0.01

@@ -103,21 +103,38 @@ def test_tiles_cover_the_image_once(urban_both):
         assert a0 % 2 == 0 and b0 % 2 == 0  # on the whole image's grid and pyramid
 
 
+def _same_pixels(uv_a: np.ndarray, rows_a: np.ndarray, uv_b: np.ndarray, rows_b: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of ``rows_a`` and ``rows_b`` whose points ``uv_a``, ``uv_b`` are the same pixel."""
+    index = {tuple(p): i for i, p in zip(rows_a, np.rint(uv_a[rows_a]).astype(int).tolist())}
+    pairs = [(index[tuple(p)], j) for j, p in zip(rows_b, np.rint(uv_b[rows_b]).astype(int).tolist())
+             if tuple(p) in index]
+    return np.array(pairs, int).reshape(-1, 2).T
+
+
 def test_tiled_matches_equal_the_whole_image_matches(urban_both):
     _, whole, tiled, every = urban_both
     # As many matches, mostly the same grid points (the semi-global aggregation at parallax steps runs its
     # paths within a tile, so near steps a few choices differ), the same parallax to a fraction of a pixel.
-    assert abs(len(every.uv1) - len(whole.uv1)) < 0.03 * len(whole.uv1)
-    index = {(round(u * 2), round(v * 2)): i for i, (u, v) in enumerate(whole.uv1)}
-    pairs = [(index[(round(u * 2), round(v * 2))], j) for j, (u, v) in enumerate(every.uv1)
-             if (round(u * 2), round(v * 2)) in index]
-    assert len(pairs) > 0.9 * len(whole.uv1)
-    a, b = np.array(pairs).T
+    grid_whole, grid_every = np.flatnonzero(whole.measured), np.flatnonzero(~every.fill)
+    assert abs(len(grid_every) - len(grid_whole)) < 0.03 * len(grid_whole)
+    a, b = _same_pixels(whole.uv1, grid_whole, every.uv1, grid_every)
+    assert len(a) > 0.9 * len(grid_whole)
     diff = np.linalg.norm(whole.uv2[a] - every.uv2[b], axis=1)
     # The retries' matches hang on their neighbourhoods, which tiles cut: the first searches' agree closer.
     first = ~whole.retried[a] & ~every.retried[b]
     assert np.median(diff[first]) < 0.1 and np.mean(diff[first] > 1.0) < 0.02
     assert np.median(diff) < 0.1 and np.mean(diff > 1.0) < 0.04
+    # The fill points lie around the grid points that failed, after the retries, which tiles cut: about as
+    # many, and where both have one, the same match.
+    fill_whole, fill_every = np.flatnonzero(whole.fill), np.flatnonzero(every.fill)
+    assert abs(len(fill_every) - len(fill_whole)) < 0.05 * len(fill_whole)
+    a, b = _same_pixels(whole.uv1, fill_whole, every.uv1, fill_every)
+    diff = np.linalg.norm(whole.uv2[a] - every.uv2[b], axis=1)
+    assert len(a) > 0.4 * len(fill_whole)
+    first = ~whole.retried[a] & ~every.retried[b]
+    assert np.median(diff[first]) < 0.15 and np.mean(diff[first] > 1.0) < 0.08
+    assert np.median(diff) < 0.2 and np.mean(diff > 1.0) < 0.12
     # Q refitted to the sample puts the whole image's matches on its lines as well.
     from stereo.geometry.residuals import epipolar_distance
     assert np.median(epipolar_distance(tiled.Q, whole.uv1, whole.uv2)) < 0.1

@@ -78,7 +78,8 @@ def verdict(out: Path) -> dict:
 def assess(result, pairs=None):
     views = ("left", "right")
     gcps = ground_observations(result.pair, views)
-    return assess_run(pairs or {"left_right": result.match}, views, gcps, result.orientation, result.points, seed=0)
+    return assess_run(pairs or {"left_right": result.match}, views, gcps, result.orientation, result.points,
+                      measured=result.match.measured, seed=0)
 
 
 def test_the_quick_pair_is_good(quick):
@@ -250,3 +251,22 @@ def test_a_batch_records_and_counts_the_verdicts(capsys, tmp_path, monkeypatch):
     printed = capsys.readouterr().out
     assert "verdict" in printed.splitlines()[0]
     assert "2 ok, 0 failed, 0 skipped (1 good, 1 suspect, 0 failed by their self-check)" in printed
+
+
+def test_fill_points_stay_out_of_the_heights_scatter(quick):
+    # Every other point taken as a fill point, and those scattered far beyond the threshold: the figures are the
+    # grid points' alone.
+    fill = np.arange(len(quick.points.keep)) % 2 == 1
+    scattered = noisy_points(quick, 5 * ROUGHNESS_SUSPECT_PX)
+    mixed = replace(quick.points, xyz=np.where(fill[:, None], scattered.xyz, quick.points.xyz))
+    views = ("left", "right")
+    gcps = ground_observations(quick.pair, views)
+
+    def figures(points, measured):
+        return assess_run({"left_right": quick.match}, views, gcps, quick.orientation, points, measured=measured,
+                          seed=0)
+
+    clean = figures(quick.points, ~fill)
+    q = figures(mixed, ~fill)
+    assert q.verdict == GOOD and q.figures == clean.figures
+    assert figures(mixed, None).verdict == SUSPECT

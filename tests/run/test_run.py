@@ -13,6 +13,7 @@ import pytest
 import tifffile
 
 from stereo.eval import score_dem
+from stereo.eval.score import resample_to_grid
 from stereo.io.geotiff import read_geotiff
 from stereo.io.ply import read_ply
 from stereo.run import run_pair
@@ -192,3 +193,29 @@ def test_gcp_rows_give_their_residual_vectors_and_the_report_maps_them(quick_run
         assert abs(np.hypot(r["du_px"], r["dv_px"]) - r["residual_px"]) < 2e-3
     text = (out / "report.html").read_text(encoding="utf-8")
     assert 'aria-label="GCP positions and residual vectors"' in text
+
+
+def test_fill_points_fill_holes_and_move_no_geometry(quick_run, tmp_path):
+    out, _ = quick_run
+    config = tmp_path / "grid_only.yaml"
+    config.write_text("matching:\n  fill_points_px: 0\n")
+    grid_only = tmp_path / "grid_only"
+    result = cli("run", QUICK, "--out", grid_only, "--config", config, "--no-report")
+    assert result.returncode == 0, result.stderr
+    report, report0 = (json.loads((folder / "report.json").read_text()) for folder in (out, grid_only))
+    assert report["counts"]["fill_points"] > 0 == report0["counts"]["fill_points"]
+    for key in ("grid_points", "accepted", "rejected"):
+        assert report["counts"][key] == report0["counts"][key]
+    assert report["quality"] == report0["quality"] and report["residuals"] == report0["residuals"]
+    geometry, geometry0 = (json.loads((folder / "geometry.json").read_text()) for folder in (out, grid_only))
+    for key in ("M_I", "Q", "H"):
+        np.testing.assert_array_equal(geometry[key], geometry0[key])
+    # The grid's cells keep their heights (but for the filters' reach into the cells filled anew); more are valid.
+    dem, grid = read_geotiff(out / "dem.tif")
+    dem0 = resample_to_grid(*read_geotiff(grid_only / "dem.tif"), grid)
+    assert grid.resolution == read_geotiff(grid_only / "dem.tif")[1].resolution
+    both = np.isfinite(dem) & np.isfinite(dem0)
+    assert np.count_nonzero(np.isfinite(dem)) >= np.count_nonzero(np.isfinite(dem0))
+    assert np.median(np.abs(dem - dem0)[both]) == 0.0 and np.mean(np.abs(dem - dem0)[both] > 0.05) < 0.01
+    scores, scores0 = score_dem(QUICK, out), score_dem(QUICK, grid_only)
+    assert scores["completeness_pct"] >= scores0["completeness_pct"]

@@ -56,7 +56,7 @@ def test_a_tiled_run_writes_the_contract(runs):
     assert report["quality"]["verdict"] == "good"
     header = (tiled / "matches.csv").read_text().splitlines()
     assert header[0] == "u_left,v_left,u_right,v_right,score"
-    assert len(header) - 1 == report["counts"]["accepted"]
+    assert len(header) - 1 == report["counts"]["accepted"] + report["counts"]["fill_points"]
     ply = read_ply(tiled / "points.ply")
     assert len(ply["x"]) == report["counts"]["points_kept"]
     assert not list(tiled.parent.glob(".tiled.tiles-*"))  # the cache is gone

@@ -229,8 +229,12 @@ def test_views_left_right_runs_a_triplet_as_a_pair(triplet):
     report = json.loads((pair_out / "report.json").read_text())
     assert "triple_checks" not in report["counts"]
     assert {g["image"] for g in report["gcps"]} == {"left", "right"}
-    # The triplet's left-right matching is the pair's.
-    assert (pair_out / "matches.csv").read_bytes() == (out / "matches.csv").read_bytes()
+    # The triplet's left-right matching is the pair's, but for the pair's fill points off the grid (the grid's
+    # pixels are 1, 3, 5, ...).
+    pair_rows = (pair_out / "matches.csv").read_text().splitlines()
+    on_grid = [row for row in pair_rows[1:] if all(float(x) % 2 == 1 for x in row.split(",")[:2])]
+    assert report["counts"]["fill_points"] == len(pair_rows) - 1 - len(on_grid) > 0
+    assert [pair_rows[0]] + on_grid == (out / "matches.csv").read_text().splitlines()
 
 
 @pytest.mark.parametrize(

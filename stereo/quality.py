@@ -281,7 +281,7 @@ def assess_run(pairs: Mapping[str, MatchResult], views: tuple[str, ...], gcps: G
         The points of grid matches (None: all): the heights' scatter and the
         share kept leave the fill points out
         (:attr:`~stereo.match.pipeline.MatchResult.fill`), which are less
-        precise by design and fill the DEM's holes only.
+        precise by design and enter only the DEM's empty cells.
     seed : int
         Picks the random halves of :func:`q_halves_distance`.
     """

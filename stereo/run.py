@@ -154,8 +154,7 @@ class ViewMatches:
     per view, in one frame; ``uv``: the points' image positions, one (N, 2)
     array per view, NaN rows where a view does not see a point; ``score``
     (N,); ``reliable`` (N,) bool, the points the DEM is made of first (the
-    confirmed triples of three views; a pair's grid matches, not its fill
-    points); ``triplet``:
+    confirmed triples of three views; every point of a pair); ``triplet``:
     the three-view matching, when there is one; ``precision``: one (N,) array
     per view (None for ``left`` of a pair), the 1-sigma precision (px) of each
     view's position along the epipolar line of the point's first view.
@@ -206,7 +205,7 @@ def match_views(pair: Pair, config: Config) -> ViewMatches:
     if pair.third is None:
         m = match_pair(pair.left.data, pair.right.data, *(pair.tiepoints or (None, None)), config, names=names)
         return ViewMatches(pair.views, {"left_right": m}, cameras_from_fundamental(m.Q), (m.uv1, m.uv2), m.score,
-                           m.measured, dict(m.counts), list(m.warnings), dict(m.timings),
+                           np.ones(len(m.score), bool), dict(m.counts), list(m.warnings), dict(m.timings),
                            precision=(None, m.precision))
     t = match_triplet(pair.left.data, pair.right.data, pair.third.data, pair.tiepoints, pair.tiepoints_third,
                       config, names)
@@ -307,6 +306,7 @@ def grid_points(points: WorldPoints, matches: ViewMatches, orientation: Orientat
     _check_grid_size(xyz, resolution, where, key, gsd)
     return make_dem(xyz, resolution, config.dem, sigma=points.sigma[kept],
                     orientation_sigma=orientation_height_m(orientation, points), reliable=matches.reliable[kept],
+                    fill=~matches.measured[kept],
                     epsg=epsg, footprint=view_footprint(orientation, matches.views, pair, epsg))
 
 

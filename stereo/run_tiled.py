@@ -222,7 +222,7 @@ def _points_by_tile(tm: TiledMatch, orientation, gcps, pair: Pair, left: Path, e
                         continue
                     xyz, intensity = data["xyz"][ok], data["intensity"][ok]
                     extra = {"score": data["score"][ok], "sigma": data["sigma"][ok]}
-                    store.append(xyz, sigma=extra["sigma"], reliable=~data["fill"][ok])
+                    store.append(xyz, sigma=extra["sigma"], fill=data["fill"][ok])
                     grey8 = (intensity >> 8).astype(np.uint8)
                     ply.append(xyz, rgb=np.column_stack([grey8, grey8, grey8]), **extra)
                     las.append(xyz, intensity, extra)

@@ -507,8 +507,28 @@ def filter_dem(dem, median_px: int, smooth_sigma: float, planar: np.ndarray | No
     return smooth(plain, smooth_sigma).astype(np.float32)
 
 
+def in_empty_cells(xyz: np.ndarray, fill: np.ndarray, grid: GeoGrid, window: Window) -> np.ndarray:
+    """(N,) bool: of the points ``xyz``, those to grid on the cells
+    ``window`` of ``grid``: every one not ``fill`` (N,), and the ``fill``
+    points in the cells none of the others falls in.
+
+    A pair's fill points (:func:`stereo.match.dense.fill_points`) are less
+    precise than its grid's matches: a cell the grid measures keeps the
+    grid's heights alone, and the fill points take the holes, narrowing
+    them until the fill bridges them. As a second tier instead (``reliable``:
+    the grid's matches gridded and filled first) they err as much on the
+    corpus of ``scripts/bench_corpus.py``, for about twice the DEM stage's
+    time."""
+    cell, inside = cell_index(xyz, grid, window)
+    index = np.full(len(xyz), -1, np.int64)
+    index[inside] = cell
+    taken = np.zeros(window.width * window.height + 1, bool)
+    taken[index[~fill & inside]] = True
+    return ~fill | (inside & ~taken[index])
+
+
 def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, sigma=None, orientation_sigma: float = 0.0,
-             reliable=None, epsg: int | None = None, footprint: ViewFootprint | None = None) -> DemProduct:
+             reliable=None, fill=None, epsg: int | None = None, footprint: ViewFootprint | None = None) -> DemProduct:
     """The DEM stage: :func:`~stereo.dem.grid.grid_for_points`, then
     :func:`make_dem_window` over the whole grid.
 
@@ -521,7 +541,7 @@ def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, sigma=None
     dem : DemConfig or None
         ``fill_max_px``, ``median_px`` and ``smooth_sigma`` (None: the
         defaults); its ``resolution`` is the caller's to resolve.
-    sigma, orientation_sigma, reliable, footprint
+    sigma, orientation_sigma, reliable, fill, footprint
         As for :func:`make_dem_window`.
     epsg : int or None
         CRS of the grid.
@@ -529,11 +549,11 @@ def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, sigma=None
     xyz = np.asarray(xyz)
     grid = grid_for_points(xyz, resolution, epsg)
     return make_dem_window(xyz, grid, Window.of(grid), dem, sigma=sigma, orientation_sigma=orientation_sigma,
-                           reliable=reliable, footprint=footprint)
+                           reliable=reliable, fill=fill, footprint=footprint)
 
 
 def make_dem_window(xyz, grid: GeoGrid, window: Window, dem: DemConfig | None = None, *, sigma=None,
-                    orientation_sigma: float = 0.0, reliable=None, footprint: ViewFootprint | None = None
+                    orientation_sigma: float = 0.0, reliable=None, fill=None, footprint: ViewFootprint | None = None
                     ) -> DemProduct:
     """The DEM stage on the cells ``window`` of ``grid``:
     :func:`~stereo.dem.grid.rasterize` (per-cell medians), :func:`fill_dem`,
@@ -574,6 +594,9 @@ def make_dem_window(xyz, grid: GeoGrid, window: Window, dem: DemConfig | None = 
         term (:func:`~stereo.dem.uncertainty.error_terms`).
     reliable : (N,) bool array or None
         The points gridded first; None (or all true): every point alike.
+    fill : (N,) bool array or None
+        Points that enter only the cells none of the others falls in (a
+        pair's fill points, :func:`in_empty_cells`); None: none.
     footprint : ViewFootprint or None
         The run's cameras and images: the fill also covers the band along
         the images' edges that they see and the windows cannot match, up to
@@ -581,6 +604,11 @@ def make_dem_window(xyz, grid: GeoGrid, window: Window, dem: DemConfig | None = 
     """
     dem = dem or DemConfig()
     xyz = np.asarray(xyz)
+    if fill is not None and np.any(fill):
+        use = in_empty_cells(xyz, np.asarray(fill, bool), grid, window)
+        xyz = xyz[use]
+        sigma = None if sigma is None else np.asarray(sigma)[use]
+        reliable = None if reliable is None else np.asarray(reliable)[use]
 
     def layers(subset: np.ndarray | None) -> tuple[np.ndarray, ...]:
         """Elevation (filled), count, error, filled mask and planar mask (:func:`planar_on_slopes`) of

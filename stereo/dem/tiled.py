@@ -263,6 +263,7 @@ def make_tile(tile: DemTile) -> tuple[Window, dict[str, np.ndarray]]:
     xyz, values = tile.view.read_box(*_box(window, grid))
     product = make_dem_window(xyz, grid, window, tile.dem, sigma=values.get("sigma"),
                               orientation_sigma=tile.orientation_sigma, reliable=values.get("reliable"),
+                              fill=values.get("fill"),
                               footprint=tile.footprint)
     own = (slice(core.row0 - window.row0, core.row0 - window.row0 + core.height),
            slice(core.col0 - window.col0, core.col0 - window.col0 + core.width))
@@ -280,9 +281,9 @@ def make_dem_tiled(store: PointStore, resolution: float, dem: DemConfig | None =
     points (from their bounds). Each tile of ``tile_cells`` cells a side,
     row by row, reads the points of itself and its halo
     (:func:`halo_cells`) from the store, makes its layers by
-    :func:`~stereo.dem.layers.make_dem_window` (with the store's ``sigma``
-    and ``reliable`` fields where it has them, as ``make_dem``'s ``sigma``
-    and ``reliable``), keeps its own cells and hands them to the four
+    :func:`~stereo.dem.layers.make_dem_window` (with the store's ``sigma``,
+    ``reliable`` and ``fill`` fields where it has them, as ``make_dem``'s
+    ``sigma``, ``reliable`` and ``fill``), keeps its own cells and hands them to the four
     layers' :class:`~stereo.io.geotiff.GeoTiffBlockWriter`; the error
     layer's summary and the preview are gathered as the tiles pass.
 

@@ -50,7 +50,7 @@ class DenseMatches:
     Neither the matches near steps nor those of retries, the less precise,
     move the geometry: ``Q``'s refit leaves both out, and the GCPs are moved
     onto the first searches' matches only. The fill points move nothing but
-    the DEM's holes (:class:`~stereo.match.pipeline.MatchResult`)."""
+    the DEM's empty cells (:class:`~stereo.match.pipeline.MatchResult`)."""
 
     uv1: np.ndarray
     uv2: np.ndarray
@@ -181,8 +181,8 @@ def fill_points(reason: np.ndarray, rows: np.ndarray, cols: np.ndarray, radius: 
     the accepted grid points count: leaving them out (only pixels with no
     accepted grid point around them) loses most of it, and a least score
     above ``matching.min_score`` for them (0.7, 0.8) trades it for little
-    accuracy. They are the less precise matches of hard ground, so they fill
-    the DEM's holes only and move no geometry."""
+    accuracy. They are the less precise matches of hard ground, so they
+    enter only the DEM's empty cells and move no geometry."""
     if radius == 0:
         return np.empty(0, rows.dtype), np.empty(0, cols.dtype)
     code = reason[rows, cols]

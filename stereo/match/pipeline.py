@@ -76,8 +76,9 @@ class MatchResult:
     whether each match was found by a retry (which the GCPs are not moved
     onto, :class:`~stereo.match.dense.DenseMatches`); ``fill`` (N,) whether
     each is a fill point off the grid (:func:`~stereo.match.dense.fill_points`):
-    the DEM takes them only where the others leave a hole, and ``Q``, the
-    orientation, the GCPs and the run's self-check leave them out.
+    they enter only the DEM cells no other match falls in
+    (:func:`~stereo.dem.layers.in_empty_cells`), and ``Q``, the orientation,
+    the GCPs and the run's self-check leave them out.
     """
 
     M_I: np.ndarray

@@ -44,7 +44,7 @@ def scene(seed=0):
     return np.column_stack([X0 + x, Y0 + y, z]), sigma, reliable
 
 
-def tiled(tmp_path, xyz, sigma, reliable, name, **kwargs):
+def tiled(tmp_path, xyz, sigma, reliable, name, fill=None, **kwargs):
     """make_dem_tiled of the points appended in nine shuffled chunks, and its layers read back."""
     folder = tmp_path / name
     folder.mkdir()
@@ -54,6 +54,8 @@ def tiled(tmp_path, xyz, sigma, reliable, name, **kwargs):
             fields = {"sigma": sigma[chunk]}
             if reliable is not None:
                 fields["reliable"] = reliable[chunk]
+            if fill is not None:
+                fields["fill"] = fill[chunk]
             store.append(xyz[chunk], **fields)
         result = make_dem_tiled(store, 1.0, CONFIG, orientation_sigma=ORIENTATION, epsg=32633, out_dir=folder,
                                 tile_cells=TILE, **kwargs)
@@ -244,3 +246,36 @@ def test_tiles_made_by_worker_processes_in_any_order_give_the_same_files(runs, t
     for name in files:
         assert pooled.paths[name].read_bytes() == result.paths[name].read_bytes(), name
     assert pooled.error_summary == result.error_summary and pooled.cells_valid == result.cells_valid
+
+
+def test_fill_points_take_only_the_cells_the_others_leave_empty(tmp_path):
+    """A pair's fill points, tiled as make_dem grids them: the cells the
+    others measure keep their elevation, the fill points fill the wide hole."""
+    xyz, sigma, _ = scene()
+    rng = np.random.default_rng(5)
+    fill_xyz = xyz[rng.choice(len(xyz), 4000, replace=False)] + [0.3, 0.3, 5.0]  # 5 m wrong, to show where they go
+    fill_xyz[:, :2] = np.minimum(fill_xyz[:, :2], xyz[:, :2].max(axis=0))  # on the same grid
+    hole = np.column_stack([X0 + 200 + 50 * rng.random(500), Y0 + 150 + 50 * rng.random(500), np.full(500, 2150.0)])
+    every = np.vstack([xyz, fill_xyz, hole])
+    fill = np.arange(len(every)) >= len(xyz)
+    sigmas = np.concatenate([sigma, np.full(len(fill_xyz) + len(hole), 0.1, np.float32)])
+    use = layers_module.in_empty_cells(every, fill, *_grid_and_window(every))
+    assert use[~fill].all() and use[len(xyz) + len(fill_xyz):].all()
+    plain = make_dem(xyz, 1.0, CONFIG, sigma=sigma, orientation_sigma=ORIENTATION, epsg=32633)
+    whole = make_dem(every, 1.0, CONFIG, sigma=sigmas, orientation_sigma=ORIENTATION, epsg=32633, fill=fill)
+    measured = plain.count > 0
+    common = measured & (whole.count == plain.count)
+    assert common.sum() > 0.95 * measured.sum()  # the few that differ are the hole's rim
+    rows, cols = np.nonzero(common)
+    assert np.median(np.abs(whole.dem - plain.dem)[rows, cols]) < 0.01
+    assert whole.cells_valid > plain.cells_valid
+    result, files = tiled(tmp_path, every, sigmas, None, "fill", fill=fill)
+    assert (result.cells_valid, result.cells_filled) == (whole.cells_valid, whole.cells_filled)
+    assert np.nanpercentile(np.abs(files["dem"] - whole.dem), 99) < 0.01
+
+
+def _grid_and_window(xyz):
+    from stereo.dem.grid import Window, grid_for_points
+
+    grid = grid_for_points(xyz, 1.0, 32633)
+    return grid, Window.of(grid)

@@ -210,12 +210,14 @@ def test_fill_points_fill_holes_and_move_no_geometry(quick_run, tmp_path):
     geometry, geometry0 = (json.loads((folder / "geometry.json").read_text()) for folder in (out, grid_only))
     for key in ("M_I", "Q", "H"):
         np.testing.assert_array_equal(geometry[key], geometry0[key])
-    # The grid's cells keep their heights (but for the filters' reach into the cells filled anew); more are valid.
+    # The cells the grid measures keep their heights, but where the filters (the TIN on slopes, the median) reach
+    # across to the cells the fill points enter; more are valid.
     dem, grid = read_geotiff(out / "dem.tif")
     dem0 = resample_to_grid(*read_geotiff(grid_only / "dem.tif"), grid)
+    measured0 = resample_to_grid(*read_geotiff(grid_only / "dem_count.tif"), grid) > 0
     assert grid.resolution == read_geotiff(grid_only / "dem.tif")[1].resolution
-    both = np.isfinite(dem) & np.isfinite(dem0)
-    assert np.count_nonzero(np.isfinite(dem)) >= np.count_nonzero(np.isfinite(dem0))
-    assert np.median(np.abs(dem - dem0)[both]) == 0.0 and np.mean(np.abs(dem - dem0)[both] > 0.05) < 0.01
+    assert np.count_nonzero(np.isfinite(dem)) > np.count_nonzero(np.isfinite(dem0))
+    moved = np.abs(dem - dem0)[measured0 & np.isfinite(dem)]
+    assert np.median(moved) < 0.001 and np.mean(moved > 0.05) < 0.06
     scores, scores0 = score_dem(QUICK, out), score_dem(QUICK, grid_only)
     assert scores["completeness_pct"] >= scores0["completeness_pct"]

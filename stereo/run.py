@@ -419,13 +419,15 @@ def _counts(matches: ViewMatches, points: WorldPoints, dem: DemProduct) -> dict:
         "triangulated": int(len(points.xyz)),
         "filtered": points.removed,
         "points_kept": int(kept.sum()),
-        **dem_cells(dem.cells_valid, dem.cells_filled, dem.dem.size),
+        **dem_cells(dem.cells_valid, dem.cells_filled, dem.dem.size, dem.cells_fill_points),
     }
 
 
-def dem_cells(valid: int, filled: int, cells: int) -> dict:
-    """report.json's counts of the DEM's cells: with an elevation, measured, filled and empty."""
-    return {"dem_cells_valid": int(valid), "dem_cells_measured": int(valid - filled), "dem_cells_filled": int(filled),
+def dem_cells(valid: int, filled: int, cells: int, fill_points: int = 0) -> dict:
+    """report.json's counts of the DEM's cells: with an elevation, measured (of them, by a pair's fill points
+    alone), filled and empty."""
+    return {"dem_cells_valid": int(valid), "dem_cells_measured": int(valid - filled),
+            "dem_cells_fill_points": int(fill_points), "dem_cells_filled": int(filled),
             "dem_cells_empty": int(cells - valid)}
 
 
@@ -451,7 +453,7 @@ def error_summary(dem: DemProduct) -> dict:
     (None where there are none)."""
     sigma = dem.error
     valid = np.isfinite(sigma)
-    filled = dem.filled.astype(bool)
+    filled = dem.filled == 1  # interpolated; a pair's fill points' cells are measured
 
     def median(cells: np.ndarray) -> float | None:
         return round(float(np.median(sigma[cells])), 4) if cells.any() else None

@@ -119,7 +119,8 @@ def run_tiled(pair: Pair, config: Config, out: Path, *, force: bool, protect: tu
             gcp_table = whole._gcp_table(gcps, views, orientation, used_uv)
             residuals = whole._residuals(matches, orientation, sample_points)
             counts = {**matches.counts, **counts,
-                      **whole.dem_cells(dem.cells_valid, dem.cells_filled, dem.grid.width * dem.grid.height)}
+                      **whole.dem_cells(dem.cells_valid, dem.cells_filled, dem.grid.width * dem.grid.height,
+                                        dem.cells_fill_points)}
             report = whole.run_report(pair, views, config, dem.grid, options, counts, residuals, dem.error_summary,
                                       gcp_table, quality, matches.warnings, timings)
             report["tiling"] = {"tile_px": plan.tile_px, "workers": plan.workers,

@@ -136,6 +136,8 @@ def run(args: argparse.Namespace) -> int:
             verbose_log().info(f"  {line}")
     c = report["counts"]
     log(f"wrote {args.out}/dem.tif ({c['dem_cells_valid']} cells at {report['dem_resolution_m']:g} m: "
-        f"{_share(c['dem_cells_measured'], c)} measured, {_share(c['dem_cells_filled'], c)} filled, "
+        f"{_share(c['dem_cells_measured'], c)} measured"
+        + (f" ({c['dem_cells_fill_points']} by fill points alone)" if c.get("dem_cells_fill_points") else "")
+        + f", {_share(c['dem_cells_filled'], c)} filled, "
         f"{c['dem_cells_empty']} empty) in {report['timings_s']['total']:.1f} s")
     return 1 if result.verdict == FAILED or (args.strict and result.verdict == SUSPECT) else 0

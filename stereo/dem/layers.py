@@ -33,6 +33,14 @@ from stereo.dem.uncertainty import error_layer
 from stereo.errors import InputError
 from stereo.io.geotiff import GeoGrid, write_geotiff
 
+# dem_filled.tif's value of a cell whose elevation is that of a pair's fill
+# points alone (stereo.match.dense.fill_points): measured, but by the less
+# precise matches beside failed grid points, which err several times more than
+# the grid's (scripts/compare_runs.py scores such added cells); a user masks
+# them with this value, a reader that takes the layer as a flag takes them as
+# filled.
+FILL_POINTS_ONLY = 2
+
 LAYER_FILES = {
     "dem": "dem.tif",
     "count": "dem_count.tif",
@@ -93,11 +101,15 @@ class DemProduct:
         (metres, :func:`~stereo.dem.uncertainty.error_layer`), NaN where the
         DEM has no elevation.
     filled : (height, width) uint8 array
-        1 where the elevation was interpolated by :func:`fill_holes`.
+        1 where the elevation was interpolated by :func:`fill_holes`,
+        :data:`FILL_POINTS_ONLY` where it is the median of a pair's fill
+        points alone (:func:`in_empty_cells`), 0 where grid matches measured it.
     cells_valid : int
         Cells with an elevation (measured or filled).
     cells_filled : int
         Cells filled by interpolation.
+    cells_fill_points : int
+        Cells measured by fill points alone (:data:`FILL_POINTS_ONLY`).
     """
 
     grid: GeoGrid
@@ -107,6 +119,7 @@ class DemProduct:
     filled: np.ndarray
     cells_valid: int
     cells_filled: int
+    cells_fill_points: int = 0
 
 
 def _as_grid_array(dem, name: str) -> np.ndarray:
@@ -604,8 +617,12 @@ def make_dem_window(xyz, grid: GeoGrid, window: Window, dem: DemConfig | None = 
     """
     dem = dem or DemConfig()
     xyz = np.asarray(xyz)
+    fill_only = np.zeros(window.shape, bool)
     if fill is not None and np.any(fill):
-        use = in_empty_cells(xyz, np.asarray(fill, bool), grid, window)
+        fill = np.asarray(fill, bool)
+        use = in_empty_cells(xyz, fill, grid, window)
+        cell, inside = cell_index(xyz[use & fill], grid, window)
+        fill_only.ravel()[cell] = True
         xyz = xyz[use]
         sigma = None if sigma is None else np.asarray(sigma)[use]
         reliable = None if reliable is None else np.asarray(reliable)[use]
@@ -633,10 +650,12 @@ def make_dem_window(xyz, grid: GeoGrid, window: Window, dem: DemConfig | None = 
         every = tuple(np.where(use_first, a, b) for a, b in zip(first, every))
     elevation, count, err, filled, planar = every
     elevation = filter_dem(elevation, dem.median_px, dem.smooth_sigma, planar)
+    filled = np.where(fill_only & np.isfinite(elevation), FILL_POINTS_ONLY, filled.astype(np.uint8))
     return DemProduct(
         grid=window.grid(grid), dem=elevation, count=count.astype(np.int32),
         error=err.astype(np.float32), filled=filled.astype(np.uint8),
-        cells_valid=int(np.count_nonzero(np.isfinite(elevation))), cells_filled=int(np.count_nonzero(filled)),
+        cells_valid=int(np.count_nonzero(np.isfinite(elevation))), cells_filled=int(np.count_nonzero(filled == 1)),
+        cells_fill_points=int(np.count_nonzero(filled == FILL_POINTS_ONLY)),
     )
 
 
@@ -657,7 +676,8 @@ def layer_specs(nodata: float = math.nan) -> dict[str, LayerSpec]:
         "dem": LayerSpec(np.float32, nodata, "elevation", "metre"),
         "count": LayerSpec(np.int32, -1, "points in the cell", None),
         "error": LayerSpec(np.float32, math.nan, "predicted height uncertainty (1 sigma)", "metre"),
-        "filled": LayerSpec(np.uint8, 255, "1: filled by interpolation, 0: measured", None),
+        "filled": LayerSpec(np.uint8, 255, "1: filled by interpolation, 2: measured by fill points only, "
+                                              "0: measured", None),
     }
 
 

@@ -39,8 +39,8 @@ import numpy as np
 from stereo.config import DemConfig
 from stereo.dem.footprint import ViewFootprint
 from stereo.dem.grid import Window, grid_for_bounds
-from stereo.dem.layers import (LAYER_FILES, MEDIAN_TREND_SIGMA, NEAREST_PX, TIN_SLOPE_SIGMA, DemProduct, layer_arrays,
-                               layer_specs, make_dem_window)
+from stereo.dem.layers import (FILL_POINTS_ONLY, LAYER_FILES, MEDIAN_TREND_SIGMA, NEAREST_PX, TIN_SLOPE_SIGMA,
+                               DemProduct, layer_arrays, layer_specs, make_dem_window)
 from stereo.dem.uncertainty import STEP_WINDOW, WINDOW
 from stereo.errors import InputError, InputFileError, NotEnoughMatchesError
 from stereo.io.geotiff import GeoGrid, GeoTiffBlockWriter
@@ -71,6 +71,9 @@ class TiledDem:
         ``{layer: path}`` of the four GeoTIFFs (:data:`~stereo.dem.layers.LAYER_FILES`).
     cells_valid, cells_filled, cells_measured, cells_empty : int
         Cells with an elevation, of them filled and measured, and without one.
+    cells_fill_points : int
+        Of the measured cells, those of a pair's fill points alone
+        (:data:`~stereo.dem.layers.FILL_POINTS_ONLY`).
     error_summary : dict
         ``stereo.run.error_summary``'s figures of the error layer (median and
         90th percentile sigma over the valid cells, medians over the measured
@@ -96,6 +99,7 @@ class TiledDem:
     cells_filled: int
     cells_measured: int
     cells_empty: int
+    cells_fill_points: int
     error_summary: dict
     preview: DemProduct
     stride: int
@@ -340,7 +344,7 @@ def make_dem_tiled(store: PointStore, resolution: float, dem: DemConfig | None =
                "error": np.full(shape, np.nan, np.float32), "filled": np.zeros(shape, np.uint8)}
     specs = layer_specs(nodata)
     paths = {name: out_dir / LAYER_FILES[name] for name in specs}
-    counts = {"valid": 0, "filled": 0}
+    counts = {"valid": 0, "filled": 0, "fill_points": 0}
     spool = Path(tempfile.mkdtemp(prefix=".dem-tiles.", dir=out_dir))
     writers: list[GeoTiffBlockWriter] = []
     summary = _ErrorSummary(spool)
@@ -352,9 +356,10 @@ def make_dem_tiled(store: PointStore, resolution: float, dem: DemConfig | None =
         for core, cells in _made(tasks, executor):
             for array, writer in zip(layer_arrays(**cells).values(), writers):
                 writer.write(core.row0, core.col0, array)
-            filled = cells["filled"].astype(bool)
+            filled = cells["filled"] == 1  # interpolated (FILL_POINTS_ONLY cells are measured)
             counts["valid"] += int(np.count_nonzero(np.isfinite(cells["dem"])))
             counts["filled"] += int(np.count_nonzero(filled))
+            counts["fill_points"] += int(np.count_nonzero(cells["filled"] == FILL_POINTS_ONLY))
             summary.add(cells["error"], filled)
             pr = np.flatnonzero((rows >= core.row0) & (rows < core.row0 + core.height))
             pc = np.flatnonzero((cols >= core.col0) & (cols < core.col0 + core.width))
@@ -373,8 +378,11 @@ def make_dem_tiled(store: PointStore, resolution: float, dem: DemConfig | None =
         shutil.rmtree(spool, ignore_errors=True)
     preview_product = DemProduct(
         grid=GeoGrid(grid.x_min, grid.y_max, grid.resolution * stride, len(cols), len(rows), grid.epsg), **preview,
-        cells_valid=int(np.count_nonzero(np.isfinite(preview["dem"]))), cells_filled=int(preview["filled"].sum()))
+        cells_valid=int(np.count_nonzero(np.isfinite(preview["dem"]))),
+        cells_filled=int(np.count_nonzero(preview["filled"] == 1)),
+        cells_fill_points=int(np.count_nonzero(preview["filled"] == FILL_POINTS_ONLY)))
     cells = grid.width * grid.height
     return TiledDem(grid=grid, paths=paths, cells_valid=counts["valid"], cells_filled=counts["filled"],
                     cells_measured=counts["valid"] - counts["filled"], cells_empty=cells - counts["valid"],
+                    cells_fill_points=counts["fill_points"],
                     error_summary=figures, preview=preview_product, stride=stride, tiles=tiles, halo=halo)

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from stereo.dem.layers import FILL_POINTS_ONLY
 from stereo.io.geotiff import GeoGrid
 from stereo.report import svg
 from stereo.report.raster import (
@@ -54,7 +55,7 @@ ACCEPTED_COLOUR = "#2ca02c"
 REJECTED_COLOURS = ("#d62728", "#ff7f0e", "#e377c2", "#8c1c13", "#bcbd22", "#ff9896")
 GCP_COLOUR = "#00d5ff"  # bright on grey images, apart from the blunders' red
 LINE_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#17becf")
-MEASURED_COLOUR, FILLED_COLOUR = (140, 140, 140), (255, 159, 28)
+MEASURED_COLOUR, FILLED_COLOUR, FILL_POINTS_COLOUR = (140, 140, 140), (255, 159, 28), (77, 175, 255)
 HISTOGRAM_COLOUR = "#6b8e23"
 
 # Cells without an elevation on the maps: a colour that no terrain colour is near.
@@ -306,28 +307,31 @@ def layers_figure(dem, count, error, filled, grid: GeoGrid) -> str:
     """The DEM's quality layers as three maps on its grid, axes in easting
     and northing: the predicted height uncertainty (``dem_error.tif``, 1
     sigma, colour bar in metres up to its 98th percentile), the points per
-    cell and the filled cells; cells without an elevation show
+    cell and the filled cells (and those of a pair's fill points alone,
+    :data:`~stereo.dem.layers.FILL_POINTS_ONLY`); cells without an elevation show
     :data:`NO_DATA_COLOUR`. Large grids are decimated as in
     :func:`relief_figure`, to the maps' smaller panels."""
     d, step = decimate(dem, LAYER_PANEL_PX)
     valid = np.isfinite(d)
     sigma = np.asarray(error, dtype=np.float64)[::step, ::step]
     points = np.asarray(count, dtype=np.float64)[::step, ::step]
-    interpolated = np.asarray(filled)[::step, ::step].astype(bool)
+    kind = np.asarray(filled)[::step, ::step]
     finite = sigma[valid & np.isfinite(sigma)]
     top = max(float(np.percentile(finite, 98.0)) if finite.size else 1.0, 1e-6)
     most = max(int(np.max(points[valid])) if valid.any() else 0, 1)
     hole = ("box", NO_DATA_COLOUR, "no elevation")
     holes = [hole] if not valid.all() else []
     magma, viridis = colour_lut("magma"), colour_lut("viridis")
-    categories = np.where(interpolated[..., None], np.uint8(FILLED_COLOUR), np.uint8(MEASURED_COLOUR))
+    categories = np.select([kind[..., None] == 1, kind[..., None] == FILL_POINTS_ONLY],
+                           [np.uint8(FILLED_COLOUR), np.uint8(FILL_POINTS_COLOUR)], np.uint8(MEASURED_COLOUR))
     maps = [(apply_lut(sigma, 0.0, top, magma), "jpeg", "predicted height uncertainty (1 sigma)", holes,
              svg.ColourBar(magma, 0.0, top, "sigma (m)")),
             (apply_lut(points, 0.0, most, viridis), "jpeg", "points per cell", holes,
              svg.ColourBar(viridis, 0.0, float(most), "points", integer=True)),
             (categories, "png", "measured and filled cells",
              [("box", svg.hex_colour(MEASURED_COLOUR), "measured"), ("box", svg.hex_colour(FILLED_COLOUR), "filled"),
-              hole], None)]
+              *([("box", svg.hex_colour(FILL_POINTS_COLOUR), "fill points only")]
+                if np.any(kind == FILL_POINTS_ONLY) else []), hole], None)]
     panels = []
     for image, kind, title, legend, bar in maps:
         image[~valid] = NO_DATA_RGB

@@ -187,10 +187,13 @@ def summary_html(c: ReportContent, dem: np.ndarray) -> str:
     if c.quality:
         rows.append(("self-check verdict", c.quality.get("verdict", "")))
     cells = dem.size
-    filled = int(c.counts.get("dem_cells_filled", 0)) if isinstance(c.counts, Mapping) else 0
+    counts = c.counts if isinstance(c.counts, Mapping) else {}
+    filled, by_fill_points = int(counts.get("dem_cells_filled", 0)), int(counts.get("dem_cells_fill_points", 0))
     valid = int(np.count_nonzero(np.isfinite(dem)))
     if cells:
         rows += [("DEM cells measured", f"{100 * (valid - filled) / cells:.1f} %"),
+                 *([("of them by fill points alone", f"{100 * by_fill_points / cells:.1f} %")]
+                   if by_fill_points else []),
                  ("DEM cells filled", f"{100 * filled / cells:.1f} %"),
                  ("DEM cells empty", f"{100 * (cells - valid) / cells:.1f} %")]
     for key, unit in (("residual_px", "px"), ("residual_m", "m")):

@@ -269,8 +269,14 @@ def test_fill_points_take_only_the_cells_the_others_leave_empty(tmp_path):
     rows, cols = np.nonzero(common)
     assert np.median(np.abs(whole.dem - plain.dem)[rows, cols]) < 0.01
     assert whole.cells_valid > plain.cells_valid
+    # dem_filled.tif tells the cells of fill points alone: the wide hole's, none the grid's points measure.
+    alone = whole.filled == layers_module.FILL_POINTS_ONLY
+    assert whole.cells_fill_points == alone.sum() > 1000 and not (alone & (plain.count > 0)).any()
+    assert plain.cells_fill_points == 0
     result, files = tiled(tmp_path, every, sigmas, None, "fill", fill=fill)
-    assert (result.cells_valid, result.cells_filled) == (whole.cells_valid, whole.cells_filled)
+    assert (result.cells_valid, result.cells_filled, result.cells_fill_points) == \
+        (whole.cells_valid, whole.cells_filled, whole.cells_fill_points)
+    np.testing.assert_array_equal(files["filled"], np.where(np.isfinite(whole.dem), whole.filled, 255))
     assert np.nanpercentile(np.abs(files["dem"] - whole.dem), 99) < 0.01
 
 

@@ -40,13 +40,14 @@ def test_the_final_line_gives_measured_filled_and_empty_cells(capsys, tmp_path):
     out = tmp_path / "out"
     assert main(["run", str(QUICK), "--out", str(out), "--no-report"]) == 0
     line = capsys.readouterr().err.strip().splitlines()[-1]
-    found = re.search(r"\((\d+) cells at 2 m: (\d+) \(\d+ %\) measured, (\d+) \(\d+ %\) filled, (\d+) empty\)", line)
+    found = re.search(r"\((\d+) cells at 2 m: (\d+) \(\d+ %\) measured \((\d+) by fill points alone\), "
+                      r"(\d+) \(\d+ %\) filled, (\d+) empty\)", line)
     assert found, line
-    valid, measured, filled, empty = map(int, found.groups())
+    valid, measured, by_fill_points, filled, empty = map(int, found.groups())
     dem, _ = read_geotiff(out / "dem.tif")
     flags, _ = read_geotiff(out / "dem_filled.tif", nodata_to_nan=False)
     assert valid == np.isfinite(dem).sum() == measured + filled and empty == dem.size - valid
-    assert filled == int((flags == 1).sum())
+    assert filled == int((flags == 1).sum()) and by_fill_points == int((flags == 2).sum()) > 0
     counts = json.loads((out / "report.json").read_text())["counts"]
     assert (counts["dem_cells_measured"], counts["dem_cells_filled"], counts["dem_cells_empty"]) == (measured, filled,
                                                                                                      empty)

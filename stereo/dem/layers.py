@@ -530,8 +530,8 @@ def in_empty_cells(xyz: np.ndarray, fill: np.ndarray, grid: GeoGrid, window: Win
     grid's heights alone, and the fill points take the holes, narrowing
     them until the fill bridges them. As a second tier instead (``reliable``:
     the grid's matches gridded and filled first) they err as much on the
-    corpus of ``scripts/bench_corpus.py``, for about twice the DEM stage's
-    time."""
+    corpus of ``scripts/bench_corpus.py``, and the DEM stage, made twice,
+    takes longer (``scripts/bench_run.py``'s Pleiades pair)."""
     cell, inside = cell_index(xyz, grid, window)
     index = np.full(len(xyz), -1, np.int64)
     index[inside] = cell
@@ -621,8 +621,7 @@ def make_dem_window(xyz, grid: GeoGrid, window: Window, dem: DemConfig | None = 
     if fill is not None and np.any(fill):
         fill = np.asarray(fill, bool)
         use = in_empty_cells(xyz, fill, grid, window)
-        cell, inside = cell_index(xyz[use & fill], grid, window)
-        fill_only.ravel()[cell] = True
+        fill_only.ravel()[cell_index(xyz[use & fill], grid, window)[0]] = True
         xyz = xyz[use]
         sigma = None if sigma is None else np.asarray(sigma)[use]
         reliable = None if reliable is None else np.asarray(reliable)[use]

@@ -27,6 +27,7 @@ from stereo.config import Config, asdict, load_config
 from stereo.dem import LAYER_FILES, DemProduct, make_dem, write_layers
 from stereo.dem.footprint import ViewFootprint
 from stereo.dem.grid import MAX_CELLS, grid_shape
+from stereo.dem.layers import INTERPOLATED
 from stereo.errors import (
     ConfigError,
     DegenerateError,
@@ -453,7 +454,7 @@ def error_summary(dem: DemProduct) -> dict:
     (None where there are none)."""
     sigma = dem.error
     valid = np.isfinite(sigma)
-    filled = dem.filled == 1  # interpolated; a pair's fill points' cells are measured
+    filled = dem.filled == INTERPOLATED  # a pair's fill points' cells are measured
 
     def median(cells: np.ndarray) -> float | None:
         return round(float(np.median(sigma[cells])), 4) if cells.any() else None

@@ -40,6 +40,8 @@ from stereo.io.geotiff import GeoGrid, write_geotiff
 # them with this value, a reader that takes the layer as a flag takes them as
 # filled.
 FILL_POINTS_ONLY = 2
+# ... and of a cell filled by interpolation (fill_holes, the edge band).
+INTERPOLATED = 1
 
 LAYER_FILES = {
     "dem": "dem.tif",
@@ -101,7 +103,7 @@ class DemProduct:
         (metres, :func:`~stereo.dem.uncertainty.error_layer`), NaN where the
         DEM has no elevation.
     filled : (height, width) uint8 array
-        1 where the elevation was interpolated by :func:`fill_holes`,
+        :data:`INTERPOLATED` where the elevation was interpolated by :func:`fill_holes`,
         :data:`FILL_POINTS_ONLY` where it is the median of a pair's fill
         points alone (:func:`in_empty_cells`), 0 where grid matches measured it.
     cells_valid : int
@@ -520,10 +522,12 @@ def filter_dem(dem, median_px: int, smooth_sigma: float, planar: np.ndarray | No
     return smooth(plain, smooth_sigma).astype(np.float32)
 
 
-def in_empty_cells(xyz: np.ndarray, fill: np.ndarray, grid: GeoGrid, window: Window) -> np.ndarray:
+def in_empty_cells(xyz: np.ndarray, fill: np.ndarray, grid: GeoGrid, window: Window
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """(N,) bool: of the points ``xyz``, those to grid on the cells
     ``window`` of ``grid``: every one not ``fill`` (N,), and the ``fill``
-    points in the cells none of the others falls in.
+    points in the cells none of the others falls in; and the window's cells
+    (its shape, bool) that those fill points take.
 
     A pair's fill points (:func:`stereo.match.dense.fill_points`) are less
     precise than its grid's matches: a cell the grid measures keeps the
@@ -537,7 +541,10 @@ def in_empty_cells(xyz: np.ndarray, fill: np.ndarray, grid: GeoGrid, window: Win
     index[inside] = cell
     taken = np.zeros(window.width * window.height + 1, bool)
     taken[index[~fill & inside]] = True
-    return ~fill | (inside & ~taken[index])
+    alone = fill & inside & ~taken[index]
+    cells = np.zeros(window.width * window.height, bool)
+    cells[index[alone]] = True
+    return ~fill | alone, cells.reshape(window.shape)
 
 
 def make_dem(xyz, resolution: float, dem: DemConfig | None = None, *, sigma=None, orientation_sigma: float = 0.0,
@@ -619,9 +626,7 @@ def make_dem_window(xyz, grid: GeoGrid, window: Window, dem: DemConfig | None = 
     xyz = np.asarray(xyz)
     fill_only = np.zeros(window.shape, bool)
     if fill is not None and np.any(fill):
-        fill = np.asarray(fill, bool)
-        use = in_empty_cells(xyz, fill, grid, window)
-        fill_only.ravel()[cell_index(xyz[use & fill], grid, window)[0]] = True
+        use, fill_only = in_empty_cells(xyz, np.asarray(fill, bool), grid, window)
         xyz = xyz[use]
         sigma = None if sigma is None else np.asarray(sigma)[use]
         reliable = None if reliable is None else np.asarray(reliable)[use]
@@ -653,7 +658,8 @@ def make_dem_window(xyz, grid: GeoGrid, window: Window, dem: DemConfig | None = 
     return DemProduct(
         grid=window.grid(grid), dem=elevation, count=count.astype(np.int32),
         error=err.astype(np.float32), filled=filled.astype(np.uint8),
-        cells_valid=int(np.count_nonzero(np.isfinite(elevation))), cells_filled=int(np.count_nonzero(filled == 1)),
+        cells_valid=int(np.count_nonzero(np.isfinite(elevation))),
+        cells_filled=int(np.count_nonzero(filled == INTERPOLATED)),
         cells_fill_points=int(np.count_nonzero(filled == FILL_POINTS_ONLY)),
     )
 

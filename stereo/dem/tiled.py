@@ -39,8 +39,8 @@ import numpy as np
 from stereo.config import DemConfig
 from stereo.dem.footprint import ViewFootprint
 from stereo.dem.grid import Window, grid_for_bounds
-from stereo.dem.layers import (FILL_POINTS_ONLY, LAYER_FILES, MEDIAN_TREND_SIGMA, NEAREST_PX, TIN_SLOPE_SIGMA,
-                               DemProduct, layer_arrays, layer_specs, make_dem_window)
+from stereo.dem.layers import (FILL_POINTS_ONLY, INTERPOLATED, LAYER_FILES, MEDIAN_TREND_SIGMA, NEAREST_PX,
+                               TIN_SLOPE_SIGMA, DemProduct, layer_arrays, layer_specs, make_dem_window)
 from stereo.dem.uncertainty import STEP_WINDOW, WINDOW
 from stereo.errors import InputError, InputFileError, NotEnoughMatchesError
 from stereo.io.geotiff import GeoGrid, GeoTiffBlockWriter
@@ -356,7 +356,7 @@ def make_dem_tiled(store: PointStore, resolution: float, dem: DemConfig | None =
         for core, cells in _made(tasks, executor):
             for array, writer in zip(layer_arrays(**cells).values(), writers):
                 writer.write(core.row0, core.col0, array)
-            filled = cells["filled"] == 1  # interpolated (FILL_POINTS_ONLY cells are measured)
+            filled = cells["filled"] == INTERPOLATED  # FILL_POINTS_ONLY cells are measured
             counts["valid"] += int(np.count_nonzero(np.isfinite(cells["dem"])))
             counts["filled"] += int(np.count_nonzero(filled))
             counts["fill_points"] += int(np.count_nonzero(cells["filled"] == FILL_POINTS_ONLY))
@@ -379,7 +379,7 @@ def make_dem_tiled(store: PointStore, resolution: float, dem: DemConfig | None =
     preview_product = DemProduct(
         grid=GeoGrid(grid.x_min, grid.y_max, grid.resolution * stride, len(cols), len(rows), grid.epsg), **preview,
         cells_valid=int(np.count_nonzero(np.isfinite(preview["dem"]))),
-        cells_filled=int(np.count_nonzero(preview["filled"] == 1)),
+        cells_filled=int(np.count_nonzero(preview["filled"] == INTERPOLATED)),
         cells_fill_points=int(np.count_nonzero(preview["filled"] == FILL_POINTS_ONLY)))
     cells = grid.width * grid.height
     return TiledDem(grid=grid, paths=paths, cells_valid=counts["valid"], cells_filled=counts["filled"],

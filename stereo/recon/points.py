@@ -89,7 +89,8 @@ def neighbour_spacing(xyz: np.ndarray, k: int = OUTLIER_NEIGHBOURS, measured: np
     if np.count_nonzero(measured) <= k:
         return spacing
     centre = xyz[measured].mean(axis=0)
-    spacing[measured] = _spacing_among(xyz[measured] - centre, xyz[measured] - centre, k)
+    grid = xyz[measured] - centre
+    spacing[measured] = _spacing_among(grid, grid, k)
     if not measured.all():
         spacing[~measured] = _spacing_among(xyz[~measured] - centre, xyz - centre, k)
     return spacing

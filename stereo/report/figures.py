@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from stereo.dem.layers import FILL_POINTS_ONLY
+from stereo.dem.layers import FILL_POINTS_ONLY, INTERPOLATED
 from stereo.io.geotiff import GeoGrid
 from stereo.report import svg
 from stereo.report.raster import (
@@ -322,7 +322,7 @@ def layers_figure(dem, count, error, filled, grid: GeoGrid) -> str:
     hole = ("box", NO_DATA_COLOUR, "no elevation")
     holes = [hole] if not valid.all() else []
     magma, viridis = colour_lut("magma"), colour_lut("viridis")
-    categories = np.select([kind[..., None] == 1, kind[..., None] == FILL_POINTS_ONLY],
+    categories = np.select([kind[..., None] == INTERPOLATED, kind[..., None] == FILL_POINTS_ONLY],
                            [np.uint8(FILLED_COLOUR), np.uint8(FILL_POINTS_COLOUR)], np.uint8(MEASURED_COLOUR))
     maps = [(apply_lut(sigma, 0.0, top, magma), "jpeg", "predicted height uncertainty (1 sigma)", holes,
              svg.ColourBar(magma, 0.0, top, "sigma (m)")),

@@ -259,7 +259,7 @@ def test_fill_points_take_only_the_cells_the_others_leave_empty(tmp_path):
     every = np.vstack([xyz, fill_xyz, hole])
     fill = np.arange(len(every)) >= len(xyz)
     sigmas = np.concatenate([sigma, np.full(len(fill_xyz) + len(hole), 0.1, np.float32)])
-    use = layers_module.in_empty_cells(every, fill, *_grid_and_window(every))
+    use, _ = layers_module.in_empty_cells(every, fill, *_grid_and_window(every))
     assert use[~fill].all() and use[len(xyz) + len(fill_xyz):].all()
     plain = make_dem(xyz, 1.0, CONFIG, sigma=sigma, orientation_sigma=ORIENTATION, epsg=32633)
     whole = make_dem(every, 1.0, CONFIG, sigma=sigmas, orientation_sigma=ORIENTATION, epsg=32633, fill=fill)

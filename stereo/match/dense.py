@@ -23,12 +23,14 @@ from stereo.match.bandwidth import blurred, gaussian_kernel
 from stereo.match.epipolar import (
     MAX_BACKWARD_MARGIN,
     REJECT_OUTSIDE,
+    SEARCH_CORE,
     ParallaxFields,
     both_ways,
     fields_to_matches,
     grid_points,
     match_fields,
     round_trip,
+    search_level,
     warp_to_first,
 )
 from stereo.match.pyramid import build_pyramid, mask_pyramid, pyramid_depth
@@ -89,6 +91,12 @@ SEED_NEIGHBOURS = 7  # seeds that predict a parallax (_coarse_prediction), and e
 # mountains bend by several times more. At this threshold scripts/error_budget.py
 # finds hills' matches as they were and the mountains' better.
 BEND_PX = 0.05
+# The second pass (_second_pass) searches this far around its prediction: a
+# smoothed field is off by a fraction of a pixel where it is off at all.
+SECOND_PASS_RADIUS = 1
+# smoothed_field keeps a pixel's own value where the good pixels' Gaussian
+# weight around it is less than this (none near: nothing to smooth with).
+SMOOTH_MIN_WEIGHT = 0.05
 
 
 def coarse_search_radius(seed_uv: np.ndarray, seed_t: np.ndarray, level: int, matching: MatchingConfig) -> int:
@@ -260,6 +268,57 @@ def _shaped_where_bending(fields: ParallaxFields, zone: np.ndarray, image1: np.n
     return replace(fields, parallax=t)
 
 
+
+def smoothed_field(t: np.ndarray, good: np.ndarray, sigma: float) -> np.ndarray:
+    """``t`` (float32) with its ``good`` values smoothed by a Gaussian of
+    ``sigma`` px, normalised by the good pixels' weight (``t`` itself where
+    that weight is under :data:`SMOOTH_MIN_WEIGHT`)."""
+    weight = cv2.GaussianBlur(good.astype(np.float32), (0, 0), sigma)
+    total = cv2.GaussianBlur(np.where(good, t, 0.0).astype(np.float32), (0, 0), sigma)
+    return np.where(weight >= SMOOTH_MIN_WEIGHT, total / np.maximum(weight, SMOOTH_MIN_WEIGHT), t).astype(np.float32)
+
+
+def _second_pass(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, mask1: np.ndarray,
+                 image2: np.ndarray, mask2: np.ndarray, H: np.ndarray, warped2: tuple[np.ndarray, np.ndarray],
+                 matching: MatchingConfig) -> ParallaxFields:
+    """``fields`` with the finest level searched again, both ways, over
+    +-:data:`SECOND_PASS_RADIUS` px, with windows along its own fields
+    smoothed by ``matching.second_pass_sigma`` (:func:`smoothed_field`):
+    the second image's (``warped2``, warped through ``H`` onto the first's
+    grid) along its own; taken at the accepted pixels outside the step
+    ``zone`` whose new round trip closes within ``matching.lr_tolerance``,
+    as the mean of both ways (:func:`~stereo.match.epipolar.both_ways`).
+
+    The search reports the prediction at a window's centre plus the shift
+    that aligns the window as a whole, so the part of the prediction's error
+    that varies within a window comes back into the match. The finest
+    level's prediction is the level above's field, which misses the relief
+    between its pixels; its own field has that relief, and the smoothing
+    keeps its noise out (windows along the true field would measure as
+    ``scripts/error_budget.py``'s ceiling does). Across steps the smoothed
+    field is no surface, and those pixels keep their match (the slanted
+    stage measures them). Searched once: repeated without the smoothing,
+    each pass fed its own noise back and the error grew.
+    ``scripts/bench_corpus.py`` decides it: the scenes of slopes gain, the
+    flat ones move by a few per cent either way."""
+    sigma, window, d = matching.second_pass_sigma, matching.window, fields.direction
+    good = fields.reason == 0
+    warped, warped_mask = warped2
+    s = fields.second_parallax
+    valid_b = np.isfinite(s) & (warped_mask > 0)
+    t_new = search_level(image1, image2, mask2.astype(np.float32), H, d, smoothed_field(fields.parallax, good, sigma),
+                         SECOND_PASS_RADIUS, window, matching.min_texture, None, SEARCH_CORE)
+    s_new = search_level(warped, image1, mask1.astype(np.float32), None, d,
+                         smoothed_field(np.where(valid_b, s, 0.0), valid_b, sigma), SECOND_PASS_RADIUS, window,
+                         matching.min_texture, None, SEARCH_CORE)
+    forward, _, interior, inside, _, _ = t_new
+    backward, _, interior_b, inside_b, _, _ = s_new
+    s = np.where(valid_b & interior_b & inside_b, backward, s).astype(np.float32)
+    lr, s_back = round_trip(forward, np.where(valid_b, s, np.nan).astype(np.float32), d)
+    take = good & ~zone & interior & inside & (lr <= matching.lr_tolerance)
+    t = np.where(take, both_ways(forward, s_back, take), fields.parallax).astype(np.float32)
+    return replace(fields, parallax=t, second_parallax=s)
+
 Frame = tuple[tuple[int, int, int, int], tuple[int, int]]  # a window (col0, row0, col1, row1) of an image of a shape
 
 
@@ -354,8 +413,10 @@ def match_region(
     rows, cols = np.concatenate([grid_rows, fill_rows]), np.concatenate([grid_cols, fill_cols])
     refine = semi_global is not None and semi_global.refine_window
     zone = step_zone(fields.parallax, fields.reason == 0, semi_global.refine_window if refine else window)
-    if refine or matching.window_shape_sigma > 0:  # both measure the second image on the first's grid too
-        warped2 = warp_to_first(pyr2[0], masks2[0], M_tile, pyr1[0].shape)
+    if refine or matching.window_shape_sigma > 0 or matching.second_pass_sigma > 0:
+        warped2 = warp_to_first(pyr2[0], masks2[0], M_tile, pyr1[0].shape)  # the second image on the first's grid
+    if matching.second_pass_sigma > 0:
+        fields = _second_pass(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, warped2, matching)
     if refine:
         fields = _refined_near_steps(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, warped2, matching,
                                      (rows, cols))

@@ -12,9 +12,10 @@ from skimage import data
 
 from stereo import InputError, NotEnoughMatchesError, StereoError
 from stereo.config import Config, MatchingConfig, load_config
+from stereo.geometry.fundamental import epipoles
 from stereo.geometry.residuals import epipolar_distance
-from stereo.match.dense import fill_points
-from stereo.match.epipolar import REJECT_LR, REJECT_OUTSIDE, REJECT_SCORE, grid_points
+from stereo.match.dense import _second_pass, fill_points, smoothed_field
+from stereo.match.epipolar import REJECT_LR, REJECT_OUTSIDE, REJECT_SCORE, grid_points, match_fields, warp_to_first
 from stereo.match.interest import interest_points
 from stereo.match.pipeline import match_pair
 from stereo.match.pyramid import (
@@ -181,8 +182,9 @@ def test_the_sparse_stage_measures_its_matches_at_full_resolution(monkeypatch):
 
 def test_both_searches_measure_each_match(monkeypatch):
     """The accepted parallaxes are the mean of the search from each image
-    (``both_ways``): here they err by 0.044 px (median) against 0.054 px
-    for the first image's search alone."""
+    (``both_ways``, in the search and in its second pass): here they err
+    less than the first image's searches alone."""
+    import stereo.match.dense as dense
     import stereo.match.epipolar as epipolar
 
     pair = make_pair(256, 30.0, 1.0, perspective=0.3, seed=2)
@@ -193,6 +195,7 @@ def test_both_searches_measure_each_match(monkeypatch):
 
     both = errors()
     monkeypatch.setattr(epipolar, "both_ways", lambda t, s_back, consistent: t)
+    monkeypatch.setattr(dense, "both_ways", lambda t, s_back, consistent: t)
     forward = errors()
     assert np.median(both) < 0.05
     assert np.median(both) < 0.9 * np.median(forward)
@@ -360,12 +363,13 @@ def test_seal_cuts_closes_only_the_sides_that_cut_the_image():
 
 def _shaped_errors(max_disp: float) -> tuple[np.ndarray, np.ndarray]:
     """The true errors of the matches of one pair, with square windows and
-    with windows along the field (``matching.window_shape_sigma`` 1)."""
+    with windows along the field (``matching.window_shape_sigma`` 1), both
+    without the second pass (which takes the field's shape too)."""
     pair = make_pair(256, 30.0, 1.2, perspective=0.3, seed=1, max_disp=max_disp)
     errors = []
     for sigma in (0.0, 1.0):
         result = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2,
-                            Config().replace({"matching.window_shape_sigma": sigma}))
+                            Config().replace({"matching.window_shape_sigma": sigma, "matching.second_pass_sigma": 0.0}))
         errors.append(pair.true_match_error(result.uv1, result.uv2))
     return errors[0], errors[1]
 
@@ -417,3 +421,62 @@ def test_fill_points_match_and_move_no_geometry():
     err = pair.true_match_error(result.uv1[fill], result.uv2[fill])
     assert np.median(err) < 0.2
     assert np.mean(err > 2.0) < 0.01
+
+
+def _second_pass_errors(max_disp: float) -> tuple[np.ndarray, np.ndarray]:
+    """The true errors of the matches of one pair, without the finest
+    level's second pass and with it (``matching.second_pass_sigma`` 1.5)."""
+    pair = make_pair(256, 30.0, 1.2, perspective=0.3, seed=1, max_disp=max_disp)
+    errors = []
+    for sigma in (0.0, 1.5):
+        result = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2,
+                            Config().replace({"matching.second_pass_sigma": sigma}))
+        errors.append(pair.true_match_error(result.uv1, result.uv2))
+    return errors[0], errors[1]
+
+
+def test_the_second_pass_sharpens_the_matches_where_the_field_bends():
+    """Where the parallax bends within the windows (a bump of 40 px over the
+    256 px pair), the second pass, with windows along the finest level's own
+    field, lowers the matches' median error; where it hardly bends (6 px),
+    it leaves them about as they were."""
+    first, second = _second_pass_errors(40.0)
+    assert len(first) == len(second)
+    assert np.median(second) < 0.9 * np.median(first)
+    assert np.mean(second > 2.0) <= np.mean(first > 2.0) + 0.002
+    first, second = _second_pass_errors(6.0)
+    assert np.median(second) < 1.05 * np.median(first)
+
+
+def test_smoothed_field_averages_the_good_pixels_only():
+    t = np.full((40, 40), 3.0, np.float32)
+    good = np.zeros(t.shape, bool)
+    good[:, :20] = True
+    t[:, 20:] = 100.0  # bad pixels' values must not leak in
+    t[:, 10] = 5.0  # one good column off by 2
+    out = smoothed_field(t, good, 1.5)
+    assert np.allclose(out[:, :4], 3.0, atol=1e-4)  # beyond the Gaussian's reach from the odd column
+    assert 3.4 < out[5, 10] < 3.6 and 3.1 < out[5, 8] < out[5, 9] < out[5, 10]  # spread out, not kept
+    assert np.allclose(out[:, 17:22], 3.0, atol=1e-4)  # the bad pixels beside the good part take its value
+    assert np.allclose(out[:, 35:], 100.0)  # no good pixel near: its own value
+
+
+def test_the_second_pass_leaves_the_step_zone_alone():
+    """Across a parallax step the smoothed field is no surface: the pixels of
+    the step zone keep their parallax, the others move."""
+    pair = make_pair(128, 0.0, 1.0, seed=3, max_disp=20.0)
+    result = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2,
+                        Config().replace({"matching.second_pass_sigma": 0.0}))
+    ones1, ones2 = np.ones(pair.image1.shape, bool), np.ones(pair.image2.shape, bool)
+    image1, image2 = normalize_radiometry(pair.image1, ones1), normalize_radiometry(pair.image2, ones2)
+    matching = MatchingConfig()
+    t0 = np.zeros((image1.shape[0] // 2, image1.shape[1] // 2), np.float32)
+    fields = match_fields(build_pyramid(image1, 2), mask_pyramid(ones1, 2), build_pyramid(image2, 2),
+                          mask_pyramid(ones2, 2), result.M_I, epipoles(result.Q)[0], t0, matching, 12)
+    warped2 = warp_to_first(image2, ones2, result.M_I, image1.shape)
+    zone = np.zeros(image1.shape, bool)
+    zone[:, :64] = True
+    moved = _second_pass(fields, zone, image1, ones1, image2, ones2, result.M_I, warped2, matching).parallax
+    np.testing.assert_array_equal(moved[:, :64], fields.parallax[:, :64])
+    accepted = fields.reason[:, 64:] == 0
+    assert np.mean(moved[:, 64:][accepted] != fields.parallax[:, 64:][accepted]) > 0.5

@@ -35,7 +35,14 @@ from stereo.match.epipolar import (
 )
 from stereo.match.pyramid import build_pyramid, mask_pyramid, pyramid_depth
 from stereo.match.sgm import semi_global_settings
-from stereo.match.slanted import bending, shaped_measure, slanted_measure, step_zone, with_backward
+from stereo.match.slanted import (
+    bending,
+    shaped_measure,
+    slanted_measure,
+    smoothed_field,
+    step_zone,
+    with_backward,
+)
 
 
 @dataclass(frozen=True)
@@ -89,14 +96,12 @@ SEED_NEIGHBOURS = 7  # seeds that predict a parallax (_coarse_prediction), and e
 # shaped windows. On the smooth sample pair hills the field's own noise bends it
 # by less at most points, and shaped windows measure it worse; the corpus's
 # mountains bend by several times more. At this threshold scripts/error_budget.py
-# finds hills' matches as they were and the mountains' better.
+# finds hills' matches as they were and the mountains' better. The second pass
+# (_second_pass) takes its matches where the field bends by as much.
 BEND_PX = 0.05
 # The second pass (_second_pass) searches this far around its prediction: a
 # smoothed field is off by a fraction of a pixel where it is off at all.
 SECOND_PASS_RADIUS = 1
-# smoothed_field keeps a pixel's own value where the good pixels' Gaussian
-# weight around it is less than this (none near: nothing to smooth with).
-SMOOTH_MIN_WEIGHT = 0.05
 
 
 def coarse_search_radius(seed_uv: np.ndarray, seed_t: np.ndarray, level: int, matching: MatchingConfig) -> int:
@@ -269,15 +274,6 @@ def _shaped_where_bending(fields: ParallaxFields, zone: np.ndarray, image1: np.n
 
 
 
-def smoothed_field(t: np.ndarray, good: np.ndarray, sigma: float) -> np.ndarray:
-    """``t`` (float32) with its ``good`` values smoothed by a Gaussian of
-    ``sigma`` px, normalised by the good pixels' weight (``t`` itself where
-    that weight is under :data:`SMOOTH_MIN_WEIGHT`)."""
-    weight = cv2.GaussianBlur(good.astype(np.float32), (0, 0), sigma)
-    total = cv2.GaussianBlur(np.where(good, t, 0.0).astype(np.float32), (0, 0), sigma)
-    return np.where(weight >= SMOOTH_MIN_WEIGHT, total / np.maximum(weight, SMOOTH_MIN_WEIGHT), t).astype(np.float32)
-
-
 def _second_pass(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, mask1: np.ndarray,
                  image2: np.ndarray, mask2: np.ndarray, H: np.ndarray, warped2: tuple[np.ndarray, np.ndarray],
                  matching: MatchingConfig) -> ParallaxFields:
@@ -286,8 +282,10 @@ def _second_pass(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, m
     smoothed by ``matching.second_pass_sigma`` (:func:`smoothed_field`):
     the second image's (``warped2``, warped through ``H`` onto the first's
     grid) along its own; taken at the accepted pixels outside the step
-    ``zone`` whose new round trip closes within ``matching.lr_tolerance``,
-    as the mean of both ways (:func:`~stereo.match.epipolar.both_ways`).
+    ``zone`` where the field bends (:func:`stereo.match.slanted.bending`
+    above :data:`BEND_PX`) whose new round trip closes within
+    ``matching.lr_tolerance``, as the mean of both ways
+    (:func:`~stereo.match.epipolar.both_ways`).
 
     The search reports the prediction at a window's centre plus the shift
     that aligns the window as a whole, so the part of the prediction's error
@@ -297,10 +295,12 @@ def _second_pass(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, m
     keeps its noise out (windows along the true field would measure as
     ``scripts/error_budget.py``'s ceiling does). Across steps the smoothed
     field is no surface, and those pixels keep their match (the slanted
-    stage measures them). Searched once: repeated without the smoothing,
-    each pass fed its own noise back and the error grew.
-    ``scripts/bench_corpus.py`` decides it: the scenes of slopes gain, the
-    flat ones move by a few per cent either way."""
+    stage measures them). Where the field hardly bends the level above's
+    field already has its shape, and the second pass only adds the finest
+    level's noise (taken there too, the smooth ``hills`` and the real
+    Pleiades triplet measured worse, ``scripts/bench_run.py``). Searched
+    once: repeated without the smoothing, each pass fed its own noise back
+    and the error grew. ``scripts/bench_corpus.py`` decides it."""
     sigma, window, d = matching.second_pass_sigma, matching.window, fields.direction
     good = fields.reason == 0
     warped, warped_mask = warped2
@@ -315,7 +315,8 @@ def _second_pass(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, m
     backward, _, interior_b, inside_b, _, _ = s_new
     s = np.where(valid_b & interior_b & inside_b, backward, s).astype(np.float32)
     lr, s_back = round_trip(forward, np.where(valid_b, s, np.nan).astype(np.float32), d)
-    take = good & ~zone & interior & inside & (lr <= matching.lr_tolerance)
+    bends = bending(fields.parallax, good, sigma, window) > BEND_PX
+    take = good & ~zone & bends & interior & inside & (lr <= matching.lr_tolerance)
     t = np.where(take, both_ways(forward, s_back, take), fields.parallax).astype(np.float32)
     return replace(fields, parallax=t, second_parallax=s)
 

@@ -14,7 +14,7 @@ from stereo import InputError, NotEnoughMatchesError, StereoError
 from stereo.config import Config, MatchingConfig, load_config
 from stereo.geometry.fundamental import epipoles
 from stereo.geometry.residuals import epipolar_distance
-from stereo.match.dense import _second_pass, fill_points, smoothed_field
+from stereo.match.dense import _second_pass, fill_points
 from stereo.match.epipolar import REJECT_LR, REJECT_OUTSIDE, REJECT_SCORE, grid_points, match_fields, warp_to_first
 from stereo.match.interest import interest_points
 from stereo.match.pipeline import match_pair
@@ -437,29 +437,19 @@ def _second_pass_errors(max_disp: float) -> tuple[np.ndarray, np.ndarray]:
 
 def test_the_second_pass_sharpens_the_matches_where_the_field_bends():
     """Where the parallax bends within the windows (a bump of 40 px over the
-    256 px pair), the second pass, with windows along the finest level's own
-    field, lowers the matches' median error; where it hardly bends (6 px),
-    it leaves them about as they were."""
+    256 px pair), the matches the second pass takes, with windows along the
+    finest level's own field, err much less than before it, and the pair's
+    median error drops; where the field hardly bends (6 px), it leaves the
+    matches as they were."""
     first, second = _second_pass_errors(40.0)
     assert len(first) == len(second)
-    assert np.median(second) < 0.9 * np.median(first)
-    assert np.mean(second > 2.0) <= np.mean(first > 2.0) + 0.002
+    moved = np.abs(second - first) >= 1e-3
+    assert moved.mean() > 0.1
+    assert np.median(second[moved]) < 0.8 * np.median(first[moved])
+    assert np.median(second) < 0.97 * np.median(first)
+    assert np.mean(second > 2.0) <= np.mean(first > 2.0)
     first, second = _second_pass_errors(6.0)
-    assert np.median(second) < 1.05 * np.median(first)
-
-
-def test_smoothed_field_averages_the_good_pixels_only():
-    t = np.full((40, 40), 3.0, np.float32)
-    good = np.zeros(t.shape, bool)
-    good[:, :20] = True
-    t[:, 20:] = 100.0  # bad pixels' values must not leak in
-    t[:, 10] = 5.0  # one good column off by 2
-    out = smoothed_field(t, good, 1.5)
-    assert np.allclose(out[:, :4], 3.0, atol=1e-4)  # beyond the Gaussian's reach from the odd column
-    assert 3.4 < out[5, 10] < 3.6 and 3.1 < out[5, 8] < out[5, 9] < out[5, 10]  # spread out, not kept
-    assert np.allclose(out[:, 17:22], 3.0, atol=1e-4)  # the bad pixels beside the good part take its value
-    assert np.allclose(out[:, 35:], 100.0)  # no good pixel near: its own value
-
+    assert np.mean(np.abs(second - first) < 1e-3) > 0.98
 
 def test_the_second_pass_leaves_the_step_zone_alone():
     """Across a parallax step the smoothed field is no surface: the pixels of

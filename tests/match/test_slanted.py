@@ -273,3 +273,17 @@ def test_bending_is_the_rms_off_the_windows_plane():
     plane = (3.0 + 0.4 * u - 0.25 * v).astype(np.float32)
     assert np.max(slanted.bending(plane, np.ones(plane.shape, bool), 1.0, 9)[8:-8, 8:-8]) < 1e-3
     assert np.median(b[8:-8, 8:-8]) > dense.BEND_PX
+
+
+def test_smoothed_field_averages_the_good_pixels_only():
+    t = np.full((40, 40), 3.0, np.float32)
+    good = np.zeros(t.shape, bool)
+    good[:, :20] = True
+    t[:, 20:] = 100.0  # bad pixels' values must not leak in
+    t[:, 10] = 5.0  # one good column off by 2
+    out = slanted.smoothed_field(t, good, 1.5)
+    assert np.allclose(out[:, :4], 3.0, atol=1e-4)  # beyond the Gaussian's reach from the odd column
+    assert 3.4 < out[5, 10] < 3.6 and 3.1 < out[5, 8] < out[5, 9] < out[5, 10]  # spread out, not kept
+    assert np.allclose(out[:, 17:22], 3.0, atol=1e-4)  # the bad pixels beside the good part take its value
+    assert np.allclose(out[:, 35:], 100.0)  # no good pixel near: its own value
+

@@ -273,13 +273,13 @@ def _shaped_where_bending(fields: ParallaxFields, zone: np.ndarray, image1: np.n
     return replace(fields, parallax=t)
 
 
-
 def _second_pass(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, mask1: np.ndarray,
                  image2: np.ndarray, mask2: np.ndarray, H: np.ndarray, warped2: tuple[np.ndarray, np.ndarray],
                  matching: MatchingConfig) -> ParallaxFields:
     """``fields`` with the finest level searched again, both ways, over
     +-:data:`SECOND_PASS_RADIUS` px, with windows along its own fields
-    smoothed by ``matching.second_pass_sigma`` (:func:`smoothed_field`):
+    smoothed by ``matching.second_pass_sigma``
+    (:func:`stereo.match.slanted.smoothed_field`):
     the second image's (``warped2``, warped through ``H`` onto the first's
     grid) along its own; taken at the accepted pixels outside the step
     ``zone`` where the field bends (:func:`stereo.match.slanted.bending`
@@ -319,6 +319,7 @@ def _second_pass(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, m
     take = good & ~zone & bends & interior & inside & (lr <= matching.lr_tolerance)
     t = np.where(take, both_ways(forward, s_back, take), fields.parallax).astype(np.float32)
     return replace(fields, parallax=t, second_parallax=s)
+
 
 Frame = tuple[tuple[int, int, int, int], tuple[int, int]]  # a window (col0, row0, col1, row1) of an image of a shape
 

@@ -10,6 +10,7 @@ processes; the whole image is one tile by default.
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from dataclasses import fields as dataclass_fields
 
@@ -21,6 +22,7 @@ from stereo.config import MatchingConfig
 from stereo.geometry.projection import apply_homography, translation
 from stereo.match.bandwidth import blurred, gaussian_kernel
 from stereo.match.epipolar import (
+    CONCURRENT_MAX_PIXELS,
     MAX_BACKWARD_MARGIN,
     REJECT_OUTSIDE,
     SEARCH_CORE,
@@ -306,13 +308,16 @@ def _second_pass(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, m
     warped, warped_mask = warped2
     s = fields.second_parallax
     valid_b = np.isfinite(s) & (warped_mask > 0)
-    t_new = search_level(image1, image2, mask2.astype(np.float32), H, d, smoothed_field(fields.parallax, good, sigma),
-                         SECOND_PASS_RADIUS, window, matching.min_texture, None, SEARCH_CORE)
-    s_new = search_level(warped, image1, mask1.astype(np.float32), None, d,
-                         smoothed_field(np.where(valid_b, s, 0.0), valid_b, sigma), SECOND_PASS_RADIUS, window,
-                         matching.min_texture, None, SEARCH_CORE)
-    forward, _, interior, inside, _, _ = t_new
-    backward, _, interior_b, inside_b, _, _ = s_new
+    # Both searches in two threads, as match_fields runs its own.
+    with ThreadPoolExecutor(max_workers=2 if image1.size <= CONCURRENT_MAX_PIXELS else 1) as pool:
+        t_new = pool.submit(search_level, image1, image2, mask2.astype(np.float32), H, d,
+                            smoothed_field(fields.parallax, good, sigma), SECOND_PASS_RADIUS, window,
+                            matching.min_texture, None, SEARCH_CORE)
+        s_new = pool.submit(search_level, warped, image1, mask1.astype(np.float32), None, d,
+                            smoothed_field(np.where(valid_b, s, 0.0), valid_b, sigma), SECOND_PASS_RADIUS, window,
+                            matching.min_texture, None, SEARCH_CORE)
+        forward, _, interior, inside, _, _ = t_new.result()
+        backward, _, interior_b, inside_b, _, _ = s_new.result()
     s = np.where(valid_b & interior_b & inside_b, backward, s).astype(np.float32)
     lr, s_back = round_trip(forward, np.where(valid_b, s, np.nan).astype(np.float32), d)
     bends = bending(fields.parallax, good, sigma, window) > BEND_PX

@@ -369,7 +369,8 @@ def _shaped_errors(max_disp: float) -> tuple[np.ndarray, np.ndarray]:
     errors = []
     for sigma in (0.0, 1.0):
         result = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2,
-                            Config().replace({"matching.window_shape_sigma": sigma, "matching.second_pass_sigma": 0.0}))
+                            Config().replace({"matching.window_shape_sigma": sigma,
+                                              "matching.second_pass_sigma": 0.0}))
         errors.append(pair.true_match_error(result.uv1, result.uv2))
     return errors[0], errors[1]
 
@@ -450,6 +451,7 @@ def test_the_second_pass_sharpens_the_matches_where_the_field_bends():
     assert np.mean(second > 2.0) <= np.mean(first > 2.0)
     first, second = _second_pass_errors(6.0)
     assert np.mean(np.abs(second - first) < 1e-3) > 0.98
+
 
 def test_the_second_pass_leaves_the_step_zone_alone():
     """Across a parallax step the smoothed field is no surface: the pixels of

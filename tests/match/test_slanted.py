@@ -286,4 +286,3 @@ def test_smoothed_field_averages_the_good_pixels_only():
     assert 3.4 < out[5, 10] < 3.6 and 3.1 < out[5, 8] < out[5, 9] < out[5, 10]  # spread out, not kept
     assert np.allclose(out[:, 17:22], 3.0, atol=1e-4)  # the bad pixels beside the good part take its value
     assert np.allclose(out[:, 35:], 100.0)  # no good pixel near: its own value
-

@@ -104,6 +104,7 @@ class MatchingConfig(_Section):
     discontinuity_refine_window: int = _param(9, lambda v: None if v == 0 or (v >= 3 and v % 2 == 1)
                                               else "must be 0 (off) or an odd integer >= 3")
     window_shape_sigma: float = _param(0.0, _at_least(0.0))
+    lsq_sigma: float = _param(0.0, _at_least(0.0))
 
 
 @dataclass(frozen=True)

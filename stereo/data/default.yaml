@@ -23,6 +23,7 @@ matching:            # hierarchical area correlation (002 sections 2, 2.1, 3)
   discontinuity_cost: census  # the small windows' cost: census (Hamming distance of census codes, 0 to 1; less fattening) or ncc (1 - NCC, 0 to 2)
   discontinuity_refine_window: 9  # then the sub-pixel parallax near parallax steps is measured again with slanted windows of this side over the pixels on the same surface (off with discontinuity_window 0); 0 (off) or odd >= 3
   window_shape_sigma: 0.0  # > 0: where the parallax field bends within a window away from steps, the sub-pixel parallax is measured again, both ways, with windows sampled along the field smoothed by a Gaussian of this sigma (px), kept where they correlate better than square ones (configs/steep_terrain.yaml); 0: off; >= 0
+  lsq_sigma: 0.0  # > 0: where the parallax field bends, the finest level's field is refined by least squares along the epipolar lines, the sums over a Gaussian of this sigma (px), but at the slanted stage's two-plane matches (configs/steep_terrain.yaml); 0: off; >= 0
 
 geometry:            # robust estimation of M_I and Q (002 sections 2.1-2.3)
   ransac_threshold_px: 1.0   # inlier threshold, symmetric epipolar distance in px; > 0

@@ -211,10 +211,11 @@ def affine_bootstrap(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: lis
     m, g = config.matching, config.geometry
     # The retries of rejected pixels (matching.retries) and the fill points
     # (matching.fill_points_px) fill the DEM with less precise matches, and the
-    # second pass (matching.second_pass_sigma) sharpens them; the rounds need
-    # the first searches' grid points only (on the tie-lines scenes of
-    # scripts/bench_corpus.py the second pass moved their Q).
-    first_searches = replace(m, retries=0, fill_points_px=0, second_pass_sigma=0.0)
+    # second pass (matching.second_pass_sigma) and the least-squares stage
+    # (matching.lsq_sigma) sharpen them; the rounds need the first searches'
+    # grid points only (on the tie-lines scenes of scripts/bench_corpus.py
+    # either moved their Q, the least-squares stage m205's by a third).
+    first_searches = replace(m, retries=0, fill_points_px=0, second_pass_sigma=0.0, lsq_sigma=0.0)
     level = feature_level(pyr1, ROUNDS_MAX_PIXELS)
     k = 2.0**-level
     img1, mask1, img2, mask2 = pyr1[level], masks1[level], pyr2[level], masks2[level]

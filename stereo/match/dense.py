@@ -35,6 +35,7 @@ from stereo.match.epipolar import (
     search_level,
     warp_to_first,
 )
+from stereo.match.lsq import refine_along_lines
 from stereo.match.pyramid import build_pyramid, mask_pyramid, pyramid_depth
 from stereo.match.sgm import semi_global_settings
 from stereo.match.slanted import (
@@ -104,6 +105,9 @@ BEND_PX = 0.05
 # The second pass (_second_pass) searches this far around its prediction: a
 # smoothed field is off by a fraction of a pixel where it is off at all.
 SECOND_PASS_RADIUS = 1
+# The smoothing of the field before its bending chooses where the
+# least-squares stage refines it (the second pass's default sigma).
+LSQ_BEND_SIGMA = 1.5
 
 
 def coarse_search_radius(seed_uv: np.ndarray, seed_t: np.ndarray, level: int, matching: MatchingConfig) -> int:
@@ -211,13 +215,15 @@ def fill_points(reason: np.ndarray, rows: np.ndarray, cols: np.ndarray, radius: 
 
 def _refined_near_steps(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, mask1: np.ndarray,
                         image2: np.ndarray, mask2: np.ndarray, H: np.ndarray, warped2: tuple[np.ndarray, np.ndarray],
-                        matching: MatchingConfig, points: tuple[np.ndarray, np.ndarray]) -> ParallaxFields:
+                        matching: MatchingConfig, points: tuple[np.ndarray, np.ndarray]
+                        ) -> tuple[ParallaxFields, np.ndarray]:
     """``fields`` with the parallax of the ``points`` (rows, cols) in the step ``zone``
     measured again by :func:`stereo.match.slanted.slanted_measure` in the
     first image, and with two planes, in the second image too
     (:func:`stereo.match.slanted.with_backward`; ``warped2``: the second
     image and its mask on the first's grid, :func:`warp_to_first`), in
-    windows of ``matching.discontinuity_refine_window`` px."""
+    windows of ``matching.discontinuity_refine_window`` px; and the pixels
+    (bool (h, w)) whose measurement came from two planes."""
     valid = fields.reason == 0
     rows, cols = points
     keep = zone[rows, cols]
@@ -229,7 +235,9 @@ def _refined_near_steps(fields: ParallaxFields, zone: np.ndarray, image1: np.nda
     parallax = fields.parallax.copy()
     parallax[rows, cols] = with_backward(forward, rows, cols, fields.direction, warped, warped_mask, image1, mask1,
                                          fields.second_parallax, window)
-    return replace(fields, parallax=parallax)
+    two_planes = np.zeros(parallax.shape, bool)
+    two_planes[rows[forward.two_planes], cols[forward.two_planes]] = True
+    return replace(fields, parallax=parallax), two_planes
 
 
 def _shaped_where_bending(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, mask1: np.ndarray,
@@ -324,6 +332,32 @@ def _second_pass(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, m
     take = good & ~zone & bends & interior & inside & (lr <= matching.lr_tolerance)
     t = np.where(take, both_ways(forward, s_back, take), fields.parallax).astype(np.float32)
     return replace(fields, parallax=t, second_parallax=s)
+
+
+def _least_squares_where_bending(fields: ParallaxFields, image1: np.ndarray, mask1: np.ndarray, image2: np.ndarray,
+                                 mask2: np.ndarray, H: np.ndarray, two_planes: np.ndarray, matching: MatchingConfig
+                                 ) -> ParallaxFields:
+    """``fields`` with the accepted pixels where the field bends
+    (:func:`stereo.match.slanted.bending` of the field smoothed by
+    :data:`LSQ_BEND_SIGMA`, above :data:`BEND_PX` over a
+    ``matching.window``) refined by least squares along the lines
+    (:func:`stereo.match.lsq.refine_along_lines`, over a Gaussian of
+    ``matching.lsq_sigma`` px), but for the matches the slanted stage
+    measured on ``two_planes``.
+
+    Where the field hardly bends, correlation's windows, both ways, measure
+    better than the refinement's single way (the flat corpus scenes lost).
+    Beside a parallax step the slanted stage's two planes measure better
+    than sums that straddle the step (the towns of the corpus lost with
+    them refined); on a steep slope its second plane is a slope split in two
+    and the refinement measures it better, but those matches are not told
+    apart and keep the slanted measurement. ``scripts/bench_corpus.py``
+    decides both."""
+    good = fields.reason == 0
+    bends = bending(fields.parallax, good, LSQ_BEND_SIGMA, matching.window) > BEND_PX
+    parallax = refine_along_lines(image1, mask1, image2, mask2, H, fields.direction, fields.parallax,
+                                  good & bends & ~two_planes, matching.lsq_sigma)
+    return replace(fields, parallax=parallax)
 
 
 Frame = tuple[tuple[int, int, int, int], tuple[int, int]]  # a window (col0, row0, col1, row1) of an image of a shape
@@ -424,12 +458,16 @@ def match_region(
         warped2 = warp_to_first(pyr2[0], masks2[0], M_tile, pyr1[0].shape)  # the second image on the first's grid
     if matching.second_pass_sigma > 0:
         fields = _second_pass(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, warped2, matching)
+    two_planes = np.zeros(fields.parallax.shape, bool)
     if refine:
-        fields = _refined_near_steps(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, warped2, matching,
-                                     (rows, cols))
+        fields, two_planes = _refined_near_steps(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile,
+                                                 warped2, matching, (rows, cols))
     if matching.window_shape_sigma > 0:
         fields = _shaped_where_bending(fields, zone, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, warped2,
                                        matching, (rows, cols))
+    if matching.lsq_sigma > 0:
+        fields = _least_squares_where_bending(fields, pyr1[0], masks1[0], pyr2[0], masks2[0], M_tile, two_planes,
+                                              matching)
     uv1, uv2, across, score, reason, precision = fields_to_matches(fields, M_I, rows, cols, origin=(a0, b0))
     near_step, retried = zone[rows, cols], fields.retried[rows, cols]
     fill = np.arange(len(rows)) >= len(grid_rows)

@@ -127,5 +127,5 @@ def test_the_shipped_configs_load():
     for path in files:
         assert load_config(path) != Config()
     assert load_config(ROOT / "configs" / "steep_terrain.yaml") == Config().replace(
-        {"matching.window_shape_sigma": 1.0})
+        {"matching.lsq_sigma": 2.0})
     assert load_config(ROOT / "configs" / "fine_grid.yaml") == Config().replace({"matching.grid_step": 1})

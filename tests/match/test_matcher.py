@@ -14,7 +14,7 @@ from stereo import InputError, NotEnoughMatchesError, StereoError
 from stereo.config import Config, MatchingConfig, load_config
 from stereo.geometry.fundamental import epipoles
 from stereo.geometry.residuals import epipolar_distance
-from stereo.match.dense import _second_pass, fill_points
+from stereo.match.dense import _least_squares_where_bending, _second_pass, fill_points
 from stereo.match.epipolar import REJECT_LR, REJECT_OUTSIDE, REJECT_SCORE, grid_points, match_fields, warp_to_first
 from stereo.match.interest import interest_points
 from stereo.match.pipeline import match_pair
@@ -359,6 +359,54 @@ def test_seal_cuts_closes_only_the_sides_that_cut_the_image():
     # Left and bottom cut; the top and the right on the image's edges.
     inner = seal_cuts(np.ones((20, 50), bool), (10, 0, 60, 20), (50, 60), 5)
     assert not inner[:, :5].any() and not inner[15:, :].any() and inner[:15, 5:].all()
+
+
+def _least_squares_errors(max_disp: float) -> tuple[np.ndarray, np.ndarray]:
+    """The true errors of the matches of one pair, without the least-squares
+    stage and with it (``matching.lsq_sigma`` 2)."""
+    pair = make_pair(256, 30.0, 1.2, perspective=0.3, seed=1, max_disp=max_disp)
+    errors = []
+    for sigma in (0.0, 2.0):
+        result = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2,
+                            Config().replace({"matching.lsq_sigma": sigma}))
+        errors.append(pair.true_match_error(result.uv1, result.uv2))
+    return errors[0], errors[1]
+
+
+def test_the_least_squares_stage_sharpens_the_matches_where_the_field_bends():
+    """Where the parallax bends within the windows (a bump of 40 px over the
+    256 px pair, after the second pass), the matches the least-squares stage
+    moves err less than before it; where the field hardly bends (6 px), it
+    leaves nearly all the matches as they were."""
+    before, after = _least_squares_errors(40.0)
+    assert len(before) == len(after)
+    moved = np.abs(after - before) >= 1e-3
+    assert moved.mean() > 0.1
+    assert np.median(after[moved]) < 0.96 * np.median(before[moved])
+    assert np.median(after) <= np.median(before)
+    assert np.mean(after > 2.0) <= np.mean(before > 2.0)
+    before, after = _least_squares_errors(6.0)
+    assert np.mean(np.abs(after - before) < 1e-3) > 0.98
+
+
+def test_the_least_squares_stage_leaves_two_plane_matches_alone():
+    """The matches the slanted stage measured on two planes keep their
+    parallax; elsewhere on a bending pair the accepted pixels move."""
+    pair = make_pair(128, 0.0, 1.0, seed=3, max_disp=20.0)
+    result = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2)
+    ones1, ones2 = np.ones(pair.image1.shape, bool), np.ones(pair.image2.shape, bool)
+    image1, image2 = normalize_radiometry(pair.image1, ones1), normalize_radiometry(pair.image2, ones2)
+    matching = MatchingConfig(lsq_sigma=2.0)
+    t0 = np.zeros((image1.shape[0] // 2, image1.shape[1] // 2), np.float32)
+    fields = match_fields(build_pyramid(image1, 2), mask_pyramid(ones1, 2), build_pyramid(image2, 2),
+                          mask_pyramid(ones2, 2), result.M_I, epipoles(result.Q)[0], t0, matching, 12)
+    two_planes = np.zeros(image1.shape, bool)
+    two_planes[:, :64] = True
+    moved = _least_squares_where_bending(fields, image1, ones1, image2, ones2, result.M_I, two_planes,
+                                         matching).parallax
+    np.testing.assert_array_equal(moved[:, :64], fields.parallax[:, :64])
+    accepted = fields.reason[:, 64:] == 0
+    assert np.mean(moved[:, 64:][accepted] != fields.parallax[:, 64:][accepted]) > 0.3
 
 
 def _shaped_errors(max_disp: float) -> tuple[np.ndarray, np.ndarray]:

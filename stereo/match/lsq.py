@@ -90,7 +90,8 @@ def refine_along_lines(image1: np.ndarray, mask1: np.ndarray, image2: np.ndarray
     for _ in range(ITERATIONS):
         pu, pv = along_lines(base, step, f)
         seen = cv2.remap(target_mask, pu, pv, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
-        centred, spread2 = _normalised(sampled(f), NORM_SIGMA)
+        centred, spread2 = _normalised(cv2.remap(target, pu, pv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT),
+                                       NORM_SIGMA)
         g = (sampled(f + np.float32(0.5)) - sampled(f - np.float32(0.5))) / spread2
         weight = (refine & seen & inside1).astype(np.float32)
         r = reference - centred / spread2

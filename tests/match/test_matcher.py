@@ -361,16 +361,23 @@ def test_seal_cuts_closes_only_the_sides_that_cut_the_image():
     assert not inner[:, :5].any() and not inner[15:, :].any() and inner[:15, 5:].all()
 
 
-def _least_squares_errors(max_disp: float) -> tuple[np.ndarray, np.ndarray]:
-    """The true errors of the matches of one pair, without the least-squares
-    stage and with it (``matching.lsq_sigma`` 2)."""
+def _errors_without_and_with(max_disp: float, key: str, value: float, others: dict | None = None
+                             ) -> tuple[np.ndarray, np.ndarray]:
+    """The true errors of the matches of one pair whose parallax has a bump
+    of ``max_disp`` px, with the config ``key`` 0 and with it ``value``
+    (``others``: keys set in both runs)."""
     pair = make_pair(256, 30.0, 1.2, perspective=0.3, seed=1, max_disp=max_disp)
     errors = []
-    for sigma in (0.0, 2.0):
+    for v in (0.0, value):
         result = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2,
-                            Config().replace({"matching.lsq_sigma": sigma}))
+                            Config().replace({key: v, **(others or {})}))
         errors.append(pair.true_match_error(result.uv1, result.uv2))
     return errors[0], errors[1]
+
+
+def _least_squares_errors(max_disp: float) -> tuple[np.ndarray, np.ndarray]:
+    """Without the least-squares stage and with it (``matching.lsq_sigma`` 2)."""
+    return _errors_without_and_with(max_disp, "matching.lsq_sigma", 2.0)
 
 
 def test_the_least_squares_stage_sharpens_the_matches_where_the_field_bends():
@@ -410,17 +417,10 @@ def test_the_least_squares_stage_leaves_two_plane_matches_alone():
 
 
 def _shaped_errors(max_disp: float) -> tuple[np.ndarray, np.ndarray]:
-    """The true errors of the matches of one pair, with square windows and
-    with windows along the field (``matching.window_shape_sigma`` 1), both
-    without the second pass (which takes the field's shape too)."""
-    pair = make_pair(256, 30.0, 1.2, perspective=0.3, seed=1, max_disp=max_disp)
-    errors = []
-    for sigma in (0.0, 1.0):
-        result = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2,
-                            Config().replace({"matching.window_shape_sigma": sigma,
-                                              "matching.second_pass_sigma": 0.0}))
-        errors.append(pair.true_match_error(result.uv1, result.uv2))
-    return errors[0], errors[1]
+    """With square windows and with windows along the field
+    (``matching.window_shape_sigma`` 1), both without the second pass
+    (which takes the field's shape too)."""
+    return _errors_without_and_with(max_disp, "matching.window_shape_sigma", 1.0, {"matching.second_pass_sigma": 0.0})
 
 
 def test_windows_along_the_field_where_it_bends_and_square_ones_elsewhere():
@@ -473,15 +473,8 @@ def test_fill_points_match_and_move_no_geometry():
 
 
 def _second_pass_errors(max_disp: float) -> tuple[np.ndarray, np.ndarray]:
-    """The true errors of the matches of one pair, without the finest
-    level's second pass and with it (``matching.second_pass_sigma`` 1.5)."""
-    pair = make_pair(256, 30.0, 1.2, perspective=0.3, seed=1, max_disp=max_disp)
-    errors = []
-    for sigma in (0.0, 1.5):
-        result = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2,
-                            Config().replace({"matching.second_pass_sigma": sigma}))
-        errors.append(pair.true_match_error(result.uv1, result.uv2))
-    return errors[0], errors[1]
+    """Without the finest level's second pass and with it (``matching.second_pass_sigma`` 1.5)."""
+    return _errors_without_and_with(max_disp, "matching.second_pass_sigma", 1.5)
 
 
 def test_the_second_pass_sharpens_the_matches_where_the_field_bends():

@@ -77,7 +77,8 @@ def test_matches_are_dense_and_accurate(rotation, scale, bits):
     assert np.mean(err > 2.0) < 0.005
     # Q against the true correspondences, and M_I compatible with it
     x = np.column_stack([np.arange(20, 230, 10.0), np.linspace(30, 220, 21)])
-    d = cv2.remap(pair.disparity, x[:, 0].astype(np.float32)[None], x[:, 1].astype(np.float32)[None], cv2.INTER_LINEAR)[0]
+    d = cv2.remap(pair.disparity, x[:, 0].astype(np.float32)[None], x[:, 1].astype(np.float32)[None],
+                  cv2.INTER_LINEAR)[0]
     uv1 = np.column_stack([x[:, 0] + d, x[:, 1]])
     uv2 = cv2.perspectiveTransform(x[None], pair.H)[0]
     assert np.sqrt(np.mean(epipolar_distance(result.Q, uv1, uv2) ** 2)) < 0.2

@@ -214,7 +214,7 @@ def affine_bootstrap(pyr1: list[np.ndarray], masks1: list[np.ndarray], pyr2: lis
     # second pass (matching.second_pass_sigma) and the least-squares stage
     # (matching.lsq_sigma) sharpen them; the rounds need the first searches'
     # grid points only (on the tie-lines scenes of scripts/bench_corpus.py
-    # either moved their Q, the least-squares stage m205's by a third).
+    # either moved their Q away from the truth, and with it the worst scene).
     first_searches = replace(m, retries=0, fill_points_px=0, second_pass_sigma=0.0, lsq_sigma=0.0)
     level = feature_level(pyr1, ROUNDS_MAX_PIXELS)
     k = 2.0**-level

@@ -5,7 +5,8 @@ import numpy as np
 
 from stereo.match.lsq import MAX_CHANGE_PX, refine_along_lines
 from stereo.robust import nmad
-from tests.match.synthetic import texture
+
+from .synthetic import texture
 
 
 def _bending_pair(size: int = 160):

@@ -84,7 +84,8 @@ def test_kernel_has_the_covariance_asked():
     assert kernel.sum() == pytest.approx(1.0, abs=1e-6)
     half = kernel.shape[0] // 2
     v, u = np.mgrid[-half : half + 1, -half : half + 1]
-    moments = np.array([[np.sum(kernel * u * u), np.sum(kernel * u * v)], [np.sum(kernel * u * v), np.sum(kernel * v * v)]])
+    moments = np.array([[np.sum(kernel * u * u), np.sum(kernel * u * v)],
+                        [np.sum(kernel * u * v), np.sum(kernel * v * v)]])
     assert np.allclose(moments, covariance + bandwidth.ACROSS_VARIANCE * np.eye(2), atol=0.02)
     assert gaussian_kernel(0.01 * np.eye(2)) is None
 

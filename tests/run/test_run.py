@@ -131,7 +131,8 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, case, expected):
     elif case == "seven_gcps":
         lines = (pair / "gcps.csv").read_text().splitlines()
         ids = list(dict.fromkeys(ln.split(",")[0] for ln in lines[1:]))[:7]
-        (pair / "gcps.csv").write_text("\n".join([lines[0]] + [ln for ln in lines[1:] if ln.split(",")[0] in ids]) + "\n")
+        kept = [ln for ln in lines[1:] if ln.split(",")[0] in ids]
+        (pair / "gcps.csv").write_text("\n".join([lines[0]] + kept) + "\n")
     elif case == "coplanar_gcps":
         lines = (pair / "gcps.csv").read_text().splitlines()
         out_lines = [lines[0]]

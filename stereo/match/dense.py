@@ -40,6 +40,7 @@ from stereo.match.pyramid import build_pyramid, mask_pyramid, pyramid_depth
 from stereo.match.sgm import semi_global_settings
 from stereo.match.slanted import (
     bending,
+    plane_departure,
     shaped_measure,
     slanted_measure,
     smoothed_field,
@@ -293,7 +294,7 @@ def _second_pass(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, m
     the second image's (``warped2``, warped through ``H`` onto the first's
     grid) along its own; taken at the accepted pixels outside the step
     ``zone`` where the field bends (:func:`stereo.match.slanted.bending`
-    above :data:`BEND_PX`) whose new round trip closes within
+    above :data:`BEND_PX`, measured on that smoothed field) whose new round trip closes within
     ``matching.lr_tolerance``, as the mean of both ways
     (:func:`~stereo.match.epipolar.both_ways`).
 
@@ -317,10 +318,10 @@ def _second_pass(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, m
     s = fields.second_parallax
     valid_b = np.isfinite(s) & (warped_mask > 0)
     # Both searches in two threads, as match_fields runs its own.
+    smoothed = smoothed_field(fields.parallax, good, sigma)
     with ThreadPoolExecutor(max_workers=2 if image1.size <= CONCURRENT_MAX_PIXELS else 1) as pool:
-        t_new = pool.submit(search_level, image1, image2, mask2.astype(np.float32), H, d,
-                            smoothed_field(fields.parallax, good, sigma), SECOND_PASS_RADIUS, window,
-                            matching.min_texture, None, SEARCH_CORE)
+        t_new = pool.submit(search_level, image1, image2, mask2.astype(np.float32), H, d, smoothed,
+                            SECOND_PASS_RADIUS, window, matching.min_texture, None, SEARCH_CORE)
         s_new = pool.submit(search_level, warped, image1, mask1.astype(np.float32), None, d,
                             smoothed_field(np.where(valid_b, s, 0.0), valid_b, sigma), SECOND_PASS_RADIUS, window,
                             matching.min_texture, None, SEARCH_CORE)
@@ -328,7 +329,7 @@ def _second_pass(fields: ParallaxFields, zone: np.ndarray, image1: np.ndarray, m
         backward, _, interior_b, inside_b, _, _ = s_new.result()
     s = np.where(valid_b & interior_b & inside_b, backward, s).astype(np.float32)
     lr, s_back = round_trip(forward, np.where(valid_b, s, np.nan).astype(np.float32), d)
-    bends = bending(fields.parallax, good, sigma, window) > BEND_PX
+    bends = plane_departure(smoothed, window) > BEND_PX  # the bending of the field the windows followed
     take = good & ~zone & bends & interior & inside & (lr <= matching.lr_tolerance)
     t = np.where(take, both_ways(forward, s_back, take), fields.parallax).astype(np.float32)
     return replace(fields, parallax=t, second_parallax=s)

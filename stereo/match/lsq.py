@@ -83,16 +83,15 @@ def refine_along_lines(image1: np.ndarray, mask1: np.ndarray, image2: np.ndarray
     start = t.astype(np.float32)
     f = start.copy()
 
-    def sampled(field: np.ndarray) -> np.ndarray:
-        pu, pv = along_lines(base, step, field)
-        return cv2.remap(target, pu, pv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    def sampled(positions: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        return cv2.remap(target, *positions, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
 
     for _ in range(ITERATIONS):
-        pu, pv = along_lines(base, step, f)
-        seen = cv2.remap(target_mask, pu, pv, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
-        centred, spread2 = _normalised(cv2.remap(target, pu, pv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT),
-                                       NORM_SIGMA)
-        g = (sampled(f + np.float32(0.5)) - sampled(f - np.float32(0.5))) / spread2
+        here = along_lines(base, step, f)
+        seen = cv2.remap(target_mask, *here, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
+        centred, spread2 = _normalised(sampled(here), NORM_SIGMA)
+        ahead, behind = along_lines(base, step, f + np.float32(0.5)), along_lines(base, step, f - np.float32(0.5))
+        g = (sampled(ahead) - sampled(behind)) / spread2
         weight = (refine & seen & inside1).astype(np.float32)
         r = reference - centred / spread2
         num = cv2.GaussianBlur(weight * g * r, (0, 0), sigma)

@@ -299,10 +299,16 @@ def smoothed_field(t: np.ndarray, valid: np.ndarray, sigma: float) -> np.ndarray
 def bending(t: np.ndarray, valid: np.ndarray, sigma: float, window: int) -> np.ndarray:
     """How far the field ``t``, smoothed by a Gaussian of ``sigma`` px over
     its ``valid`` pixels (:func:`smoothed_field`), departs from a plane over
-    each ``window`` x ``window`` square: the RMS (px, (h, w)) of its
-    residuals from their least-squares plane there, from box means of the
-    field, its square and its products with the pixel coordinates."""
-    f = smoothed_field(t, valid, sigma).astype(np.float64)
+    each ``window`` x ``window`` square (:func:`plane_departure`)."""
+    return plane_departure(smoothed_field(t, valid, sigma), window)
+
+
+def plane_departure(field: np.ndarray, window: int) -> np.ndarray:
+    """How far ``field`` departs from a plane over each ``window`` x
+    ``window`` square: the RMS (px, (h, w)) of its residuals from their
+    least-squares plane there, from box means of the field, its square and
+    its products with the pixel coordinates."""
+    f = field.astype(np.float64)
     h, w = f.shape
     rows, cols = np.mgrid[0:h, 0:w].astype(np.float64)
 

@@ -142,6 +142,49 @@ def fundamental_from_matches(uv1, uv2, equal_singular_values: bool = False) -> n
 
 
 
+def fundamental_from_matches_near(uv1, uv2, Q0, weight: float) -> np.ndarray:
+    """``Q`` from ``N >= 8`` matches, kept near ``Q0`` where they leave it free.
+
+    The normalised 8-point system of :func:`fundamental_from_matches` (002
+    eq. (9)) with a pull towards ``Q0``: ``q`` minimises ``|A q|^2 / N +
+    lambda |q - q0|^2`` (``q0`` is ``Q0`` in the same normalised frames, of
+    unit norm), ``q = lambda (A^T A / N + lambda I)^-1 q0``, with ``lambda``
+    ``weight`` times the system's smallest eigenvalue (the matches' own
+    algebraic noise); rank 2 is then enforced. Along the directions the
+    matches determine (eigenvalues far above ``lambda``) ``q`` follows them
+    as the plain fit does; along those they leave free (a scene nearly one
+    plane, a short parallax range, where the plain fit's epipole goes where
+    the noise puts it) it stays at ``Q0``'s.
+
+    Parameters
+    ----------
+    uv1, uv2 : (N, 2) array_like
+        Matched points, ``u2^T Q u1 = 0``.
+    Q0 : (3, 3) array_like
+        The fundamental matrix to stay near.
+    weight : float
+        ``lambda`` in units of the smallest eigenvalue, > 0.
+
+    Returns
+    -------
+    Q : (3, 3) array
+        Rank 2, unit Frobenius norm, entry of largest magnitude positive.
+    """
+    a, b = as_point_pairs(uv1, uv2, 8)
+    Q0 = as_matrix(Q0, (3, 3), "Q0")
+    if not weight > 0:
+        raise InputError(f"weight: expected a number > 0, got {weight!r}")
+    x1n, T1 = normalize_points(a)
+    x2n, T2 = normalize_points(b)
+    A = epipolar_matrix(x1n, x2n)
+    normal = A.T @ A / len(A)
+    q0 = (np.linalg.inv(T2).T @ Q0 @ np.linalg.inv(T1)).ravel()
+    q0 /= np.linalg.norm(q0)
+    lam = weight * max(np.linalg.eigvalsh(normal)[0], np.finfo(float).tiny)
+    q = np.linalg.solve(normal + lam * np.eye(9), lam * q0)
+    return _canonical(_denormalize(_rank2(q.reshape(3, 3)), T1, T2))
+
+
 def fundamental_affine_from_matches(uv1, uv2) -> np.ndarray:
     """The affine ``Q`` (parallel epipolar lines in both images) from ``N >= 4``
     matches: the Gold Standard algorithm of Hartley and Zisserman,

@@ -5,8 +5,8 @@ by unconstrained hierarchical matching, ``Q`` by robust estimation, ``M_I``
 recomputed so that ``M_I^T Q`` is skew-symmetric (002 eq. (11)), epipolar
 matching of the interest points and of a dense grid with the left-right check,
 and ``Q`` and ``M_I`` re-estimated from the dense matches (measured across the
-epipolar lines as well as along them), the matches then moved onto the new
-lines.
+epipolar lines as well as along them) and polished (:mod:`stereo.match.across`),
+the matches then moved onto the new lines.
 """
 
 from __future__ import annotations
@@ -17,10 +17,11 @@ import numpy as np
 
 from stereo.config import Config, MatchingConfig
 from stereo.errors import InputError, NotEnoughMatchesError
-from stereo.geometry.fundamental import epipoles, fundamental_from_matches, fundamental_from_matches_robust
+from stereo.geometry.fundamental import epipoles
 from stereo.geometry.homography import homography_from_matches_compatible
 from stereo.geometry.residuals import epipolar_distance, onto_epipolar_lines
-from stereo.match.bandwidth import pair_blur
+from stereo.match.across import polish_geometry, robust_q
+from stereo.match.bandwidth import blurred, gaussian_kernel, pair_blur
 from stereo.match.bootstrap import check_tiepoints
 from stereo.match.dense import DenseMatches, coarse_search_radius, match_region, predicted_parallax
 from stereo.match.epipolar import REJECT_OUTSIDE, REJECT_REASONS
@@ -36,17 +37,6 @@ from stereo.match.pyramid import (
 from stereo.match.sparse import automatic_tiepoints, sparse_stage
 from stereo.progress import current_listener, listening
 from stereo.timing import Clock
-
-# Dense matches used for the robust re-estimation of Q: a deterministic
-# subsample keeps RANSAC fast; the final linear fit uses every inlier away
-# from parallax steps, where there are at least MIN_SMOOTH_MATCHES of them.
-# Near steps the offsets across the lines lean one way (on urban, against
-# the true epipolar lines, several times more than where the parallax varies
-# little), so Q fitted to the matches away from steps has a smaller RMS error
-# (stereo eval) on urban and hills and a slightly lower height NMAD
-# (scripts/bench_run.py; figures in BENCHMARKS.md).
-MAX_RANSAC_MATCHES = 5000
-MIN_SMOOTH_MATCHES = 500
 
 # Fewer accepted grid points than this share of those in the overlap means
 # the images were not matched at all (different scenes, no overlap).
@@ -118,30 +108,6 @@ def prepare(image: np.ndarray, name: str, matching: MatchingConfig) -> tuple[np.
     if mask.sum() < 64 or float(np.ptp(np.asarray(image)[mask])) == 0.0:
         raise InputError(f"{name}: the image is blank (no texture to match)")
     return normalize_radiometry(image, mask), mask
-
-
-def _refit_q(uv1: np.ndarray, uv2: np.ndarray, near_step: np.ndarray, config: Config) -> tuple[np.ndarray, np.ndarray]:
-    """Robust ``Q`` from many matches: RANSAC on a deterministic subsample of
-    those not ``near_step`` (of all when fewer than :data:`MIN_SMOOTH_MATCHES`),
-    then the linear fit (002 eq. (9)) on every match within the threshold,
-    leaving out those ``near_step`` (N,) when enough remain
-    (:data:`MIN_SMOOTH_MATCHES`). Returns ``Q`` and the inliers (N,)."""
-    g = config.geometry
-    rng = np.random.default_rng(g.seed)
-    # RANSAC samples the matches the fit may use, so that those near steps
-    # (and the retries' added matches) leave Q alone, as they leave its fit.
-    smooth = np.flatnonzero(~near_step)
-    pool = smooth if len(smooth) >= MIN_SMOOTH_MATCHES else np.arange(len(uv1))
-    sub = rng.choice(pool, MAX_RANSAC_MATCHES, replace=False) if len(pool) > MAX_RANSAC_MATCHES else pool
-    Q, _ = fundamental_from_matches_robust(uv1[sub], uv2[sub], g.ransac_threshold_px, g.ransac_confidence,
-                                           g.ransac_max_iters, g.seed)
-    inliers = epipolar_distance(Q, uv1, uv2) <= g.ransac_threshold_px
-    if inliers.sum() < 8:
-        raise NotEnoughMatchesError(f"matching: only {int(inliers.sum())} matches agree on Q, need 8")
-    fit = inliers & ~near_step
-    if fit.sum() < MIN_SMOOTH_MATCHES:
-        fit = inliers
-    return fundamental_from_matches(uv1[fit], uv2[fit]), inliers
 
 
 @dataclass(frozen=True)
@@ -223,7 +189,7 @@ def refit_geometry(uv1: np.ndarray, uv2: np.ndarray, across: np.ndarray, near_st
     ``uv2`` moved onto its lines, a smooth correction without the noise of the
     single offsets (which would cost accuracy where ``Q`` was already right).
     Returns ``Q``, ``M_I`` and ``uv2`` on ``Q``'s lines."""
-    Q, q_inliers = _refit_q(uv1, across, near_step, config)
+    Q, q_inliers = robust_q(uv1, across, near_step, config)
     on_lines = onto_epipolar_lines(Q, uv1, uv2)
     M_I = homography_from_matches_compatible(uv1[q_inliers], on_lines[q_inliers], Q)
     return Q, M_I, on_lines
@@ -296,8 +262,12 @@ def match_pair(
     grid = ~dense.fill
     measured = ok & grid
     check_matched_share(int(measured.sum()), int(np.count_nonzero(grid & (dense.reason != REJECT_OUTSIDE))))
-    Q, M_I, _ = refit_geometry(dense.uv1[measured], dense.uv2[measured], dense.across[measured],
-                               (dense.near_step | dense.retried)[measured], config)
+    uncertain = (dense.near_step | dense.retried)[measured]
+    Q, M_I, _ = refit_geometry(dense.uv1[measured], dense.uv2[measured], dense.across[measured], uncertain, config)
+    second_blur = pair_blur(img2, mask2, img1, mask1, np.linalg.inv(geometry.M_I))
+    Q, M_I = polish_geometry(blurred(img1, mask1, gaussian_kernel(first_blur)), mask1,
+                             blurred(img2, mask2, gaussian_kernel(second_blur)), mask2,
+                             dense.uv1[measured], dense.uv2[measured], ~uncertain, Q, M_I, config)
     uv2 = onto_epipolar_lines(Q, dense.uv1[ok], dense.uv2[ok])
     clock.lap("refit")
 

@@ -20,6 +20,7 @@ from stereo.geometry.fundamental import (
     epipoles,
     fundamental_affine_from_matches,
     fundamental_from_matches,
+    fundamental_from_matches_near,
     fundamental_from_matches_7pt,
     fundamental_from_matches_robust,
 )
@@ -116,6 +117,43 @@ def test_linear_noisy_planar_scene_is_degenerate(scene_factory):
     scene = scene_factory(n=300, noise=0.5, seed=7, relief=0.0)
     with pytest.raises(DegenerateError, match="single out"):
         fundamental_from_matches(scene.noisy[0], scene.noisy[1])
+
+
+# --- fundamental_from_matches_near -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_near_follows_matches_that_determine_q(scene_factory, seed):
+    """With relief, pulled towards a ``Q0`` a little off (fitted to a few
+    noisier matches, a pixel or more from the true lines), the fit lands
+    where the plain one does: within the noise of the true lines."""
+    scene, fit, check = split_scene(scene_factory, 300, 200, noise=0.3, seed=seed)
+    rough = scene.uv[0][:12] + np.random.default_rng(seed).normal(0, 2.0, (12, 2))
+    Q0 = fundamental_from_matches(rough, scene.uv[1][:12])
+    assert rms(epipolar_distance(Q0, *check)) > 1.0
+    plain = fundamental_from_matches(*fit)
+    near = fundamental_from_matches_near(*fit, Q0, 100.0)
+    assert rms(epipolar_distance(near, *check)) < 1.1 * rms(epipolar_distance(plain, *check))
+    assert np.linalg.svd(near, compute_uv=False)[2] < 1e-12
+
+
+def test_near_keeps_q0_where_a_plane_leaves_q_free(scene_factory):
+    """On a planar scene every ``[e]_x H`` fits, whatever the epipole ``e``: the
+    plain fit refuses, this one keeps ``Q0``'s epipole (within a few pixels of
+    the 1000-px image) and fits the matches."""
+    scene = scene_factory(n=300, noise=0.05, seed=7, relief=0.0)
+    H, _ = cv2.findHomography(scene.uv[0], scene.uv[1])
+    e = np.array([500.0, 300.0, 1.0])
+    near = fundamental_from_matches_near(scene.noisy[0], scene.noisy[1], skew(e) @ H, 100.0)
+    e2 = epipoles(near)[1]
+    assert np.linalg.norm(e2[:2] / e2[2] - e[:2]) < 10.0
+    assert rms(epipolar_distance(near, *scene.uv)) < 0.1
+
+
+def test_near_refuses_a_weight_that_is_not_positive(scene_factory):
+    scene = scene_factory(n=20, seed=1)
+    with pytest.raises(InputError, match="weight"):
+        fundamental_from_matches_near(scene.uv[0], scene.uv[1], np.eye(3), 0.0)
 
 
 @pytest.mark.parametrize(

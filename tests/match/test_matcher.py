@@ -285,12 +285,12 @@ def _pair_on_true_lines(n_smooth: int, n_step: int, lean_px: float, seed: int = 
 
 
 def test_q_is_refitted_from_the_matches_away_from_steps():
-    from stereo.match.pipeline import MIN_SMOOTH_MATCHES, _refit_q
+    from stereo.match.across import MIN_SMOOTH_MATCHES, robust_q
 
     uv1, uv2, near_step, _, (true1, true2) = _pair_on_true_lines(1000, 4000, 0.3)
     config = Config()
-    Q, inliers = _refit_q(uv1, uv2, near_step, config)
-    Q_all, inliers_all = _refit_q(uv1, uv2, np.zeros(len(uv1), bool), config)
+    Q, inliers = robust_q(uv1, uv2, near_step, config)
+    Q_all, inliers_all = robust_q(uv1, uv2, np.zeros(len(uv1), bool), config)
     assert inliers.all() and inliers_all.all()  # every match is within the 1 px threshold
     # Exact correspondences lie on Q's lines to the noise, and not on those of
     # the fit that takes in the leaning matches.
@@ -299,7 +299,7 @@ def test_q_is_refitted_from_the_matches_away_from_steps():
     # Too few matches away from steps: all the inliers, as before.
     few = near_step.copy()
     few[MIN_SMOOTH_MATCHES - 1:] = True
-    Q_few, _ = _refit_q(uv1, uv2, few, config)
+    Q_few, _ = robust_q(uv1, uv2, few, config)
     assert np.allclose(Q_few / np.linalg.norm(Q_few), Q_all / np.linalg.norm(Q_all), atol=1e-9) or \
         np.allclose(Q_few / np.linalg.norm(Q_few), -Q_all / np.linalg.norm(Q_all), atol=1e-9)
 
@@ -308,7 +308,7 @@ def test_matches_near_steps_leave_q_alone():
     """Q from the matches with those near steps (or found by retries) among them is Q from the others alone: RANSAC
     samples only the matches its fit may use. A tenth of the others lie about 1 px from their lines, at the inlier
     threshold, so that a different sample would move which of them the fit takes in."""
-    from stereo.match.pipeline import _refit_q
+    from stereo.match.across import robust_q
 
     uv1, uv2, near_step, F, _ = _pair_on_true_lines(6000, 3000, 2.0, seed=5)
     line = np.column_stack([uv1, np.ones(len(uv1))]) @ F.T
@@ -317,8 +317,8 @@ def test_matches_near_steps_leave_q_alone():
     edge = np.flatnonzero(~near_step)[::10]
     uv2[edge] += rng.uniform(0.9, 1.1, (len(edge), 1)) * rng.choice([-1.0, 1.0], (len(edge), 1)) * normal[edge]
     config = Config()
-    Q_with, _ = _refit_q(uv1, uv2, near_step, config)
-    Q_without, _ = _refit_q(uv1[~near_step], uv2[~near_step], np.zeros(int((~near_step).sum()), bool), config)
+    Q_with, _ = robust_q(uv1, uv2, near_step, config)
+    Q_without, _ = robust_q(uv1[~near_step], uv2[~near_step], np.zeros(int((~near_step).sum()), bool), config)
     assert np.array_equal(Q_with, Q_without)
 
 

@@ -51,7 +51,6 @@ from stereo.geometry.homography import homography_from_matches_compatible
 from stereo.geometry.projection import apply_homography
 from stereo.geometry.residuals import epipolar_distance, onto_epipolar_lines
 from stereo.match.correlate import parabola_offset, sample, window_offsets, zero_mean_unit
-from stereo.match.epipolar import ACROSS_REACH_PX
 
 # Dense matches used for the robust re-estimation of Q: a deterministic
 # subsample keeps RANSAC fast; the final linear fit uses every inlier away
@@ -89,6 +88,11 @@ def robust_q(uv1: np.ndarray, uv2: np.ndarray, near_step: np.ndarray, config: Co
     return fundamental_from_matches(uv1[fit], uv2[fit]), inliers
 
 
+# How far (px) each way the measurement across the lines reaches: the dense
+# stage's (stereo.match.epipolar.offset_across) reaches one pixel, and where
+# the sparse Q put the lines farther off it measured nothing there.
+ACROSS_REACH_PX = 2
+
 # Matches measured per round (a deterministic subsample): Q has eight degrees
 # of freedom, and the robust fit samples a few thousand of them anyway.
 POLISH_MATCHES = 20000
@@ -105,6 +109,14 @@ POLISH_ROUNDS = 3
 # pixel at the edge), 10 times more held back the correction of the corpus's
 # scenes whose lines were off.
 PRIOR_WEIGHT = 100.0
+
+# The polished Q replaces the refit's only where it moves the lines by more
+# than this many times its own noise, and by more than MIN_SHIFT_PX
+# (significant_change): on the corpus's pairs whose Q was right it moved
+# them by a hundredth of a pixel or less, what two ways of measuring the
+# same offsets differ by; on those whose Q was off, by a tenth or more.
+SIGNIFICANCE = 3.0
+MIN_SHIFT_PX = 0.02
 
 # The windows' shape along the lines is fitted over this many nearest
 # matches (about 6 px around a match on the default 2-px grid), its
@@ -170,21 +182,26 @@ def offsets_across_at(image1: np.ndarray, mask1: np.ndarray, image2: np.ndarray,
     ks = np.arange(-ACROSS_REACH_PX, ACROSS_REACH_PX + 1, dtype=float)
     off = window_offsets(half)
     square = np.broadcast_to(np.eye(2), affine.shape)
-    forward, ok_f = _offsets(image1, mask1, uv1, square, image2, mask2, on, n, affine, off, ks, min_score)
-    backward, ok_b = _offsets(image2, mask2, on, affine, image1, mask1, uv1, back, square, off, ks, min_score)
+    seen1, seen2 = mask1.astype(np.float32), mask2.astype(np.float32)
+    forward, ok_f = _offsets(image1, seen1, uv1, square, image2, seen2, on, n, affine, off, ks, min_score)
+    backward, ok_b = _offsets(image2, seen2, on, affine, image1, seen1, uv1, back, square, off, ks, min_score)
     moved = on + 0.5 * (forward - backward)[:, None] * n
     return moved, ok_f & ok_b
 
 
-def _windows(image: np.ndarray, centres: np.ndarray, shape: np.ndarray, off: np.ndarray
+def _windows(image: np.ndarray, mask: np.ndarray, centres: np.ndarray, shape: np.ndarray, off: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray]:
     """Windows (N, [K,] P) of ``image`` at ``centres`` (N, [K,] 2) with the
     offsets ``off`` (P, 2) mapped by ``shape`` (N, 2, 2), 0 outside it, and
-    whether each lies wholly inside."""
-    S = shape if centres.ndim == 2 else shape[:, None]
-    pos = centres[..., None, :] + np.einsum("...ij,pj->...pi", S, off)
-    values = sample(image, pos[..., 0], pos[..., 1])
-    inside = ~np.isnan(values).any(axis=-1)
+    whether each lies wholly inside it and inside ``mask``."""
+    S = (shape if centres.ndim == 2 else shape[:, None]).astype(np.float32)
+    c = centres.astype(np.float32)
+    ou, ov = off[:, 0].astype(np.float32), off[:, 1].astype(np.float32)
+    pu = c[..., 0, None] + S[..., 0, 0, None] * ou + S[..., 0, 1, None] * ov
+    pv = c[..., 1, None] + S[..., 1, 0, None] * ou + S[..., 1, 1, None] * ov
+    values = sample(image, pu, pv)
+    seen = sample(mask, pu, pv)
+    inside = ~np.isnan(values).any(axis=-1) & (np.nan_to_num(seen).min(axis=-1) > 0.5)
     return np.nan_to_num(values, copy=False), inside
 
 
@@ -196,10 +213,8 @@ def _offsets(image_a: np.ndarray, mask_a: np.ndarray, at_a: np.ndarray, shape_a:
     ``shape_b``) against ``image_a``'s at ``at_a`` (shaped by ``shape_a``),
     and whether it was measured (:func:`offsets_across_at`)."""
     centres = at_b[:, None, :] + ks[None, :, None] * step_b[:, None, :]
-    first, inside_a = _windows(image_a, at_a, shape_a, off)
-    seen_a, _ = _windows(mask_a.astype(np.float32), at_a, shape_a, off)
-    second, inside_b = _windows(image_b, centres, shape_b, off)
-    seen_b, _ = _windows(mask_b.astype(np.float32), centres, shape_b, off)
+    first, inside_a = _windows(image_a, mask_a, at_a, shape_a, off)
+    second, inside_b = _windows(image_b, mask_b, centres, shape_b, off)
     a, _ = zero_mean_unit(first)
     b, _ = zero_mean_unit(second)
     scores = np.einsum("np,nkp->kn", a, b)  # (K, N)
@@ -207,9 +222,32 @@ def _offsets(image_a: np.ndarray, mask_a: np.ndarray, at_a: np.ndarray, shape_a:
     cols = np.arange(len(at_a))
     k = np.clip(best, 1, len(ks) - 2)
     p = ks[k] + parabola_offset(scores[k - 1, cols], scores[k, cols], scores[k + 1, cols])
-    whole = inside_a & (seen_a.min(axis=1) > 0.5) & inside_b.all(axis=1) & (seen_b.min(axis=2) > 0.5).all(axis=1)
-    measured = (best > 0) & (best < len(ks) - 1) & (scores[best, cols] >= min_score) & whole
+    measured = (best > 0) & (best < len(ks) - 1) & (scores[best, cols] >= min_score) & inside_a & inside_b.all(axis=1)
     return p, measured
+
+
+def line_shift(Q_a: np.ndarray, Q_b: np.ndarray, uv1: np.ndarray, uv2: np.ndarray) -> float:
+    """RMS distance (px) from ``Q_b``'s lines of the matches ``uv1`` ->
+    ``uv2`` (N, 2) put on ``Q_a``'s: how far one moves the lines from the
+    other where the matches are."""
+    d = epipolar_distance(Q_b, uv1, onto_epipolar_lines(Q_a, uv1, uv2))
+    return float(np.sqrt(np.mean(d * d)))
+
+
+def significant_change(before: np.ndarray, after: np.ndarray, uv1: np.ndarray, uv2: np.ndarray,
+                       rng: np.random.Generator) -> bool:
+    """Whether ``after``, fitted to the matches ``uv1`` -> ``uv2``
+    (:func:`~stereo.geometry.fundamental.fundamental_from_matches_near`
+    towards itself), moves the lines from ``before`` by more than
+    :data:`MIN_SHIFT_PX` and more than :data:`SIGNIFICANCE` times its own
+    noise: the shift between the fits to two random halves of the matches,
+    halved (each half has twice the full fit's variance, their difference
+    four times)."""
+    order = rng.permutation(len(uv1))
+    halves = [fundamental_from_matches_near(uv1[h], uv2[h], after, PRIOR_WEIGHT)
+              for h in (order[: len(order) // 2], order[len(order) // 2:])]
+    noise = 0.5 * line_shift(halves[0], halves[1], uv1, uv2)
+    return line_shift(before, after, uv1, uv2) > max(SIGNIFICANCE * noise, MIN_SHIFT_PX)
 
 
 def polish_geometry(image1: np.ndarray, mask1: np.ndarray, image2: np.ndarray, mask2: np.ndarray,
@@ -224,7 +262,10 @@ def polish_geometry(image1: np.ndarray, mask1: np.ndarray, image2: np.ndarray, m
     and ``M_I`` compatible with it (002 eq. (11)) fitted to all the
     ``usable`` matches on its lines. All the matches are usable when fewer
     than :data:`MIN_SMOOTH_MATCHES` are; a round that measures fewer than
-    that many ends the polish with the ``Q`` it had."""
+    that many ends the polish with the ``Q`` it had. The polished ``Q`` is
+    kept only where it moved the lines significantly
+    (:func:`significant_change`): where ``Q`` was right, a fit to the
+    subsample would only trade the refit's noise for its own, larger one."""
     m = config.matching
     if usable.sum() < MIN_SMOOTH_MATCHES:
         usable = np.ones(len(uv1), bool)
@@ -234,6 +275,7 @@ def polish_geometry(image1: np.ndarray, mask1: np.ndarray, image2: np.ndarray, m
     affine = match_affines(uv1[usable], onto_epipolar_lines(Q, uv1[usable], uv2[usable]),
                            np.searchsorted(pool, pick), Q, M_I, cKDTree(uv1[usable]))
     a, b = uv1[pick], uv2[pick]
+    start, fitted = Q, None
     for _ in range(POLISH_ROUNDS):
         across, measured = offsets_across_at(image1, mask1, image2, mask2, a, b, affine, Q, m.window, m.min_score)
         if measured.sum() < MIN_SMOOTH_MATCHES:
@@ -242,6 +284,9 @@ def polish_geometry(image1: np.ndarray, mask1: np.ndarray, image2: np.ndarray, m
             _, inliers = robust_q(a[measured], across[measured], np.zeros(int(measured.sum()), bool), config)
         except NotEnoughMatchesError:
             break
-        Q = fundamental_from_matches_near(a[measured][inliers], across[measured][inliers], Q, PRIOR_WEIGHT)
+        fitted = (a[measured][inliers], across[measured][inliers])
+        Q = fundamental_from_matches_near(*fitted, Q, PRIOR_WEIGHT)
+    if fitted is not None and not significant_change(start, Q, *fitted, rng):
+        Q = start
     on_lines = onto_epipolar_lines(Q, uv1[usable], uv2[usable])
     return Q, homography_from_matches_compatible(uv1[usable], on_lines, Q)

@@ -446,45 +446,33 @@ def _bilinear_at(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return out.ravel()[:n]
 
 
-# How far (px) the measurement across the lines reaches. Where the sparse
-# stage's Q puts the lines a pixel or more off (steep mountains seen at a
-# wide base), three scores at -1, 0, +1 px see no peak and measure nothing,
-# and Q, fitted again to those matches, stays as wrong; two pixels each way
-# brought the worst scenes of scripts/bench_corpus.py closer to their true
-# lines and lower in NMAD, and moved no other.
-ACROSS_REACH_PX = 2
-
-
 def offset_across(
     reference: np.ndarray, target: np.ndarray, target_mask: np.ndarray, H: np.ndarray, d: np.ndarray,
     t: np.ndarray, window: int,
 ) -> np.ndarray:
     """The sub-pixel offset ``p`` of every match ``u + t d`` across its
     epipolar line, along ``n`` (``d`` turned by +90 degrees): the vertex of
-    the parabola through the scores around the best of those at ``u + t d +
-    k n`` for integer ``|k| <= ACROSS_REACH_PX`` (0 where the best is at
-    the range's end).
+    the parabola through the scores at ``u + t d + p n`` for ``p`` = -1, 0,
+    +1 px (0 where the middle score is not the largest).
 
     A search along the epipolar lines of a ``Q`` that is a little wrong finds
     matches that are as wrong across the lines, and matches that carry no
     measurement across the lines cannot correct ``Q`` when it is estimated
     again from them (002 section 3); these offsets can. They are meant for
     that fit over many matches: one offset scatters by about 0.1 px, and the
-    parabola pulls shifts towards the nearest whole pixel by about 15 % of
-    their fraction (the test against exact shifts), so ``Q`` is corrected
-    most, not all, of the way.
+    parabola pulls shifts towards 0 by about 15 % (the test against an exact
+    shift), so ``Q`` is corrected most, not all, of the way.
     """
     h, w = reference.shape
     v, u = np.mgrid[0:h, 0:w].astype(np.float32)
     ref = _Reference.of(reference, window)
     qu = u + t * d[..., 0]
     qv = v + t * d[..., 1]
-    ks = np.arange(-ACROSS_REACH_PX, ACROSS_REACH_PX + 1, dtype=np.float32)
-    scores = np.stack([_scores_at(ref, target, target_mask, H, qu - k * d[..., 1], qv + k * d[..., 0]) for k in ks])
-    best, offset, _, _ = _peak_fit(scores)
-    p = ks[best] + offset
-    np.copyto(p, 0.0, where=(best == 0) | (best == len(ks) - 1))
-    return p
+    left, centre, right = (
+        _scores_at(ref, target, target_mask, H, qu - k * d[..., 1], qv + k * d[..., 0]) for k in (-1.0, 0.0, 1.0)
+    )
+    peak = (centre >= left) & (centre >= right)
+    return np.where(peak, parabola_offset(left, centre, right), 0.0).astype(np.float32)
 
 
 def smooth_fill(t: np.ndarray, good: np.ndarray, size: int = 5) -> np.ndarray:

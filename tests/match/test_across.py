@@ -117,8 +117,9 @@ def test_polish_geometry_brings_a_wrong_q_onto_the_true_lines():
 
 
 def test_polish_geometry_leaves_a_right_q_where_it_is():
-    """Started from the true ``Q``, the polish moves its lines by the
-    measurement's noise only: a few hundredths of a pixel at the matches."""
+    """Started from the true ``Q``, the polish would move its lines by the
+    measurement's noise only, which is not a significant change: the ``Q``
+    given comes back as it was."""
     image1, image2, Q, match, _ = _translated_pair(300, -0.4, seed=5)
     rng = np.random.default_rng(2)
     uv1 = rng.uniform(50, 200, (3000, 2))
@@ -126,4 +127,4 @@ def test_polish_geometry_leaves_a_right_q_where_it_is():
     ones = np.ones_like(image1)
     polished, _ = polish_geometry(image1, ones, image2, ones, uv1, truth, np.ones(len(uv1), bool), Q, np.eye(3),
                                   Config())
-    assert np.sqrt(np.mean(epipolar_distance(polished, uv1, truth) ** 2)) < 0.05
+    assert np.array_equal(polished, Q)

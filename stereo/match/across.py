@@ -111,12 +111,10 @@ POLISH_ROUNDS = 3
 PRIOR_WEIGHT = 100.0
 
 # The polished Q replaces the refit's only where it moves the lines by more
-# than this many times its own noise, and by more than MIN_SHIFT_PX
-# (significant_change): on the corpus's pairs whose Q was right it moved
-# them by a hundredth of a pixel or less, what two ways of measuring the
-# same offsets differ by; on those whose Q was off, by a tenth or more.
+# than this many times its own noise (significant_change). A floor on the
+# shift besides (a fiftieth of a pixel) only flipped pairs that sat on it
+# from one run to the next, and the corpus's figures were the same without.
 SIGNIFICANCE = 3.0
-MIN_SHIFT_PX = 0.02
 
 # The windows' shape along the lines is fitted over this many nearest
 # matches (about 6 px around a match on the default 2-px grid), its
@@ -239,15 +237,14 @@ def significant_change(before: np.ndarray, after: np.ndarray, uv1: np.ndarray, u
     """Whether ``after``, fitted to the matches ``uv1`` -> ``uv2``
     (:func:`~stereo.geometry.fundamental.fundamental_from_matches_near`
     towards itself), moves the lines from ``before`` by more than
-    :data:`MIN_SHIFT_PX` and more than :data:`SIGNIFICANCE` times its own
-    noise: the shift between the fits to two random halves of the matches,
-    halved (each half has twice the full fit's variance, their difference
-    four times)."""
+    :data:`SIGNIFICANCE` times its own noise: the shift between the fits to
+    two random halves of the matches, halved (each half has twice the full
+    fit's variance, their difference four times)."""
     order = rng.permutation(len(uv1))
     halves = [fundamental_from_matches_near(uv1[h], uv2[h], after, PRIOR_WEIGHT)
               for h in (order[: len(order) // 2], order[len(order) // 2:])]
     noise = 0.5 * line_shift(halves[0], halves[1], uv1, uv2)
-    return line_shift(before, after, uv1, uv2) > max(SIGNIFICANCE * noise, MIN_SHIFT_PX)
+    return line_shift(before, after, uv1, uv2) > SIGNIFICANCE * noise
 
 
 def polish_geometry(image1: np.ndarray, mask1: np.ndarray, image2: np.ndarray, mask2: np.ndarray,

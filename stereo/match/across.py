@@ -1,10 +1,12 @@
 """``Q`` polished by measuring the dense matches across its own lines (002 section 3).
 
 Owns :func:`robust_q` (``Q`` fitted robustly to many dense matches),
+:func:`match_affines` (the shapes of the windows that measure them),
 :func:`offsets_across_at` (the sub-pixel offset of matches across their
-epipolar lines, measured at the matches themselves) and
-:func:`polish_geometry` (``Q`` and a compatible ``M_I`` fitted again to
-matches so measured, a few rounds).
+epipolar lines, measured at the matches themselves),
+:func:`significant_change` (whether a new ``Q`` moves the lines by more than
+its noise) and :func:`polish_geometry` (``Q`` and a compatible ``M_I``
+fitted again to matches so measured, a few rounds).
 
 Why. The dense stage searches along the lines of the sparse stage's ``Q``
 and measures each match's offset across them once
@@ -15,8 +17,8 @@ worst scenes of ``scripts/bench_corpus.py``), one such fit corrects part of
 the error only: the scores across lines that far off are flat or peak at
 the reach's end. Measured again across the refitted lines, at the final
 parallaxes, the matches show what is left, and ``Q`` converges in two or
-three rounds; where ``Q`` was right the offsets scatter about zero and it
-moves by their noise only.
+three rounds; where ``Q`` was right the offsets scatter about zero, the
+new ``Q`` moves the lines by no more than its noise, and the refit's stays.
 
 The choices, each decided against the true lines of the corpus's scenes
 (their RMS distance to ``Q``'s over the ground both cameras see) and then
@@ -25,8 +27,8 @@ by the corpus's heights:
 * The windows are shaped by the match field along the lines
   (:func:`match_affines`): square windows, one way, measured the steep,
   wide-base scenes' offsets with a bias that each round fed back into
-  ``Q`` (a scene's lines drifted from 0.17 to 0.47 px off in three rounds,
-  another's GCPs no longer fitted its ``Q``).
+  ``Q`` (a scene's lines drifted farther off round after round, another's
+  GCPs no longer fitted its ``Q``).
 * Across the lines the windows keep ``M_I``'s shape, and the shapes are
   fitted once, before the rounds: a shape taken from the matches across
   the lines, or refitted to each round's ``Q``, carried the lines' error
@@ -105,9 +107,9 @@ POLISH_ROUNDS = 3
 # Each round's Q is pulled towards the last one by this many times the
 # matches' algebraic noise (fundamental_from_matches_near): where the scene
 # leaves Q free (a flat pair, pure shift) the plain fit took its epipole
-# from the noise, 10 times less did too (test_matcher's edge pair, half a
-# pixel at the edge), 10 times more held back the correction of the corpus's
-# scenes whose lines were off.
+# from the noise, and so did a pull 10 times weaker (test_matcher's edge
+# pair); 10 times stronger held back the correction of the corpus's scenes
+# whose lines were off.
 PRIOR_WEIGHT = 100.0
 
 # The polished Q replaces the refit's only where it moves the lines by more
@@ -252,17 +254,20 @@ def polish_geometry(image1: np.ndarray, mask1: np.ndarray, image2: np.ndarray, m
                     config: Config) -> tuple[np.ndarray, np.ndarray]:
     """``Q`` after :data:`POLISH_ROUNDS` rounds of measuring a subsample of
     the ``usable`` (N,) matches ``uv1`` -> ``uv2`` across its lines
-    (:func:`offsets_across_at`, on the images the dense stage correlated,
-    with its window and least score, each window shaped by
-    :func:`match_affines` once, from ``M_I`` and the matches on the lines the
-    polish starts from) and fitting it to them robustly (:func:`robust_q`),
-    and ``M_I`` compatible with it (002 eq. (11)) fitted to all the
-    ``usable`` matches on its lines. All the matches are usable when fewer
-    than :data:`MIN_SMOOTH_MATCHES` are; a round that measures fewer than
-    that many ends the polish with the ``Q`` it had. The polished ``Q`` is
-    kept only where it moved the lines significantly
-    (:func:`significant_change`): where ``Q`` was right, a fit to the
-    subsample would only trade the refit's noise for its own, larger one."""
+    (:func:`offsets_across_at`, on ``image1`` and ``image2`` each brought to
+    the coarser one's resolution, with the dense stage's window and least
+    score, each window shaped by :func:`match_affines` once, from ``M_I`` and
+    the matches on the lines the polish starts from) and fitting it to them
+    (the inliers of :func:`robust_q`, then
+    :func:`~stereo.geometry.fundamental.fundamental_from_matches_near`
+    towards the round's ``Q``), and ``M_I`` compatible with it (002 eq. (11)) fitted to
+    all the ``usable`` matches on its lines. All the matches are usable when
+    fewer than :data:`MIN_SMOOTH_MATCHES` are; a round that measures fewer
+    than that many ends the polish with the ``Q`` it had. The polished ``Q``
+    is kept only where it moved the lines significantly
+    (:func:`significant_change`), else ``Q`` comes back as given: where
+    ``Q`` was right, a fit to the subsample would only trade the refit's
+    noise for its own."""
     m = config.matching
     if usable.sum() < MIN_SMOOTH_MATCHES:
         usable = np.ones(len(uv1), bool)

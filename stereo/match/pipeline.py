@@ -264,6 +264,8 @@ def match_pair(
     check_matched_share(int(measured.sum()), int(np.count_nonzero(grid & (dense.reason != REJECT_OUTSIDE))))
     uncertain = (dense.near_step | dense.retried)[measured]
     Q, M_I, _ = refit_geometry(dense.uv1[measured], dense.uv2[measured], dense.across[measured], uncertain, config)
+    # The polish samples the second image on the first's grid too: where the
+    # second is the finer, it is brought down as the dense stage brings the first.
     second_blur = pair_blur(img2, mask2, img1, mask1, np.linalg.inv(geometry.M_I))
     Q, M_I = polish_geometry(blurred(img1, mask1, gaussian_kernel(first_blur)), mask1,
                              blurred(img2, mask2, gaussian_kernel(second_blur)), mask2,

@@ -120,9 +120,11 @@ SIGNIFICANCE = 3.0
 
 # The windows' shape along the lines is fitted over this many nearest
 # matches (about 6 px around a match on the default 2-px grid), its
-# gradient clipped to MAX_GRADIENT px per px (a wall, not a slope).
+# gradient clipped to MAX_GRADIENT px per px and dropped where it would
+# shrink the window along the line below MIN_STRETCH (a wall, not a slope).
 AFFINE_NEIGHBOURS = 16
 MAX_GRADIENT = 0.6
+MIN_STRETCH = 0.25
 
 
 def _affine_at(M_I: np.ndarray, uv1: np.ndarray) -> np.ndarray:
@@ -153,7 +155,12 @@ def match_affines(uv1: np.ndarray, uv2: np.ndarray, at: np.ndarray, Q: np.ndarra
     normal = np.einsum("pki,pkj->pij", design, design) + 1e-9 * np.eye(3)
     coef = np.linalg.solve(normal, np.einsum("pki,pk->pi", design, offset[near])[..., None])[..., 0]
     gradient = np.clip(coef[:, 1:], -MAX_GRADIENT, MAX_GRADIENT)
-    return _affine_at(M_I, uv1[at]) + along[at, :, None] * gradient[:, None, :]
+    J = _affine_at(M_I, uv1[at])
+    # The stretch along the line, 1 + g . J^-1 l: near 0 or below, the window
+    # would fold (a wall seen edge-on, not a slope) and keeps M_I's shape.
+    stretch = 1.0 + np.einsum("pi,pi->p", gradient, np.linalg.solve(J, along[at, :, None])[..., 0])
+    gradient[stretch < MIN_STRETCH] = 0.0
+    return J + along[at, :, None] * gradient[:, None, :]
 
 
 def offsets_across_at(image1: np.ndarray, mask1: np.ndarray, image2: np.ndarray, mask2: np.ndarray,

@@ -128,3 +128,18 @@ def test_polish_geometry_leaves_a_right_q_where_it_is():
     polished, _ = polish_geometry(image1, ones, image2, ones, uv1, truth, np.ones(len(uv1), bool), Q, np.eye(3),
                                   Config())
     assert np.array_equal(polished, Q)
+
+
+def test_match_affines_keep_m_i_where_the_field_would_fold_the_window():
+    """Where the second image is half the first's scale along the lines and
+    the matches' offsets fall by 0.6 px per px (the window would shrink to
+    nothing along the line), the shape is ``M_I``'s and can be inverted."""
+    v, u = np.mgrid[0:60:2, 0:60:2]
+    uv1 = np.column_stack([u.ravel(), v.ravel()]).astype(float)
+    M_I = np.diag([0.5, 0.5, 1.0])
+    uv2 = 0.5 * uv1 - np.column_stack([0.6 * uv1[:, 0], np.zeros(len(uv1))])
+    Q = _skew(np.array([1.0, 0.0, 0.0]))  # lines along u
+    at = np.arange(len(uv1))
+    A = match_affines(uv1, uv2, at, Q, M_I, cKDTree(uv1))
+    assert np.allclose(A, np.diag([0.5, 0.5])[None])
+    assert np.all(np.abs(np.linalg.det(A)) > 0.2)

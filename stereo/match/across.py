@@ -51,6 +51,7 @@ from stereo.geometry.fundamental import (
 )
 from stereo.geometry.homography import homography_from_matches_compatible
 from stereo.geometry.projection import apply_homography
+from stereo.match.bandwidth import local_jacobian
 from stereo.geometry.residuals import epipolar_distance, onto_epipolar_lines
 from stereo.match.correlate import parabola_offset, sample, window_offsets, zero_mean_unit
 
@@ -127,11 +128,10 @@ MAX_GRADIENT = 0.6
 MIN_STRETCH = 0.25
 
 
-def _affine_at(M_I: np.ndarray, uv1: np.ndarray) -> np.ndarray:
-    """(N, 2, 2) derivative of the homography ``M_I`` at each of ``uv1``."""
-    x = np.column_stack([uv1, np.ones(len(uv1))]) @ M_I.T
-    image = x[:, :2] / x[:, 2:]
-    return (M_I[None, :2, :2] - image[:, :, None] * M_I[None, 2, None, :2]) / x[:, 2, None, None]
+def _line_normals(Q: np.ndarray, uv1: np.ndarray) -> np.ndarray:
+    """(N, 2) unit normals of the second image's epipolar lines ``Q u`` of ``uv1``."""
+    lines = np.column_stack([uv1, np.ones(len(uv1))]) @ Q.T
+    return lines[:, :2] / np.hypot(lines[:, 0], lines[:, 1])[:, None]
 
 
 def match_affines(uv1: np.ndarray, uv2: np.ndarray, at: np.ndarray, Q: np.ndarray, M_I: np.ndarray,
@@ -145,8 +145,8 @@ def match_affines(uv1: np.ndarray, uv2: np.ndarray, at: np.ndarray, Q: np.ndarra
     the lines the window keeps ``M_I``'s shape: a shape taken from the
     matches there would carry the lines they were found on into the
     measurement of how far off those lines are."""
-    lines = np.column_stack([uv1, np.ones(len(uv1))]) @ Q.T
-    along = np.column_stack([lines[:, 1], -lines[:, 0]]) / np.hypot(lines[:, 0], lines[:, 1])[:, None]
+    normal = _line_normals(Q, uv1)
+    along = np.column_stack([normal[:, 1], -normal[:, 0]])
     predicted = np.column_stack(apply_homography(M_I, uv1[:, 0], uv1[:, 1]))
     offset = np.sum((uv2 - predicted) * along, axis=1)
     _, near = tree.query(uv1[at], k=min(AFFINE_NEIGHBOURS, len(uv1)))
@@ -155,7 +155,7 @@ def match_affines(uv1: np.ndarray, uv2: np.ndarray, at: np.ndarray, Q: np.ndarra
     normal = np.einsum("pki,pkj->pij", design, design) + 1e-9 * np.eye(3)
     coef = np.linalg.solve(normal, np.einsum("pki,pk->pi", design, offset[near])[..., None])[..., 0]
     gradient = np.clip(coef[:, 1:], -MAX_GRADIENT, MAX_GRADIENT)
-    J = _affine_at(M_I, uv1[at])
+    J = local_jacobian(M_I, uv1[at, 0], uv1[at, 1])
     # The stretch along the line, 1 + g . J^-1 l: near 0 or below, the window
     # would fold (a wall seen edge-on, not a slope) and keeps M_I's shape.
     stretch = 1.0 + np.einsum("pi,pi->p", gradient, np.linalg.solve(J, along[at, :, None])[..., 0])
@@ -183,8 +183,7 @@ def offsets_across_at(image1: np.ndarray, mask1: np.ndarray, image2: np.ndarray,
     """
     half = window // 2
     on = onto_epipolar_lines(Q, uv1, uv2)
-    lines = np.column_stack([uv1, np.ones(len(uv1))]) @ Q.T
-    n = lines[:, :2] / np.hypot(lines[:, 0], lines[:, 1])[:, None]
+    n = _line_normals(Q, uv1)
     back = np.linalg.solve(affine, n[..., None])[..., 0]  # the first image's step that A takes to n
     ks = np.arange(-ACROSS_REACH_PX, ACROSS_REACH_PX + 1, dtype=float)
     off = window_offsets(half)
@@ -267,8 +266,8 @@ def polish_geometry(image1: np.ndarray, mask1: np.ndarray, image2: np.ndarray, m
     the matches on the lines the polish starts from) and fitting it to them
     (the inliers of :func:`robust_q`, then
     :func:`~stereo.geometry.fundamental.fundamental_from_matches_near`
-    towards the round's ``Q``), and ``M_I`` compatible with it (002 eq. (11)) fitted to
-    all the ``usable`` matches on its lines. All the matches are usable when
+    towards the round's ``Q``), and ``M_I`` compatible with it (002 eq.
+    (11)) fitted to all the ``usable`` matches on its lines. All the matches are usable when
     fewer than :data:`MIN_SMOOTH_MATCHES` are; a round that measures fewer
     than that many ends the polish with the ``Q`` it had. The polished ``Q``
     is kept only where it moved the lines significantly
@@ -281,8 +280,8 @@ def polish_geometry(image1: np.ndarray, mask1: np.ndarray, image2: np.ndarray, m
     pool = np.flatnonzero(usable)
     rng = np.random.default_rng(config.geometry.seed)
     pick = rng.choice(pool, POLISH_MATCHES, replace=False) if len(pool) > POLISH_MATCHES else pool
-    affine = match_affines(uv1[usable], onto_epipolar_lines(Q, uv1[usable], uv2[usable]),
-                           np.searchsorted(pool, pick), Q, M_I, cKDTree(uv1[usable]))
+    u1, u2 = uv1[pool], uv2[pool]
+    affine = match_affines(u1, onto_epipolar_lines(Q, u1, u2), np.searchsorted(pool, pick), Q, M_I, cKDTree(u1))
     a, b = uv1[pick], uv2[pick]
     start, fitted = Q, None
     for _ in range(POLISH_ROUNDS):
@@ -297,5 +296,4 @@ def polish_geometry(image1: np.ndarray, mask1: np.ndarray, image2: np.ndarray, m
         Q = fundamental_from_matches_near(*fitted, Q, PRIOR_WEIGHT)
     if fitted is not None and not significant_change(start, Q, *fitted, rng):
         Q = start
-    on_lines = onto_epipolar_lines(Q, uv1[usable], uv2[usable])
-    return Q, homography_from_matches_compatible(uv1[usable], on_lines, Q)
+    return Q, homography_from_matches_compatible(u1, onto_epipolar_lines(Q, u1, u2), Q)

@@ -56,13 +56,14 @@ KERNEL_REACH = 3.0
 ACROSS_VARIANCE = 0.04
 
 
-def local_jacobian(M: np.ndarray, u: float, v: float) -> np.ndarray:
-    """The derivative (2, 2) of the homography ``M`` at ``(u, v)``."""
+def local_jacobian(M: np.ndarray, u, v) -> np.ndarray:
+    """The derivative (..., 2, 2) of the homography ``M`` at ``(u, v)``
+    (scalars, or arrays of one shape ``...``)."""
     M = np.asarray(M, float)
+    u, v = np.asarray(u, float), np.asarray(v, float)
     w = M[2, 0] * u + M[2, 1] * v + M[2, 2]
-    pu, pv = apply_homography(M, np.array([u]), np.array([v]))
-    image = np.array([pu[0], pv[0]])
-    return (M[:2, :2] - np.outer(image, M[2, :2])) / w
+    image = np.stack(apply_homography(M, u, v), axis=-1)
+    return (M[:2, :2] - image[..., :, None] * M[2, :2]) / w[..., None, None]
 
 
 def blur_shape(J: np.ndarray) -> np.ndarray:

@@ -18,6 +18,9 @@ Owns the matcher of image files read by window
   module-level task, written to a file so that the tiles can run in other
   processes or on a Dask cluster (:mod:`stereo.batch.executor`) and the
   matches never be held all at once.
+* :func:`polish_chips` and :func:`polished_geometry`: ``Q`` polished on
+  its lines (:mod:`stereo.match.across`) on windows of both images read
+  again around a central chip of each tile, with the tile's matches.
 
 A tile is matched exactly as :func:`~stereo.match.pipeline.match_pair` with
 ``tile`` matches it, but that the second image's window is read for the tile
@@ -40,7 +43,15 @@ from stereo.geometry.projection import translation
 from stereo.geometry.residuals import onto_epipolar_lines
 from stereo.io.images import IMAGE_TILE, ImageSource
 from stereo.io.pyramid_strips import pyr_down_strips
-from stereo.match.bandwidth import central_window, pair_blur
+from stereo.match.across import (
+    ACROSS_REACH_PX,
+    Chip,
+    compatible_m_i,
+    polish_q,
+    remeasured_in_chips,
+    usable_matches,
+)
+from stereo.match.bandwidth import blurred, central_window, gaussian_kernel, pair_blur
 from stereo.match.bootstrap import check_tiepoints
 from stereo.match.dense import (
     DenseMatches,
@@ -382,6 +393,96 @@ def central_blur(paths: tuple[str, str], radiometry: tuple[Radiometry, Radiometr
     return pair_blur(radiometry[0].normalize(grey1, mask1), mask1, radiometry[1].normalize(grey2, mask2), mask2, M)
 
 
+# The polish of Q (stereo.match.across) measures matches in windows of both
+# images read again after the tiles (a central chip of each tile, the tiles'
+# images being no longer in memory): about this many first-image pixels in
+# all, as many as the whole-image matcher polishes on at its largest (two
+# tiles of 1024 px), spread over the image as the tiles are.
+POLISH_CHIP_PIXELS = 2_000_000
+
+
+def _chip_region(region: tuple[int, int, int, int], side: int) -> tuple[int, int, int, int]:
+    """The square of ``side`` px (at most the region's) at the centre of ``region``."""
+    c0, r0, c1, r1 = region
+    w, h = min(side, c1 - c0), min(side, r1 - r0)
+    a0, b0 = c0 + (c1 - c0 - w) // 2, r0 + (r1 - r0 - h) // 2
+    return a0, b0, a0 + w, b0 + h
+
+
+def _read_window(source: ImageSource, radiometry: Radiometry, window: tuple[int, int, int, int],
+                 kernel: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """A window (col0, row0, col1, row1) of an image file, normalised as the
+    tiles normalise it and blurred by ``kernel``, and its validity mask."""
+    c0, r0, c1, r1 = window
+    grey = source.read(slice(r0, r1), slice(c0, c1))
+    mask = radiometry.mask(grey)
+    return blurred(radiometry.normalize(grey, mask), mask, kernel), mask
+
+
+def polish_chips(paths: tuple[str, str], radiometry: tuple[Radiometry, Radiometry], blurs: tuple, tiles: list,
+                 files: list, matching: MatchingConfig) -> tuple[list[Chip], np.ndarray, np.ndarray, np.ndarray]:
+    """What :func:`~stereo.match.across.polish_q` measures a tiled pair's
+    ``Q`` on: a central chip of each tile (:data:`POLISH_CHIP_PIXELS` in
+    all), its accepted grid matches loaded from the tile's file, and windows
+    of both image files around them, each blurred by its covariance of
+    ``blurs`` (:func:`central_blur`; the first image's, then the second's)
+    as the whole-image polish blurs them, with a margin for the shaped
+    windows, their reach along and across the lines and the blur. Returns the chips
+    (:class:`~stereo.match.across.Chip`), their matches ``uv1``, ``uv2``
+    (N, 2, on the searched lines) and which are usable (N,): not near
+    steps, nor added by retries."""
+    kernels = [gaussian_kernel(b) for b in blurs]
+    margin = 2 * matching.window + 4 * ACROSS_REACH_PX + max(0 if k is None else k.shape[0] // 2 for k in kernels)
+    side = max(matching.window, int(math.sqrt(POLISH_CHIP_PIXELS / max(1, len(tiles)))))
+    chips, uv1, uv2, usable = [], [], [], []
+    with ImageSource(paths[0]) as src1, ImageSource(paths[1]) as src2:
+        (h1, w1), (h2, w2) = src1.shape, src2.shape
+        for tile, path in zip(tiles, files):
+            region = _chip_region(tile.region, side)
+            c0, r0, c1, r1 = region
+            dense = load_tile(path)
+            keep = ((dense.reason == 0) & ~dense.fill & (dense.uv1[:, 0] >= c0) & (dense.uv1[:, 0] < c1)
+                    & (dense.uv1[:, 1] >= r0) & (dense.uv1[:, 1] < r1))
+            if not keep.any():
+                continue
+            b = dense.uv2[keep]
+            window1 = (max(0, c0 - margin), max(0, r0 - margin), min(w1, c1 + margin), min(h1, r1 + margin))
+            lo, hi = np.floor(b.min(axis=0)).astype(int) - margin, np.ceil(b.max(axis=0)).astype(int) + margin + 1
+            window2 = (max(0, lo[0]), max(0, lo[1]), min(w2, hi[0]), min(h2, hi[1]))
+            if window2[2] <= window2[0] or window2[3] <= window2[1]:
+                continue
+            image1, mask1 = _read_window(src1, radiometry[0], window1, kernels[0])
+            image2, mask2 = _read_window(src2, radiometry[1], window2, kernels[1])
+            chips.append(Chip(image1, mask1, window1[:2], image2, mask2, window2[:2], region))
+            uv1.append(dense.uv1[keep])
+            uv2.append(b)
+            usable.append(~(dense.near_step | dense.retried)[keep])
+    if not chips:
+        return [], np.empty((0, 2)), np.empty((0, 2)), np.empty(0, bool)
+    return chips, np.concatenate(uv1), np.concatenate(uv2), np.concatenate(usable)
+
+
+def polished_geometry(paths: tuple[str, str], radiometry: tuple[Radiometry, Radiometry], first_blur: np.ndarray,
+                      tiles: list, files: list, sample: KeptMatches, Q: np.ndarray, M_I: np.ndarray, config: Config
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """``Q`` polished on its lines as the whole-image matcher polishes it
+    (:func:`~stereo.match.pipeline.match_pair`), on the :func:`polish_chips`
+    of the tiles, and ``M_I`` compatible with it fitted to the ``sample``'s
+    usable matches (:func:`~stereo.match.across.compatible_m_i`)."""
+    m = config.matching
+    second_blur = central_blur((paths[1], paths[0]), (radiometry[1], radiometry[0]), np.linalg.inv(M_I))
+    chips, uv1, uv2, usable = polish_chips(paths, radiometry, (first_blur, second_blur), tiles, files, m)
+    if len(uv1):
+        usable = usable_matches(usable)
+
+        def measure(a, b, affine, Q):
+            return remeasured_in_chips(chips, a, b, affine, Q, m.window, m.min_score)
+
+        Q = polish_q(measure, uv1[usable], uv2[usable], Q, M_I, config)
+    fit = usable_matches(~(sample.near_step | sample.retried))
+    return Q, compatible_m_i(sample.uv1[fit], sample.uv2[fit], Q)
+
+
 def match_files(paths: tuple[str, str], tie1: np.ndarray | None, tie2: np.ndarray | None, config: Config,
                 tile_px: int, cache: Path, executor=None, gcp_uv: tuple[np.ndarray, np.ndarray] | None = None,
                 names: tuple[str, str] = ("first image", "second image")) -> TiledMatch:
@@ -389,7 +490,8 @@ def match_files(paths: tuple[str, str], tie1: np.ndarray | None, tie2: np.ndarra
     coarse level, the dense stage tile by tile (on ``executor``'s workers,
     :mod:`stereo.batch.executor`, or in this process when None), the
     tiles' matches written under ``cache``, then ``Q`` and ``M_I`` fitted
-    again to a sample of them (:func:`~stereo.match.pipeline.refit_geometry`).
+    again to a sample of them (:func:`~stereo.match.pipeline.refit_geometry`)
+    and polished (:func:`polished_geometry`).
     ``gcp_uv``: the GCPs' clicks in each image, whose neighbourhoods are kept
     whole (:func:`kept_matches`). A tile that fails is an error naming it."""
     m = config.matching
@@ -424,7 +526,10 @@ def match_files(paths: tuple[str, str], tie1: np.ndarray | None, tie2: np.ndarra
     check_matched_share(accepted, sum(r["overlap"] for r in results))
     sample = KeptMatches.concatenate([r["sample"] for r in results])
     near = KeptMatches.concatenate([r["near_gcps"] for r in results])
-    Q, M_I, uv2 = refit_geometry(sample.uv1, sample.uv2, sample.across, sample.near_step | sample.retried, config)
+    Q, M_I, _ = refit_geometry(sample.uv1, sample.uv2, sample.across, sample.near_step | sample.retried, config)
+    Q, M_I = polished_geometry(paths, (coarse[0].radiometry, coarse[1].radiometry), first_blur, tiles, files, sample,
+                               Q, M_I, config)
+    uv2 = onto_epipolar_lines(Q, sample.uv1, sample.uv2)
     near = replace(near, uv2=onto_epipolar_lines(Q, near.uv1, near.uv2))
     clock.lap("refit")
 

@@ -77,3 +77,40 @@ def make_pair(size=256, rotation_deg=0.0, scale=1.0, perspective=0.0, seed=0, ma
     tie2 = cv2.perspectiveTransform(tie_x[None], H)[0] + rng.normal(0, 2.0, (5, 2))
     Q = np.linalg.inv(H).T @ Q0
     return WarpedPair(img1.astype(np.float32), img2.astype(np.float32), H, disp, Q / np.linalg.norm(Q), tie1, tie2)
+
+
+def skew(e: np.ndarray) -> np.ndarray:
+    """The cross-product matrix ``[e]_x`` (3, 3)."""
+    return np.array([[0.0, -e[2], e[1]], [e[2], 0.0, -e[0]], [-e[1], e[0], 0.0]])
+
+
+def translated_pair(size: int, angle: float, seed: int):
+    """A second image whose pixels move by ``t(u) (cos angle, sin angle)``, ``t``
+    a smooth field of 20 to 60 px: the lines are parallel to that direction and
+    ``Q = [e]_x`` with ``e`` at infinity along it. Returns both images, ``Q``,
+    the true match of first-image points and the true local map there (functions)."""
+    image1 = texture(size, seed)
+    e = np.array([np.cos(angle), np.sin(angle), 0.0])
+    v, u = np.mgrid[0:size, 0:size].astype(np.float32)
+
+    def parallax(u, v):
+        return 40.0 + 20.0 * np.sin(u / 70.0) * np.cos(v / 90.0)
+
+    # image2(y) = image1(x) with y = x + t(x) e: x found by a fixed-point iteration from y.
+    xu, xv = u.copy(), v.copy()
+    for _ in range(6):
+        t = parallax(xu, xv)
+        xu, xv = u - t * e[0], v - t * e[1]
+    image2 = cv2.remap(image1, xu.astype(np.float32), xv.astype(np.float32), cv2.INTER_CUBIC,
+                       borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    def match(uv):
+        return uv + parallax(uv[:, 0], uv[:, 1])[:, None] * e[:2]
+
+    def affine(uv):
+        u, v = uv[:, 0], uv[:, 1]
+        gradient = np.column_stack([20.0 / 70.0 * np.cos(u / 70.0) * np.cos(v / 90.0),
+                                    -20.0 / 90.0 * np.sin(u / 70.0) * np.sin(v / 90.0)])
+        return np.eye(2)[None] + e[None, :2, None] * gradient[:, None, :]
+
+    return image1, image2, skew(e), match, affine

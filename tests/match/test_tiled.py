@@ -13,14 +13,23 @@ from stereo.io.images import ImageSource
 from stereo.io.pairfolder import read_pair
 from stereo.match.pipeline import PairGeometry, match_pair
 from stereo.match.pyramid import Radiometry, build_pyramid, mask_pyramid, normalize_radiometry, valid_mask
+from stereo.geometry.residuals import epipolar_distance, onto_epipolar_lines
+from stereo.match import tiled
+from stereo.match.across import polish_geometry
+from stereo.match.dense import DenseMatches
 from stereo.match.tiled import (
+    MATCH_FIELDS,
     KeptMatches,
+    Tile,
     coarse_image,
     coarse_level,
     final_matches,
     match_files,
     plan_tiles,
+    polished_geometry,
 )
+
+from .synthetic import skew, translated_pair
 
 ROOT = Path(__file__).resolve().parents[2]
 URBAN = ROOT / "sample_pairs" / "urban"
@@ -136,7 +145,6 @@ def test_tiled_matches_equal_the_whole_image_matches(urban_both):
     assert np.median(diff[first]) < 0.15 and np.mean(diff[first] > 1.0) < 0.08
     assert np.median(diff) < 0.2 and np.mean(diff > 1.0) < 0.12
     # Q refitted to the sample puts the whole image's matches on its lines as well.
-    from stereo.geometry.residuals import epipolar_distance
     assert np.median(epipolar_distance(tiled.Q, whole.uv1, whole.uv2)) < 0.1
 
 
@@ -151,3 +159,53 @@ def test_second_window_reaches_the_parallax(urban_both):
                   & (every.uv1[:, 1] < r1))
         uv2 = every.uv2[inside]
         assert np.all((uv2[:, 0] >= p0) & (uv2[:, 0] < p1) & (uv2[:, 1] >= q0) & (uv2[:, 1] < q1))
+
+
+def test_tiled_polish_brings_a_wrong_q_onto_the_true_lines_as_the_whole_image_polish(tmp_path, monkeypatch):
+    """A ``Q`` turned 1.5 degrees off the true lines (1 px or more at the
+    matches): polished on central chips of four tiles (a 100-px square of
+    each, the images read again from their files), it puts the true matches
+    within a tenth of a pixel of its lines, as the whole-image polish does,
+    and ``M_I`` is compatible with it."""
+    angle = 0.2
+    image1, image2, Q, match, _ = translated_pair(300, angle, seed=4)
+    paths = (str(tmp_path / "a.tif"), str(tmp_path / "b.tif"))
+    for path, image in zip(paths, (image1, image2)):
+        tifffile.imwrite(path, np.where(image > 0, np.round(image * 4000 + 100), 0).astype(np.uint16))
+    greys = [tifffile.imread(path).astype(np.float32) for path in paths]
+    radiometry = tuple(Radiometry.of(g) for g in greys)
+    v, u = np.mgrid[1:300:2, 1:300:2]
+    uv1 = np.column_stack([u.ravel(), v.ravel()]).astype(float)
+    truth = match(uv1)
+    seen = np.all((truth > 12) & (truth < 288), axis=1) & np.all((uv1 > 12) & (uv1 < 288), axis=1)
+    uv1, truth = uv1[seen], truth[seen]
+    turned = angle + np.radians(1.5)
+    Q_wrong = skew(np.array([np.cos(turned), np.sin(turned), 0.0]))
+    uv2 = onto_epipolar_lines(Q_wrong, uv1, truth)
+    n = len(uv1)
+    dense = DenseMatches(uv1, uv2, uv2, np.ones(n), np.zeros(n, np.int8), np.zeros(n, bool), np.full(n, 0.1),
+                         np.zeros(n, bool), np.zeros(n, bool))
+    tiles, files = [], []
+    for i, (c0, r0) in enumerate([(0, 0), (150, 0), (0, 150), (150, 150)]):
+        region = (c0, r0, c0 + 150, r0 + 150)
+        inside = (uv1[:, 0] >= c0) & (uv1[:, 0] < c0 + 150) & (uv1[:, 1] >= r0) & (uv1[:, 1] < r0 + 150)
+        files.append(str(tmp_path / f"tile_{i}.npz"))
+        np.savez(files[-1], **{name: getattr(dense, name)[inside] for name in MATCH_FIELDS})
+        tiles.append(Tile(i, region, region, region, 0.0))
+    monkeypatch.setattr(tiled, "POLISH_CHIP_PIXELS", 4 * 100 * 100)
+    sample = KeptMatches.of(dense, np.arange(0, n, 7))
+    polished, M_I = polished_geometry(paths, radiometry, np.zeros((2, 2)), tiles, files, sample, Q_wrong, np.eye(3),
+                                      Config())
+
+    def rms(Q_):
+        return np.sqrt(np.mean(epipolar_distance(Q_, uv1, truth) ** 2))
+
+    assert rms(Q_wrong) > 0.9
+    assert rms(polished) < 0.1
+    S = M_I.T @ polished
+    assert np.abs(S + S.T).max() < 1e-6 * np.abs(S).max()  # M_I compatible with Q (002 eq. (11))
+    images = [r.normalize(g, r.mask(g)) for r, g in zip(radiometry, greys)]
+    masks = [r.mask(g) for r, g in zip(radiometry, greys)]
+    whole, _ = polish_geometry(images[0], masks[0], images[1], masks[1], uv1, uv2, np.ones(n, bool), Q_wrong,
+                               np.eye(3), Config())
+    assert rms(whole) < 0.1

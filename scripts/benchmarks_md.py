@@ -8,7 +8,11 @@ replaces the text between the script's markers
 every other section as it was, adding the section at the end the first time.
 Each section records the commit ("+dirty" when the work tree has changes
 other than ``BENCHMARKS.md`` itself), the date, the machine and the exact
-command that made the figures.
+command that made the figures. The commit is that of this checkout, so the
+figures are written only when the ``stereo`` package the script measured is
+this checkout's: a script run as ``python scripts/<script>`` imports the
+package from wherever Python finds it first, and an installed copy (not
+``pip install -e .``) measures other code under this commit's name.
 
 Not a module of the package: the scripts import it from their own folder.
 """
@@ -35,8 +39,28 @@ docstrings give the reason for a default and name the script and pair that decid
 """
 
 
+def foreign_package() -> Path | None:
+    """Where the imported ``stereo`` package lies when it is not this
+    checkout's (None: it is, or it is not imported)."""
+    module = sys.modules.get("stereo")
+    if module is None or getattr(module, "__file__", None) is None:
+        return None
+    where = Path(module.__file__).resolve().parent
+    return None if where == ROOT / "stereo" else where
+
+
+def _foreign_message(where: Path) -> str:
+    return (f"benchmarks_md: the stereo package measured is {where}, not this checkout's {ROOT / 'stereo'}: "
+            f"its figures are not of this commit; run `pip install -e {ROOT}` or set PYTHONPATH={ROOT}")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options every bench script shares: ``--md PATH`` and ``--no-write``."""
+    """The options every bench script shares: ``--md PATH`` and ``--no-write``;
+    says at once on stderr when the package measured is not this checkout's
+    (:func:`foreign_package`), which :func:`write_section` then refuses."""
+    where = foreign_package()
+    if where is not None:
+        print(f"{_foreign_message(where)} (BENCHMARKS.md will not be written)", file=sys.stderr)
     parser.add_argument("--md", default=str(DEFAULT_MD), 
                         help=f"the file to write the figures to (default {DEFAULT_MD})")
     parser.add_argument("--no-write", action="store_true", help="print the figures only, leave BENCHMARKS.md alone")
@@ -117,9 +141,15 @@ def section(name: str, body: str, wall_s: float | None = None) -> str:
 
 
 def write_section(name: str, body: str, args: argparse.Namespace, wall_s: float | None = None) -> None:
-    """Replace section ``name`` of ``args.md`` by ``body`` (unless ``args.no_write``)."""
+    """Replace section ``name`` of ``args.md`` by ``body`` (unless
+    ``args.no_write``). Exits with status 2, writing nothing, when the
+    package measured is not this checkout's (:func:`foreign_package`)."""
     if args.no_write:
         return
+    where = foreign_package()
+    if where is not None:
+        print(f"{_foreign_message(where)}; nothing written", file=sys.stderr)
+        raise SystemExit(2)
     path = Path(args.md)
     text = path.read_text() if path.exists() else HEADER
     start, end = f"<!-- {name} start -->", f"<!-- {name} end -->"

@@ -31,7 +31,10 @@ orientation from F and the GCPs, triangulation and gridding, scored by
 pipeline the failure, or completeness, NMAD in metres and in parallax pixels
 (NMAD x base-to-height / GSD, so that scenes of different scales compare)
 and seconds per megapixel of the left image), then a summary; the table goes
-to this script's section of ``BENCHMARKS.md``.
+to this script's section of ``BENCHMARKS.md``. Beside our NMAD, the matching's
+share of it (:func:`matching_nmad`): the run's own matches triangulated
+through the true cameras and gridded as the run grids them, so that the rest
+is what the orientation from the noisy GCP clicks costs.
 
 Run: ``python scripts/bench_corpus.py --corpus DIR [--workers N] [--slice] [--no-baseline] [--no-write] [--md PATH]``
 """
@@ -44,6 +47,7 @@ import math
 import shutil
 import statistics
 import sys
+import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -367,6 +371,30 @@ def _baseline(item: tuple[str, str]) -> dict:
     return opencv_baseline(*item)
 
 
+def matching_nmad(pair_folder, out, config: str | None = None) -> float | None:
+    """The height NMAD (m) of the run in ``out``'s matches (its
+    ``matches.csv``) triangulated through the pair's true cameras and
+    gridded with the run's DEM settings (``config`` over the defaults), as
+    ``stereo eval`` scores it; None where the run wrote no matches. What the
+    run's NMAD would be with a perfect orientation: the difference is the
+    GCP clicks' noise carried through ``H``."""
+    matches = Path(out) / "matches.csv"
+    if not matches.exists():
+        return None
+    pair = read_pair(pair_folder, views=("left", "right"))
+    uv = np.loadtxt(matches, delimiter=",", skiprows=1, usecols=(0, 1, 2, 3), ndmin=2)
+    P1, P2 = (np.asarray(pair.truth_cameras[v], float) for v in ("left", "right"))
+    pts = world_points(P1, P2, uv[:, :2], uv[:, 2:], pair.gcps.world_xyz)
+    product = make_dem(pts.xyz[pts.keep], pair.dem_resolution, load_config(config).dem, epsg=pair.crs_epsg)
+    with tempfile.TemporaryDirectory() as scratch:
+        write_geotiff(Path(scratch) / "dem.tif", product.dem, product.grid)
+        return score_dem(pair_folder, scratch)["nmad_m"]
+
+
+def _matching_nmad(item: tuple[str, str, str | None]) -> float | None:
+    return matching_nmad(*item)
+
+
 # --- the table ----------------------------------------------------------------------------------------------------
 
 
@@ -389,8 +417,10 @@ class Row:
         if rec.get("status") not in ("ok", "skipped") or ev.get("nmad_m") is None:
             return None
         seconds = rec.get("run_s") if which == "ours" else rec.get("wall_s")
+        matching = rec.get("matching_nmad_m")
         return {"completeness": ev["completeness_pct"], "nmad_m": ev["nmad_m"],
-                "nmad_px": ev["nmad_m"] * self.px_per_m, "s_per_mpx": seconds / self.mpx}
+                "nmad_px": ev["nmad_m"] * self.px_per_m, "s_per_mpx": seconds / self.mpx,
+                "matching_px": None if matching is None else matching * self.px_per_m}
 
 
 def _verdict(out: Path) -> str | None:
@@ -420,6 +450,9 @@ def run_corpus(pairs: dict[str, Path], draws, work, workers: int = 1, baseline: 
     result = run_batch([runs], work / "ours", config, workers=workers, report_html=False)
     print(f"stereo batch: {result.wall_s:.0f} s, {result.tallies}")
     records = {r["name"]: r for r in result.records}
+    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+        shares = dict(zip(pairs, pool.map(_matching_nmad, [(str(p), str(work / "ours" / n), config)
+                                                           for n, p in pairs.items()]), strict=True))
     started = time.perf_counter()
     if not baseline:
         baselines = {n: {"status": "not run", "reason": "not run (--no-baseline)", "wall_s": None} for n in pairs}
@@ -439,27 +472,31 @@ def run_corpus(pairs: dict[str, Path], draws, work, workers: int = 1, baseline: 
         ours = dict(records[draw.name])
         ours["run_s"] = (ours.get("timings_s") or {}).get("total", ours.get("wall_s"))
         ours["verdict"] = _verdict(work / "ours" / draw.name)
+        ours["matching_nmad_m"] = shares[draw.name]
         px_per_m = scene["measured"]["base_to_height"]["right"] / scene["gsd_m"]
         rows.append(Row(draw.name, draw, parallax_range(pair), ours, baselines[draw.name], px_per_m,
                         draw.size**2 / 1e6))
     return rows
 
 
-def _fmt(figures: dict | None, record: dict) -> list[str]:
+def _fmt(figures: dict | None, record: dict, matching: bool = False) -> list[str]:
     if figures is None:
-        return ["FAILED: " + (record.get("reason") or record.get("eval_note") or "?")[:90], "", "", ""]
-    return [f"{figures['completeness']:.1f}", f"{figures['nmad_m']:.3f}", f"{figures['nmad_px']:.3f}",
+        return ["FAILED: " + (record.get("reason") or record.get("eval_note") or "?")[:90]] + [""] * (3 + matching)
+    share = [] if not matching else ["-" if figures["matching_px"] is None else f"{figures['matching_px']:.3f}"]
+    return [f"{figures['completeness']:.1f}", f"{figures['nmad_m']:.3f}", f"{figures['nmad_px']:.3f}", *share,
             f"{figures['s_per_mpx']:.1f}"]
 
 
 def table_rows(rows: list[Row]) -> list[list[str]]:
-    """One table row per scene: the draw, the true parallax range, then each pipeline's figures."""
+    """One table row per scene: the draw, the true parallax range, then each pipeline's figures (ours with the
+    matching's share of its NMAD)."""
     return [[r.name, r.draw.short(), f"{r.parallax_px:.0f}", r.ours.get("verdict") or "-",
-             *_fmt(r.figures("ours"), r.ours), *_fmt(r.figures("opencv"), r.opencv)] for r in rows]
+             *_fmt(r.figures("ours"), r.ours, matching=True), *_fmt(r.figures("opencv"), r.opencv)] for r in rows]
 
 
 HEADER = ["scene", "draw", "parallax range px", "verdict", "ours complete %", "ours NMAD m", "ours NMAD px",
-          "ours s/Mpx", "OpenCV complete %", "OpenCV NMAD m", "OpenCV NMAD px", "OpenCV s/Mpx"]
+          "ours NMAD px, true cameras", "ours s/Mpx", "OpenCV complete %", "OpenCV NMAD m", "OpenCV NMAD px",
+          "OpenCV s/Mpx"]
 
 
 def summary(rows: list[Row]) -> dict:
@@ -474,7 +511,9 @@ def summary(rows: list[Row]) -> dict:
         if done:
             px = [f["nmad_px"] for f in done]
             comp = [f["completeness"] for f in done]
+            share = [f["matching_px"] for f in done if f.get("matching_px") is not None]
             s.update(nmad_px_median=statistics.median(px), nmad_px_worst=max(px),
+                     matching_px_median=statistics.median(share) if share else None,
                      completeness_median=statistics.median(comp), completeness_worst=min(comp),
                      s_per_mpx_median=statistics.median(f["s_per_mpx"] for f in done))
         out[which] = s
@@ -501,6 +540,7 @@ def summary_rows(s: dict) -> list[list[str]]:
 
     keys = (("failures", "failures", "d"), ("median NMAD, parallax px", "nmad_px_median", ".3f"),
             ("worst NMAD, parallax px", "nmad_px_worst", ".3f"),
+            ("median NMAD with the true cameras (the matching's share), parallax px", "matching_px_median", ".3f"),
             ("median completeness %", "completeness_median", ".1f"),
             ("worst completeness %", "completeness_worst", ".1f"),
             ("median s per Mpx (left image)", "s_per_mpx_median", ".1f"))

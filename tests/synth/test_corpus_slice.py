@@ -8,7 +8,15 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+from stereo.geometry.projection import project
+from stereo.io.geotiff import read_geotiff
+from stereo.io.pairfolder import read_pair
+from stereo.synth.raycast import RayCaster
+from stereo.synth.terrain import Heightfield
+from stereo.synth.visibility import visible
 
 SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
 sys.path.insert(0, str(SCRIPTS))
@@ -28,10 +36,14 @@ COMPLETENESS_MARGIN = 5.0
 
 
 @pytest.fixture(scope="module")
-def rows(tmp_path_factory):
-    base = tmp_path_factory.mktemp("corpus")
-    pairs = bench_corpus.make_corpus(base / "scenes", bench_corpus.SLICE, workers=2)
-    return {row.name: row for row in bench_corpus.run_corpus(pairs, bench_corpus.SLICE, base / "runs", workers=2)}
+def pairs(tmp_path_factory):
+    return bench_corpus.make_corpus(tmp_path_factory.mktemp("corpus") / "scenes", bench_corpus.SLICE, workers=2)
+
+
+@pytest.fixture(scope="module")
+def rows(pairs, tmp_path_factory):
+    runs = tmp_path_factory.mktemp("runs")
+    return {row.name: row for row in bench_corpus.run_corpus(pairs, bench_corpus.SLICE, runs, workers=2)}
 
 
 def test_slice_is_small_and_covers_every_terrain():
@@ -48,6 +60,8 @@ def test_slice_scene_holds_its_figures(rows, name):
     nmad_px, completeness = MEASURED[name]
     assert ours["nmad_px"] <= nmad_px * (1 + NMAD_MARGIN), ours
     assert ours["completeness"] >= completeness - COMPLETENESS_MARGIN, ours
+    # The matching's share: the same matches through the true cameras err less than through the GCPs' orientation.
+    assert 0 < ours["matching_px"] <= ours["nmad_px"] * 1.05, ours
     # The baseline ran beside it (its figures are the bench's to report, not a test's).
     assert row.opencv["status"] in ("ok", "failed") and row.opencv["wall_s"] is not None
     assert row.parallax_px > 5.0
@@ -64,3 +78,20 @@ def test_corpus_draws_span_the_axes_of_the_issue():
         assert min(values) == lo and max(values) == hi, axis
     for draw in draws[:3]:
         assert bench_corpus.scene_spec(draw).relief > 0
+
+
+def test_matching_nmad_of_exact_matches_is_the_gridding_alone(pairs, tmp_path):
+    # The town's flat roofs and streets gridded from exact matches every second pixel: nothing but the walls'
+    # cells can err, and the NMAD ignores those.
+    pair = read_pair(pairs["u903"])
+    P1, P2 = pair.truth_cameras["left"], pair.truth_cameras["right"]
+    caster = RayCaster(Heightfield(*read_geotiff(pair.truth_dem)))
+    v, u = np.mgrid[0:pair.left.height:2, 0:pair.left.width:2]
+    uv1 = np.column_stack([u.ravel(), v.ravel()]).astype(float)
+    xyz = caster.cast_pixels(P1, uv1)
+    seen = visible(caster, P2, (pair.right.width, pair.right.height), xyz, tolerance=0.5)
+    rows = np.column_stack([uv1[seen], project(P2, xyz[seen]), np.ones(int(seen.sum()))])
+    np.savetxt(tmp_path / "matches.csv", rows, delimiter=",", fmt="%.4f", comments="",
+               header="u_left,v_left,u_right,v_right,score")
+    assert bench_corpus.matching_nmad(pairs["u903"], tmp_path) < 0.02
+    assert bench_corpus.matching_nmad(pairs["u903"], tmp_path / "nothing here") is None

@@ -102,7 +102,8 @@ def motorcycle(config_name: str | None = None) -> list[list[str]]:
     d_tie = disp[tie1[:, 1].astype(int), tie1[:, 0].astype(int)]
     tie2 = tie1 - np.column_stack([d_tie, np.zeros(5)]) + rng.normal(0, 2.0, (5, 2))
     t = time.perf_counter()
-    result = match_pair(g1, g2, tie1, tie2, load_config(None if config_name is None else ROOT / "configs" / config_name))
+    config = load_config(None if config_name is None else ROOT / "configs" / config_name)
+    result = match_pair(g1, g2, tie1, tie2, config)
     wall = time.perf_counter() - t
     rows, cols = result.uv1[:, 1].astype(int), result.uv1[:, 0].astype(int)
     truth = disp[rows, cols]
@@ -145,7 +146,8 @@ def pleiades(rows: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
     rms = np.sqrt(np.mean(epipolar_distance(result.Q, g.uv[a[:, 0]], g.uv[a[:, 1]]) ** 2))
     print("pleiades_pair (real, 1024x1024, 12-bit)")
     print(f"  Q epipolar RMS     {rms:6.3f} px  over {len(a)} GCPs (target < 0.5)")
-    print(f"  matched            {100 * result.counts['accepted'] / result.counts['grid_points']:6.1f} % of the image (target >= 85 %)")
+    matched = 100 * result.counts['accepted'] / result.counts['grid_points']
+    print(f"  matched            {matched:6.1f} % of the image (target >= 85 %)")
     print(f"  wall               {wall:6.2f} s   stages {result.timings}")
     matched = 100 * result.counts['accepted'] / result.counts['grid_points']
     rows += [["pleiades_pair", f"Q epipolar RMS over {len(a)} GCPs", f"{rms:.3f} px", "< 0.5 px"],
@@ -167,7 +169,8 @@ def scaling(images, source: str) -> list[list[str]]:
         result = match_pair(a, b, t1, t2)
         wall = time.perf_counter() - t
         mpx = a.size / 1e6
-        print(f"  {a.shape[1]:5d}x{a.shape[0]:<5d} {wall:6.2f} s  {wall / mpx:5.2f} s/Mpx  accepted {result.counts['accepted']}")
+        print(f"  {a.shape[1]:5d}x{a.shape[0]:<5d} {wall:6.2f} s  {wall / mpx:5.2f} s/Mpx  "
+              f"accepted {result.counts['accepted']}")
         rows.append([f"{source} at {a.shape[1]}x{a.shape[0]}", "match_pair wall",
                      f"{wall:.2f} s ({wall / mpx:.2f} s/Mpx, {result.counts['accepted']} accepted)", ""])
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -72,7 +72,8 @@ IMAGE_SIZE = (640, 484)
 PAPER_EPIPOLES = ((8249.0, 2006.0), (-17876.0, 23000.0))
 
 # The scene, in metres: x to the right, y away from the cameras, z up.
-HOUSE_FRONT = {"corner": (0.0, 0.0), "width": 8.0, "depth": 6.0, "wall": 4.0, "ridge": 6.5, "turn": 0.0, "gable_front": True}
+HOUSE_FRONT = {"corner": (0.0, 0.0), "width": 8.0, "depth": 6.0, "wall": 4.0, "ridge": 6.5, "turn": 0.0,
+               "gable_front": True}
 HOUSE_BACK = {
     "corner": (11.0, 7.0), "width": 7.0, "depth": 8.0, "wall": 3.5, "ridge": 6.0,
     "turn": np.deg2rad(20.0), "gable_front": False,
@@ -208,7 +209,8 @@ def optimal_lines(cameras, segs) -> float:
         )
 
     l2, l3 = (unit(np.cross(e[:, 0], e[:, 1])) for e in ends[1:])
-    p0 = np.concatenate([(cams[1] / np.linalg.norm(cams[1])).ravel(), (cams[2] / np.linalg.norm(cams[2])).ravel(), l2.ravel(), l3.ravel()])
+    p0 = np.concatenate([(cams[1] / np.linalg.norm(cams[1])).ravel(), (cams[2] / np.linalg.norm(cams[2])).ravel(),
+                         l2.ravel(), l3.ravel()])
     sparsity = lil_matrix((6 * n, len(p0)), dtype=int)
     sparsity[:, :24] = 1
     for view, blocks in ((0, (0, 1)), (1, (0,)), (2, (1,))):
@@ -290,7 +292,8 @@ def main(argv=None) -> int:
         f"{'':5} | {'paper (001 Table 1)':^26} | {'linear (steps 1-8)':^26} | {'+ LM (section 11.1)':^26} | "
         f"{'floor':>8}" + (f" {'11.2':>8}" if args.optimum else "") + " | failed"
     )
-    print(f"{'noise':>5} |" + f" {'residual':>8} {'epi 1':>8} {'epi 2':>8} |" * 3 + f" {'residual':>8}" * (1 + args.optimum) + " |")
+    print(f"{'noise':>5} |" + f" {'residual':>8} {'epi 1':>8} {'epi 2':>8} |" * 3
+          + f" {'residual':>8}" * (1 + args.optimum) + " |")
     for sigma, paper in PAPER_TABLE1.items():
         r = res[sigma]
         cells = [paper, r.get("linear", [np.nan] * 3), r.get("lm", [np.nan] * 3)]

@@ -92,7 +92,7 @@ class MatchingConfig(_Section):
     interest_per_cell: int = _param(4, _at_least(1))
     search_radius: int = _param(5, _at_least(1))
     retries: int = _param(4, _at_least(0))
-    fill_points_px: int = _param(2, _at_least(0))
+    fill_points_px: int = _param(3, _at_least(0))
     second_pass_sigma: float = _param(1.5, _at_least(0.0))
     discontinuity_window: int = _param(5, lambda v: None if v == 0 or (v >= 3 and v % 2 == 1)
                                        else "must be 0 (off) or an odd integer >= 3")

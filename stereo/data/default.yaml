@@ -13,7 +13,7 @@ matching:            # hierarchical area correlation (002 sections 2, 2.1, 3)
   interest_per_cell: 4   # at most this many interest points per cell; >= 1
   search_radius: 5   # dense stage: search range along the epipolar lines, px around the prediction at each level; >= 1
   retries: 4         # the finest level's rejected pixels are searched again this many times, from the lowest, highest and nearest accepted parallax around them, then the other search's matches, in turn; >= 0
-  fill_points_px: 2  # off-grid pixels this close to a grid point rejected on score, texture or round trip are taken too where their own match is accepted; they enter only the DEM cells no grid match falls in (dem_filled.tif: 2) and move no geometry; 0: off; >= 0
+  fill_points_px: 3  # off-grid pixels this close to a grid point rejected on score, texture or round trip are taken too where their own match is accepted; they enter only the DEM cells no grid match falls in (dem_filled.tif: 2) and move no geometry; 0: off; >= 0
   second_pass_sigma: 1.5  # the finest level is searched again (+-1 px) with windows along its own parallax field smoothed by a Gaussian of this sigma (px), where it bends, away from parallax steps; 0: off; >= 0
   discontinuity_window: 5  # where the parallax jumps, choose again with windows of this side and semi-global aggregation; 0 (off) or odd >= 3
   discontinuity_px: 1.0    # a zone: the parallax ranges over more than this (px) within one window; > 0

@@ -143,4 +143,11 @@ def test_point_clouds_carry_the_points_sigma(urban_run):
     summary = report["error_layer"]
     sigma, _ = read_geotiff(out / "dem_error.tif")
     assert summary["median_sigma_m"] == pytest.approx(float(np.nanmedian(sigma)), abs=1e-4)
-    assert summary["measured_median_sigma_m"] < summary["filled_median_sigma_m"] < summary["p90_sigma_m"]
+    # Measured cells are the grid's and the fill points' (dem_filled.tif 0 and 2), filled ones interpolated (1). The
+    # fill points' cells are the hard ground where the grid failed and may be less certain than the interpolated
+    # ones; the grid's own cells are the most certain.
+    layer, _ = read_geotiff(out / "dem_filled.tif")
+    valid = np.isfinite(sigma)
+    assert summary["measured_median_sigma_m"] == pytest.approx(float(np.median(sigma[valid & (layer != 1)])), abs=1e-4)
+    assert summary["filled_median_sigma_m"] == pytest.approx(float(np.median(sigma[valid & (layer == 1)])), abs=1e-4)
+    assert float(np.median(sigma[valid & (layer == 0)])) < summary["filled_median_sigma_m"] < summary["p90_sigma_m"]

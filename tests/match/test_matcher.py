@@ -114,7 +114,7 @@ def test_survives_a_tie_point_200_px_wrong():
     [
         # measured 85.8 % dense, 6.0 % of the grid's errors > 2 px; without the retries' matches 4.5 % (78.5 %
         # dense before the retries): a fifth of those are wrong, on this indoor scene's occlusions, and so
-        # are 29 % of the fill points beside its failed grid points (matching.fill_points_px)
+        # are many of the fill points beside its failed grid points (matching.fill_points_px)
         (None, 0.81, 0.062, 0.05),
         # a 9 px window, a wider search and no retries: 79.3 %, 4.0 %
         ("close_range.yaml", 0.77, 0.045, 0.045),
@@ -364,15 +364,17 @@ def test_seal_cuts_closes_only_the_sides_that_cut_the_image():
 
 def _errors_without_and_with(max_disp: float, key: str, value: float, others: dict | None = None
                              ) -> tuple[np.ndarray, np.ndarray]:
-    """The true errors of the matches of one pair whose parallax has a bump
-    of ``max_disp`` px, with the config ``key`` 0 and with it ``value``
-    (``others``: keys set in both runs)."""
+    """The true errors of the grid's matches of one pair whose parallax has
+    a bump of ``max_disp`` px, with the config ``key`` 0 and with it
+    ``value`` (``others``: keys set in both runs); the fill points, whose
+    number the stages change, apart."""
     pair = make_pair(256, 30.0, 1.2, perspective=0.3, seed=1, max_disp=max_disp)
     errors = []
     for v in (0.0, value):
         result = match_pair(pair.image1, pair.image2, pair.tie1, pair.tie2,
                             Config().replace({key: v, **(others or {})}))
-        errors.append(pair.true_match_error(result.uv1, result.uv2))
+        grid = ~result.fill
+        errors.append(pair.true_match_error(result.uv1[grid], result.uv2[grid]))
     return errors[0], errors[1]
 
 
@@ -467,7 +469,7 @@ def test_fill_points_match_and_move_no_geometry():
     assert off_grid.all()
     failed = without.rejected_uv1[without.rejected_reason != "outside_second_image"]
     reach = np.abs(result.uv1[fill][:, None, :] - failed[None, :, :]).max(axis=2).min(axis=1)
-    assert reach.max() <= 2
+    assert reach.max() <= MatchingConfig().fill_points_px
     err = pair.true_match_error(result.uv1[fill], result.uv2[fill])
     assert np.median(err) < 0.2
     assert np.mean(err > 2.0) < 0.01

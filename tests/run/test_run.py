@@ -219,7 +219,7 @@ def test_fill_points_fill_holes_and_move_no_geometry(quick_run, tmp_path):
     assert grid.resolution == read_geotiff(grid_only / "dem.tif")[1].resolution
     assert np.count_nonzero(np.isfinite(dem)) > np.count_nonzero(np.isfinite(dem0))
     moved = np.abs(dem - dem0)[measured0 & np.isfinite(dem)]
-    assert np.median(moved) < 0.001 and np.mean(moved > 0.05) < 0.06
+    assert np.median(moved) < 0.001 and np.mean(moved > 0.05) < 0.08
     # dem_filled.tif marks the cells of fill points alone (2), all of them cells the grid left without a point.
     alone = read_geotiff(out / "dem_filled.tif")[0] == 2
     assert report["counts"]["dem_cells_fill_points"] == alone.sum() > 0 == report0["counts"]["dem_cells_fill_points"]

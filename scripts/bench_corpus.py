@@ -375,20 +375,24 @@ def matching_nmad(pair_folder, out, config: str | None = None) -> float | None:
     """The height NMAD (m) of the run in ``out``'s matches (its
     ``matches.csv``) triangulated through the pair's true cameras and
     gridded with the run's DEM settings (``config`` over the defaults), as
-    ``stereo eval`` scores it; None where the run wrote no matches. What the
-    run's NMAD would be with a perfect orientation: the difference is the
-    GCP clicks' noise carried through ``H``."""
+    ``stereo eval`` scores it; None where the run wrote no matches, the pair
+    has no true cameras or the matches give no DEM to score (the table then
+    reads "-"). What the run's NMAD would be with a perfect orientation: the
+    difference is the GCP clicks' noise carried through ``H``."""
     matches = Path(out) / "matches.csv"
-    if not matches.exists():
-        return None
     pair = read_pair(pair_folder, views=("left", "right"))
+    if not matches.exists() or pair.truth_cameras is None:
+        return None
     uv = np.loadtxt(matches, delimiter=",", skiprows=1, usecols=(0, 1, 2, 3), ndmin=2)
     P1, P2 = (np.asarray(pair.truth_cameras[v], float) for v in ("left", "right"))
-    pts = world_points(P1, P2, uv[:, :2], uv[:, 2:], pair.gcps.world_xyz)
-    product = make_dem(pts.xyz[pts.keep], pair.dem_resolution, load_config(config).dem, epsg=pair.crs_epsg)
-    with tempfile.TemporaryDirectory() as scratch:
-        write_geotiff(Path(scratch) / "dem.tif", product.dem, product.grid)
-        return score_dem(pair_folder, scratch)["nmad_m"]
+    try:
+        pts = world_points(P1, P2, uv[:, :2], uv[:, 2:], pair.gcps.world_xyz)
+        product = make_dem(pts.xyz[pts.keep], pair.dem_resolution, load_config(config).dem, epsg=pair.crs_epsg)
+        with tempfile.TemporaryDirectory() as scratch:
+            write_geotiff(Path(scratch) / "dem.tif", product.dem, product.grid)
+            return score_dem(pair_folder, scratch)["nmad_m"]
+    except StereoError:
+        return None
 
 
 def _matching_nmad(item: tuple[str, str, str | None]) -> float | None:

@@ -95,3 +95,6 @@ def test_matching_nmad_of_exact_matches_is_the_gridding_alone(pairs, tmp_path):
                header="u_left,v_left,u_right,v_right,score")
     assert bench_corpus.matching_nmad(pairs["u903"], tmp_path) < 0.02
     assert bench_corpus.matching_nmad(pairs["u903"], tmp_path / "nothing here") is None
+    (tmp_path / "one").mkdir()
+    (tmp_path / "one" / "matches.csv").write_text("u_left,v_left,u_right,v_right,score\n10,10,12,11,0.9\n")
+    assert bench_corpus.matching_nmad(pairs["u903"], tmp_path / "one") is None  # no DEM to score: "-", not a crash

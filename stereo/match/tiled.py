@@ -45,6 +45,7 @@ from stereo.io.images import IMAGE_TILE, ImageSource
 from stereo.io.pyramid_strips import pyr_down_strips
 from stereo.match.across import (
     ACROSS_REACH_PX,
+    ALONG_REACH_PX,
     Chip,
     compatible_m_i,
     polish_q,
@@ -432,7 +433,8 @@ def polish_chips(paths: tuple[str, str], radiometry: tuple[Radiometry, Radiometr
     (N, 2, on the searched lines) and which are usable (N,): not near
     steps, nor added by retries."""
     kernels = [gaussian_kernel(b) for b in blurs]
-    margin = 2 * matching.window + 4 * ACROSS_REACH_PX + max(0 if k is None else k.shape[0] // 2 for k in kernels)
+    reach = max(ACROSS_REACH_PX, ALONG_REACH_PX)
+    margin = 2 * matching.window + 4 * reach + max(0 if k is None else k.shape[0] // 2 for k in kernels)
     side = max(matching.window, int(math.sqrt(POLISH_CHIP_PIXELS / max(1, len(tiles)))))
     chips, uv1, uv2, usable = [], [], [], []
     with ImageSource(paths[0]) as src1, ImageSource(paths[1]) as src2:

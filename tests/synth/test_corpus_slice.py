@@ -16,7 +16,7 @@ from stereo.io.geotiff import read_geotiff
 from stereo.io.pairfolder import read_pair
 from stereo.synth.raycast import RayCaster
 from stereo.synth.terrain import Heightfield
-from stereo.synth.visibility import visible
+from stereo.synth.visibility import pixel_lattice, visible
 
 SCRIPTS = Path(__file__).resolve().parents[2] / "scripts"
 sys.path.insert(0, str(SCRIPTS))
@@ -86,8 +86,7 @@ def test_matching_nmad_of_exact_matches_is_the_gridding_alone(pairs, tmp_path):
     pair = read_pair(pairs["u903"])
     P1, P2 = pair.truth_cameras["left"], pair.truth_cameras["right"]
     caster = RayCaster(Heightfield(*read_geotiff(pair.truth_dem)))
-    v, u = np.mgrid[0:pair.left.height:2, 0:pair.left.width:2]
-    uv1 = np.column_stack([u.ravel(), v.ravel()]).astype(float)
+    uv1 = pixel_lattice((pair.left.width, pair.left.height), 2)
     xyz = caster.cast_pixels(P1, uv1)
     seen = visible(caster, P2, (pair.right.width, pair.right.height), xyz, tolerance=0.5)
     rows = np.column_stack([uv1[seen], project(P2, xyz[seen]), np.ones(int(seen.sum()))])
